@@ -1,0 +1,27 @@
+"""Input checks shared by the core: each error names the argument and the bad value."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def as_finite_array(x, name: str, shape: tuple | None = None, dtype=np.float64) -> np.ndarray:
+    """``x`` as a float array, rejecting NaN and inf with the first bad value and its position."""
+    try:
+        a = np.asarray(x, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be numeric, got {x!r}") from exc
+    if shape is not None and a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got shape {a.shape}: {x!r}")
+    bad = ~np.isfinite(a)
+    if bad.any():
+        pos = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(f"{name} must be finite, got {a[pos]!r} at index {pos if len(pos) != 1 else pos[0]}")
+    return a
+
+
+def check_positive(x, name: str) -> None:
+    """A finite scalar > 0."""
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)) or not math.isfinite(x) or x <= 0:
+        raise ValueError(f"{name} must be a finite number > 0, got {name}={x!r}")

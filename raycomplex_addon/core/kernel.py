@@ -1,0 +1,105 @@
+"""The ray-sphere kernel every algorithm shares, vectorised over (ray, sphere) pairs.
+
+``pair_hits`` is the exact test, in the stable form of Haines, Guenther and Akenine-Moeller,
+"Precision Improvements for Ray/Sphere Intersection" (Ray Tracing Gems, 2019, ch. 7): with unit d,
+f = o - c, b = -f.d, the perpendicular l = f + b d, disc = r^2 - l.l, q = b + sign(b) sqrt(disc);
+the roots are q and (f.f - r^2) / q.  It avoids the cancellation of the textbook quadratic for far
+and grazing rays.  The hit distance is the smallest root t >= 0: a ray starting inside a sphere hits
+its exit point; a tangent ray (disc = 0) hits.  A ray leaving a sphere's surface excludes that sphere
+by index (``Rays.origin_sphere``), never by an epsilon.
+
+Every algorithm passes the scene's own coordinates to ``pair_hits`` (never shifted copies), so the
+same pair gives the same bits whatever the algorithm: accelerated answers match the brute force
+exactly, not just within a tolerance.
+
+``candidate_pairs`` is a conservative dense pre-filter (two matrix products and a few passes) that
+keeps every pair the exact test could call a hit, with a rounding margin proven below; only the
+survivors go through ``pair_hits``.  ``nearest`` keeps, per ray, the smallest (t, index).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def pair_hits(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: np.ndarray, dtype=np.float64) -> np.ndarray:
+    """Hit distance of each aligned pair (ray i: o[i], d[i]; sphere i: c[i], r[i]); inf for a miss.
+
+    ``dtype=np.float32`` computes in single precision (the result is returned as float64)."""
+    o, d, c, r = (np.asarray(a, dtype=dtype) for a in (o, d, c, r))
+    f = o - c
+    b = -np.einsum("ij,ij->i", f, d)
+    l = f + b[:, None] * d
+    rr = r * r
+    disc = rr - np.einsum("ij,ij->i", l, l)
+    sq = np.sqrt(np.maximum(disc, 0))
+    q = np.where(b >= 0, b + sq, b - sq)
+    cterm = np.einsum("ij,ij->i", f, f) - rr
+    safe = q != 0  # q = 0 only when b = 0 and disc = 0: the ray grazes the sphere at its origin
+    other = np.divide(cterm, q, out=np.zeros_like(q), where=safe)
+    near, far = np.minimum(q, other), np.maximum(q, other)
+    t = np.where(near >= 0, near, far)
+    return np.where((disc >= 0) & (t >= 0), t, np.inf).astype(np.float64)
+
+
+def candidate_pairs(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: np.ndarray, dtype=np.float64):
+    """(ray, sphere) index pairs, within the block, that may hit; every pair that hits is among them.
+
+    Inputs may be shifted by any common point (it improves the margin).  With o, c expanded,
+    disc ~ r^2 - (|o|^2 - 2 o.c + |c|^2) + b^2 and b = d.c - d.o.  Each 3-term product and the sums
+    carry a rounding error of at most ~17 eps (|o| + |c| + r)^2 in disc and ~5 eps (|o| + |c|) in b
+    (standard dot-product bounds, any summation order); the filter keeps pairs within twice that of
+    the hit conditions disc >= 0 and b >= -r (the far root b + sqrt(disc) is >= 0 only then)."""
+    eps = np.finfo(dtype).eps
+    big = float(np.sqrt(np.max(np.einsum("ij,ij->i", o, o), initial=0.0))) + float(
+        np.sqrt(np.max(np.einsum("ij,ij->i", c, c), initial=0.0))) + float(np.max(r, initial=0.0))
+    od = np.einsum("ij,ij->i", o, d)
+    b = d @ c.T
+    b -= od[:, None]
+    keep_b = b >= -(r[None, :] + 10.0 * eps * big)
+    b *= b
+    b += (r * r - np.einsum("ij,ij->i", c, c))[None, :]
+    b += 2.0 * (o @ c.T)
+    b -= np.einsum("ij,ij->i", o, o)[:, None]
+    keep = b >= -34.0 * eps * big * big
+    keep &= keep_b
+    return np.nonzero(keep)
+
+
+def nearest(ray_ids: np.ndarray, t: np.ndarray, sphere_ids: np.ndarray, best_t: np.ndarray, best_i: np.ndarray) -> None:
+    """Fold hits (ray_ids, t, sphere_ids) into best_t/best_i in place: smallest t, then lowest index.
+
+    The tie rule (lowest sphere index among equal t) makes answers unique for duplicate spheres."""
+    hit = np.isfinite(t)
+    if not hit.any():
+        return
+    ray_ids, t, sphere_ids = ray_ids[hit], t[hit], sphere_ids[hit]
+    order = np.lexsort((sphere_ids, t, ray_ids))
+    ray_ids, t, sphere_ids = ray_ids[order], t[order], sphere_ids[order]
+    first = np.ones(ray_ids.size, dtype=bool)
+    first[1:] = ray_ids[1:] != ray_ids[:-1]
+    ray_ids, t, sphere_ids = ray_ids[first], t[first], sphere_ids[first]
+    cur_t, cur_i = best_t[ray_ids], best_i[ray_ids]
+    better = (t < cur_t) | ((t == cur_t) & (sphere_ids < cur_i))
+    best_t[ray_ids[better]] = t[better]
+    best_i[ray_ids[better]] = sphere_ids[better]
+
+
+def eye_filter_terms(c_rel: np.ndarray, r: np.ndarray, dtype=np.float64):
+    """Per-sphere terms of :func:`candidate_pairs_from_eye` for centres ``c_rel`` relative to an eye:
+    (r^2 - |c|^2, the b threshold -r - margin_b, the disc margin)."""
+    eps = np.finfo(dtype).eps
+    cc = np.einsum("ij,ij->i", c_rel, c_rel)
+    big = float(np.sqrt(cc.max(initial=0.0)) + np.max(r, initial=0.0))
+    return r * r - cc, -(r + 10.0 * eps * big), 34.0 * eps * big * big
+
+
+def candidate_pairs_from_eye(d: np.ndarray, c_rel: np.ndarray, terms) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`candidate_pairs` for rays that all start at one eye (o = 0 after the shift): with
+    b = d.c, disc ~ r^2 - |c|^2 + b^2; one matrix product and three passes."""
+    w, b_min, margin = terms
+    b = d @ c_rel.T
+    keep = b >= b_min
+    b *= b
+    b += w
+    keep &= b >= -margin
+    return np.nonzero(keep)

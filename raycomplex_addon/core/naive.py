@@ -1,0 +1,46 @@
+"""The naive algorithm: every ray tested against every sphere (section 1; O(n) per ray).
+
+The brute force every accelerated algorithm is checked against.  Spheres are taken in chunks so the
+(rays x spheres) working set stays bounded at any n; a dense conservative filter
+(:func:`kernel.candidate_pairs`) leaves only possible hits for the exact kernel.  N_I counts every
+sphere a ray is tested against: n, or n - 1 for a ray leaving a sphere (that one is excluded).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .accelerator import Accelerator, Hits, Option, register
+from .kernel import candidate_pairs, nearest, pair_hits
+from .rays import Rays
+
+
+@register
+class Naive(Accelerator):
+    name = "naive"
+    OPTIONS = {"chunk": Option(1024, int, "spheres per chunk of the brute force")}
+
+    def _build(self) -> None:
+        # the filter works on coordinates relative to the scene's centre (smaller rounding margin)
+        self._ref = self.scene.centre if self.scene.n else np.zeros(3)
+        self._shifted = self.scene.centres - self._ref
+
+    def _structure_arrays(self):
+        return [self._shifted]
+
+    def _intersect(self, rays: Rays) -> Hits:
+        m, n = len(rays), self.scene.n
+        best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+        o_shift = rays.origins - self._ref
+        chunk = int(self.options["chunk"])
+        sc, sr = self.scene.centres, self.scene.radii
+        for s in range(0, n, chunk):
+            e = min(s + chunk, n)
+            ri, si = candidate_pairs(o_shift, rays.directions, self._shifted[s:e], sr[s:e], self.dtype)
+            si = si + s
+            own = si == rays.origin_sphere[ri]
+            if own.any():
+                ri, si = ri[~own], si[~own]
+            t = pair_hits(rays.origins[ri], rays.directions[ri], sc[si], sr[si], self.dtype)
+            nearest(ri, t, si, best_t, best_i)
+        tests = np.full(m, n, np.int64) - (rays.origin_sphere >= 0)
+        return Hits(best_t, best_i, tests, np.zeros(m, np.int64))

@@ -1,0 +1,97 @@
+"""The provocative algorithm (section 5.1): spheres sorted once by centre distance from a fixed eye.
+
+Preprocessing sorts the spheres by the distance of their centres from the eye (O(n log n)); a ray
+from the eye tests them in that order, whatever their direction.
+
+Stop rule.  The paper says "stop at the first intersection found"; taken literally that is wrong:
+a nearer sphere can come later in the order (3.8 % of rays at c = 50 % get a non-nearest sphere).
+The rule that eqs. 9 and 10 count is: stop before sphere k when every sphere not yet tested starts
+beyond the best hit so far, min_{j >= k} (|c_j - eye| - r_j) > t_best.  For equal radii the minimum
+is the next sphere's |c_k - eye| - r, exactly the paper's count; for mixed radii (section 5.4) the
+suffix minimum keeps the answer exact.  Ties (a later sphere starting exactly at t_best) are tested,
+so the lowest-index rule of the brute force holds.
+
+Vectorised evaluation.  The suffix minimum ``s_k`` is non-decreasing in k and t_best non-increasing,
+so the sequential algorithm stops at K* = #{k : s_k <= t*}, where t* is the true first hit: it cannot
+stop earlier (s_k <= t* <= t_best for k < K*), and the nearest sphere h has s_h <= |c_h - eye| - r_h
+<= t*, so h < K* is tested before it stops.  The implementation therefore tests the sorted spheres
+in doubling chunks, retiring a ray once the next chunk's s exceeds its best hit, and reports
+N_I = K* = searchsorted(s, t*, "right"): the count the one-at-a-time algorithm makes.  (Chunks
+compute a few more kernel evaluations than N_I; those are work of the vectorisation, not tests of
+the algorithm.)  A test checks N_I against a literal one-ray-at-a-time implementation.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ._validate import as_finite_array
+from .accelerator import Accelerator, Hits, Option, register
+from .kernel import candidate_pairs_from_eye, eye_filter_terms, nearest, pair_hits
+from .rays import Rays
+
+
+def _parse_point(text):
+    if isinstance(text, str):
+        return tuple(float(x) for x in text.split(","))
+    return text
+
+
+@register
+class Provocative(Accelerator):
+    name = "provocative"
+    OPTIONS = {
+        "eye": Option(None, _parse_point, "the fixed eye x,y,z (default: the centre of the scene's cube)"),
+        "first_chunk": Option(16, int, "spheres in the first chunk; chunks double after it"),
+    }
+    COMMON = {**Accelerator.COMMON, "block": Option(8192, int, "rays per block")}
+    DEFAULT_ORIGINS = "eye"
+
+    def _build(self) -> None:
+        sc = self.scene
+        eye = self.options["eye"]
+        self.eye = sc.centre.astype(float) if eye is None else as_finite_array(eye, "eye", shape=(3,))
+        self.options["eye"] = self.eye.tolist()
+        dist = np.sqrt(np.sum((sc.centres - self.eye) ** 2, axis=1))
+        self.order = np.argsort(dist, kind="stable").astype(np.int64)  # ties: lower index first
+        self.dist = dist[self.order]
+        # suffix minimum of |c - eye| - r along the order (s_n = +inf: nothing left)
+        start = self.dist - sc.radii[self.order]
+        self.suffix_min = np.append(np.minimum.accumulate(start[::-1])[::-1], np.inf)
+        self._centres = sc.centres[self.order]
+        self._radii = sc.radii[self.order]
+        self._shifted = self._centres - self.eye
+        self._terms = eye_filter_terms(self._shifted, self._radii, self.dtype)
+
+    def _structure_arrays(self):
+        return [self.order, self.dist, self.suffix_min, self._centres, self._radii, self._shifted, *self._terms[:2]]
+
+    def _check_rays(self, rays: Rays) -> None:
+        super()._check_rays(rays)
+        off = np.any(rays.origins != self.eye, axis=1)
+        if off.any():
+            i = int(np.argmax(off))
+            raise ValueError(f"the provocative algorithm answers rays from its eye {self.eye.tolist()} only; "
+                             f"ray {i} starts at {rays.origins[i].tolist()} (use the 'eye' origin model)")
+
+    def _intersect(self, rays: Rays) -> Hits:
+        m, n = len(rays), self.scene.n
+        best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+        active = np.arange(m)
+        s, size = 0, int(self.options["first_chunk"])
+        while s < n and active.size:
+            e = min(s + size, n)
+            d = rays.directions[active]
+            w, b_min, margin = self._terms
+            ri, k = candidate_pairs_from_eye(d, self._shifted[s:e], (w[s:e], b_min[s:e], margin))
+            k = k + s
+            sphere = self.order[k]
+            ray = active[ri]
+            own = sphere == rays.origin_sphere[ray]
+            if own.any():
+                ray, k, sphere = ray[~own], k[~own], sphere[~own]
+            t = pair_hits(rays.origins[ray], rays.directions[ray], self._centres[k], self._radii[k], self.dtype)
+            nearest(ray, t, sphere, best_t, best_i)
+            active = active[best_t[active] >= self.suffix_min[e]]
+            s, size = e, 2 * size
+        tests = np.searchsorted(self.suffix_min[:n], best_t, side="right").astype(np.int64)
+        return Hits(best_t, best_i, tests, np.zeros(m, np.int64))

@@ -1,0 +1,175 @@
+"""Batches of rays and the origin models that produce them.
+
+The paper shoots "random rays" without saying where they start; here the origin model is explicit
+and recorded in every result (``Rays.model``):
+
+``volume``    origins uniform in the centres' cube (inside spheres or not), directions uniform;
+``outside``   origins uniform in the cube but outside every sphere (rejection sampling);
+``surface``   origins uniform on sphere surfaces, directions uniform in the outward hemisphere; the
+              ray carries its origin sphere's index, which every algorithm excludes (secondary rays);
+``boundary``  origins uniform on the cube's faces, directions uniform in the inward hemisphere;
+``eye``       every ray from one fixed eye (default: the cube's centre), directions uniform.
+
+Rays depend only on the seed, the scene and the ray options, never on the algorithm, so results of
+different algorithms on one seed are paired ray for ray.  They are drawn in blocks of ``BLOCK`` rays,
+each block from its own seed, so the first m rays of a larger batch are the same m rays.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validate import as_finite_array
+from .scene import Scene
+
+RAY_STREAM = 1  # spawn key of the rays' random streams (the scene uses 0)
+BLOCK = 65536
+ORIGIN_MODELS = ("volume", "outside", "surface", "boundary", "eye")
+
+
+@dataclass(frozen=True, eq=False)
+class Rays:
+    """m rays: ``origins`` (m, 3), unit ``directions`` (m, 3), ``origin_sphere`` (m,) the index of the
+    sphere a ray leaves (-1: none), and the name of the ``model`` that produced them."""
+
+    origins: np.ndarray
+    directions: np.ndarray
+    origin_sphere: np.ndarray
+    model: str = "given"
+    eye: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(self.origins.shape[0])
+
+    def __getitem__(self, s: slice) -> "Rays":
+        return Rays(self.origins[s], self.directions[s], self.origin_sphere[s], self.model, self.eye)
+
+
+def make_rays(origins, directions, origin_sphere=None, *, model: str = "given") -> Rays:
+    """Validated rays: finite origins, finite non-zero directions normalised to unit length, -0.0
+    components made +0.0 (so that ``d >= 0`` and ``1/d`` agree on the sign)."""
+    o = as_finite_array(origins, "origins")
+    d = as_finite_array(directions, "directions")
+    o = o.reshape(-1, 3) if o.size else np.zeros((0, 3))
+    d = d.reshape(-1, 3) if d.size else np.zeros((0, 3))
+    if d.shape[0] != o.shape[0]:
+        if o.shape[0] == 1:
+            o = np.broadcast_to(o, d.shape)
+        else:
+            raise ValueError(f"origins and directions must have the same number of rays, got {o.shape[0]} and {d.shape[0]}")
+    # scale by the largest component first so that tiny or huge directions normalise without
+    # under- or overflow
+    big = np.max(np.abs(d), axis=1) if d.size else np.zeros(0)
+    if np.any(big == 0):
+        i = int(np.argmax(big == 0))
+        raise ValueError(f"directions must be non-zero, got {d[i].tolist()!r} at index {i}")
+    d = d / big[:, None]
+    d = d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
+    if origin_sphere is None:
+        idx = np.full(o.shape[0], -1, dtype=np.int64)
+    else:
+        idx = np.broadcast_to(np.asarray(origin_sphere, dtype=np.int64), (o.shape[0],)).copy()
+    return Rays(np.ascontiguousarray(o + 0.0), np.ascontiguousarray(d + 0.0), idx, model)
+
+
+def unit_vectors(rng: np.random.Generator, m: int) -> np.ndarray:
+    """m directions uniform on the unit sphere (Archimedes: z uniform in [-1, 1])."""
+    z = 2.0 * rng.random(m) - 1.0
+    phi = 2.0 * np.pi * rng.random(m)
+    s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    return np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=1)
+
+
+def random_rays(scene: Scene, m: int, model: str = "volume", *, seed: int = 0, eye=None) -> Rays:
+    """m rays of an origin model (see the module docstring) for ``scene``.
+
+    ``eye`` (for ``model="eye"``) defaults to the centre of the centres' cube."""
+    if model not in ORIGIN_MODELS:
+        raise ValueError(f"origin model must be one of {', '.join(ORIGIN_MODELS)}; got {model!r}")
+    if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
+        raise ValueError(f"ray count must be a non-negative integer, got {m!r}")
+    if model in ("surface",) and scene.n == 0:
+        raise ValueError("origin model 'surface' needs at least one sphere; the scene is empty")
+    eye_pt = None
+    if model == "eye":
+        eye_pt = scene.centre.astype(float) if eye is None else as_finite_array(eye, "eye", shape=(3,))
+    parts_o, parts_d, parts_i = [], [], []
+    for block in range(0, -(-m // BLOCK)):
+        k = min(BLOCK, m - block * BLOCK)
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(RAY_STREAM, block))))
+        o, d, i = _draw(scene, model, k, rng, eye_pt)
+        parts_o.append(o), parts_d.append(d), parts_i.append(i)
+    if not parts_o:
+        parts_o, parts_d, parts_i = [np.zeros((0, 3))], [np.zeros((0, 3))], [np.zeros(0, np.int64)]
+    rays = make_rays(np.concatenate(parts_o), np.concatenate(parts_d), np.concatenate(parts_i), model=model)
+    return Rays(rays.origins, rays.directions, rays.origin_sphere, model, eye_pt)
+
+
+def _draw(scene: Scene, model: str, k: int, rng: np.random.Generator, eye):
+    lo, hi = scene.box_lo, scene.box_hi
+    none = np.full(k, -1, dtype=np.int64)
+    if model == "volume":
+        return lo + (hi - lo) * rng.random((k, 3)), unit_vectors(rng, k), none
+    if model == "eye":
+        return np.broadcast_to(eye, (k, 3)).copy(), unit_vectors(rng, k), none
+    if model == "outside":
+        return _outside(scene, k, rng), unit_vectors(rng, k), none
+    if model == "surface":
+        idx = rng.integers(0, scene.n, size=k)
+        normal = unit_vectors(rng, k)
+        d = unit_vectors(rng, k)
+        d = np.where((np.einsum("ij,ij->i", d, normal) < 0)[:, None], -d, d)
+        return scene.centres[idx] + scene.radii[idx, None] * normal, d, idx.astype(np.int64)
+    # boundary: a face (all six have the same area for a cube), a point on it, an inward direction
+    face = rng.integers(0, 6, size=k)
+    axis, upper = face % 3, face >= 3
+    o = lo + (hi - lo) * rng.random((k, 3))
+    rows = np.arange(k)
+    o[rows, axis] = np.where(upper, hi[axis], lo[axis])
+    d = unit_vectors(rng, k)
+    inward = np.where(upper, -1.0, 1.0)
+    d[rows, axis] = inward * np.abs(d[rows, axis])
+    return o, d, none
+
+
+def _outside(scene: Scene, k: int, rng: np.random.Generator) -> np.ndarray:
+    """k points uniform in the cube and outside every sphere, by rejection (vectorised rounds)."""
+    lo, hi = scene.box_lo, scene.box_hi
+    if scene.n == 0:
+        return lo + (hi - lo) * rng.random((k, 3))
+    inside = point_in_spheres(scene)
+    out, have = [], 0
+    for _ in range(10000):
+        cand = lo + (hi - lo) * rng.random((max(2 * (k - have), 64), 3))
+        cand = cand[~inside(cand)]
+        out.append(cand), 
+        have += cand.shape[0]
+        if have >= k:
+            return np.concatenate(out)[:k]
+    raise ValueError(f"origin model 'outside': the spheres cover the cube (occupancy c={scene.c:.4g} %); no free point found")
+
+
+def point_in_spheres(scene: Scene):
+    """A function telling, for points (m, 3), whether each lies inside (or on) some sphere."""
+    try:
+        from scipy.spatial import cKDTree
+    except ImportError as exc:  # Blender ships numpy only; the extension carries scipy (issue 4)
+        raise ImportError("the 'outside' origin model needs scipy (scipy.spatial.cKDTree); install scipy") from exc
+    tree = cKDTree(scene.centres)
+    rmax = float(scene.radii.max())
+
+    def inside(p: np.ndarray) -> np.ndarray:
+        k = 8
+        while True:
+            kk = min(k, scene.n)
+            dist, idx = tree.query(p, k=kk, distance_upper_bound=rmax)
+            dist, idx = dist.reshape(len(p), kk), idx.reshape(len(p), kk)
+            found = idx < scene.n
+            rad = np.where(found, scene.radii[np.minimum(idx, scene.n - 1)], -np.inf)
+            hit = np.any(found & (dist <= rad), axis=1)
+            # a point whose k nearest all lie within rmax may have a farther, larger sphere
+            if kk == scene.n or not np.any(found.all(axis=1) & ~hit):
+                return hit
+            k *= 4
+    return inside
