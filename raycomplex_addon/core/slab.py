@@ -50,5 +50,5 @@ def clip(o: np.ndarray, d: np.ndarray, lo, hi, t_min: float = 0.0):
     near, far = slab_axes(o, d, lo, hi)
     t0 = np.maximum(near.max(axis=1), t_min)
     t1 = far.min(axis=1)
-    t1 = np.where(np.isfinite(t1), t1 + np.abs(t1) * (2.0 * GAMMA3), t1)
+    t1 = t1 + np.where(np.isfinite(t1), np.abs(t1), 0.0) * (2.0 * GAMMA3)
     return t0, t1, t0 <= t1
