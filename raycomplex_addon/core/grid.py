@@ -1,0 +1,371 @@
+"""Regular space partitioning (section 5.2; Fujimoto, Tanaka and Iwata 1986, "ARTS"): the uniform grid.
+
+Structure.  The grid covers the box holding every sphere whole (the centres' box grown by the
+largest radius, widened to the spheres' own box for a user's scene whose spheres stick out of its
+box), cut into nx x ny x nz cells.  Each cell keeps the list of spheres meeting it, all lists in one
+compressed (CSR) array: ``offsets`` (cells + 1) and ``lists`` (entries), integer widths chosen for n
+and for the number of entries (uint16 / int32 / int64), so n = 10^6 takes tens of MB.
+
+Resolution rules (option ``resolution``; the box's volume V and rho = n / V [1/unit^3]):
+
+``pow2``          the paper's: per axis the largest power of two of cells whose width a >= rho^(-1/3),
+                  so a in [1, 2) rho^(-1/3) and the cell count grows 8-fold each time n passes a power
+                  of 8 (the sawtooth of Table 3): 16^3 for n = 10,000 and 20,000, 32^3 for 50,000 to
+                  200,000, 64^3 for 500,000;
+``proportional``  cells = k n (FTK86's heuristic, pbrt style): width a = (V / (k n))^(1/3), per axis
+                  round(L / a) cells (at least one);
+``explicit``      ``cells`` = N or "nx,ny,nz".
+
+Cell criterion (option ``cell_test``): ``exact``, the sphere meets the closed cell (Arvo, Graphics
+Gems 1990: sum over axes of the squared distance from the centre to the cell's slab <= r^2), or
+``weak``, no face plane of the cell separates sphere and cell (the paper's implementation, section
+5.3), which for a box cell is the overlap of the sphere's bounding box with the cell.  Both lists are
+built with a radius grown by ``pad`` (2^-30 of the grid's scale), which covers the rounding of the
+traversal below: a sphere is never missing from a cell the ray is taken to be in.
+
+Traversal (3DDDA, Amanatides and Woo 1987), vectorised over a block of rays: the rays are clipped
+to the box (:mod:`slab`), started in the cell of the entry point, and stepped cell by cell; each
+loop iteration advances every active ray by one cell, and rays retire, so the loop runs over DDA
+steps, never over rays.  The next-plane distances are recomputed from the stored plane coordinates
+on every step (no accumulated drift); a zero direction component (of either sign) never steps.
+In a cell every sphere on its list is tested (the paper's counting: no early exit inside a cell),
+with :func:`kernel.pair_hits` on the scene's own coordinates (answers bit-identical to the brute
+force).  Stop rule: a ray stops in a cell only when its best hit lies inside that cell,
+t_best <= t_exit of the cell; a hit found beyond the cell is kept and may still be beaten later.
+
+Mailboxing (option ``mailbox``): a sphere is tested at most once per ray; N_I counts the tests after
+the mailbox check.  The mailbox is exact and needs no per-ray memory: the ray's cells form a path
+monotone in each index, so the cells of the path inside a sphere's index box B_s (the cells its
+bounding box meets) are a contiguous run.  With the weak criterion the sphere's cells are B_s, so
+it was tested before iff the previous cell of the path is in B_s: one comparison on the axis of the
+last step.  With the exact criterion its cells are a subset of B_s; a pair whose previous cell lies
+in B_s but misses the sphere walks back along the path (kept per step) until it leaves B_s or
+meets a cell on the sphere's list.  A tested sphere's hit distance stays in the ray's best hit, so
+a hit beyond the current cell is never lost.
+
+Counters: N_I (``tests``) per ray, ``steps`` = cells visited per ray.  :meth:`Grid.cell_histogram`
+gives the objects-per-cell histogram; memory counts the offsets, the lists, the plane coordinates
+and (with mailboxing) the spheres' index boxes.
+
+Exactness limit: origins more than about 10^6 grid sizes away from the grid lose the cover of the
+pad (the ray's own rounding, eps |o|, exceeds it).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .accelerator import Accelerator, Hits, Option, register
+from .kernel import nearest, pair_hits
+from .rays import Rays
+from .slab import clip
+
+RESOLUTIONS = ("pow2", "proportional", "explicit")
+CELL_TESTS = ("exact", "weak")
+PAD = 2.0**-30  # list padding, relative to the grid's scale (box extent plus its distance from 0)
+
+
+def parse_cells(text):
+    """Explicit resolution: None, an int N (N^3 cells) or "nx,ny,nz" / a 3-sequence of ints >= 1."""
+    if text is None:
+        return None
+    if isinstance(text, str):
+        parts = [p.strip() for p in text.split(",")]
+        try:
+            vals = [int(p) for p in parts]
+        except ValueError:
+            raise ValueError(f"cells must be an integer or 'nx,ny,nz', got cells={text!r}") from None
+    elif isinstance(text, (int, np.integer)) and not isinstance(text, bool):
+        vals = [int(text)]
+    else:
+        try:
+            vals = [int(v) for v in text]
+        except (TypeError, ValueError):
+            raise ValueError(f"cells must be an integer or 'nx,ny,nz', got cells={text!r}") from None
+    if len(vals) == 1:
+        vals = vals * 3
+    if len(vals) != 3 or min(vals) < 1:
+        raise ValueError(f"cells must be one or three integers >= 1, got cells={text!r}")
+    return tuple(vals)
+
+
+def index_dtype(limit: int, smallest=np.uint16):
+    """The narrowest of uint8 (if ``smallest`` allows), uint16, int32, int64 holding 0..limit."""
+    if smallest == np.uint8 and limit < 2**8:
+        return np.uint8
+    if limit < 2**16:
+        return np.uint16
+    if limit < 2**31:
+        return np.int32
+    return np.int64
+
+
+def pow2_cells(extent: np.ndarray, rho: float) -> np.ndarray:
+    """Per axis the largest power of two N with extent / N >= rho^(-1/3) (at least 1)."""
+    a0 = rho ** (-1.0 / 3.0)
+    ratio = extent / a0 * (1.0 + 1e-12)  # n = 8^k exactly: do not lose the power to rounding
+    return np.array([1 << max(0, int(math.floor(math.log2(q)))) if q >= 1 else 1 for q in ratio], dtype=np.int64)
+
+
+def proportional_cells(extent: np.ndarray, n: int, k: float) -> np.ndarray:
+    """About k n cells: width a = (V / (k n))^(1/3), per axis max(1, round(extent / a))."""
+    a = (float(np.prod(extent)) / (k * n)) ** (1.0 / 3.0)
+    return np.maximum(1, np.rint(extent / a)).astype(np.int64)
+
+
+@register
+class Grid(Accelerator):
+    name = "grid"
+    OPTIONS = {
+        "resolution": Option("pow2", str, "cells per axis: pow2 (the paper), proportional (k n cells), explicit (cells)", RESOLUTIONS),
+        "k": Option(1.0, float, "cells per sphere of the proportional rule"),
+        "cells": Option(None, parse_cells, "explicit resolution: N or nx,ny,nz (with --resolution explicit)"),
+        "cell_test": Option("exact", str, "sphere on a cell's list: exact (meets the cell) or weak (bounding boxes overlap)", CELL_TESTS),
+        "mailbox": Option(True, bool, "test a sphere at most once per ray"),
+    }
+    COMMON = {**Accelerator.COMMON, "block": Option(32768, int, "rays per block")}
+
+    # -- build -------------------------------------------------------------------------------------
+    def _build(self) -> None:
+        sc, opt = self.scene, self.options
+        opt["cells"] = parse_cells(opt["cells"])
+        if opt["resolution"] == "explicit" and opt["cells"] is None:
+            raise ValueError("resolution 'explicit' needs cells (N or nx,ny,nz), got cells=None")
+        if opt["resolution"] != "explicit" and opt["cells"] is not None:
+            raise ValueError(f"cells={opt['cells']!r} needs resolution 'explicit', got resolution={opt['resolution']!r}")
+        k = opt["k"]
+        if isinstance(k, bool) or not isinstance(k, (int, float, np.integer, np.floating)) or not math.isfinite(k) or k <= 0:
+            raise ValueError(f"k must be a finite number > 0, got k={k!r}")
+        n = sc.n
+        lo, hi = sc.bounds
+        if n:
+            lo = np.minimum(lo, (sc.centres - sc.radii[:, None]).min(axis=0))
+            hi = np.maximum(hi, (sc.centres + sc.radii[:, None]).max(axis=0))
+        extent = hi - lo
+        self.scale = float(np.max(extent) + np.max(np.abs(np.concatenate([lo, hi]))))
+        self.pad = PAD * self.scale
+        # a box of positive extent on every axis (an empty scene or a zero extent gets the pad)
+        hi = np.where(extent > 0, hi, lo + max(self.pad, 1e-300))
+        extent = hi - lo
+        self.lo, self.hi = lo.astype(np.float64), hi.astype(np.float64)
+        if opt["resolution"] == "explicit":
+            cells = np.array(opt["cells"], dtype=np.int64)
+        elif n == 0:
+            cells = np.ones(3, dtype=np.int64)
+        elif opt["resolution"] == "pow2":
+            cells = pow2_cells(extent, n / float(np.prod(extent)))
+        else:
+            cells = proportional_cells(extent, n, float(k))
+        self.cells = cells
+        self.width = extent / cells
+        # plane coordinates per axis, one flat array (axis a: planes[poff[a] : poff[a] + N_a + 1])
+        self.planes = np.concatenate([lo[a] + np.arange(cells[a] + 1) * self.width[a] for a in range(3)])
+        for a in range(3):  # the last plane is the box face exactly
+            self.planes[self._poff(a) + cells[a]] = hi[a]
+        self._build_lists()
+
+    def _poff(self, axis: int) -> int:
+        return int(sum(self.cells[:axis] + 1))
+
+    def _sphere_boxes(self, centres, radii):
+        """Index boxes B_s (lo, hi per axis, inclusive) of the cells the padded sphere boxes meet."""
+        rp = radii + self.pad
+        lo_i = np.floor((centres - rp[:, None] - self.lo) / self.width)
+        hi_i = np.floor((centres + rp[:, None] - self.lo) / self.width)
+        top = self.cells - 1
+        lo_i = np.clip(lo_i, 0, top).astype(np.int64)
+        hi_i = np.clip(hi_i, 0, top).astype(np.int64)
+        # floor may round across a plane: widen by one cell where the padded box reaches it
+        for a in range(3):
+            p = self.planes[self._poff(a):self._poff(a) + self.cells[a] + 1]
+            lo_i[:, a] -= (lo_i[:, a] > 0) & (centres[:, a] - rp <= p[lo_i[:, a]])
+            hi_i[:, a] += (hi_i[:, a] < top[a]) & (centres[:, a] + rp >= p[hi_i[:, a] + 1])
+        return lo_i, hi_i
+
+    def meets(self, sphere: np.ndarray, ijk: np.ndarray) -> np.ndarray:
+        """Exact criterion for pairs: padded sphere ``sphere`` meets the closed cell ``ijk`` (k, 3)
+        (Arvo: sum of squared distances from the centre to the cell's slabs <= (r + pad)^2)."""
+        c = self.scene.centres[sphere]
+        dist2 = np.zeros(sphere.shape[0])
+        for a in range(3):
+            off = self._poff(a)
+            lo_p = self.planes[off + ijk[:, a]]
+            hi_p = self.planes[off + ijk[:, a] + 1]
+            x = c[:, a]
+            g = np.maximum(np.maximum(lo_p - x, x - hi_p), 0.0)
+            dist2 += g * g
+        rp = self.scene.radii[sphere] + self.pad
+        return dist2 <= rp * rp
+
+    def _build_lists(self) -> None:
+        sc = self.scene
+        n, ncell = sc.n, int(np.prod(self.cells))
+        nx, ny, nz = (int(v) for v in self.cells)
+        if n:
+            lo_i, hi_i = self._sphere_boxes(sc.centres, sc.radii)
+            span = hi_i - lo_i + 1
+            per = span.prod(axis=1)
+            sphere = np.repeat(np.arange(n), per)
+            # local offset of each entry inside its sphere's index box, decoded to (i, j, k)
+            first = np.cumsum(per) - per
+            local = np.arange(sphere.size) - np.repeat(first, per)
+            sy, sz = span[sphere, 1], span[sphere, 2]
+            ijk = np.empty((sphere.size, 3), dtype=np.int64)
+            ijk[:, 2] = local % sz
+            rest = local // sz
+            ijk[:, 1] = rest % sy
+            ijk[:, 0] = rest // sy
+            ijk += lo_i[sphere]
+            if self.options["cell_test"] == "exact":
+                keep = self.meets(sphere, ijk)
+                sphere, ijk = sphere[keep], ijk[keep]
+            cell = (ijk[:, 0] * ny + ijk[:, 1]) * nz + ijk[:, 2]
+            order = np.argsort(cell, kind="stable")  # spheres stay in index order inside a cell
+            counts = np.bincount(cell, minlength=ncell)
+            lists = sphere[order]
+        else:
+            lo_i = hi_i = np.zeros((0, 3), dtype=np.int64)
+            counts = np.zeros(ncell, dtype=np.int64)
+            lists = np.zeros(0, dtype=np.int64)
+        self.offsets = np.zeros(ncell + 1, dtype=index_dtype(int(counts.sum())))
+        np.cumsum(counts, out=self.offsets[1:])
+        self.lists = lists.astype(index_dtype(max(n - 1, 0)))
+        self.boxes = None
+        if self.options["mailbox"]:
+            bdt = index_dtype(int(self.cells.max()), np.uint8)
+            self.boxes = np.concatenate([lo_i, hi_i], axis=1).astype(bdt)  # (n, 6): lo_xyz, hi_xyz
+
+    def _structure_arrays(self):
+        arrays = [self.offsets, self.lists, self.planes]
+        if self.boxes is not None:
+            arrays.append(self.boxes)
+        return arrays
+
+    # -- statistics --------------------------------------------------------------------------------
+    def cell_counts(self) -> np.ndarray:
+        """Objects on each cell's list (nx * ny * nz,), cells in x-major order."""
+        return np.diff(self.offsets.astype(np.int64))
+
+    def cell_histogram(self) -> np.ndarray:
+        """Objects-per-cell histogram: entry j is the number of cells whose list holds j spheres."""
+        return np.bincount(self.cell_counts())
+
+    def info(self) -> dict:
+        counts = self.cell_counts()
+        return {**super().info(), "cells": self.cells.tolist(), "cell_width": self.width.tolist(),
+                "entries": int(self.lists.size), "objects_per_cell_mean": float(counts.mean()),
+                "objects_per_cell_max": int(counts.max(initial=0)), "empty_cells": int(np.sum(counts == 0))}
+
+    # -- traversal ---------------------------------------------------------------------------------
+    def _intersect(self, rays: Rays) -> Hits:
+        m = len(rays)
+        best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+        tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
+        if self.scene.n == 0 or m == 0:
+            return Hits(best_t, best_i, tests, steps)
+        o_all = rays.origins
+        d_all = rays.directions + 0.0  # -0.0 -> +0.0
+        t0, _, inside = clip(o_all, d_all, self.lo, self.hi)
+        ray = np.flatnonzero(inside)
+        if ray.size == 0:
+            return Hits(best_t, best_i, tests, steps)
+        o, d = o_all[ray], d_all[ray]
+        N = self.cells
+        top = N - 1
+        p = o + t0[ray, None] * d
+        cell = np.clip(np.floor((p - self.lo) / self.width), 0, top).astype(np.int64)
+        pos = d > 0
+        neg = d < 0
+        step = pos.astype(np.int64) - neg
+        poff = np.array([self._poff(a) for a in range(3)], dtype=np.int64)
+        safe_d = np.where(d == 0, 1.0, d)
+        tmax = np.where(d == 0, np.inf, (self.planes[poff + cell + pos] - o) / safe_d)
+        own = rays.origin_sphere[ray]
+        last_ax = np.full(ray.size, -1, dtype=np.int64)
+        mailbox = self.boxes is not None
+        exact_mb = mailbox and self.options["cell_test"] == "exact"
+        history = []  # exact mailbox: per iteration (ray ids in block, flat cells, positions by ray)
+        nyz, nz = int(N[1] * N[2]), int(N[2])
+        offsets, lists = self.offsets, self.lists
+        centres, radii = self.scene.centres, self.scene.radii
+        it = 0
+        while ray.size:
+            flat = cell[:, 0] * nyz + cell[:, 1] * nz + cell[:, 2]
+            start = offsets[flat].astype(np.int64)
+            cnt = offsets[flat + 1].astype(np.int64) - start
+            total = int(cnt.sum())
+            if total:
+                local = np.repeat(np.arange(ray.size), cnt)
+                shift = start - (np.cumsum(cnt) - cnt)
+                sph = lists[np.arange(total) + np.repeat(shift, cnt)].astype(np.int64)
+                keep = sph != own[local]
+                if mailbox and it > 0:
+                    keep &= self._first_visit(local, sph, cell, last_ax, step, history, it, ray)
+                if not keep.all():
+                    local, sph = local[keep], sph[keep]
+                if local.size:
+                    t = pair_hits(o[local], d[local], centres[sph], radii[sph], self.dtype)
+                    nearest(ray[local], t, sph, best_t, best_i)
+                    tests[ray] += np.bincount(local, minlength=ray.size)
+            steps[ray] += 1
+            if exact_mb:
+                history.append((ray, flat))
+            # the cell's exit: the nearest next plane; ties step one axis now, the other next
+            ax = np.where(tmax[:, 0] <= tmax[:, 1], np.where(tmax[:, 0] <= tmax[:, 2], 0, 2),
+                          np.where(tmax[:, 1] <= tmax[:, 2], 1, 2))
+            rows = np.arange(ray.size)
+            t_exit = tmax[rows, ax]
+            nxt = cell[rows, ax] + step[rows, ax]
+            go = (best_t[ray] > t_exit) & (nxt >= 0) & (nxt <= top[ax])
+            if not go.all():
+                ray, o, d, cell, tmax, step, own, ax, nxt, pos, safe_d = (
+                    a[go] for a in (ray, o, d, cell, tmax, step, own, ax, nxt, pos, safe_d))
+                rows = np.arange(ray.size)
+            cell[rows, ax] = nxt
+            plane = self.planes[poff[ax] + nxt + pos[rows, ax]]
+            tmax[rows, ax] = (plane - o[rows, ax]) / safe_d[rows, ax]
+            last_ax = ax
+            it += 1
+        return Hits(best_t, best_i, tests, steps)
+
+    def _first_visit(self, local, sph, cell, last_ax, step, history, it, ray):
+        """Mailbox: True for the pairs (active ray ``local``, sphere ``sph``) whose sphere was on no
+        earlier cell of the ray's path (see the module docstring)."""
+        ax = last_ax[local]
+        s = step[local, ax]
+        cur = cell[local, ax]
+        prev = cur - s
+        b = self.boxes
+        lo_b = b[sph, ax].astype(np.int64)
+        hi_b = b[sph, ax + 3].astype(np.int64)
+        in_box = (prev >= lo_b) & (prev <= hi_b)
+        if self.options["cell_test"] == "weak":
+            return ~in_box
+        fresh = ~in_box
+        amb = np.flatnonzero(in_box)
+        if amb.size == 0:
+            return fresh
+        # exact criterion: walk back along the path while the cells stay in B_s
+        prev_ijk = cell[local[amb]].copy()
+        prev_ijk[np.arange(amb.size), ax[amb]] = prev[amb]
+        met = self.meets(sph[amb], prev_ijk)
+        amb = amb[~met]
+        N = self.cells
+        nyz, nz = int(N[1] * N[2]), int(N[2])
+        j = it - 2
+        while amb.size and j >= 0:
+            ids, flats = history[j]
+            # position of each ambiguous pair's ray in that iteration's active set (sorted ids)
+            where = np.searchsorted(ids, ray[local[amb]])
+            f = flats[where]
+            ijk = np.stack([f // nyz, (f // nz) % N[1], f % nz], axis=1)
+            s_amb = sph[amb]
+            inb = np.all((ijk >= b[s_amb, :3].astype(np.int64)) & (ijk <= b[s_amb, 3:].astype(np.int64)), axis=1)
+            fresh[amb[~inb]] = True
+            amb, ijk, s_amb = amb[inb], ijk[inb], s_amb[inb]
+            met = self.meets(s_amb, ijk)
+            amb = amb[~met]
+            j -= 1
+        fresh[amb] = True  # reached the first cell of the path without meeting the sphere
+        return fresh
