@@ -17,7 +17,7 @@ def as_finite_array(x, name: str, shape: tuple | None = None, dtype=np.float64) 
     bad = ~np.isfinite(a)
     if bad.any():
         pos = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ValueError(f"{name} must be finite, got {a[pos]!r} at index {pos if len(pos) != 1 else pos[0]}")
+        raise ValueError(f"{name} must be finite, got {float(a[pos])!r} at index {pos if len(pos) != 1 else pos[0]}")
     return a
 
 

@@ -73,10 +73,10 @@ def make_rays(origins, directions, origin_sphere=None, *, model: str = "given") 
     return Rays(np.ascontiguousarray(o + 0.0), np.ascontiguousarray(d + 0.0), idx, model)
 
 
-def unit_vectors(rng: np.random.Generator, m: int) -> np.ndarray:
-    """m directions uniform on the unit sphere (Archimedes: z uniform in [-1, 1])."""
-    z = 2.0 * rng.random(m) - 1.0
-    phi = 2.0 * np.pi * rng.random(m)
+def unit_vectors(u: np.ndarray) -> np.ndarray:
+    """Directions uniform on the unit sphere from uniforms u (k, 2) (Archimedes: z uniform in [-1, 1])."""
+    z = 2.0 * u[:, 0] - 1.0
+    phi = 2.0 * np.pi * u[:, 1]
     s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
     return np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=1)
 
@@ -107,46 +107,50 @@ def random_rays(scene: Scene, m: int, model: str = "volume", *, seed: int = 0, e
 
 
 def _draw(scene: Scene, model: str, k: int, rng: np.random.Generator, eye):
+    """One block of k rays.  Each ray takes its uniforms from its own row (one draw of (k, 7)), so a
+    block's first rays do not depend on k (prefix stability)."""
     lo, hi = scene.box_lo, scene.box_hi
     none = np.full(k, -1, dtype=np.int64)
-    if model == "volume":
-        return lo + (hi - lo) * rng.random((k, 3)), unit_vectors(rng, k), none
-    if model == "eye":
-        return np.broadcast_to(eye, (k, 3)).copy(), unit_vectors(rng, k), none
     if model == "outside":
-        return _outside(scene, k, rng), unit_vectors(rng, k), none
+        return _outside(scene, k, rng)
+    u = rng.random((k, 7))
+    d = unit_vectors(u[:, 0:2])
+    if model == "volume":
+        return lo + (hi - lo) * u[:, 2:5], d, none
+    if model == "eye":
+        return np.broadcast_to(eye, (k, 3)).copy(), d, none
     if model == "surface":
-        idx = rng.integers(0, scene.n, size=k)
-        normal = unit_vectors(rng, k)
-        d = unit_vectors(rng, k)
+        idx = np.minimum((u[:, 2] * scene.n).astype(np.int64), scene.n - 1)
+        normal = unit_vectors(u[:, 3:5])
         d = np.where((np.einsum("ij,ij->i", d, normal) < 0)[:, None], -d, d)
-        return scene.centres[idx] + scene.radii[idx, None] * normal, d, idx.astype(np.int64)
+        return scene.centres[idx] + scene.radii[idx, None] * normal, d, idx
     # boundary: a face (all six have the same area for a cube), a point on it, an inward direction
-    face = rng.integers(0, 6, size=k)
+    face = np.minimum((u[:, 2] * 6).astype(np.int64), 5)
     axis, upper = face % 3, face >= 3
-    o = lo + (hi - lo) * rng.random((k, 3))
+    o = lo + (hi - lo) * u[:, 3:6]
     rows = np.arange(k)
     o[rows, axis] = np.where(upper, hi[axis], lo[axis])
-    d = unit_vectors(rng, k)
-    inward = np.where(upper, -1.0, 1.0)
-    d[rows, axis] = inward * np.abs(d[rows, axis])
+    d[rows, axis] = np.where(upper, -1.0, 1.0) * np.abs(d[rows, axis])
     return o, d, none
 
 
-def _outside(scene: Scene, k: int, rng: np.random.Generator) -> np.ndarray:
-    """k points uniform in the cube and outside every sphere, by rejection (vectorised rounds)."""
+OUTSIDE_ROUND = 4096  # candidates per rejection round (fixed, for prefix stability)
+
+
+def _outside(scene: Scene, k: int, rng: np.random.Generator):
+    """k rays with origins uniform in the cube and outside every sphere, by rejection in rounds of
+    fixed size (so the accepted sequence does not depend on k)."""
     lo, hi = scene.box_lo, scene.box_hi
-    if scene.n == 0:
-        return lo + (hi - lo) * rng.random((k, 3))
-    inside = point_in_spheres(scene)
-    out, have = [], 0
-    for _ in range(10000):
-        cand = lo + (hi - lo) * rng.random((max(2 * (k - have), 64), 3))
-        cand = cand[~inside(cand)]
-        out.append(cand), 
-        have += cand.shape[0]
+    inside = point_in_spheres(scene) if scene.n else (lambda p: np.zeros(len(p), bool))
+    o, d, have = [], [], 0
+    for _ in range(100000):
+        u = rng.random((OUTSIDE_ROUND, 5))
+        cand = lo + (hi - lo) * u[:, 2:5]
+        ok = ~inside(cand)
+        o.append(cand[ok]), d.append(unit_vectors(u[ok, 0:2]))
+        have += int(ok.sum())
         if have >= k:
-            return np.concatenate(out)[:k]
+            return np.concatenate(o)[:k], np.concatenate(d)[:k], np.full(k, -1, dtype=np.int64)
     raise ValueError(f"origin model 'outside': the spheres cover the cube (occupancy c={scene.c:.4g} %); no free point found")
 
 

@@ -187,8 +187,8 @@ def user_scene(centres, radii, *, box=None) -> Scene:
     if rad.shape != (cen.shape[0],):
         raise ValueError(f"radii must have one entry per centre ({cen.shape[0]}), got shape {rad.shape}")
     if np.any(rad <= 0):
-        bad = rad[rad <= 0][0]
-        raise ValueError(f"radii must be > 0, got radius {bad!r} at index {int(np.argmax(rad <= 0))}")
+        i = int(np.argmax(rad <= 0))
+        raise ValueError(f"radii must be > 0, got radius {float(rad[i])!r} at index {i}")
     if box is None:
         lo = cen.min(axis=0) if cen.size else np.zeros(3)
         hi = cen.max(axis=0) if cen.size else np.zeros(3)

@@ -1,0 +1,1 @@
+"""Benchmark cases, one module per algorithm family; each exposes ``CASES = {name: fn(args) -> [records]}``."""

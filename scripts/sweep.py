@@ -1,0 +1,141 @@
+"""Headless measurements: ``python scripts/sweep.py -- COMMAND ...`` (or ``blender -b -P scripts/sweep.py -- ...``).
+
+Commands:
+  measure   build one algorithm on one Poisson scene, shoot rays, print one record (table or JSON)
+  demo      the README's main job: naive against provocative, measured and against the theory
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+import _cli  # noqa: F401  (puts the repository on sys.path)
+from _cli import fail, script_args, table, to_json
+
+from raycomplex_addon.core import ALGORITHMS, ORIGIN_MODELS
+from raycomplex_addon.core.measure import RECORD_KEYS, measure_poisson
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def _point(text: str) -> tuple[float, float, float]:
+    v = _floats(text)
+    if len(v) != 3:
+        raise argparse.ArgumentTypeError(f"expected x,y,z, got {text!r}")
+    return tuple(v)
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, non-zero exit
+        fail(f"{self.prog}: {message}")
+
+
+def measure_parser(algorithm: str | None) -> Parser:
+    p = Parser(prog="sweep.py measure", description="Measure one algorithm on one Poisson scene.")
+    p.add_argument("--algorithm", required=True, choices=sorted(ALGORITHMS))
+    p.add_argument("--c", type=float, required=True, help="occupancy [%%], in (0, 100)")
+    p.add_argument("--n", type=int, required=True, help="number of spheres (expected number for --count poisson)")
+    p.add_argument("--rays", type=int, required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--origins", choices=ORIGIN_MODELS, default=None,
+                   help="origin model (default: volume; eye for the provocative algorithm)")
+    p.add_argument("--radius", type=float, default=1.0, help="sphere radius r")
+    p.add_argument("--radii", type=_floats, default=None, help="radius mix, e.g. 1,2 (section 5.4)")
+    p.add_argument("--proportions", type=_floats, default=None, help="proportions of the radius mix, e.g. 0.8,0.2")
+    p.add_argument("--count", choices=("fixed", "poisson"), default="fixed")
+    p.add_argument("--eye", type=_point, default=None, help="eye x,y,z for --origins eye (default: the cube's centre)")
+    p.add_argument("--free-eye", action="store_true",
+                   help="condition the scene on the eye lying in free space (remove spheres containing it)")
+    p.add_argument("--format", choices=("table", "json"), default="table")
+    if algorithm in ALGORITHMS:
+        group = p.add_argument_group(f"{algorithm} options")
+        for key, opt in ALGORITHMS[algorithm].all_options().items():
+            if key == "eye":
+                continue  # the eye of the rays is the algorithm's eye
+            flag = "--" + key.replace("_", "-")
+            if opt.type is bool:
+                group.add_argument(flag, dest=f"opt_{key}", action=argparse.BooleanOptionalAction, default=opt.default, help=opt.help)
+            else:
+                group.add_argument(flag, dest=f"opt_{key}", type=opt.type, default=opt.default, choices=opt.choices, help=opt.help)
+    return p
+
+
+def cmd_measure(argv: list[str]) -> int:
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--algorithm")
+    known, _ = pre.parse_known_args(argv)
+    args = measure_parser(known.algorithm).parse_args(argv)
+    options = {k[4:]: v for k, v in vars(args).items() if k.startswith("opt_")}
+    try:
+        rec = measure_poisson(args.algorithm, c=args.c, n=args.n, rays=args.rays, seed=args.seed, r=args.radius,
+                              radii=args.radii, proportions=args.proportions, count=args.count,
+                              origins=args.origins, eye=args.eye, free_eye=args.free_eye, **options)
+    except (ValueError, ImportError) as exc:
+        fail(str(exc))
+    if args.format == "json":
+        print(to_json(rec))
+    else:
+        width = max(len(k) for k in rec)
+        for key, value in rec.items():
+            print(f"{key.ljust(width)}  {value:.6g}" if isinstance(value, float) else f"{key.ljust(width)}  {value}")
+    return 0
+
+
+def cmd_demo(argv: list[str]) -> int:
+    """Naive against provocative from an eye at the centre, at a low and a high occupancy."""
+    p = Parser(prog="sweep.py demo", description="Naive against provocative: a small measurement.")
+    p.add_argument("--n", type=int, default=20000)
+    p.add_argument("--rays", type=int, default=20000)
+    p.add_argument("--c", type=_floats, default=[5.0, 10.0, 50.0])
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--format", choices=("table", "json"), default="table")
+    args = p.parse_args(argv)
+    from raycomplex_addon.core import poisson_scene
+    from raycomplex_addon.core.measure import measure
+    from raycomplex_addon.core.theory import provocative_expected_tests
+
+    rows = []
+    for c in args.c:
+        # the analysis assumes the eye in free space: an eye inside a sphere hits that sphere's exit
+        scene = poisson_scene(n=args.n, c=c, seed=args.seed)
+        scene = scene.without_spheres_containing(scene.centre)
+        for alg in ("naive", "provocative"):
+            rec = measure(alg, scene, rays=args.rays, origins="eye", seed=args.seed)
+            rec["theory"] = provocative_expected_tests(scene.rho) if alg == "provocative" else float(scene.n)
+            rows.append(rec)
+    if args.format == "json":
+        for rec in rows:
+            print(to_json(rec))
+        return 0
+    print(f"Rays from an eye at the centre of a cube of {args.n} spheres (r = 1, the eye in free space);")
+    print("N_I = ray-sphere tests per ray, with its 95 % confidence half-width.")
+    print("theory: naive tests all n; provocative 8/a^2 + 8/a + 4 (a = rho pi r^3) for an unbounded scene,")
+    print("so a finite scene, where rays can leave without a hit, needs fewer tests at low occupancy.\n")
+    for rec in rows:
+        rec["ni"] = f"{rec['N_I_mean']:.1f} +- {rec['N_I_ci95']:.1f}"
+    print(table(rows, [("algorithm", "algorithm", "s"), ("c", "c [%]", ".3g"), ("n", "n", "d"), ("rays", "rays", "d"),
+                       ("ni", "N_I (95 %)", "s"), ("theory", "theory N_I", ".1f"), ("hit_rate", "hit rate", ".3f"),
+                       ("rays_per_s", "rays/s", ".3g"), ("build_s", "build [s]", ".3f"), ("memory_bytes", "memory [B]", "d")]))
+    return 0
+
+
+COMMANDS = {"measure": cmd_measure, "demo": cmd_demo}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = script_args(argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(__doc__.strip())
+        return 0 if args else 2
+    if args[0] not in COMMANDS:
+        fail(f"unknown command {args[0]!r}; commands: {', '.join(COMMANDS)}")
+    return COMMANDS[args[0]](args[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

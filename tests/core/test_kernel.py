@@ -1,0 +1,109 @@
+"""The shared ray-sphere kernel on the hard cases, against exact high-precision references."""
+from decimal import Decimal, getcontext
+
+import numpy as np
+import pytest
+
+from raycomplex_addon.core import build, make_rays, user_scene
+from raycomplex_addon.core.kernel import candidate_pairs, pair_hits
+
+getcontext().prec = 80
+
+
+def exact_t(o, d, c, r):
+    """Smallest t >= 0 with |o + t d - c| = r, in 80-digit decimal arithmetic (no |d| = 1 assumed)."""
+    o, d, c = ([Decimal(float(x)) for x in v] for v in (o, d, c))
+    r = Decimal(float(r))
+    f = [oi - ci for oi, ci in zip(o, c)]
+    a = sum(x * x for x in d)
+    b = sum(x * y for x, y in zip(d, f))
+    cc = sum(x * x for x in f) - r * r
+    disc = b * b - a * cc
+    if disc < 0:
+        return float("inf")
+    sq = disc.sqrt()
+    for t in sorted(((-b - sq) / a, (-b + sq) / a)):
+        if t >= 0:
+            return float(t)
+    return float("inf")
+
+
+def one(o, d, c, r):
+    rays = make_rays([o], [d])
+    return float(pair_hits(rays.origins, rays.directions, np.array([c], float), np.array([r], float))[0])
+
+
+def test_tangent_ray_with_zero_discriminant_hits():
+    # l = (0, -1, 0) exactly, disc = 1 - 1 = 0
+    assert one([-5, 0, 0], [1, 0, 0], [0, 1, 0], 1.0) == 5.0
+
+
+@pytest.mark.parametrize("dist", [1.0, 10.0, 1000.0])
+def test_grazing_rays_one_part_in_1e12(dist):
+    r = 1.0
+    assert np.isfinite(one([-dist, r * (1 - 1e-12), 0], [1, 0, 0], [0, 0, 0], r))
+    assert np.isinf(one([-dist, r * (1 + 1e-12), 0], [1, 0, 0], [0, 0, 0], r))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_far_sphere_at_1e7_is_exact_to_1e_9(seed):
+    rng = np.random.default_rng(seed)
+    c = rng.normal(size=3)
+    c = 1e7 * c / np.linalg.norm(c)
+    target = c + rng.uniform(-0.9, 0.9, 3) / np.sqrt(3)  # a point inside the sphere
+    o = rng.normal(size=3)
+    d = target - o
+    t = one(o, d, c, 1.0)
+    ref = exact_t(o, make_rays([o], [d]).directions[0], c, 1.0)
+    assert np.isfinite(ref) and abs(t - ref) <= 1e-9 * ref
+
+
+def test_tiny_sphere_at_distance_one():
+    r = 1e-6
+    d = np.array([1.0, 0.3e-6, 0.0])
+    t = one([0, 0, 0], d, [1, 0, 0], r)
+    ref = exact_t([0, 0, 0], make_rays([[0, 0, 0]], [d]).directions[0], [1, 0, 0], r)
+    assert abs(t - ref) <= 1e-12 * ref
+    assert np.isinf(one([0, 0, 0], [1, 1.01e-6, 0], [1, 0, 0], r))
+
+
+def test_origin_inside_hits_the_exit_point():
+    assert one([0.25, 0, 0], [1, 0, 0], [0, 0, 0], 1.0) == 0.75
+    assert one([0, 0, 0], [0, 0, -1], [0, 0, 0], 2.0) == 2.0
+
+
+def test_origin_on_the_surface_going_in_and_out():
+    # going in: enters at t = 0 and leaves at 2 r; the hit is the entry at 0
+    assert one([-1, 0, 0], [1, 0, 0], [0, 0, 0], 1.0) == 0.0
+    # going out: both roots <= 0: it touches at t = 0 only (the sphere a secondary ray leaves is
+    # excluded by index, see test_naive_provocative)
+    assert one([1, 0, 0], [1, 0, 0], [0, 0, 0], 1.0) == 0.0
+    assert np.isinf(one([1 + 1e-15 * 4, 0, 0], [1, 0, 0], [0, 0, 0], 1.0))
+
+
+def test_behind_the_origin_misses():
+    assert np.isinf(one([5, 0, 0], [1, 0, 0], [0, 0, 0], 1.0))
+
+
+def test_float32_on_request():
+    t32 = pair_hits(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), np.array([[10.0, 0.1, 0]]), np.array([1.0]), dtype=np.float32)
+    t64 = pair_hits(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), np.array([[10.0, 0.1, 0]]), np.array([1.0]))
+    assert t32.dtype == np.float64 and t32[0] != t64[0] and abs(t32[0] - t64[0]) < 1e-5
+
+
+def test_the_prefilter_never_drops_a_hit():
+    rng = np.random.default_rng(0)
+    for scale in (1.0, 1e3, 1e6):
+        c = rng.uniform(-1, 1, (400, 3)) * scale
+        r = rng.uniform(0.01, 0.3, 400) * scale
+        o = rng.uniform(-1, 1, (300, 3)) * scale
+        d = make_rays(o, rng.normal(size=(300, 3))).directions
+        # also aim rays exactly at points of the spheres' surfaces
+        top = c[:50] + r[:50, None] * np.array([0.0, 1.0, 0.0])
+        d[:50] = make_rays(o[:50], top - o[:50]).directions
+        t = pair_hits(np.repeat(o, 400, 0), np.repeat(d, 400, 0), np.tile(c, (300, 1)), np.tile(r, 300)).reshape(300, 400)
+        ri, si = candidate_pairs(o, d, c, r)
+        kept = np.zeros((300, 400), bool)
+        kept[ri, si] = True
+        assert np.all(kept[np.isfinite(t)])
+        assert kept.mean() < 0.9  # and it does filter
