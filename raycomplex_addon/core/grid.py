@@ -202,6 +202,7 @@ class Grid(Accelerator):
         sc = self.scene
         n, ncell = sc.n, int(np.prod(self.cells))
         nx, ny, nz = (int(v) for v in self.cells)
+        exact = self.options["cell_test"] == "exact"
         if n:
             lo_i, hi_i = self._sphere_boxes(sc.centres, sc.radii)
             span = hi_i - lo_i + 1
@@ -216,28 +217,57 @@ class Grid(Accelerator):
             rest = local // sz
             ijk[:, 1] = rest % sy
             ijk[:, 0] = rest // sy
+            del local, rest, sy, sz
             ijk += lo_i[sphere]
-            if self.options["cell_test"] == "exact":
+            if exact:
                 keep = self.meets(sphere, ijk)
                 sphere, ijk = sphere[keep], ijk[keep]
             cell = (ijk[:, 0] * ny + ijk[:, 1]) * nz + ijk[:, 2]
             order = np.argsort(cell, kind="stable")  # spheres stay in index order inside a cell
             counts = np.bincount(cell, minlength=ncell)
-            lists = sphere[order]
+            sphere, ijk = sphere[order], ijk[order]
+            del cell, order
         else:
             lo_i = hi_i = np.zeros((0, 3), dtype=np.int64)
+            sphere, ijk = np.zeros(0, dtype=np.int64), np.zeros((0, 3), dtype=np.int64)
             counts = np.zeros(ncell, dtype=np.int64)
-            lists = np.zeros(0, dtype=np.int64)
         self.offsets = np.zeros(ncell + 1, dtype=index_dtype(int(counts.sum())))
         np.cumsum(counts, out=self.offsets[1:])
-        self.lists = lists.astype(index_dtype(max(n - 1, 0)))
+        self.lists = sphere.astype(index_dtype(max(n - 1, 0)))
+        # the filter's copy of each entry: centre relative to its cell's lower corner, r^2 (float32)
+        corner = np.stack([self.planes[self._poff(a) + ijk[:, a]] for a in range(3)], axis=1)
+        self.entry = np.empty((sphere.size, 4), dtype=np.float32)
+        self.entry[:, :3] = sc.centres[sphere] - corner
+        self.entry[:, 3] = sc.radii[sphere] ** 2
+        del corner
+        # the filter's margin on r^2 - |l|^2 (see _candidates): 1e-5 of the squared size of an entry
+        # (cell diagonal plus the largest radius, both sides), a few hundred float32 roundings
+        size = float(np.sqrt(np.sum(self.width**2))) + 2.0 * (float(sc.radii.max()) if n else 0.0)
+        self.margin = 1e-5 * size * size
+        # per entry, for axis a: bit 2a (2a+1): the lower (upper) neighbour cell lies in the sphere's
+        # index box B_s; with the exact criterion bits 6 + 2a (7 + 2a): it is on that cell's list too
+        flags = np.zeros(sphere.size if self.options["mailbox"] else 0, dtype=np.uint16 if exact else np.uint8)
+        for a in range(3 if self.options["mailbox"] else 0):
+            for side, delta in ((0, -1), (1, 1)):
+                nb = ijk[:, a] + delta
+                inb = (nb >= lo_i[sphere, a]) & (nb <= hi_i[sphere, a])
+                flags |= (inb.astype(flags.dtype) << (2 * a + side))
+                if exact and inb.any():
+                    rows = np.flatnonzero(inb)
+                    nb_ijk = ijk[rows].copy()
+                    nb_ijk[:, a] += delta
+                    on = self.meets(sphere[rows], nb_ijk)
+                    flags[rows[on]] |= np.uint16(1 << (6 + 2 * a + side))
+        self.flags = flags
         self.boxes = None
-        if self.options["mailbox"]:
+        if exact and self.options["mailbox"]:  # the walk back of the exact mailbox needs B_s
             bdt = index_dtype(int(self.cells.max()), np.uint8)
             self.boxes = np.concatenate([lo_i, hi_i], axis=1).astype(bdt)  # (n, 6): lo_xyz, hi_xyz
 
     def _structure_arrays(self):
-        arrays = [self.offsets, self.lists, self.planes]
+        arrays = [self.offsets, self.lists, self.planes, self.entry]
+        if self.options["mailbox"]:
+            arrays.append(self.flags)
         if self.boxes is not None:
             arrays.append(self.boxes)
         return arrays
@@ -264,108 +294,160 @@ class Grid(Accelerator):
         tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
         if self.scene.n == 0 or m == 0:
             return Hits(best_t, best_i, tests, steps)
-        o_all = rays.origins
         d_all = rays.directions + 0.0  # -0.0 -> +0.0
-        t0, _, inside = clip(o_all, d_all, self.lo, self.hi)
+        t0, _, inside = clip(rays.origins, d_all, self.lo, self.hi)
         ray = np.flatnonzero(inside)
         if ray.size == 0:
             return Hits(best_t, best_i, tests, steps)
-        o, d = o_all[ray], d_all[ray]
-        N = self.cells
-        top = N - 1
-        p = o + t0[ray, None] * d
-        cell = np.clip(np.floor((p - self.lo) / self.width), 0, top).astype(np.int64)
-        pos = d > 0
-        neg = d < 0
-        step = pos.astype(np.int64) - neg
-        poff = np.array([self._poff(a) for a in range(3)], dtype=np.int64)
-        safe_d = np.where(d == 0, 1.0, d)
-        tmax = np.where(d == 0, np.inf, (self.planes[poff + cell + pos] - o) / safe_d)
-        own = rays.origin_sphere[ray]
-        last_ax = np.full(ray.size, -1, dtype=np.int64)
-        mailbox = self.boxes is not None
-        exact_mb = mailbox and self.options["cell_test"] == "exact"
-        history = []  # exact mailbox: per iteration (ray ids in block, flat cells, positions by ray)
-        nyz, nz = int(N[1] * N[2]), int(N[2])
-        offsets, lists = self.offsets, self.lists
-        centres, radii = self.scene.centres, self.scene.radii
+        N = [int(v) for v in self.cells]
+        planes = [self.planes[self._poff(a):self._poff(a) + N[a] + 1] for a in range(3)]
+        # the active rays' state, one contiguous array per quantity (retiring rays: one take each)
+        S = {"ray": ray, "own": rays.origin_sphere[ray], "tin": t0[ray],
+             "ntest": np.zeros(ray.size, np.int64), "nstep": np.zeros(ray.size, np.int64)}
+        for a in range(3):
+            o_a, d_a = rays.origins[ray, a].copy(), d_all[ray, a].copy()
+            x = o_a + S["tin"] * d_a
+            c_a = np.clip(np.floor((x - self.lo[a]) / self.width[a]), 0, N[a] - 1).astype(np.int64)
+            up = d_a > 0
+            t = np.full(ray.size, np.inf)
+            moving = np.flatnonzero(d_a != 0)
+            t[moving] = (planes[a].take(c_a[moving] + up[moving]) - o_a[moving]) / d_a[moving]
+            S.update({f"o{a}": o_a, f"d{a}": d_a, f"f{a}": d_a.astype(np.float32), f"c{a}": c_a,
+                      f"s{a}": up.astype(np.int64) - (d_a < 0), f"t{a}": t})
+        mailbox = self.options["mailbox"]
+        if mailbox:
+            S["mask"] = np.zeros(ray.size, dtype=self.flags.dtype)
+        history = [] if self.boxes is not None else None
+        nyz, nz = N[1] * N[2], N[2]
         it = 0
-        while ray.size:
-            flat = cell[:, 0] * nyz + cell[:, 1] * nz + cell[:, 2]
-            start = offsets[flat].astype(np.int64)
-            cnt = offsets[flat + 1].astype(np.int64) - start
-            total = int(cnt.sum())
-            if total:
-                local = np.repeat(np.arange(ray.size), cnt)
-                shift = start - (np.cumsum(cnt) - cnt)
-                sph = lists[np.arange(total) + np.repeat(shift, cnt)].astype(np.int64)
-                keep = sph != own[local]
-                if mailbox and it > 0:
-                    keep &= self._first_visit(local, sph, cell, last_ax, step, history, it, ray)
-                if not keep.all():
-                    local, sph = local[keep], sph[keep]
-                if local.size:
-                    t = pair_hits(o[local], d[local], centres[sph], radii[sph], self.dtype)
-                    nearest(ray[local], t, sph, best_t, best_i)
-                    tests[ray] += np.bincount(local, minlength=ray.size)
-            steps[ray] += 1
-            if exact_mb:
+        while S["ray"].size:
+            ray = S["ray"]
+            flat = S["c0"] * nyz
+            flat += S["c1"] * nz
+            flat += S["c2"]
+            start = self.offsets.take(flat).astype(np.int64)
+            cnt = self.offsets.take(flat + 1).astype(np.int64) - start
+            cum = np.cumsum(cnt)
+            if cum[-1]:
+                q = [(S[f"o{a}"] + S["tin"] * S[f"d{a}"] - planes[a].take(S[f"c{a}"])).astype(np.float32)
+                     for a in range(3)]
+                S["ntest"] += self._cell_tests(S, q, start, cnt, cum, mailbox and it > 0, history, it,
+                                               best_t, best_i)
+            S["nstep"] += 1
+            if history is not None:
                 history.append((ray, flat))
-            # the cell's exit: the nearest next plane; ties step one axis now, the other next
-            ax = np.where(tmax[:, 0] <= tmax[:, 1], np.where(tmax[:, 0] <= tmax[:, 2], 0, 2),
-                          np.where(tmax[:, 1] <= tmax[:, 2], 1, 2))
-            rows = np.arange(ray.size)
-            t_exit = tmax[rows, ax]
-            nxt = cell[rows, ax] + step[rows, ax]
-            go = (best_t[ray] > t_exit) & (nxt >= 0) & (nxt <= top[ax])
+            # the cell's exit: the nearest next plane; ties step x before y before z (then the other
+            # axis at the same t on the next iteration)
+            t0_, t1_, t2_ = S["t0"], S["t1"], S["t2"]
+            on0 = (t0_ <= t1_) & (t0_ <= t2_)
+            on1 = ~on0 & (t1_ <= t2_)
+            on2 = ~(on0 | on1)
+            t_exit = np.minimum(np.minimum(t0_, t1_), t2_)
+            go = best_t.take(ray) > t_exit
+            for a, on in enumerate((on0, on1, on2)):
+                c_new = S[f"c{a}"] + np.where(on, S[f"s{a}"], 0)
+                go &= (c_new >= 0) & (c_new < N[a])
+                S[f"c{a}"] = c_new
+            S["tin"] = t_exit
+            if mailbox:  # previous cell: the lower (step +) or upper (step -) neighbour on its axis
+                back = (on0 & (S["s0"] < 0)) | (on1 & (S["s1"] < 0)) | (on2 & (S["s2"] < 0))
+                S["mask"] = (np.left_shift(1, 2 * (on1 + 2 * on2) + back)).astype(self.flags.dtype)
             if not go.all():
-                ray, o, d, cell, tmax, step, own, ax, nxt, pos, safe_d = (
-                    a[go] for a in (ray, o, d, cell, tmax, step, own, ax, nxt, pos, safe_d))
-                rows = np.arange(ray.size)
-            cell[rows, ax] = nxt
-            plane = self.planes[poff[ax] + nxt + pos[rows, ax]]
-            tmax[rows, ax] = (plane - o[rows, ax]) / safe_d[rows, ax]
-            last_ax = ax
+                done = np.flatnonzero(~go)
+                rid = ray.take(done)
+                tests[rid] = S["ntest"].take(done)
+                steps[rid] = S["nstep"].take(done)
+                keep = np.flatnonzero(go)
+                S = {key: v.take(keep) for key, v in S.items()}
+                on0, on1, on2 = on0.take(keep), on1.take(keep), on2.take(keep)
+            # the stepped axis gets its next plane, recomputed from the stored planes (no drift)
+            for a, on in enumerate((on0, on1, on2)):
+                idx = np.flatnonzero(on)
+                if idx.size:
+                    c_a, d_a = S[f"c{a}"].take(idx), S[f"d{a}"].take(idx)
+                    plane = planes[a].take(c_a + (d_a > 0))
+                    S[f"t{a}"][idx] = (plane - S[f"o{a}"].take(idx)) / d_a
             it += 1
         return Hits(best_t, best_i, tests, steps)
 
-    def _first_visit(self, local, sph, cell, last_ax, step, history, it, ray):
-        """Mailbox: True for the pairs (active ray ``local``, sphere ``sph``) whose sphere was on no
-        earlier cell of the ray's path (see the module docstring)."""
-        ax = last_ax[local]
-        s = step[local, ax]
-        cur = cell[local, ax]
-        prev = cur - s
-        b = self.boxes
-        lo_b = b[sph, ax].astype(np.int64)
-        hi_b = b[sph, ax + 3].astype(np.int64)
-        in_box = (prev >= lo_b) & (prev <= hi_b)
-        if self.options["cell_test"] == "weak":
-            return ~in_box
-        fresh = ~in_box
-        amb = np.flatnonzero(in_box)
-        if amb.size == 0:
-            return fresh
-        # exact criterion: walk back along the path while the cells stay in B_s
-        prev_ijk = cell[local[amb]].copy()
-        prev_ijk[np.arange(amb.size), ax[amb]] = prev[amb]
-        met = self.meets(sph[amb], prev_ijk)
-        amb = amb[~met]
+    def _cell_tests(self, S, q, start, cnt, cum, use_mailbox, history, it, best_t, best_i):
+        """Test the spheres of each active ray's current cell; returns N_I of the step per ray.
+
+        The gathered pairs go through a float32 filter first: with f = e - q (centre and a point of
+        the ray inside the cell, both relative to the cell's corner), a pair can hit only if
+        r^2 - |f|^2 + (f.d)^2 >= 0; the filter keeps it when that value is >= -margin, far above
+        float32 rounding, so no hit is lost.  Kept pairs get the exact :func:`kernel.pair_hits`;
+        every pair on the list counts as a test (N_I), filtered or not."""
+        ray, own = S["ray"], S["own"]
+        seg = cum - cnt
+        pos = np.arange(int(cum[-1]))
+        pos += np.repeat(start - seg, cnt)
+        eg = self.entry.take(pos, axis=0)
+        fx = eg[:, 0] - np.repeat(q[0], cnt)
+        fy = eg[:, 1] - np.repeat(q[1], cnt)
+        fz = eg[:, 2] - np.repeat(q[2], cnt)
+        b = fx * np.repeat(S["f0"], cnt)
+        b += fy * np.repeat(S["f1"], cnt)
+        b += fz * np.repeat(S["f2"], cnt)
+        b *= b
+        b += eg[:, 3]
+        fx *= fx
+        fy *= fy
+        fz *= fz
+        b -= fx
+        b -= fy
+        b -= fz
+        cand = b >= -self.margin
+        skip = None
+        if use_mailbox:  # pairs whose sphere was on an earlier cell of the path
+            fl = self.flags.take(pos)
+            mrep = np.repeat(S["mask"], cnt)
+            skip = (fl & mrep) != 0
+            if self.boxes is not None:  # exact criterion: in B_s is not enough, be on the list
+                on = (fl & (mrep << 6)) != 0
+                amb = np.flatnonzero(skip & ~on)
+                skip = on
+                if amb.size:
+                    local = np.searchsorted(cum, amb, side="right")
+                    sph = self.lists.take(pos[amb]).astype(np.int64)
+                    skip[amb] = self._seen_before(ray[local], sph, history, it)
+        if np.any(own >= 0):
+            mine = self.lists.take(pos) == np.repeat(own, cnt)
+            skip = mine if skip is None else skip | mine
+        ntest = cnt
+        if skip is not None:
+            cand &= ~skip
+            sums = np.concatenate([[0], np.cumsum(skip)])
+            ntest = cnt - (sums[cum] - sums[seg])
+        idx = np.flatnonzero(cand)
+        if idx.size:
+            local = np.searchsorted(cum, idx, side="right")
+            sph = self.lists.take(pos[idx]).astype(np.int64)
+            o = np.stack([S["o0"].take(local), S["o1"].take(local), S["o2"].take(local)], axis=1)
+            d = np.stack([S["d0"].take(local), S["d1"].take(local), S["d2"].take(local)], axis=1)
+            t = pair_hits(o, d, self.scene.centres[sph], self.scene.radii[sph], self.dtype)
+            nearest(ray.take(local), t, sph, best_t, best_i)
+        return ntest
+
+    def _seen_before(self, ray, sph, history, it):
+        """Exact-criterion mailbox for pairs whose previous cell lies in B_s but misses the sphere:
+        walk back along the ray's path while the cells stay in B_s (a contiguous run, see the module
+        docstring); True when one of them has the sphere on its list."""
+        seen = np.zeros(ray.size, dtype=bool)
+        open_ = np.arange(ray.size)
         N = self.cells
         nyz, nz = int(N[1] * N[2]), int(N[2])
         j = it - 2
-        while amb.size and j >= 0:
+        while open_.size and j >= 0:
             ids, flats = history[j]
-            # position of each ambiguous pair's ray in that iteration's active set (sorted ids)
-            where = np.searchsorted(ids, ray[local[amb]])
-            f = flats[where]
+            f = flats[np.searchsorted(ids, ray[open_])]  # ids are sorted: rays keep their order
             ijk = np.stack([f // nyz, (f // nz) % N[1], f % nz], axis=1)
-            s_amb = sph[amb]
-            inb = np.all((ijk >= b[s_amb, :3].astype(np.int64)) & (ijk <= b[s_amb, 3:].astype(np.int64)), axis=1)
-            fresh[amb[~inb]] = True
-            amb, ijk, s_amb = amb[inb], ijk[inb], s_amb[inb]
-            met = self.meets(s_amb, ijk)
-            amb = amb[~met]
+            s = sph[open_]
+            box = self.boxes[s].astype(np.int64)
+            inb = np.all((ijk >= box[:, :3]) & (ijk <= box[:, 3:]), axis=1)
+            open_, ijk, s = open_[inb], ijk[inb], s[inb]
+            met = self.meets(s, ijk)
+            seen[open_[met]] = True
+            open_ = open_[~met]
             j -= 1
-        fresh[amb] = True  # reached the first cell of the path without meeting the sphere
-        return fresh
+        return seen
