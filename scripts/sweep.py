@@ -3,6 +3,11 @@
 Commands:
   measure   build one algorithm on one Poisson scene, shoot rays, print one record (table or JSON)
   demo      the README's main job: naive against provocative, measured and against the theory
+  run       run a sweep spec (TOML, or a built-in name such as "default") into an output folder:
+            run SPEC --out DIR [--workers K] [--scheduler ADDRESS]
+  paper     reproduce the paper's Tables 3 to 6 (and measure Tables 1 and 2's growth exponents):
+            paper --out DIR [--tables 3,4,5,6] [--c LIST] [--n LIST] [--rays M] [--target-ci X]
+                  [--quick] [--workers K]
 """
 from __future__ import annotations
 
@@ -124,7 +129,22 @@ def cmd_demo(argv: list[str]) -> int:
     return 0
 
 
-COMMANDS = {"measure": cmd_measure, "demo": cmd_demo}
+def _sweep_cli():
+    from raycomplex_addon.core.sweep import cli
+    return cli
+
+
+def cmd_run(argv: list[str]) -> int:
+    """Run a sweep spec (see raycomplex_addon/core/sweep/cli.py)."""
+    return _sweep_cli().cmd_run(argv, Parser, fail)
+
+
+def cmd_paper(argv: list[str]) -> int:
+    """The paper's tables (see raycomplex_addon/core/sweep/cli.py)."""
+    return _sweep_cli().cmd_paper(argv, Parser, fail)
+
+
+COMMANDS = {"measure": cmd_measure, "demo": cmd_demo, "run": cmd_run, "paper": cmd_paper}
 
 
 def main(argv: list[str] | None = None) -> int:

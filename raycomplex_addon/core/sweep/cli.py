@@ -1,0 +1,112 @@
+"""The ``run`` and ``paper`` commands of ``scripts/sweep.py`` (argument parsing and exit codes).
+
+Exit codes: 0 done, 2 bad arguments or spec (one line on stderr), 130 interrupted (Ctrl-C: the
+finished cells are kept in DIR, a re-run resumes).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _spec_path(text: str) -> Path:
+    from .spec import builtin_spec
+    p = Path(text)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    return builtin_spec(text)
+
+
+def _interrupted(out) -> int:
+    from .store import Store
+    kept = len(Store(out).finished())
+    print(f"\ninterrupted: {kept} finished cells kept in {out}; run the same command again to resume", file=sys.stderr)
+    return 130
+
+
+def cmd_run(argv, Parser, fail) -> int:
+    from .execute import ProgressBar, run_sweep
+    from .spec import SpecError, parse_file
+
+    p = Parser(prog="sweep.py run", description="Run a sweep spec into an output folder (resumable).")
+    p.add_argument("spec", help="a spec file (TOML) or the name of a built-in spec (default)")
+    p.add_argument("--out", required=True, help="output folder (results.csv/json, report.md, plots/, cells/)")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores; 1: this process)")
+    p.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler to submit cells to")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    try:
+        spec = parse_file(_spec_path(args.spec))
+        if args.workers is not None and args.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {args.workers}")
+        rows = run_sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
+                         progress=ProgressBar(enabled=not args.quiet))
+    except KeyboardInterrupt:
+        return _interrupted(args.out)
+    except (SpecError, ValueError, ImportError, OSError) as exc:
+        fail(str(exc))
+    print(f"{len(rows)} cells in {args.out}: results.csv, results.json, report.md, plots/")
+    return 0
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def _ints(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def cmd_paper(argv, Parser, fail) -> int:
+    from .execute import ProgressBar
+    from .paper import run_paper
+
+    p = Parser(prog="sweep.py paper", description="Reproduce the paper's Tables 3 to 6 side by side with its values.")
+    p.add_argument("--out", required=True)
+    p.add_argument("--tables", type=_ints, default=[3, 4, 5, 6], help="tables to run, e.g. 3,6")
+    p.add_argument("--c", type=_floats, default=None, help="occupancies [%%] (default: the paper's)")
+    p.add_argument("--n", type=_ints, default=None, help="sphere counts (default: each table's)")
+    p.add_argument("--rays", type=int, default=None, help="rays per row (default 10^6; --quick: 20000)")
+    p.add_argument("--target-ci", type=float, default=None,
+                   help="stop each row when the relative 95 %% half-width of N_I is below this (max: --rays)")
+    p.add_argument("--quick", action="store_true", help="a reduced run of about a minute")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--extras", choices=("auto", "yes", "no"), default="auto",
+                   help="ablations, Tables 1 and 2, accuracy against time (auto: not with --c/--n/--tables)")
+    p.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        for t in args.tables:
+            if t not in (3, 4, 5, 6):
+                raise ValueError(f"--tables: the paper's simulation tables are 3, 4, 5 and 6, got {t}")
+        if args.rays is not None and args.rays < 1:
+            raise ValueError(f"--rays must be >= 1, got {args.rays}")
+        if args.target_ci is not None and not 0 < args.target_ci < 1:
+            raise ValueError(f"--target-ci must be in (0, 1), got {args.target_ci}")
+        if args.workers is not None and args.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {args.workers}")
+        for c in args.c or []:
+            if not 0 < c < 100:
+                raise ValueError(f"--c: occupancy must be in (0, 100) per cent, got {c}")
+        for n in args.n or []:
+            if n < 1:
+                raise ValueError(f"--n: sphere counts must be >= 1, got {n}")
+        subset = args.c is not None or args.n is not None or args.tables != [3, 4, 5, 6]
+        extras = args.extras == "yes" or (args.extras == "auto" and not subset)
+        text = run_paper(args.out, tables=args.tables, cs=args.c, ns=args.n, rays=args.rays, target_ci=args.target_ci,
+                         quick=args.quick, workers=args.workers, seed=args.seed, extras=extras,
+                         progress=ProgressBar(enabled=not args.quiet))
+    except KeyboardInterrupt:
+        return _interrupted(args.out)
+    except (ValueError, ImportError, OSError) as exc:
+        fail(str(exc))
+    print(text)
+    return 0

@@ -1,0 +1,184 @@
+"""Running a sweep into an output folder: in this process, in a local process pool, or on Dask.
+
+* serial (``workers=1``, or a single group of cells): one :class:`runner.Runner` steps every cell,
+  the accelerators use all cores through their own thread pool;
+* ``workers=K`` > 1: a ``ProcessPoolExecutor`` of K processes, each with its own Runner whose
+  accelerators use one thread (``workers=1``), fed with groups of cells sharing a structure (so a
+  structure is still built once);
+* ``scheduler=ADDRESS``: the same groups submitted to an existing Dask distributed scheduler
+  (``distributed.Client(ADDRESS)``); its workers must be able to import ``raycomplex_addon``.
+
+Every finished cell is written at once (atomically) to ``DIR/cells``; a re-run skips them.  Ctrl-C
+(KeyboardInterrupt) stops the run: finished cells stay, the aggregates are rewritten from them, and
+the interrupt is raised again for the caller to exit.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from typing import Callable
+
+from .. import ALGORITHMS
+from .runner import Progress, Runner, environment, order_cells
+from .spec import Cell, Spec
+from .store import Store
+
+_PROCESS_RUNNER: Runner | None = None
+
+
+def run_group(cells: list[Cell], context: dict, workers: int | None = 1) -> list[dict]:
+    """Measure a group of cells in this process's own Runner (kept between groups: a pool process
+    or a Dask worker reuses its structures).  Module-level so pools and Dask can pickle it."""
+    global _PROCESS_RUNNER
+    if _PROCESS_RUNNER is None or _PROCESS_RUNNER.workers != workers:
+        _PROCESS_RUNNER = Runner(workers=workers)
+    _PROCESS_RUNNER.context = dict(context)
+    return [_PROCESS_RUNNER.measure(c) for c in cells]
+
+
+def groups_of(cells: list[Cell]) -> list[list[Cell]]:
+    groups: dict[str, list[Cell]] = {}
+    for c in order_cells(cells):
+        groups.setdefault(c.structure_key, []).append(c)
+    return list(groups.values())
+
+
+class ProgressBar:
+    """A one-line progress bar with the time left, on stderr (a line per finished cell when stderr
+    is not a terminal)."""
+
+    def __init__(self, stream=None, enabled: bool = True):
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._last = 0.0
+
+    def __call__(self, p: Progress) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if p.row is None and (not self.tty or now - self._last < 0.2):
+            return
+        self._last = now
+        width = 24
+        fill = int(round(width * min(max(p.fraction, 0.0), 1.0)))
+        eta = "--" if p.eta is None else _hms(p.eta)
+        line = f"[{'#' * fill}{'.' * (width - fill)}] {p.done}/{p.total} cells {100 * p.fraction:5.1f}%  left {eta}"
+        if p.row is not None and p.row.get("N_I_mean") is not None:
+            line += f"  {p.label}: N_I {p.row['N_I_mean']:.4g} +- {p.row['N_I_ci95']:.2g}"
+        elif p.label:
+            line += f"  {p.label}"
+        if self.tty:
+            self.stream.write("\r" + line[:160].ljust(160))
+            if p.done == p.total and p.row is not None:
+                self.stream.write("\n")
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def _hms(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else (f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s")
+
+
+def run_sweep(spec: Spec, out, *, workers: int | None = None, scheduler: str | None = None,
+              progress: Callable[[Progress], None] | None = None, runner: Runner | None = None,
+              report: bool = True, cells: list[Cell] | None = None, note: Callable[[str], None] | None = None) -> list[dict]:
+    """Run ``spec`` (or the given ``cells``) into folder ``out``; returns the rows in spec order.
+
+    ``workers``: processes (None: all cores; 1: this process); ``scheduler``: a Dask scheduler
+    address (overrides ``workers``); ``progress``: called with every :class:`Progress`."""
+    note = note or (lambda s: print(s, file=sys.stderr))
+    cells = list(spec.cells if cells is None else cells)
+    store = Store(out)
+    context = {"spec_path": spec.path, "spec_name": spec.name, "spec_sha256": spec.sha256}
+    for line in spec.skipped:
+        note(line)
+    store.write_manifest({**context, "spec_text": spec.text, "environment": environment(),
+                          "algorithms": sorted(ALGORITHMS), "skipped": spec.skipped, "cells": len(cells)})
+    finished = store.finished()
+    keys = [c.key for c in cells]
+    rows = {k: finished[k] for k in keys if k in finished}
+    if rows:
+        note(f"resuming: {len(rows)} of {len(cells)} cells already finished in {out}")
+    progress = progress or (lambda p: None)
+
+    def take(row):
+        store.write_cell(row)
+        rows[row["cell"]] = row
+        store.write_results([rows[k] for k in keys if k in rows])
+
+    todo = [c for c in cells if c.key not in rows]
+    workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers!r}")
+    try:
+        if scheduler is not None:
+            _run_dask(todo, context, scheduler, take, progress, len(cells), len(rows))
+        elif workers == 1 or len(groups_of(todo)) <= 1:
+            runner = runner or Runner()
+            runner.context = context
+            done0 = len(rows)
+            for p in runner.steps(todo, step_s=None, on_row=take):
+                progress(Progress(len(rows), len(cells), (done0 + p.fraction * len(todo)) / max(len(cells), 1),
+                                  p.eta, p.row, p.label))
+        else:
+            _run_pool(todo, context, min(workers, len(groups_of(todo))), take, progress, len(cells), len(rows))
+    finally:
+        ordered = [rows[k] for k in keys if k in rows]
+        store.write_results(ordered)
+        if report and ordered:
+            from .report import write_report
+            write_report(out, ordered, spec)
+    return ordered
+
+
+def _run_pool(todo, context, workers, take, progress, total, done0):
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    groups = groups_of(todo)
+    t0, done = time.perf_counter(), done0
+    pool = ProcessPoolExecutor(max_workers=workers)
+    try:
+        futures = {pool.submit(run_group, g, context, 1): g for g in groups}
+        for fut in as_completed(futures):
+            for row in fut.result():
+                take(row)
+                done += 1
+                f = (done - done0) / max(total - done0, 1)
+                eta = (time.perf_counter() - t0) * (1 - f) / f if f > 0 else None
+                progress(Progress(done, total, done / total, eta, row, futures[fut][0].label()))
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _run_dask(todo, context, address, take, progress, total, done0):
+    try:
+        from distributed import Client, as_completed
+    except ImportError as exc:
+        raise ImportError("--scheduler needs Dask distributed: pip install 'dask[distributed]' "
+                          "(pinned in requirements/core.txt)") from exc
+    groups = groups_of(todo)
+    t0, done = time.perf_counter(), done0
+    client = address if hasattr(address, "submit") else Client(address)
+    futures = []
+    try:
+        futures = [client.submit(run_group, g, context, 1, pure=False) for g in groups]
+        for fut in as_completed(futures):
+            for row in fut.result():
+                take(row)
+                done += 1
+                f = (done - done0) / max(total - done0, 1)
+                eta = (time.perf_counter() - t0) * (1 - f) / f if f > 0 else None
+                progress(Progress(done, total, done / total, eta, row, row.get("algorithm", "")))
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        raise
+    finally:
+        if client is not address:
+            client.close()
