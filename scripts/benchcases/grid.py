@@ -1,0 +1,109 @@
+"""Cases of the uniform grid (issue 3): throughput at n = 100,000, scaling in n, the paper's Table 3
+rows, and the worst cases of section 2 against the Poisson scene."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from raycomplex_addon.core import build, poisson_scene, random_rays
+from raycomplex_addon.core.stats import mean_ci
+from raycomplex_addon.core.worst_cases import WORST_CASES, worst_case_scene
+
+# Table 3 (regular space partitioning, c = 5 %): measured N_I and memory [MB] of the paper
+PAPER_C5 = {20000: (63.9, 1.6), 50000: (37.0, 4.3), 100000: (53.5, 8.2), 200000: (82.4, 15.9), 500000: (44.3, 42.3)}
+
+
+def run(case, scene, rays, **options):
+    acc = build("grid", scene, **options)
+    start = time.perf_counter()
+    hits = acc.intersect(rays)
+    sec = time.perf_counter() - start
+    ni, ci = mean_ci(hits.tests)
+    return {"case": case, "algorithm": "grid", "n": scene.n, "c": scene.model.get("c"), "rays": len(rays),
+            "origins": rays.model, "rays_per_s": len(rays) / sec, "tests_per_s": float(hits.tests.sum()) / sec,
+            "build_s": acc.build_s, "memory_bytes": acc.memory_bytes, "N_I_mean": ni, "N_I_ci95": ci,
+            "steps_mean": float(hits.steps.mean()), "hit_rate": float(np.mean(hits.index >= 0)), "query_s": sec,
+            "cells": acc.cells.tolist(), "entries": int(acc.lists.size), "options": dict(acc.options)}
+
+
+def throughput(args):
+    """n = 100,000, c = 5 %, 10^6 volume rays (targets: >= 1e6 rays/s, build < 1 s, memory <= 8.2 MB)."""
+    m = 100000 if args.quick else 1000000
+    scene = poisson_scene(n=100000, c=5.0, seed=1)
+    rays = random_rays(scene, m, "volume", seed=1)
+    out = []
+    for opts in (dict(), dict(cell_test="weak", mailbox=False), dict(cell_test="weak", mailbox=True),
+                 dict(resolution="proportional", k=1.0), dict(resolution="proportional", k=1.0, cell_test="weak")):
+        out.append(run("grid", scene, rays, **opts))
+    return out
+
+
+def slope(x, y):
+    return float(np.polyfit(np.log(x), np.log(y), 1)[0])
+
+
+def scaling(args):
+    """n = 10^4 .. 10^6 at c = 5 %, proportional rule: build time and memory linear (log-log slope
+    <= 1.15), mean N_I flat."""
+    ns = [10000, 30000, 100000, 300000] if args.quick else [10000, 30000, 100000, 300000, 1000000]
+    m = 20000 if args.quick else 100000
+    out = []
+    for n in ns:
+        scene = poisson_scene(n=n, c=5.0, seed=2)
+        rays = random_rays(scene, m, "volume", seed=2)
+        builds = [build("grid", scene, resolution="proportional").build_s for _ in range(2)]
+        rec = run("grid-scaling", scene, rays, resolution="proportional")
+        rec["build_s"] = min(builds + [rec["build_s"]])  # best of three: the machine is shared
+        out.append(rec)
+    out.append({"case": "grid-scaling", "algorithm": "grid", "n": ns[-1], "n_values": ns, "c": 5.0, "rays": m, "rays_per_s": float("nan"),
+                "tests_per_s": float("nan"), "build_s": float("nan"), "memory_bytes": float("nan"),
+                "build_slope": slope(ns, [r["build_s"] for r in out]),
+                "memory_slope": slope(ns, [r["memory_bytes"] for r in out]),
+                "N_I_slope": slope(ns, [r["N_I_mean"] for r in out]),
+                "N_I_means": [round(r["N_I_mean"], 2) for r in out], "note": "fitted log-log slopes"})
+    return out
+
+
+def paper(args):
+    """Table 3, c = 5 %: pow2 cells and the weak criterion (the paper's grid), mailbox off and on,
+    against the paper's measured N_I and memory."""
+    ns = [20000, 50000, 100000] if args.quick else [20000, 50000, 100000, 200000]
+    m = 20000 if args.quick else 100000
+    out = []
+    for n in ns:
+        scene = poisson_scene(n=n, c=5.0, seed=3)
+        for origins in ("volume", "outside"):
+            rays = random_rays(scene, m, origins, seed=3)
+            for mailbox in (False, True):
+                rec = run("grid-paper", scene, rays, cell_test="weak", mailbox=mailbox)
+                rec["paper_N_I"], rec["paper_memory_MB"] = PAPER_C5[n]
+                out.append(rec)
+    return out
+
+
+def worst(args):
+    """Section 2 / Table 2: N_I against n on the worst-case scenes (linear) and on Poisson (flat)."""
+    ns = [250, 1000, 4000] if args.quick else [250, 1000, 4000, 16000]
+    m = 1000 if args.quick else 4000
+    out = []
+    for case in (*WORST_CASES, "poisson"):
+        recs = []
+        for n in ns:
+            if case == "poisson":
+                scene = poisson_scene(n=n * 4, c=5.0, seed=4)  # 4x n: past the small-scene edge effects
+            else:
+                scene = worst_case_scene(case, n, seed=4)
+            rays = random_rays(scene, m, "eye" if case == "embedded_cluster" else "volume", seed=4)
+            rec = run("grid-worst", scene, rays, resolution="proportional")
+            rec["scene"] = case
+            recs.append(rec)
+        sizes = [r["n"] for r in recs]
+        for r in recs:
+            r["N_I_slope"] = slope(sizes, [x["N_I_mean"] for x in recs])
+        out.extend(recs)
+    return out
+
+
+CASES = {"grid": throughput, "grid-scaling": scaling, "grid-paper": paper, "grid-worst": worst}
