@@ -75,7 +75,7 @@ from .provocative import _check
 CELL_TESTS = ("exact", "weak")
 ORIGINS = ("volume", "outside")
 _GL_T = np.polynomial.legendre.leggauss(48)
-_GL_D = np.polynomial.legendre.leggauss(20)
+_GL_D = np.polynomial.legendre.leggauss(10)  # 1e-6 relative on N_I (checked against 40)
 
 
 def _args(rho, r, a, cell_test, origin):

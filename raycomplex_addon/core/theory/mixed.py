@@ -90,9 +90,9 @@ def outside_volume(u, R, rk):
     return np.where(u >= top, full, w)
 
 
-def mixed_expected_tests(rho: float, radii, proportions=None, *, n_R: int = 48, n_w: int = 12, n_s: int = 256) -> float:
+def mixed_expected_tests(rho: float, radii, proportions=None, *, n_R: int = 32, n_w: int = 8, n_s: int = 128) -> float:
     """Exact E[N_I] of the provocative algorithm for radii ``radii`` in ``proportions`` (module doc),
-    evaluated numerically; ``n_*`` are quadrature sizes (the defaults give ~1e-6 relative)."""
+    evaluated numerically; ``n_*`` are quadrature sizes (the defaults: ~3e-5 relative, a few ms)."""
     r, p = _mix(radii, proportions)
     _check(rho, float(r.max()))
     rho_k = rho * p
@@ -114,27 +114,27 @@ def mixed_expected_tests(rho: float, radii, proportions=None, *, n_R: int = 48, 
     total = 0.0
     for h in range(r.size):
         rh = r[h]
-        # kinks of M_j = max(|c_h|, R + r_j) in w: |c_h| = R + r_j at w = r_j - (r_h^2 - r_j^2) / (2 R)
-        inner = np.zeros(R.size)
-        for i, Ri in enumerate(R):
-            cuts = [0.0, rh]
-            for rj in r[r < rh]:
-                w0 = rj - (rh * rh - rj * rj) / (2.0 * Ri)
-                if 0.0 < w0 < rh:
-                    cuts.append(w0)
-            cuts = np.unique(cuts)
-            acc = 0.0
-            for lo, hi in zip(cuts[:-1], cuts[1:]):
-                w = (hi - lo) / 2.0 * gl + (hi + lo) / 2.0
-                weight = (hi - lo) / 2.0 * glw * 2.0 * w / (rh * rh)
-                ch = np.sqrt(Ri * Ri + rh * rh + 2.0 * Ri * w)
-                n = np.ones_like(w)
-                for j in range(r.size):
-                    M = np.maximum(ch, Ri + r[j])
-                    n += rho_k[j] * (4.0 / 3.0 * math.pi * M**3 - (4.0 / 3.0 * math.pi * r[j] ** 3 + math.pi * r[j] ** 2 * Ri))
-                    if rmax > rmin:
-                        n += rho_k[j] * np.interp(M, s[i], tail_from[i])
-                acc += float(np.sum(weight * n))
-            inner[i] = acc
+        # kinks of M_j = max(|c_h|, R + r_j) in w: |c_h| = R + r_j at w = r_j - (r_h^2 - r_j^2) / (2 R);
+        # one Gauss-Legendre panel between consecutive cuts (clipped to [0, r_h]; empty panels weigh 0)
+        small = r[r < rh]
+        cuts = np.sort(np.concatenate([np.zeros((R.size, 1)), np.full((R.size, 1), rh),
+                                       np.clip(small[None, :] - (rh * rh - small[None, :] ** 2) / (2.0 * R[:, None]), 0.0, rh)], axis=1), axis=1)
+        lo, hi = cuts[:, :-1, None], cuts[:, 1:, None]          # (n_R, panels, 1)
+        w = (hi - lo) / 2.0 * gl + (hi + lo) / 2.0              # (n_R, panels, n_w)
+        weight = (hi - lo) / 2.0 * glw * 2.0 * w / (rh * rh)
+        Rb = R[:, None, None]
+        ch = np.sqrt(Rb * Rb + rh * rh + 2.0 * Rb * w)
+        n = np.ones_like(w)
+        for j in range(r.size):
+            M = np.maximum(ch, Rb + r[j])
+            n += rho_k[j] * (4.0 / 3.0 * math.pi * M**3 - (4.0 / 3.0 * math.pi * r[j] ** 3 + math.pi * r[j] ** 2 * Rb))
+            if rmax > rmin:
+                # tail_from is tabulated on s = R + linspace(rmin, rmax): interpolate in M - R
+                pos = np.clip((M - Rb - rmin) / (rmax - rmin) * (n_s - 1), 0.0, n_s - 1.0)
+                k0 = np.minimum(pos.astype(np.int64), n_s - 2)
+                frac = pos - k0
+                rows = np.arange(R.size)[:, None, None]
+                n += rho_k[j] * ((1.0 - frac) * tail_from[rows, k0] + frac * tail_from[rows, k0 + 1])
+        inner = np.sum(weight * n, axis=(1, 2))
         total += rho_k[h] * rh * rh / float(np.sum(rho_k * r * r)) * float(np.sum(wu * inner))
     return total
