@@ -1,0 +1,531 @@
+"""The octree (Glassner 1984, section 5.2 of the paper) with the parametric top-down traversal of
+Revelles, Urena and Lastra, "An efficient parametric algorithm for octree traversal" (WSCG 2000).
+
+Structure.  The root is the box holding every sphere whole (the scene's ``bounds``, widened to hold
+spheres lying outside the centres' box of a user's scene).  A node is split into its 8 octants while
+it holds more than ``leaf_size`` spheres and its depth is below ``max_depth`` (Glassner's rule); the
+guard ``max_growth`` refuses a split whose children would hold more than ``max_growth`` times the
+node's references (the split would copy the spheres instead of sorting them: spheres that all
+contain one small region, or cells much smaller than the spheres).  ``max_growth=inf`` is
+Glassner's rule alone.  A sphere is on a node's list when it meets the closed cell: ``exact`` is
+Arvo's test (Graphics Gems, 1990: the squared distance from the centre to the box, summed per axis,
+is at most r^2), ``weak`` the paper's own criterion (no face plane of the cell separates sphere and
+cell, i.e. bounding boxes overlap).  The radius is widened by a rounding margin of 2^-40 times the
+root's size so that floating-point error in the traversal never loses a sphere (it only adds
+spheres lying within that margin of a cell).
+
+Storage (``_structure_arrays``): per node its box ``lo``/``hi`` (float64, so every plane is the same
+float in the build and in the traversal), ``first_child`` (the 8 children are consecutive; -1: a
+leaf), ``depth`` (uint8), and the leaves' sphere lists in one CSR array (``offsets`` per node,
+internal nodes empty).  Integer widths: int32 while the counts fit, int64 beyond.  The build is
+level by level, vectorised over all nodes and (node, sphere) pairs of a level.
+
+Traversal (Revelles et al. 2000, section 3).  With a = the bitmask of negative direction components
+the ray is mirrored into the positive octant: child index j is in mirrored space and the real child
+is j XOR a.  Instead of mirroring coordinates (which rounds), every parameter is computed from the
+real planes, t = (plane - o) / d; the mirrored near plane of an axis is ``hi`` when d < 0.  Entering
+a node at t*, the first child has bit k set iff t_mk <= t* (t_mk: the parameter of the node's
+mid-plane k) -- the rule Revelles' Table 1 encodes (its printed table has the X and Z bits
+swapped; the rule itself is used here, so that erratum cannot bite).  Leaving a child through its
+mirrored far face of axis k (the smallest exit parameter), the next node is the sibling with bit k
+set, or, when bit k is already set, the same step one level up (Revelles' Table 2, new_node).
+A zero direction component (either sign) never divides: its slab is (-inf, inf) while the origin
+lies in it, and a mid-plane parameter is +inf or -inf by the side of the origin (on the plane: the
+lower child, which holds the plane as the cells are closed).
+
+The traversal runs all rays of a block in lock step, one leaf per iteration (an explicit per-ray
+stack of node ids and child indices as (rays, max_depth + 1) arrays; the active set shrinks as rays
+finish).  At a leaf every sphere on its list is tested (N_I counts them, after the mailbox check;
+the ray's own sphere is excluded, not counted), and the ray stops when its best hit lies within the
+leaf, t_best <= t_exit.  ``mailbox=True`` tests a sphere at most once per ray (a per-ray history;
+a hit beyond the current leaf is kept in t_best, never lost).
+
+Counters: ``Hits.steps`` = nodes entered (internal nodes + leaves); ``intersect_stats`` returns the
+two counts separately.  ``depth_histogram`` and ``structure_stats`` describe the tree.  Units: t and
+boxes in the scene's length unit; memory in bytes.
+"""
+from __future__ import annotations
+
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from .accelerator import Accelerator, Hits, Option, register
+from .kernel import nearest, pair_hits
+from .rays import Rays
+from .slab import clip
+
+MAX_DEPTH_LIMIT = 40  # beyond ~50 halvings a float64 box stops shrinking
+_BITS = np.array([1, 2, 4], dtype=np.uint8)
+_CHILD_BITS = ((np.arange(8)[:, None] >> np.arange(3)[None, :]) & 1).astype(bool)  # (8, 3): bit k of j
+
+
+def _parse_bool(text):
+    if isinstance(text, str):
+        low = text.strip().lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"expected a boolean, got {text!r}")
+    return bool(text)
+
+
+def _index_dtype(largest: int):
+    return np.int32 if largest < 2**31 - 1 else np.int64
+
+
+@register
+class Octree(Accelerator):
+    name = "octree"
+    OPTIONS = {
+        "leaf_size": Option(8, int, "split a node while it holds more than this many spheres"),
+        "max_depth": Option(12, int, "never split a node at this depth (root: depth 0)"),
+        "max_growth": Option(4.0, float, "refuse a split whose children hold more than this many times the node's "
+                                         "references (inf: Glassner's rule alone)"),
+        "cell_test": Option("exact", str, "sphere/cell criterion: exact (Arvo) or weak (bounding boxes overlap)",
+                            ("exact", "weak")),
+        "mailbox": Option(False, _parse_bool, "test each sphere at most once per ray"),
+        "in_flight": Option(8192, int, "rays traversed in lock step per block (refilled as rays finish)"),
+    }
+    COMMON = {**Accelerator.COMMON, "block": Option(65536, int, "rays per block")}
+
+    # -- build -------------------------------------------------------------------------------------
+    def _check_options(self) -> None:
+        o = self.options
+        for key, low, high in (("leaf_size", 0, None), ("max_depth", 0, MAX_DEPTH_LIMIT), ("in_flight", 2, None)):
+            v = o[key]
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low or (high is not None and v > high):
+                rng = f">= {low}" if high is None else f"in [{low}, {high}]"
+                raise ValueError(f"octree option {key} must be an integer {rng}, got {v!r}")
+        g = o["max_growth"]
+        if isinstance(g, bool) or not isinstance(g, (int, float, np.integer, np.floating)) or math.isnan(g) or g <= 0:
+            raise ValueError(f"octree option max_growth must be a number > 0 (inf allowed), got {g!r}")
+        if not isinstance(o["mailbox"], (bool, np.bool_)):
+            raise ValueError(f"octree option mailbox must be a boolean, got {o['mailbox']!r}")
+
+    def _build(self) -> None:
+        self._check_options()
+        sc = self.scene
+        n = sc.n
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in sc.bounds)
+        if n:
+            lo = np.minimum(lo, (sc.centres - sc.radii[:, None]).min(axis=0))
+            hi = np.maximum(hi, (sc.centres + sc.radii[:, None]).max(axis=0))
+        size = float(max(np.max(hi - lo), np.max(np.abs(lo)), np.max(np.abs(hi)), 1e-300))
+        self.margin = size * 2.0**-40
+        # planes are cen + half * (i 2^(1 - level) - 1): the root's mid-planes pass exactly through
+        # the centre of the scene's box (an eye there lies on them, and gains no degenerate cells)
+        self.cen = (np.asarray(sc.box_lo, np.float64) + np.asarray(sc.box_hi, np.float64)) * 0.5
+        self.half = np.maximum(self.cen - lo, hi - self.cen) + self.margin
+        self.root_lo, self.root_hi = self.plane(np.zeros(3), 0), self.plane(np.full(3, 2), 1)
+        self.rmax = float(sc.radii.max()) if n else 0.0
+        leaf_size, max_depth = int(self.options["leaf_size"]), int(self.options["max_depth"])
+        growth, exact = float(self.options["max_growth"]), self.options["cell_test"] == "exact"
+        centres, radii = sc.centres, sc.radii + self.margin
+
+        level_fc, level_parent, level_leaf_node, level_leaf_sph, level_leaf_lo, level_ijk = [], [], [], [], [], []
+        ijk = np.zeros((1, 3), dtype=np.int64)  # integer coordinates of the level's nodes
+        parent = np.full(1, -1, dtype=np.int64)
+        pn = np.zeros(n, dtype=np.int64)  # (node, sphere) pairs of the current level, sorted by node
+        ps = np.arange(n, dtype=np.int64)
+        base, depth = 0, 0
+        while True:
+            k = ijk.shape[0]
+            cnt = np.bincount(pn, minlength=k)
+            split = (cnt > leaf_size) if depth < max_depth else np.zeros(k, dtype=bool)
+            cell_lo = self.plane(ijk, depth)
+            if split.any():
+                on = split[pn]
+                cpn, cps = pn[on], ps[on]
+                cell_hi = self.plane(ijk + 1, depth)
+                mid = self.plane(2 * ijk + 1, depth + 1)
+                mask = self._child_mask(cell_lo[cpn], mid[cpn], cell_hi[cpn], centres[cps], radii[cps], exact)
+                child_refs = np.bincount(cpn, weights=mask.sum(axis=1), minlength=k)
+                split &= child_refs <= growth * cnt
+            fc = np.full(k, -1, dtype=np.int64)
+            rank = np.cumsum(split) - 1
+            next_base = base + k
+            fc[split] = next_base + 8 * rank[split]
+            level_fc.append(fc)
+            level_parent.append(parent)
+            leaf_pair = ~split[pn]
+            level_leaf_node.append(pn[leaf_pair] + base)
+            level_leaf_sph.append(ps[leaf_pair])
+            level_leaf_lo.append(cell_lo[pn[leaf_pair]])
+            level_ijk.append(ijk)
+            if not split.any():
+                break
+            # the 8 children of each split node, consecutive, child index = x | y << 1 | z << 2
+            sp = np.flatnonzero(split)
+            ijk = (2 * ijk[sp][:, None, :] + _CHILD_BITS[None, :, :]).reshape(-1, 3)
+            parent = np.repeat(sp + base, 8)
+            acc = split[cpn]
+            pair_i, child_j = np.nonzero(mask[acc])
+            child = 8 * rank[cpn[acc][pair_i]] + child_j
+            order = np.argsort(child, kind="stable")  # spheres stay in index order inside a node
+            pn, ps = child[order], cps[acc][pair_i][order]
+            base, depth = next_base, depth + 1
+
+        nodes = base + k
+        idx = _index_dtype(max(nodes, n))
+        self.first_child = np.concatenate(level_fc).astype(idx)
+        self.parent = np.concatenate(level_parent).astype(idx)
+        self.depth = np.concatenate([np.full(len(f), d, np.uint8) for d, f in enumerate(level_fc)])
+        leaf_node = np.concatenate(level_leaf_node)
+        self.offsets = np.zeros(nodes + 1, dtype=_index_dtype(leaf_node.size))
+        np.cumsum(np.bincount(leaf_node, minlength=nodes), out=self.offsets[1:])
+        sph = np.concatenate(level_leaf_sph)
+        self.spheres = sph.astype(_index_dtype(n))
+        # the float32 filter's copy of each entry: centre relative to its leaf's lower corner, r^2
+        self.entry = np.empty((4, sph.size), dtype=np.float32)  # axis-major, like the ray state
+        self.entry[:3] = (centres[sph] - np.concatenate(level_leaf_lo)).T
+        self.entry[3] = sc.radii[sph] ** 2
+        self.tree_depth = depth
+        self._scale = np.ldexp(1.0, 1 - np.arange(depth + 2))  # 2^(1 - level)
+        self._diag = float(np.sqrt(np.sum(self.half**2))) * self._scale  # cell diagonal per level
+        self._build_top(level_ijk, level_fc, nodes)
+
+    def _build_top(self, level_ijk, level_fc, nodes) -> None:
+        """The dense top: for each cell of the regular 2^D0 grid (D0 the deepest level with 8^D0 <= the
+        node count), the deepest node at depth <= D0 holding it.  It starts a ray at the node the first
+        descent of Revelles' traversal reaches, in one step instead of D0 (see ``_start``)."""
+        d0 = 0
+        while d0 < self.tree_depth and 8 ** (d0 + 1) <= nodes:
+            d0 += 1
+        side = 1 << d0
+        top = np.zeros(side**3, dtype=self.first_child.dtype)
+        base = 0
+        for lev in range(d0 + 1):
+            ijk, fc = level_ijk[lev], level_fc[lev]
+            ids = np.arange(base, base + fc.size)
+            base += fc.size
+            pick = np.ones(fc.size, bool) if lev == d0 else fc < 0
+            s_ = 1 << (d0 - lev)
+            g = np.arange(s_)
+            sub = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+            cell = ijk[pick][:, None, :] * s_ + sub[None, :, :]
+            top[((cell[..., 0] * side + cell[..., 1]) * side + cell[..., 2]).ravel()] = np.repeat(ids[pick], sub.shape[0])
+        self.top, self.top_depth = top, d0
+
+    def plane(self, i, level) -> np.ndarray:
+        """Coordinates of the planes with integer index ``i`` at ``level``: cen + half (i 2^(1-level) - 1).
+
+        i 2^(1-level) - 1 is exact, so a plane has one float whatever level names it (the mid-plane of
+        a node is its children's face); the build and the traversal both use this formula."""
+        s = np.ldexp(1.0, 1 - np.asarray(level))
+        u = np.asarray(i, dtype=np.float64) * (s if np.ndim(s) == 0 else s[:, None])
+        return self.cen + self.half * (u - 1.0)
+
+    @staticmethod
+    def _child_mask(plo, mid, phi, c, r, exact: bool) -> np.ndarray:
+        """(P, 8) which octants of each pair's node the sphere meets (closed cells)."""
+        if exact:  # Arvo: per-axis squared distance from the centre to each half, summed
+            dl = np.maximum(np.maximum(plo - c, c - mid), 0.0)
+            du = np.maximum(np.maximum(mid - c, c - phi), 0.0)
+            dl *= dl
+            du *= du
+            d2 = np.where(_CHILD_BITS[None, :, :], du[:, None, :], dl[:, None, :]).sum(axis=2)
+            return d2 <= (r * r)[:, None]
+        lower = c - r[:, None] <= mid
+        upper = c + r[:, None] >= mid
+        return np.where(_CHILD_BITS[None, :, :], upper[:, None, :], lower[:, None, :]).all(axis=2)
+
+    def _structure_arrays(self):
+        return [self.first_child, self.parent, self.depth, self.offsets, self.spheres, self.entry, self.top]
+
+    # -- statistics of the tree -------------------------------------------------------------------
+    def depth_histogram(self) -> np.ndarray:
+        """Leaves per depth (index: depth, root 0)."""
+        return np.bincount(self.depth[self.first_child < 0], minlength=self.tree_depth + 1)
+
+    def structure_stats(self) -> dict:
+        leaf = self.first_child < 0
+        occ = np.diff(self.offsets)[leaf]
+        return {"nodes": int(leaf.size), "leaves": int(leaf.sum()), "internal": int((~leaf).sum()),
+                "depth": int(self.tree_depth), "depth_histogram": self.depth_histogram().tolist(),
+                "references": int(self.spheres.size), "refs_per_sphere": self.spheres.size / max(self.scene.n, 1),
+                "leaf_occupancy_mean": float(occ.mean()), "leaf_occupancy_max": int(occ.max(initial=0)),
+                "empty_leaves": int((occ == 0).sum()), "memory_bytes": self.memory_bytes}
+
+    def info(self) -> dict:
+        return {**super().info(), "structure": self.structure_stats()}
+
+    # -- queries ----------------------------------------------------------------------------------
+    def _intersect(self, rays: Rays) -> Hits:
+        return self._trace(rays)[0]
+
+    def intersect_stats(self, rays: Rays) -> tuple[Hits, dict]:
+        """Like ``intersect``, plus per-ray counters: ``leaf_steps`` (leaves visited) and
+        ``internal_steps`` (internal nodes entered); ``Hits.steps`` is their sum."""
+        self._check_rays(rays)
+        m, block = len(rays), int(self.options["block"])
+        spans = [slice(s, min(s + block, m)) for s in range(0, m, block)]
+        workers = int(self.options["workers"]) or (os.cpu_count() or 1)
+        if workers == 1 or len(spans) <= 1:
+            parts = [self._trace(rays[s]) for s in spans]
+        else:
+            with ThreadPoolExecutor(max_workers=min(workers, len(spans))) as pool:
+                parts = list(pool.map(lambda s: self._trace(rays[s]), spans))
+        hits = Hits.concat([p[0] for p in parts])
+        cat = (lambda i: np.concatenate([p[i] for p in parts])) if parts else (lambda i: np.zeros(0, np.int64))
+        return hits, {"leaf_steps": cat(1), "internal_steps": cat(2)}
+
+    def _trace(self, rays: Rays):
+        m = len(rays)
+        best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+        tests = np.zeros(m, np.int64)
+        leaf_steps, internal_steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
+        if m == 0 or self.scene.n == 0:
+            return Hits(best_t, best_i, tests, leaf_steps + internal_steps), leaf_steps, internal_steps
+        t_in, _, enter = clip(rays.origins, rays.directions, self.root_lo, self.root_hi)
+        queue = np.flatnonzero(enter)  # rays that meet the root, started in order as others finish
+        width = int(self.options["in_flight"])
+        has_own = bool((rays.origin_sphere[queue] >= 0).any())
+        mailbox = bool(self.options["mailbox"])
+        fc_all, parent_all, offs, sph_all, entry = self.first_child, self.parent, self.offsets, self.spheres, self.entry
+        centres, radii = self.scene.centres, self.scene.radii
+        cen, half = self.cen[:, None], self.half[:, None]
+        scale, diag = self._scale, self._diag
+        eps32, eps64 = float(np.finfo(np.float32).eps), float(np.finfo(np.float64).eps)
+        # per-ray state, axis-major (rows contiguous) and packed so that retiring rays is two gathers:
+        # F rows: origin 0:3, direction 3:6, 1/direction 6:9, t_cur 9
+        # I rows: integer coordinates 0:3, level 3, node 4, ray 5, origin sphere 6
+        F, I = np.empty((10, 0)), np.empty((7, 0), dtype=np.int64)
+        hist, hcount = np.full((0, 16), -1, dtype=self.spheres.dtype), np.zeros(0, dtype=np.int64)
+        has_zero, taken, k = False, 0, 0
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            while True:
+                if k < width // 2 and taken < queue.size:  # refill the working set from the queue
+                    new = queue[taken:taken + width - k]
+                    taken += new.size
+                    Fn = np.empty((10, new.size))
+                    Fn[0:3] = rays.origins[new].T
+                    Fn[3:6] = rays.directions[new].T
+                    np.divide(1.0, Fn[3:6], out=Fn[6:9])
+                    Fn[9] = t_in[new]
+                    In = np.zeros((7, new.size), dtype=np.int64)
+                    In[5] = new
+                    In[6] = rays.origin_sphere[new]
+                    self._start(Fn, In)
+                    internal_steps[new] += In[3]
+                    # a zero (or subnormal) component: the ray is parallel to that axis's planes
+                    has_zero = has_zero or not bool(np.isfinite(Fn[6:9]).all())
+                    F, I = np.concatenate([F, Fn], axis=1), np.concatenate([I, In], axis=1)
+                    if mailbox:
+                        hist = np.concatenate([hist, np.full((new.size, hist.shape[1]), -1, hist.dtype)])
+                        hcount = np.concatenate([hcount, np.zeros(new.size, np.int64)])
+                    k = F.shape[1]
+                if k == 0:
+                    break
+                o, d, inv, tcur = F[0:3], F[3:6], F[6:9], F[9]
+                ijk, level, node, rid = I[0:3], I[3], I[4], I[5]
+                neg = d < 0  # -0.0 is not negative: a zero component is never mirrored
+                zero = ~np.isfinite(inv) if has_zero else None
+                # descend to the leaf holding the ray at t_cur (Revelles' first_node)
+                inner = np.flatnonzero(fc_all.take(node) >= 0)
+                if inner.size:
+                    self._descend(F, I, inner, has_zero, internal_steps)
+                # the leaf: its box, and its exit through the mirrored far face (Revelles' new_node:
+                # the smallest exit parameter)
+                sc = scale.take(level)
+                leaf_lo = cen + half * (ijk * sc - 1.0)
+                t1 = (cen + half * ((ijk + ~neg) * sc - 1.0) - o) * inv
+                if has_zero:
+                    t1[zero] = np.inf
+                t_exit = np.minimum(np.minimum(t1[0], t1[1]), t1[2])
+                axis = np.where(t1[0] == t_exit, 0, np.where(t1[1] == t_exit, 1, 2))
+                rows = np.arange(k)
+                # test every sphere on the leaf's list
+                start = offs.take(node)
+                cnt = (offs.take(node + 1) - start).astype(np.int64)
+                total = int(cnt.sum())
+                if total:
+                    cum = np.cumsum(cnt)
+                    pos = np.arange(total) + np.repeat(start - (cum - cnt), cnt)
+                    passed = self._filter(o, d, tcur, leaf_lo, diag.take(level), cnt, entry, pos, eps32, eps64)
+                    ntest = cnt
+                    sph = None
+                    if has_own or mailbox:
+                        pr = np.repeat(rows, cnt)
+                        sph = sph_all.take(pos).astype(np.int64)
+                        keep = sph != I[6].take(pr) if has_own else np.ones(total, dtype=bool)
+                        if mailbox:
+                            keep &= ~self._seen(hist, hcount, pr, sph)
+                            hist = self._remember(hist, hcount, pr[keep], sph[keep], k)
+                        if not keep.all():
+                            ntest = np.bincount(pr[keep], minlength=k)
+                            passed &= keep
+                    tests[rid] += ntest
+                    cand = np.flatnonzero(passed)
+                    if cand.size:
+                        pc = np.searchsorted(cum, cand, side="right")
+                        sc_ = sph.take(cand) if sph is not None else sph_all.take(pos.take(cand)).astype(np.int64)
+                        t = pair_hits(o.take(pc, axis=1).T, d.take(pc, axis=1).T, centres.take(sc_, axis=0),
+                                      radii.take(sc_), self.dtype)
+                        nearest(rid.take(pc), t, sc_, best_t, best_i)
+                leaf_steps[rid] += 1
+                # pop (Revelles' new_node, returning while the exit bit is set): the stack of mirrored
+                # child indices is the binary expansion of the coordinate XOR a, so the levels to pop
+                # are the trailing ones of the mirrored coordinate on the exit axis
+                i_ax = ijk[axis, rows]
+                step = 1 - 2 * neg[axis, rows].astype(np.int64)
+                nxt = i_ax + step
+                go = (best_t.take(rid) > t_exit) & (nxt >= 0) & (nxt < (np.int64(1) << level))
+                if not go.all():
+                    keep_i = np.flatnonzero(go)
+                    F, I = F.take(keep_i, axis=1), I.take(keep_i, axis=1)
+                    i_ax, nxt, step, axis, t_exit = (v.take(keep_i) for v in (i_ax, nxt, step, axis, t_exit))
+                    if mailbox:
+                        hist, hcount = hist.take(keep_i, axis=0), hcount.take(keep_i)
+                    k = keep_i.size
+                    rows = np.arange(k)
+                up = np.frexp((i_ax ^ nxt).astype(np.float64))[1] - 1  # levels above the leaf
+                node = I[4].copy()
+                for s_ in range(int(up.max(initial=0))):
+                    sel = np.flatnonzero(up > s_)
+                    node[sel] = parent_all.take(node.take(sel))
+                I[0:3] >>= up
+                I[axis, rows] = nxt >> up
+                I[3] -= up
+                I[4] = node + (step << axis)
+                F[9] = t_exit
+        return Hits(best_t, best_i, tests, leaf_steps + internal_steps), leaf_steps, internal_steps
+
+    def _descend(self, F, I, inner, has_zero, internal_steps) -> None:
+        """Take the rays ``inner`` (at internal nodes) down to the leaf holding them at t_cur, one
+        level per pass (Revelles' first_node): bit k of the mirrored child index is set iff the
+        mid-plane parameter t_mk <= t_cur, i.e. the actual child bit is (t_mk <= t_cur) XOR (d_k < 0);
+        a zero component takes the side of the origin (on the plane: the lower child)."""
+        fc_all, cen, half, scale = self.first_child, self.cen[:, None], self.half[:, None], self._scale
+        o, d, inv = (np.take(F[r:r + 3], inner, axis=1) for r in (0, 3, 6))
+        tc = F[9].take(inner)
+        neg = d < 0
+        zero = ~np.isfinite(inv) if has_zero else None
+        ijk, lev, node = np.take(I[0:3], inner, axis=1), I[3].take(inner), I[4].take(inner)
+        rid, idx = I[5].take(inner), inner
+        fcn = fc_all.take(node).astype(np.int64)
+        while True:
+            i2 = 2 * ijk + 1
+            mid = cen + half * (i2 * scale.take(lev + 1) - 1.0)
+            bit = ((mid - o) * inv <= tc) ^ neg
+            if has_zero:
+                bit = np.where(zero, o > mid, bit)
+            ijk = i2 - 1 + bit
+            node = fcn + bit[0] + 2 * bit[1] + 4 * bit[2]
+            lev = lev + 1
+            internal_steps[rid] += 1
+            fcn = fc_all.take(node).astype(np.int64)
+            more = fcn >= 0
+            if more.all():
+                continue
+            out = ~more
+            at = idx[out]
+            for r in range(3):
+                I[r][at] = ijk[r][out]
+            I[3][at] = lev[out]
+            I[4][at] = node[out]
+            if not more.any():
+                return
+            keep = np.flatnonzero(more)
+            o, d, inv, neg, ijk = (np.take(v, keep, axis=1) for v in (o, d, inv, neg, ijk))
+            if has_zero:
+                zero = np.take(zero, keep, axis=1)
+            tc, lev, node, rid, idx, fcn = (v.take(keep) for v in (tc, lev, node, rid, idx, fcn))
+
+    def _start(self, F, I) -> None:
+        """Place fresh rays (state F, I at the root) at the node Revelles' first descent reaches at
+        their entry parameter t_cur, stopping at depth D0 (the dense top): per axis the descent is a
+        binary search, child bit = the ray is past the mid-plane, (t_m <= t_cur) XOR (d < 0), or the
+        origin is above it for a zero component.  That predicate is monotone over the 2^D0 - 1 planes
+        of depth D0, which are the same floats as the mid-planes of every level above (``plane``),
+        so the cell index is the number of planes it holds for: estimated from the entry point and
+        corrected until the predicate agrees at both neighbouring planes.  The ancestors entered on
+        the way are counted as internal steps by the caller (the level of the node)."""
+        d0 = self.top_depth
+        if d0 == 0:
+            return
+        side = np.int64(1) << d0
+        sc = self._scale[d0]
+        cell = np.zeros(F.shape[1], dtype=np.int64)
+        for a in range(3):
+            o, d, inv, tcur = F[a], F[3 + a], F[6 + a], F[9]
+            neg, zero = d < 0, ~np.isfinite(inv)
+            c, h = self.cen[a], self.half[a]
+            est = np.floor((o + tcur * d - (c - h)) / (2.0 * h) * side)
+            i = np.clip(np.nan_to_num(est, nan=0.0), 0, side - 1).astype(np.int64)
+
+            def past(j):  # the ray is past plane j of depth d0 (on its upper side)
+                pl = c + h * (j * sc - 1.0)
+                return np.where(zero[j_rows], o[j_rows] > pl, ((pl - o[j_rows]) * inv[j_rows] <= tcur[j_rows]) ^ neg[j_rows])
+
+            todo = np.arange(i.size)
+            while todo.size:
+                j_rows = todo
+                ii = i[todo]
+                down = (ii >= 1) & ~past(ii)
+                up = (ii + 1 <= side - 1) & past(np.minimum(ii + 1, side - 1))
+                i[todo] = ii - down + up
+                todo = todo[down | up]
+            I[a] = i
+            cell = cell * side + i
+        node = self.top[cell].astype(np.int64)
+        lev = self.depth[node].astype(np.int64)
+        I[0:3] >>= d0 - lev
+        I[3] = lev
+        I[4] = node
+
+    def _filter(self, o, d, tcur, leaf_lo, diag, cnt, entry, pos, eps32, eps64) -> np.ndarray:
+        """Which pairs the exact kernel may call a hit, by a float32 filter (one flag per pair).
+
+        From q = o + t_cur d - leaf corner (a point of the ray near the leaf) and the entry's centre e
+        relative to that corner, a hit needs r^2 - |f|^2 + (f.d)^2 >= 0 with f = e - q (the squared
+        distance from the centre to the ray's line).  The pair is kept when that is >= -margin, with
+        margin = 64 eps32 R^2 + 64 eps64 S^2 (R >= |f| + r: the float32 rounding of the casts and
+        products; S bounds the coordinates: the float64 rounding of q and of the kernel's own disc),
+        a few times the worst-case rounding, so no hit the kernel finds is dropped."""
+        q = o + tcur * d - leaf_lo
+        reach = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]) + diag + 2.0 * self.rmax
+        big = np.abs(o).sum(axis=0) + np.abs(tcur) + np.abs(leaf_lo).sum(axis=0) + reach
+        margin = (64.0 * eps32) * reach * reach + (64.0 * eps64) * big * big
+        q32, d32 = q.astype(np.float32), d.astype(np.float32)
+        fx = entry[0].take(pos) - np.repeat(q32[0], cnt)
+        fy = entry[1].take(pos) - np.repeat(q32[1], cnt)
+        fz = entry[2].take(pos) - np.repeat(q32[2], cnt)
+        b = fx * np.repeat(d32[0], cnt)
+        b += fy * np.repeat(d32[1], cnt)
+        b += fz * np.repeat(d32[2], cnt)
+        b *= b
+        b += entry[3].take(pos)
+        fx *= fx
+        fy *= fy
+        fz *= fz
+        b -= fx
+        b -= fy
+        b -= fz
+        return b >= -np.repeat(margin.astype(np.float32), cnt)
+
+    @staticmethod
+    def _seen(hist, hcount, pr, sph) -> np.ndarray:
+        """Which (ray, sphere) pairs were tested before (the mailbox): compare with each ray's history."""
+        width = int(hcount[pr].max(initial=0))
+        if width == 0:
+            return np.zeros(pr.size, dtype=bool)
+        return (hist[pr, :width] == sph[:, None]).any(axis=1)
+
+    @staticmethod
+    def _remember(hist, hcount, pr, sph, k):
+        """Append the tested pairs to their rays' histories (pairs come grouped by ray)."""
+        new = np.bincount(pr, minlength=k)
+        need = int((hcount + new).max())
+        if need > hist.shape[1]:
+            grown = np.full((hist.shape[0], max(need, 2 * hist.shape[1])), -1, dtype=hist.dtype)
+            grown[:, :hist.shape[1]] = hist
+            hist = grown
+        first = np.flatnonzero(np.r_[True, pr[1:] != pr[:-1]])
+        rank = np.arange(pr.size) - np.repeat(first, np.diff(np.r_[first, pr.size]))
+        hist[pr, hcount[pr] + rank] = sph
+        hcount += new
+        return hist
