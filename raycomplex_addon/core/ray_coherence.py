@@ -1,0 +1,315 @@
+"""Ray coherence (Ohta and Maekawa 1987, "Ray coherence theorem and constant time ray tracing
+algorithm"; section 4 and Tables 1, 2 and 4 of the paper).
+
+The theorem.  A ray leaving any point of a ball A (centre c_i, radius R_i) that hits a ball B
+(c_j, r_j) makes an angle of at most arcsin((R_i + r_j) / |c_j - c_i|) with c_j - c_i: moving the
+ray's start to c_i moves B by at most R_i, so the ray from c_i hits the ball (c_j, R_i + r_j).
+Overlapping balls (|c_j - c_i| <= R_i + r_j) can be hit in every direction.  The hit is at least
+lb = |c_j - c_i| - R_i - r_j away (clamped at 0).
+
+Structure.  Every origin object (each sphere, radius R_i = r_i, and the eye, R = 0) has a direction
+cube (:mod:`direction_cube`, N x N cells per face, option ``N``).  A cell's list holds, in order of
+lb, the spheres whose cone meets the cell's bounding cone (:func:`direction_cube.cone_meets`).  A
+query looks up the cell of the ray's direction in its origin's cube and tests the list in order,
+stopping when the next lb exceeds the best hit (ties are tested, so the lowest-index rule of the
+brute force holds): it tests exactly the list's spheres with lb <= t*, which is N_I.
+
+What is stored (memory).  A dense cube per sphere is out of reach: a sphere j at distance D covers
+about 6 N^2 / D^2 cells of sphere i's cube, so cube i holds about 9000 H entries up to a distance H
+(N = 100, c = 5 %): 10^5 cubes of 10^5 entries.  And no per-sphere list can be complete and small:
+from a sphere thousands of others are visible (the first hit of some direction).  So:
+
+* The eye cube is stored for real (CSR: ``eye_offsets`` per cell, ``eye_lists``), built on the first
+  eye ray when ``lazy`` (default), else at build time.  Its lists are truncated soundly: once a
+  sphere j covers the whole cell (every ray of the cell hits it, :func:`direction_cube.cone_covers`,
+  so at most U_j = |c_j - eye| + r_j away), spheres with lb > min U_j are dropped.
+* A sphere's cube is stored as the union of its cells' lists up to a horizon: the ``list_size``
+  spheres of smallest lb (``sphere_lists``, one row per sphere), and the horizon H_i below which the
+  row holds every sphere (``horizon``, from the KD-tree distance of the first sphere left out).  A
+  cell's list is the row filtered by the cell's cone test, evaluated when a ray uses the cell (a
+  cell is met by about one ray of 10^6 at n = 10^5, so caching cells would only cost memory).
+  A ray whose best hit is below H_i is answered exactly (every sphere left out starts at or beyond
+  H_i); the others are finished by the uniform grid (:mod:`grid`, exact, its tests added to N_I).
+
+Rays must start on an origin object: a ray with ``origin_sphere`` i >= 0 must start in the ball
+of sphere i (its surface, up to a rounding tolerance), a ray with ``origin_sphere`` -1 exactly at
+the eye; any other ray is a ValueError (use the 'surface' or the 'eye' origin model).
+
+Lower bounds carry a margin of 64 eps (of the kernel's dtype) times the scene's scale, so a sphere is
+never skipped for rounding.  Units: lengths in the scene's unit, angles in radians.
+"""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from ._validate import as_finite_array
+from .accelerator import Accelerator, Hits, Option, register
+from .direction_cube import all_cells, cell_cones, cell_of, cone_covers, cone_meets
+from .kernel import nearest, pair_hits
+from .rays import Rays
+
+ORIGIN_TOL = 1e-9  # rays from sphere i may start up to this times the scene's scale outside it
+
+
+def _parse_point(text):
+    if isinstance(text, str):
+        return tuple(float(x) for x in text.split(","))
+    return text
+
+
+def _parse_bool(text):
+    if isinstance(text, str):
+        return text.strip().lower() in ("1", "true", "yes", "on")
+    return bool(text)
+
+
+def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w = b - a
+    return np.sqrt(np.einsum("...j,...j->...", w, w))
+
+
+@register
+class RayCoherence(Accelerator):
+    name = "ray_coherence"
+    OPTIONS = {
+        "N": Option(100, int, "direction cube cells per face side (the paper's tables: 100)"),
+        "eye": Option(None, _parse_point, "the eye x,y,z (default: the centre of the scene's cube)"),
+        "list_size": Option(48, int, "spheres kept per sphere cube (its horizon: the first sphere left out)"),
+        "lazy": Option(True, _parse_bool, "build the eye cube on the first eye ray (else at build time)"),
+    }
+    COMMON = {**Accelerator.COMMON, "block": Option(4096, int, "rays per block")}
+    DEFAULT_ORIGINS = "surface"
+    _truncate_eye = True  # the coverage truncation of the eye cube (tests switch it off to compare)
+
+    # -- build -------------------------------------------------------------------------------------
+    def _build(self) -> None:
+        sc = self.scene
+        for key in ("N", "list_size"):
+            v = self.options[key]
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"ray_coherence option {key} must be a positive integer, got {key}={v!r}")
+        self.N = int(self.options["N"])
+        eye = self.options["eye"]
+        self.eye = sc.centre.astype(float) if eye is None else as_finite_array(eye, "eye", shape=(3,))
+        self.options["eye"] = self.eye.tolist()
+        n = sc.n
+        scale = 1.0 + float(np.max(np.abs(self.eye)))
+        if n:
+            scale += float(np.max(np.abs(sc.centres))) + float(sc.radii.max())
+        self.tol = 64.0 * float(np.finfo(self.dtype).eps) * scale
+        self.origin_tol = ORIGIN_TOL * scale
+        self._R = sc.radii + self.origin_tol  # origin balls of the sphere cubes
+        self._lock = threading.Lock()
+        self.eye_offsets = self.eye_lists = None
+        self._build_sphere_lists()
+        self.fallback = None
+        if n:
+            from .accelerator import build
+            self.fallback = build("grid", sc, dtype=self.options["dtype"], workers=1)
+        if not self.options["lazy"]:
+            self._build_eye_cube()
+
+    def _lb(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Lower bound of the hit distance from origin sphere i to sphere j (with the margin)."""
+        sc = self.scene
+        return np.maximum(_dist(sc.centres[i], sc.centres[j]) - self._R[i] - sc.radii[j], 0.0) - self.tol
+
+    def _build_sphere_lists(self) -> None:
+        sc, n = self.scene, self.scene.n
+        K = min(int(self.options["list_size"]), max(n - 1, 0))
+        self.sphere_lists = np.full((n, K), -1, np.int32)
+        self.horizon = np.full(n, np.inf)
+        if n < 2 or K == 0:
+            return
+        from scipy.spatial import cKDTree
+        tree = cKDTree(sc.centres)
+        q = min(K + 1, n)
+        step = 20000
+        rmax = float(sc.radii.max())
+        for s in range(0, n, step):
+            e = min(s + step, n)
+            dist, idx = tree.query(sc.centres[s:e], k=q)
+            dist, idx = dist.reshape(e - s, q), idx.reshape(e - s, q)
+            rows = np.arange(s, e)
+            own = idx == rows[:, None]
+            # drop self (or, for K + 1 coincident centres without self, the last one)
+            drop = np.where(own.any(1), np.argmax(own, 1), q - 1)
+            keep = np.ones_like(own)
+            keep[np.arange(e - s), drop] = False
+            idx = idx[keep].reshape(e - s, q - 1)
+            lb = self._lb(np.repeat(rows, q - 1), idx.ravel()).reshape(e - s, q - 1)
+            order = np.argsort(lb, axis=1, kind="stable")
+            self.sphere_lists[s:e] = np.take_along_axis(idx, order, 1)
+            if q < n:  # spheres not returned are at least dist[:, -1] away (KD-tree rounding: tol)
+                far = dist[:, -1] * (1 - 1e-12) - self._R[s:e] - rmax - 2 * self.tol
+                self.horizon[s:e] = np.maximum(far, 0.0) - self.tol
+
+    def _build_eye_cube(self) -> None:
+        sc, N = self.scene, self.N
+        face, iu, iv = all_cells(N)
+        axes, delta = cell_cones(face, iu, iv, N)
+        cells = 6 * N * N
+        w = sc.centres - self.eye
+        dist = _dist(self.eye[None, :], sc.centres) if sc.n else np.zeros(0)
+        lb = np.maximum(dist - sc.radii, 0.0) - self.tol
+        if sc.n:
+            from scipy.spatial import cKDTree
+            tree = cKDTree(axes)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                alpha = np.arcsin(np.clip(np.where(dist > 0, sc.radii / np.where(dist > 0, dist, 1), 1.0), 0, 1))
+            ang = np.minimum(alpha + float(delta.max()) + 1e-6, np.pi)
+            chord = 2.0 * np.sin(ang / 2.0) + 1e-9
+            wide = (dist <= sc.radii) | (ang > 1.0)
+            unit = np.where(dist[:, None] > 0, w / np.where(dist > 0, dist, 1)[:, None], 0.0)
+            narrow = np.flatnonzero(~wide)
+            found = tree.query_ball_point(unit[narrow], chord[narrow]) if narrow.size else []
+            counts = np.array([len(f) for f in found], np.int64)
+            sph = [np.repeat(narrow, counts)] if narrow.size else []
+            cel = [np.concatenate([np.asarray(f, np.int64) for f in found])] if counts.sum() else []
+            for j in np.flatnonzero(wide):
+                sph.append(np.full(cells, j, np.int64))
+                cel.append(np.arange(cells, dtype=np.int64))
+            sph = np.concatenate(sph) if sph else np.zeros(0, np.int64)
+            cel = np.concatenate(cel) if cel else np.zeros(0, np.int64)
+            meet = cone_meets(axes[cel], delta[cel], w[sph], dist[sph], sc.radii[sph])
+            sph, cel = sph[meet], cel[meet]
+            covers = cone_covers(axes[cel], delta[cel], w[sph], dist[sph], 0.0, sc.radii[sph])
+            # sound truncation: drop spheres starting beyond min U_j of the cell's covering spheres
+            bound = np.full(cells, np.inf)
+            np.minimum.at(bound, cel[covers], dist[sph[covers]] + sc.radii[sph[covers]] + self.tol)
+            keep = (lb[sph] <= bound[cel]) | (not self._truncate_eye)
+            sph, cel = sph[keep], cel[keep]
+            order = np.lexsort((sph, lb[sph], cel))
+            sph, cel = sph[order], cel[order]
+        else:
+            sph = cel = np.zeros(0, np.int64)
+        offsets = np.zeros(cells + 1, np.int64)
+        offsets[1:] = np.cumsum(np.bincount(cel, minlength=cells))
+        self.eye_lists = sph.astype(np.int32)
+        self.eye_offsets = offsets.astype(np.int32 if offsets[-1] < 2**31 else np.int64)
+
+    def _structure_arrays(self):
+        arrays = [self.sphere_lists, self.horizon]
+        if self.eye_lists is not None:
+            arrays += [self.eye_lists, self.eye_offsets]
+        if self.fallback is not None:
+            arrays += self.fallback._structure_arrays()
+        return arrays
+
+    def info(self) -> dict:
+        out = super().info()
+        out["eye_cube_entries"] = None if self.eye_lists is None else int(self.eye_lists.size)
+        return out
+
+    # -- query -------------------------------------------------------------------------------------
+    def _check_rays(self, rays: Rays) -> None:
+        super()._check_rays(rays)
+        sc = self.scene
+        os_ = rays.origin_sphere
+        at_eye = np.all(rays.origins == self.eye, axis=1)
+        bad = (os_ < 0) & ~at_eye
+        s = np.flatnonzero(os_ >= 0)
+        if s.size:
+            off = _dist(sc.centres[os_[s]], rays.origins[s]) > self._R[os_[s]]
+            bad[s[off]] = True
+        if bad.any():
+            k = int(np.argmax(bad))
+            where = (f"leaves sphere {int(os_[k])} (centre {sc.centres[os_[k]].tolist()}, radius {float(sc.radii[os_[k]])})"
+                     if os_[k] >= 0 else f"is not at the eye {self.eye.tolist()}")
+            raise ValueError(f"ray_coherence answers rays that start on an origin object only: ray {k} starts at "
+                             f"{rays.origins[k].tolist()} and {where}; use the 'surface' or the 'eye' origin model")
+
+    def _intersect(self, rays: Rays) -> Hits:
+        m = len(rays)
+        best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+        tests, steps = np.zeros(m, np.int64), np.ones(m, np.int64)
+        from_sphere = np.flatnonzero(rays.origin_sphere >= 0)
+        from_eye = np.flatnonzero(rays.origin_sphere < 0)
+        if from_eye.size and self.scene.n:
+            if self.eye_lists is None:
+                with self._lock:
+                    if self.eye_lists is None:
+                        self._build_eye_cube()
+            self._eye_rays(rays, from_eye, best_t, best_i, tests)
+        if from_sphere.size:
+            late = self._sphere_rays(rays, from_sphere, best_t, best_i, tests)
+            if late.size:
+                sub = Rays(rays.origins[late], rays.directions[late], rays.origin_sphere[late], rays.model)
+                h = self.fallback._intersect(sub)
+                best_t[late], best_i[late] = h.t, h.index
+                tests[late] += h.tests
+                steps[late] += h.steps
+        return Hits(best_t, best_i, tests, steps)
+
+    def _eye_rays(self, rays, sel, best_t, best_i, tests) -> None:
+        """Eye cube: each ray walks its cell's list in doubling chunks, tests the entries with
+        lb <= its best hit, and retires once the next entry starts beyond it."""
+        sc = self.scene
+        cell = cell_of(rays.directions[sel], self.N)[0]
+        start = self.eye_offsets[cell].astype(np.int64)
+        length = self.eye_offsets[cell + 1].astype(np.int64) - start
+        pos, size = 0, 4
+        active = np.arange(sel.size)[length > 0]
+        tested_ray, tested_lb = [], []
+        while active.size:
+            take = np.minimum(length[active] - pos, size)
+            ray_l = np.repeat(active, take)
+            entry = np.repeat(start[active] + pos, take) + (np.arange(ray_l.size) - np.repeat(np.cumsum(take) - take, take))
+            sph = self.eye_lists[entry].astype(np.int64)
+            ray = sel[ray_l]
+            lb = np.maximum(_dist(self.eye[None, :], sc.centres[sph]) - sc.radii[sph], 0.0) - self.tol
+            go = lb <= best_t[ray]
+            ray, sph, lb, ray_l = ray[go], sph[go], lb[go], ray_l[go]
+            t = pair_hits(rays.origins[ray], rays.directions[ray], sc.centres[sph], sc.radii[sph], self.dtype)
+            nearest(ray, t, sph, best_t, best_i)
+            tested_ray.append(ray), tested_lb.append(lb)
+            pos += size
+            size *= 2
+            nxt = active[length[active] > pos]
+            if nxt.size:
+                e = self.eye_lists[start[nxt] + pos].astype(np.int64)
+                nlb = np.maximum(_dist(self.eye[None, :], sc.centres[e]) - sc.radii[e], 0.0) - self.tol
+                nxt = nxt[nlb <= best_t[sel[nxt]]]
+            active = nxt
+        if tested_ray:
+            ray, lb = np.concatenate(tested_ray), np.concatenate(tested_lb)
+            np.add.at(tests, ray[lb <= best_t[ray]], 1)  # the sequential count: entries with lb <= t*
+
+    def _sphere_rays(self, rays, sel, best_t, best_i, tests) -> np.ndarray:
+        """Sphere cubes: the origin's row filtered by the cell's cone test is the cell's list; test
+        it in lb order in chunks.  Returns the rays left for the fallback (best hit >= horizon)."""
+        sc = self.scene
+        i = rays.origin_sphere[sel]
+        K = self.sphere_lists.shape[1]
+        if K == 0:
+            return sel
+        _, face, iu, iv = cell_of(rays.directions[sel], self.N)
+        a, delta = cell_cones(face, iu, iv, self.N)
+        J = self.sphere_lists[i].astype(np.int64)  # (m, K)
+        valid = J >= 0
+        Jc = np.where(valid, J, 0)
+        w = sc.centres[Jc] - sc.centres[i][:, None, :]
+        dist = np.sqrt(np.einsum("ijk,ijk->ij", w, w))
+        member = valid & cone_meets(a[:, None, :], delta[:, None], w, dist, self._R[i][:, None] + sc.radii[Jc])
+        lb = np.where(valid, np.maximum(dist - self._R[i][:, None] - sc.radii[Jc], 0.0) - self.tol, np.inf)
+        lb_m = np.where(member, lb, np.inf)
+        rest = np.minimum.accumulate(lb_m[:, ::-1], axis=1)[:, ::-1]  # min lb of members from k on
+        active = np.arange(sel.size)
+        pos, size = 0, 8
+        while active.size and pos < K:
+            e = min(pos + size, K)
+            bt = best_t[sel[active]]
+            go = lb_m[active, pos:e] <= bt[:, None]
+            rl, kl = np.nonzero(go)
+            ray_l = active[rl]
+            ray, sph = sel[ray_l], J[ray_l, pos + kl]
+            t = pair_hits(rays.origins[ray], rays.directions[ray], sc.centres[sph], sc.radii[sph], self.dtype)
+            nearest(ray, t, sph, best_t, best_i)
+            pos, size = e, size * 2
+            if pos < K:
+                active = active[rest[active, pos] <= best_t[sel[active]]]
+        tests[sel] += np.sum(lb_m <= best_t[sel][:, None], axis=1)
+        h = self.horizon[i]
+        return sel[(best_t[sel] >= h) & np.isfinite(h)]  # an infinite horizon: the row is complete
