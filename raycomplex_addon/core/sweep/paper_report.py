@@ -1,0 +1,46 @@
+"""report.md and plots of the paper reproduction (:mod:`paper`)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from .report import fmt, md_table, plot_accuracy, plot_vs_n
+from .store import atomic_write_text
+
+COLUMNS = [("c", "c [%]", ".3g"), ("n", "n", "d"),
+           (lambda r: None if r.get("paper_theory_lo") is None else f"[{r['paper_theory_lo']:g}, {r['paper_theory_hi']:g}]", "paper E[N_I] (theory)", "s"),
+           ("paper_N_I", "paper N_I", ".4g"),
+           (lambda r: f"{r['N_I_mean']:.4g} +- {r['N_I_ci95']:.2g}", "ours N_I +- 95 %", "s"),
+           ("ratio_N_I", "ratio", ".3f"), ("paper_M_MB", "paper M [MB]", ".3g"), ("memory_mb", "ours M [MB]", ".3g"),
+           ("ratio_M", "ratio", ".3f"), ("hit_rate", "hit rate", ".3f"), ("build_s", "build [s]", ".3g"),
+           ("query_s", "query [s]", ".3g")]
+
+
+def write_paper_report(out, rows, notes, sections, info) -> None:
+    out = Path(out)
+    plots = out / "plots"
+    lines = ["# Reproduction of the paper's Tables 3 to 6", "",
+             f"{info['rays']} rays per row{' (target relative half-width ' + str(info['target_ci']) + ')' if info.get('target_ci') else ''}; "
+             f"{'quick run (reduced rows); ' if info['quick'] else ''}tables in {info['tables_s']:.0f} s, everything in "
+             f"{info['total_s']:.0f} s (wall).",
+             "N_I: ray-sphere intersection tests per ray, ours with its 95 % half-width (batch means over the rays, "
+             "core/stats.py). M: the structure's arrays in MB (2^20 bytes). ratio = ours / paper. Paper values are "
+             "null where its copy has none (c = 2 % and 20 %, Table 3 n = 10000 at c >= 1 %): those rows are ours alone.",
+             "Scenes: fixed count n, r = 1, centres uniform in a cube (section 5); rays: origins uniform in the cube "
+             "(`volume`), directions uniform; one scene and one ray set per row (seed in results.json).", ""]
+    lines += [f"- {n}" for n in notes]
+    for k in sorted({r["table"] for r in rows}):
+        rs = [r for r in rows if r["table"] == k]
+        opts = ", ".join(f"{a} = {b}" for a, b in rs[0]["set_options"].items())
+        lines += ["", f"## Table {k}: {rs[0]['algorithm']} ({opts})", "", md_table(rs, COLUMNS)]
+        if plot_vs_n(rs, plots / f"table{k}_n_i.png", "N_I_mean", "N_I", "N_I_ci95", f"Table {k}: N_I against n (dotted: paper)"):
+            lines += ["", f"![Table {k} N_I](plots/table{k}_n_i.png)"]
+        if plot_vs_n(rs, plots / f"table{k}_memory.png", "memory_mb", "M [MB]", None, f"Table {k}: memory against n (dotted: paper)"):
+            lines += ["", f"![Table {k} memory](plots/table{k}_memory.png)"]
+    for key in ("protocol", "ablations", "growth", "accuracy"):
+        sec = sections.get(key)
+        if sec:
+            lines += ["", f"## {sec['title']}", "", sec["text"]]
+    acc = sections.get("accuracy")
+    if acc:
+        plot_accuracy([r for r in acc["rows"] if r.get("target_ci")], plots / "accuracy_vs_time.png")
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
