@@ -63,6 +63,7 @@ from .slab import clip
 
 RESOLUTIONS = ("pow2", "proportional", "explicit")
 CELL_TESTS = ("exact", "weak")
+BUILD_CHUNK = 1 << 15  # spheres per build chunk
 PAD = 2.0**-30  # list padding, relative to the grid's scale (box extent plus its distance from 0)
 
 
@@ -99,6 +100,18 @@ def index_dtype(limit: int, smallest=np.uint16):
     if limit < 2**31:
         return np.int32
     return np.int64
+
+
+def stable_argsort(keys: np.ndarray, limit: int) -> np.ndarray:
+    """A stable argsort of non-negative integer keys < limit, by 16-bit radix passes (NumPy sorts
+    16-bit keys with a linear radix sort when asked for a stable sort): O(len) for the build."""
+    order = np.argsort((keys & 0xFFFF).astype(np.uint16), kind="stable")
+    shift = 16
+    while limit > (1 << shift):
+        part = ((keys[order] >> shift) & 0xFFFF).astype(np.uint16)
+        order = order[np.argsort(part, kind="stable")]
+        shift += 16
+    return order
 
 
 def pow2_cells(extent: np.ndarray, rho: float) -> np.ndarray:
@@ -199,70 +212,98 @@ class Grid(Accelerator):
         return dist2 <= rp * rp
 
     def _build_lists(self) -> None:
+        """CSR lists, the filter's entry copies and the mailbox flags, built in chunks of spheres
+        (each chunk's temporaries stay in cache, so the build is linear in n) and sorted by cell."""
         sc = self.scene
         n, ncell = sc.n, int(np.prod(self.cells))
-        nx, ny, nz = (int(v) for v in self.cells)
         exact = self.options["cell_test"] == "exact"
-        if n:
-            lo_i, hi_i = self._sphere_boxes(sc.centres, sc.radii)
-            span = hi_i - lo_i + 1
-            per = span.prod(axis=1)
-            sphere = np.repeat(np.arange(n), per)
-            # local offset of each entry inside its sphere's index box, decoded to (i, j, k)
-            first = np.cumsum(per) - per
-            local = np.arange(sphere.size) - np.repeat(first, per)
-            sy, sz = span[sphere, 1], span[sphere, 2]
-            ijk = np.empty((sphere.size, 3), dtype=np.int64)
-            ijk[:, 2] = local % sz
-            rest = local // sz
-            ijk[:, 1] = rest % sy
-            ijk[:, 0] = rest // sy
-            del local, rest, sy, sz
-            ijk += lo_i[sphere]
-            if exact:
-                keep = self.meets(sphere, ijk)
-                sphere, ijk = sphere[keep], ijk[keep]
-            cell = (ijk[:, 0] * ny + ijk[:, 1]) * nz + ijk[:, 2]
-            order = np.argsort(cell, kind="stable")  # spheres stay in index order inside a cell
-            counts = np.bincount(cell, minlength=ncell)
-            sphere, ijk = sphere[order], ijk[order]
-            del cell, order
-        else:
-            lo_i = hi_i = np.zeros((0, 3), dtype=np.int64)
-            sphere, ijk = np.zeros(0, dtype=np.int64), np.zeros((0, 3), dtype=np.int64)
-            counts = np.zeros(ncell, dtype=np.int64)
+        mailbox = self.options["mailbox"]
+        lo_i, hi_i = self._sphere_boxes(sc.centres, sc.radii) if n else (np.zeros((0, 3), np.int64),) * 2
+        parts = [self._chunk_entries(s0, min(s0 + BUILD_CHUNK, n), lo_i, hi_i, exact, mailbox)
+                 for s0 in range(0, n, BUILD_CHUNK)]
+        cell = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
+        order = stable_argsort(cell, ncell)  # spheres stay in index order inside a cell
+        counts = np.bincount(cell, minlength=ncell)
+        del cell
         self.offsets = np.zeros(ncell + 1, dtype=index_dtype(int(counts.sum())))
         np.cumsum(counts, out=self.offsets[1:])
-        self.lists = sphere.astype(index_dtype(max(n - 1, 0)))
-        # the filter's copy of each entry: centre relative to its cell's lower corner, r^2 (float32)
-        corner = np.stack([self.planes[self._poff(a) + ijk[:, a]] for a in range(3)], axis=1)
-        self.entry = np.empty((sphere.size, 4), dtype=np.float32)
-        self.entry[:, :3] = sc.centres[sphere] - corner
-        self.entry[:, 3] = sc.radii[sphere] ** 2
-        del corner
-        # the filter's margin on r^2 - |l|^2 (see _candidates): 1e-5 of the squared size of an entry
+        ldt = index_dtype(max(n - 1, 0))
+        self.lists = np.concatenate([p[1].astype(ldt) for p in parts] or [np.zeros(0, ldt)])[order]
+        self.entry = np.concatenate([p[2] for p in parts] or [np.zeros((0, 4), np.float32)])[order]
+        fdt = np.uint16 if exact else np.uint8
+        self.flags = np.concatenate([p[3] for p in parts] or [np.zeros(0, fdt)])[order] if mailbox else np.zeros(0, fdt)
+        # the filter's margin on r^2 - |l|^2 (see _cell_tests): 1e-5 of the squared size of an entry
         # (cell diagonal plus the largest radius, both sides), a few hundred float32 roundings
         size = float(np.sqrt(np.sum(self.width**2))) + 2.0 * (float(sc.radii.max()) if n else 0.0)
         self.margin = 1e-5 * size * size
-        # per entry, for axis a: bit 2a (2a+1): the lower (upper) neighbour cell lies in the sphere's
-        # index box B_s; with the exact criterion bits 6 + 2a (7 + 2a): it is on that cell's list too
-        flags = np.zeros(sphere.size if self.options["mailbox"] else 0, dtype=np.uint16 if exact else np.uint8)
-        for a in range(3 if self.options["mailbox"] else 0):
-            for side, delta in ((0, -1), (1, 1)):
-                nb = ijk[:, a] + delta
-                inb = (nb >= lo_i[sphere, a]) & (nb <= hi_i[sphere, a])
-                flags |= (inb.astype(flags.dtype) << (2 * a + side))
-                if exact and inb.any():
-                    rows = np.flatnonzero(inb)
-                    nb_ijk = ijk[rows].copy()
-                    nb_ijk[:, a] += delta
-                    on = self.meets(sphere[rows], nb_ijk)
-                    flags[rows[on]] |= np.uint16(1 << (6 + 2 * a + side))
-        self.flags = flags
         self.boxes = None
-        if exact and self.options["mailbox"]:  # the walk back of the exact mailbox needs B_s
+        if exact and mailbox:  # the walk back of the exact mailbox needs B_s
             bdt = index_dtype(int(self.cells.max()), np.uint8)
             self.boxes = np.concatenate([lo_i, hi_i], axis=1).astype(bdt)  # (n, 6): lo_xyz, hi_xyz
+
+    def _chunk_entries(self, s0, s1, lo_all, hi_all, exact, mailbox):
+        """Entries of spheres s0..s1-1: (flat cell, sphere, filter copy (k, 4) float32, flags)."""
+        sc = self.scene
+        ny, nz = int(self.cells[1]), int(self.cells[2])
+        c, r = sc.centres[s0:s1], sc.radii[s0:s1]
+        lo_i, hi_i = lo_all[s0:s1], hi_all[s0:s1]
+        k = s1 - s0
+        span = hi_i - lo_i + 1
+        # Arvo's test is separable: the squared distance to cell (i, j, k) is gx(i) + gy(j) + gz(k);
+        # per axis a table of g^2 for each sphere and each index of its range (the same formula, in
+        # the same order, as :meth:`meets`, so both give the same bits)
+        G, goff = [], []
+        for a in range(3):
+            first = np.cumsum(span[:, a]) - span[:, a]
+            s_a = np.repeat(np.arange(k), span[:, a])
+            idx = np.arange(s_a.size) - first[s_a] + lo_i[s_a, a]
+            pl = self.planes[self._poff(a):self._poff(a) + self.cells[a] + 1]
+            x = c[s_a, a]
+            g = np.maximum(np.maximum(pl[idx] - x, x - pl[idx + 1]), 0.0)
+            G.append(g * g)
+            goff.append(first)
+        per = span.prod(axis=1)
+        sphere = np.repeat(np.arange(k), per)
+        # local offset of each entry inside its sphere's index box, decoded to (tx, ty, tz)
+        local = np.arange(sphere.size) - np.repeat(np.cumsum(per) - per, per)
+        sz = span[sphere, 2]
+        t = [None, None, local % sz]
+        rest = local // sz
+        sy = span[sphere, 1]
+        t[1] = rest % sy
+        t[0] = rest // sy
+        gi = [goff[a][sphere] + t[a] for a in range(3)] if (exact or mailbox) else None
+        rp2 = (r + self.pad) ** 2
+        if exact:
+            dist2 = G[0][gi[0]] + G[1][gi[1]]
+            dist2 += G[2][gi[2]]
+            keep = np.flatnonzero(dist2 <= rp2[sphere])
+            sphere, t, gi = sphere[keep], [v[keep] for v in t], [v[keep] for v in gi]
+        ijk = [lo_i[sphere, a] + t[a] for a in range(3)]
+        cell = (ijk[0] * ny + ijk[1]) * nz + ijk[2]
+        # the filter's copy of each entry: centre relative to its cell's lower corner, r^2 (float32)
+        entry = np.empty((sphere.size, 4), dtype=np.float32)
+        for a in range(3):
+            entry[:, a] = c[sphere, a] - self.planes[self._poff(a) + ijk[a]]
+        entry[:, 3] = r[sphere] ** 2
+        # per entry, for axis a: bit 2a (2a+1): the lower (upper) neighbour cell lies in the sphere's
+        # index box B_s; with the exact criterion bits 6 + 2a (7 + 2a): it is on that cell's list too
+        flags = np.zeros(sphere.size if mailbox else 0, dtype=np.uint16 if exact else np.uint8)
+        if mailbox and sphere.size:
+            span_e = span[sphere]
+            rp2_e = rp2[sphere]
+            for a in range(3):
+                for side, delta in ((0, -1), (1, 1)):
+                    inb = t[a] > 0 if delta < 0 else t[a] < span_e[:, a] - 1
+                    flags |= inb.astype(flags.dtype) << (2 * a + side)
+                    if exact and inb.any():
+                        rows = np.flatnonzero(inb)
+                        terms = [G[b][gi[b][rows] + (delta if b == a else 0)] for b in range(3)]
+                        d2 = terms[0] + terms[1]
+                        d2 += terms[2]
+                        on = rows[d2 <= rp2_e[rows]]
+                        flags[on] |= np.uint16(1 << (6 + 2 * a + side))
+        return cell, sphere + s0, entry, flags
 
     def _structure_arrays(self):
         arrays = [self.offsets, self.lists, self.planes, self.entry]
