@@ -1,0 +1,203 @@
+"""The sweep runner: counters, provenance, determinism, resume, atomic writes, pool and Dask."""
+import json
+import os
+import textwrap
+
+import numpy as np
+import pytest
+
+from raycomplex_addon.core import poisson_scene, random_rays
+from raycomplex_addon.core.measure import measure_poisson
+from raycomplex_addon.core.rays import BLOCK
+from raycomplex_addon.core.sweep import Runner, parse_text
+from raycomplex_addon.core.sweep import store as store_mod
+from raycomplex_addon.core.sweep.execute import run_sweep
+from raycomplex_addon.core.sweep.runner import ray_block
+
+SPEC = textwrap.dedent("""\
+    [sweep]
+    seed = 5
+    [scene]
+    c = [5.0, 30.0]
+    n = 400
+    [rays]
+    count = 600
+    batch = 200
+    [[algorithm]]
+    name = "grid"
+    [algorithm.options]
+    cell_test = "weak"
+    [[algorithm]]
+    name = "naive"
+    """)
+
+
+def spec(text=SPEC):
+    return parse_text(text, "t.toml")
+
+
+def test_ray_blocks_are_the_blocks_of_random_rays():
+    scene = poisson_scene(n=50, c=10.0, seed=2)
+    for model in ("volume", "surface", "outside"):
+        whole = random_rays(scene, BLOCK + 10, model, seed=7)
+        for b in (0, 1):
+            blk = ray_block(scene, model, 7, b)
+            k = min(BLOCK, len(whole) - b * BLOCK)
+            np.testing.assert_array_equal(blk.origins[:k], whole.origins[b * BLOCK:b * BLOCK + k])
+            np.testing.assert_array_equal(blk.directions[:k], whole.directions[b * BLOCK:b * BLOCK + k])
+            np.testing.assert_array_equal(blk.origin_sphere[:k], whole.origin_sphere[b * BLOCK:b * BLOCK + k])
+
+
+def test_a_row_equals_the_measure_command_record():
+    cell = spec().cells[0]
+    row = Runner().measure(cell)
+    rec = measure_poisson("grid", c=5.0, n=400, rays=600, seed=5, cell_test="weak")
+    assert row["N_I_mean"] == rec["N_I_mean"] and row["hit_rate"] == rec["hit_rate"]
+    assert row["memory_bytes"] == rec["memory_bytes"] and row["rays"] == 600
+
+
+def test_grid_spec_never_builds_voronoi_and_ray_counts_reuse_structures():
+    text = SPEC.replace("count = 600", "count = [300, 600]")
+    runner = Runner()
+    rows = [runner.measure(c) for c in spec(text).cells]
+    # 2 scenes x (grid + naive), each built once although every one answers two ray counts
+    assert runner.structure_builds == {"grid": 2, "naive": 2} and runner.scene_builds == 2
+    assert "voronoi" not in runner.structure_builds
+    assert sum(r["counters"]["structure_built"] for r in rows) == 4 and len(rows) == 8
+    assert all(r["counters"]["shoots"] >= 1 for r in rows)
+    # the same runner again (the Blender UI keeps one alive): nothing is rebuilt
+    again = [runner.measure(c) for c in spec(text).cells]
+    assert runner.structure_builds == {"grid": 2, "naive": 2}
+    assert not any(r["counters"]["structure_built"] for r in again)
+    assert [r["N_I_mean"] for r in again] == [r["N_I_mean"] for r in rows]
+
+
+def test_only_requested_metrics_are_computed():
+    text = SPEC.replace("seed = 5", 'seed = 5\nmetrics = ["N_I"]')
+    runner = Runner()
+    row = runner.measure(spec(text).cells[0])
+    assert "N_I_mean" in row and "hit_rate" not in row and "steps_mean" not in row and "memory_bytes" not in row
+    text = SPEC.replace("seed = 5", 'seed = 5\nmetrics = ["N_I", "t_error"]').replace('cell_test = "weak"', 'dtype = "float32"')
+    runner = Runner()
+    row = runner.measure(spec(text).cells[0])
+    assert runner.structure_builds == {"grid": 2}  # float32 and its float64 reference, nothing else
+    assert row["t_error_max"] < 1e-3 and row["index_mismatches"] <= 2
+
+
+def test_rows_carry_full_provenance():
+    row = Runner(context={"spec_path": "t.toml", "spec_sha256": "abc"}).measure(spec().cells[0])
+    prov = row["provenance"]
+    assert prov["spec_path"] == "t.toml" and prov["seed"] == 5
+    assert prov["options"]["cell_test"] == "weak" and "mailbox" in prov["options"] and "dtype" in prov["options"]
+    assert prov["effects"]["origins"] == "volume" and prov["effects"]["cell_test"] == "weak" and prov["effects"]["count"] == "fixed"
+    env = prov["environment"]
+    assert env["numpy"] == np.__version__ and env["python"] and env["cpu_count"] and "machine" in env
+    assert prov["timings"]["query_s"] > 0 and prov["timings"]["build_s"] >= 0
+
+
+def numbers(rows):
+    keys = ("N_I_mean", "N_I_ci95", "hit_rate", "steps_mean", "memory_bytes", "rays", "spheres")
+    return [[r[k] for k in keys] for r in rows]
+
+
+def test_same_spec_and_seed_give_the_same_numbers_and_another_seed_does_not():
+    a = [Runner().measure(c) for c in spec().cells]
+    b = [Runner().measure(c) for c in spec().cells]
+    c = [Runner().measure(x) for x in spec(SPEC.replace("seed = 5", "seed = 6")).cells]
+    assert numbers(a) == numbers(b) and numbers(a) != numbers(c)
+
+
+def test_stepping_granularity_does_not_change_numbers_and_steps_are_short():
+    cell = spec(SPEC.replace("count = 600", "count = 20000").replace("batch = 200", "batch = 20000")).cells[0]
+    whole = Runner().measure(cell)
+    gen = Runner().cell_steps(cell, step_s=0.02)
+    steps = 0
+    while True:
+        try:
+            next(gen)
+            steps += 1
+        except StopIteration as stop:
+            row = stop.value
+            break
+    assert steps > 3 and row["N_I_mean"] == whole["N_I_mean"] and row["counters"]["shoots"] > whole["counters"]["shoots"]
+
+
+def test_target_ci_stops_early_and_records_the_trajectory():
+    text = SPEC.replace("count = 600", "target_ci = 0.05\nmax_count = 50000").replace("batch = 200", "batch = 1000")
+    row = Runner().measure(spec(text).cells[0])
+    assert row["rays"] < 50000 and row["N_I_rel_hw"] <= 0.05
+    traj = row["trajectory"]
+    assert [t[0] for t in traj] == list(range(1000, row["rays"] + 1, 1000))
+    assert traj[-1][1] <= 0.05 < traj[0][1] or len(traj) == 1
+    assert all(b[2] >= a[2] for a, b in zip(traj, traj[1:]))
+
+
+def test_resume_after_an_interrupted_run(tmp_path):
+    s = spec()
+    runner = Runner()
+    finished_rows = []
+    cancel = {"now": False}
+
+    def on_row(row):
+        store_mod.Store(tmp_path).write_cell(row)
+        finished_rows.append(row)
+        cancel["now"] = len(finished_rows) == 2
+
+    for _ in runner.steps(s.cells, cancel=lambda: cancel["now"], on_row=on_row):
+        pass
+    assert len(finished_rows) == 2 and len(list((tmp_path / "cells").glob("*.json"))) == 2
+    fresh = Runner()
+    rows = run_sweep(s, tmp_path, workers=1, runner=fresh, report=False, note=lambda m: None)
+    assert len(rows) == 4
+    assert fresh.structure_builds == {"grid": 1, "naive": 1}  # only the two unfinished cells ran
+    assert numbers(rows) == numbers([Runner().measure(c) for c in s.cells])
+    again = Runner()
+    run_sweep(s, tmp_path, workers=1, runner=again, report=False, note=lambda m: None)
+    assert again.structure_builds == {}
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert len(data) == 4 and (tmp_path / "results.csv").read_text().count("\n") == 5
+
+
+def test_atomic_write_keeps_the_old_file_when_a_write_fails(tmp_path, monkeypatch):
+    path = tmp_path / "results.json"
+    store_mod.atomic_write_text(path, '{"old": true}')
+
+    real_fdopen = os.fdopen
+
+    class Boom:
+        def __init__(self, f):
+            self.f = f
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *a):
+            self.f.close()
+
+        def write(self, data):
+            self.f.write(data[: len(data) // 2])
+            self.f.flush()
+            raise OSError("disk full")
+
+    monkeypatch.setattr(store_mod.os, "fdopen", lambda fd, mode: Boom(real_fdopen(fd, mode)))
+    with pytest.raises(OSError, match="disk full"):
+        store_mod.atomic_write_text(path, json.dumps({"new": list(range(1000))}))
+    assert json.loads(path.read_text()) == {"old": True}
+    assert [p.name for p in tmp_path.iterdir()] == ["results.json"]  # no temporary file left
+
+
+def test_process_pool_gives_the_serial_numbers(tmp_path):
+    s = spec()
+    serial = run_sweep(s, tmp_path / "a", workers=1, report=False, note=lambda m: None)
+    pooled = run_sweep(s, tmp_path / "b", workers=2, report=False, note=lambda m: None)
+    assert numbers(serial) == numbers(pooled)
+    assert all(r["options"]["workers"] == 1 for r in pooled)
+
+
+def test_local_dask_cluster(tmp_path):
+    distributed = pytest.importorskip("distributed", reason="dask[distributed] is not installed in this venv")
+    s = spec()
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+        rows = run_sweep(s, tmp_path, scheduler=cluster.scheduler_address, report=False, note=lambda m: None)
+    assert numbers(rows) == numbers([Runner().measure(c) for c in s.cells])
+    assert len(list((tmp_path / "cells").glob("*.json"))) == 4

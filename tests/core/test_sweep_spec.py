@@ -1,0 +1,112 @@
+"""Sweep specs: parsing, axes, and every error path naming the key and the line."""
+import re
+import textwrap
+
+import pytest
+
+from raycomplex_addon.core import ALGORITHMS
+from raycomplex_addon.core.sweep import SpecError, builtin_spec, parse_file, parse_text
+from raycomplex_addon.core.sweep.spec import PLANNED, key_lines
+
+GOOD = textwrap.dedent("""\
+    [sweep]
+    seed = 3
+    replicates = 2
+
+    [scene]
+    c = [1.0, 10.0]
+    n = 300
+
+    [rays]
+    count = [100, 200]
+
+    [[algorithm]]
+    name = "grid"
+    [algorithm.options]
+    cell_test = ["weak", "exact"]
+    mailbox = false
+
+    [[algorithm]]
+    name = "naive"
+    """)
+
+
+def test_axes_make_the_cartesian_product():
+    spec = parse_text(GOOD, "good.toml")
+    # 2 c x 2 seeds x 2 ray counts x (2 grid variants + naive)
+    assert len(spec.cells) == 2 * 2 * 2 * 3
+    grid = [c for c in spec.cells if c.algorithm == "grid"]
+    assert {c.options["cell_test"] for c in grid} == {"weak", "exact"}
+    assert all(c.options["mailbox"] is False for c in grid)
+    assert {c.scene["seed"] for c in spec.cells} == {3, 4}
+    assert {c.rays["count"] for c in spec.cells} == {100, 200}
+    assert len({c.key for c in spec.cells}) == len(spec.cells)
+
+
+def test_builtin_default_spec_parses():
+    spec = parse_file(builtin_spec("default"))
+    assert spec.cells and {c.algorithm for c in spec.cells} <= set(ALGORITHMS)
+    with pytest.raises(SpecError, match="no built-in spec 'nope'"):
+        builtin_spec("nope")
+
+
+def test_key_lines_follow_tables_and_array_tables():
+    lines = key_lines(GOOD)
+    assert lines["sweep.seed"] == 2 and lines["scene.c"] == 6
+    assert lines["algorithm[0].name"] == 13 and lines["algorithm[0].options.cell_test"] == 15
+    assert lines["algorithm[1].name"] == 19
+
+
+def bad(text, key, line, message):
+    with pytest.raises(SpecError) as err:
+        parse_text(text, "s.toml")
+    msg = str(err.value)
+    assert msg.startswith(f"s.toml:{line}: {key}:"), msg
+    assert re.search(message, msg), msg
+
+
+def edit(old, new):
+    assert old in GOOD
+    return GOOD.replace(old, new, 1)
+
+
+@pytest.mark.parametrize("text, key, line, message", [
+    (edit("seed = 3", "seed = 3\nsed = 4"), "sweep.sed", 3, "unknown key"),
+    (edit("n = 300", "n = 300\nwidth = 2"), "scene.width", 8, "unknown key; known in \\[scene\\]"),
+    (edit("[sweep]", "[swep]\nx = 1\n[sweep]"), "swep", 1, "unknown key; known top-level"),
+    (edit("seed = 3", 'seed = "three"'), "sweep.seed", 2, "must be an integer"),
+    (edit("n = 300", "n = 2.5"), "scene.n", 7, "must be an integer"),
+    (edit("n = 300", "n = 0"), "scene.n", 7, "out of range"),
+    (edit("c = [1.0, 10.0]", "c = [1.0, 150.0]"), "scene.c", 6, "\\(0, 100\\).*out of range"),
+    (edit("c = [1.0, 10.0]", "c = []"), "scene.c", 6, "axis must not be empty"),
+    (edit("count = [100, 200]", "count = -5"), "rays.count", 10, "out of range"),
+    (edit("count = [100, 200]", "target_ci = 1.5"), "rays.target_ci", 10, "out of range"),
+    (edit("count = [100, 200]", 'count = 10\norigins = "sky"'), "rays.origins", 11, "must be one of volume"),
+    (edit('name = "naive"', 'name = "nosuch"'), "algorithm[1].name", 19, "unknown algorithm 'nosuch'"),
+    (edit("mailbox = false", "mailbox = false\nmailboks = true"), "algorithm[0].options.mailboks", 17, "unknown option for grid"),
+    (edit("mailbox = false", 'mailbox = "yes"'), "algorithm[0].options.mailbox", 16, "must be true or false"),
+    (edit('cell_test = ["weak", "exact"]', 'cell_test = "strong"'), "algorithm[0].options.cell_test", 15, "must be one of exact, weak"),
+    (edit("mailbox = false", "mailbox = false\nblock = 0"), "algorithm[0].options.block", 17, "rejected by grid"),
+    (edit("[rays]", "extent = \"unbounded\"\n[rays]"), "scene.extent", 9, "unbounded, lazily generated Poisson scene is not supported"),
+    (edit("metrics" if "metrics" in GOOD else "replicates = 2", 'replicates = 2\nmetrics = ["N_I", "joy"]'), "sweep.metrics", 4, "unknown metric 'joy'"),
+    (edit("c = [1.0, 10.0]", "c = 1.0\nrho = 0.01"), "scene", 5, "exactly one of c and rho"),
+    (edit("count = [100, 200]", "count = 10\ntarget_ci = 0.1"), "rays.count", 10, "not both"),
+])
+def test_every_error_names_the_key_and_the_line(text, key, line, message):
+    bad(text, key, line, message)
+
+
+def test_not_toml_and_missing_file_are_spec_errors(tmp_path):
+    with pytest.raises(SpecError, match="s.toml: not valid TOML"):
+        parse_text("[sweep\n", "s.toml")
+    with pytest.raises(SpecError, match="cannot read spec"):
+        parse_file(tmp_path / "missing.toml")
+
+
+def test_planned_algorithm_not_registered_is_skipped_with_a_line(monkeypatch):
+    from raycomplex_addon.core import accelerator
+    missing = PLANNED[-1]
+    monkeypatch.delitem(accelerator.ALGORITHMS, missing, raising=False)
+    spec = parse_text(edit('name = "naive"', f'name = "{missing}"'), "s.toml")
+    assert spec.skipped and missing in spec.skipped[0] and "s.toml:19" in spec.skipped[0]
+    assert all(c.algorithm != missing for c in spec.cells)
