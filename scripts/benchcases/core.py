@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from raycomplex_addon.core import build, mean_free_path, poisson_scene, random_rays
+from raycomplex_addon.core import build, mean_free_path, poisson_scene, random_rays, rho_from_c
 from raycomplex_addon.core.stats import mean_ci
 from raycomplex_addon.core.theory import eq18_bounds, provocative_expected_tests
 
@@ -59,13 +59,16 @@ def provocative_theory(args):
     spheres near the eye shift a whole scene's mean, so rays of one scene are not independent
     draws of the model, and many small samples of scenes beat one big sample of rays."""
     out = []
-    scenes, m = (20, 1000) if args.quick else (100, 2000)
-    for c in (5.0, 10.0, 50.0):
+    # (scenes, rays per scene): at high occupancy the scene-to-scene spread dominates, so many small
+    # scenes; at low occupancy scenes are large (24 mean free paths) and rays costly
+    plan = {5.0: (100, 2000), 10.0: (200, 1000), 50.0: (2000, 100)}
+    for c, (scenes, m) in plan.items():
+        if args.quick:
+            scenes = max(10, scenes // 10)
+        rho = rho_from_c(c)
+        n = int(round(rho * (24.0 * mean_free_path(rho)) ** 3))
         means, start = [], time.perf_counter()
         for seed in range(scenes):
-            probe = poisson_scene(n=1, c=c, seed=seed)
-            side = 24.0 * mean_free_path(probe.rho)
-            n = int(round(probe.rho * side**3))
             scene = poisson_scene(n=n, c=c, count="poisson", seed=1000 + seed)
             scene = scene.without_spheres_containing(scene.centre)
             rays = random_rays(scene, m, "eye", seed=seed)
