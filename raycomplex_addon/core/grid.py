@@ -342,9 +342,10 @@ class Grid(Accelerator):
             return Hits(best_t, best_i, tests, steps)
         N = [int(v) for v in self.cells]
         planes = [self.planes[self._poff(a):self._poff(a) + N[a] + 1] for a in range(3)]
+        stride = (N[1] * N[2], N[2], 1)
         # the active rays' state, one contiguous array per quantity (retiring rays: one take each)
-        S = {"ray": ray, "own": rays.origin_sphere[ray], "tin": t0[ray],
-             "ntest": np.zeros(ray.size, np.int64), "nstep": np.zeros(ray.size, np.int64)}
+        S = {"ray": ray, "own": rays.origin_sphere[ray], "tin": t0[ray], "ntest": np.zeros(ray.size, np.int64),
+             "flat": np.zeros(ray.size, np.int64)}
         for a in range(3):
             o_a, d_a = rays.origins[ray, a].copy(), d_all[ray, a].copy()
             x = o_a + S["tin"] * d_a
@@ -353,19 +354,17 @@ class Grid(Accelerator):
             t = np.full(ray.size, np.inf)
             moving = np.flatnonzero(d_a != 0)
             t[moving] = (planes[a].take(c_a[moving] + up[moving]) - o_a[moving]) / d_a[moving]
+            S["flat"] += c_a * stride[a]
             S.update({f"o{a}": o_a, f"d{a}": d_a, f"f{a}": d_a.astype(np.float32), f"c{a}": c_a,
                       f"s{a}": up.astype(np.int64) - (d_a < 0), f"t{a}": t})
         mailbox = self.options["mailbox"]
         if mailbox:
             S["mask"] = np.zeros(ray.size, dtype=self.flags.dtype)
+            bits = [(self.flags.dtype.type(1 << (2 * a)), self.flags.dtype.type(1 << (2 * a + 1))) for a in range(3)]
         history = [] if self.boxes is not None else None
-        nyz, nz = N[1] * N[2], N[2]
         it = 0
         while S["ray"].size:
-            ray = S["ray"]
-            flat = S["c0"] * nyz
-            flat += S["c1"] * nz
-            flat += S["c2"]
+            ray, flat = S["ray"], S["flat"]
             start = self.offsets.take(flat).astype(np.int64)
             cnt = self.offsets.take(flat + 1).astype(np.int64) - start
             cum = np.cumsum(cnt)
@@ -374,9 +373,8 @@ class Grid(Accelerator):
                      for a in range(3)]
                 S["ntest"] += self._cell_tests(S, q, start, cnt, cum, mailbox and it > 0, history, it,
                                                best_t, best_i)
-            S["nstep"] += 1
             if history is not None:
-                history.append((ray, flat))
+                history.append((ray, flat.copy()))
             # the cell's exit: the nearest next plane; ties step x before y before z (then the other
             # axis at the same t on the next iteration)
             t0_, t1_, t2_ = S["t0"], S["t1"], S["t2"]
@@ -385,29 +383,30 @@ class Grid(Accelerator):
             on2 = ~(on0 | on1)
             t_exit = np.minimum(np.minimum(t0_, t1_), t2_)
             go = best_t.take(ray) > t_exit
-            for a, on in enumerate((on0, on1, on2)):
-                c_new = S[f"c{a}"] + np.where(on, S[f"s{a}"], 0)
-                go &= (c_new >= 0) & (c_new < N[a])
-                S[f"c{a}"] = c_new
             S["tin"] = t_exit
-            if mailbox:  # previous cell: the lower (step +) or upper (step -) neighbour on its axis
-                back = (on0 & (S["s0"] < 0)) | (on1 & (S["s1"] < 0)) | (on2 & (S["s2"] < 0))
-                S["mask"] = (np.left_shift(1, 2 * (on1 + 2 * on2) + back)).astype(self.flags.dtype)
+            # step the exit axis; its next plane is recomputed from the stored planes (no drift)
+            for a, on in enumerate((on0, on1, on2)):
+                idx = np.flatnonzero(on)
+                if idx.size == 0:
+                    continue
+                s_a = S[f"s{a}"].take(idx)
+                c_new = S[f"c{a}"].take(idx) + s_a
+                out = (c_new < 0) | (c_new >= N[a])
+                if out.any():
+                    go[idx[out]] = False
+                S[f"c{a}"][idx] = c_new
+                S["flat"][idx] += s_a * stride[a]
+                plane = planes[a].take(c_new + (s_a > 0), mode="clip")
+                S[f"t{a}"][idx] = (plane - S[f"o{a}"].take(idx)) / S[f"d{a}"].take(idx)
+                if mailbox:  # the previous cell: the lower (step +) or upper (step -) neighbour
+                    S["mask"][idx] = np.where(s_a < 0, bits[a][1], bits[a][0])
             if not go.all():
                 done = np.flatnonzero(~go)
                 rid = ray.take(done)
                 tests[rid] = S["ntest"].take(done)
-                steps[rid] = S["nstep"].take(done)
+                steps[rid] = it + 1  # every ray starts in the first iteration, one cell per iteration
                 keep = np.flatnonzero(go)
                 S = {key: v.take(keep) for key, v in S.items()}
-                on0, on1, on2 = on0.take(keep), on1.take(keep), on2.take(keep)
-            # the stepped axis gets its next plane, recomputed from the stored planes (no drift)
-            for a, on in enumerate((on0, on1, on2)):
-                idx = np.flatnonzero(on)
-                if idx.size:
-                    c_a, d_a = S[f"c{a}"].take(idx), S[f"d{a}"].take(idx)
-                    plane = planes[a].take(c_a + (d_a > 0))
-                    S[f"t{a}"][idx] = (plane - S[f"o{a}"].take(idx)) / d_a
             it += 1
         return Hits(best_t, best_i, tests, steps)
 
@@ -421,15 +420,16 @@ class Grid(Accelerator):
         every pair on the list counts as a test (N_I), filtered or not."""
         ray, own = S["ray"], S["own"]
         seg = cum - cnt
+        local = np.repeat(np.arange(cnt.size), cnt)  # the pair's ray (position in the active set)
         pos = np.arange(int(cum[-1]))
-        pos += np.repeat(start - seg, cnt)
+        pos += (start - seg).take(local)
         eg = self.entry.take(pos, axis=0)
-        fx = eg[:, 0] - np.repeat(q[0], cnt)
-        fy = eg[:, 1] - np.repeat(q[1], cnt)
-        fz = eg[:, 2] - np.repeat(q[2], cnt)
-        b = fx * np.repeat(S["f0"], cnt)
-        b += fy * np.repeat(S["f1"], cnt)
-        b += fz * np.repeat(S["f2"], cnt)
+        fx = eg[:, 0] - q[0].take(local)
+        fy = eg[:, 1] - q[1].take(local)
+        fz = eg[:, 2] - q[2].take(local)
+        b = fx * S["f0"].take(local)
+        b += fy * S["f1"].take(local)
+        b += fz * S["f2"].take(local)
         b *= b
         b += eg[:, 3]
         fx *= fx
@@ -442,18 +442,17 @@ class Grid(Accelerator):
         skip = None
         if use_mailbox:  # pairs whose sphere was on an earlier cell of the path
             fl = self.flags.take(pos)
-            mrep = np.repeat(S["mask"], cnt)
+            mrep = S["mask"].take(local)
             skip = (fl & mrep) != 0
             if self.boxes is not None:  # exact criterion: in B_s is not enough, be on the list
                 on = (fl & (mrep << 6)) != 0
                 amb = np.flatnonzero(skip & ~on)
                 skip = on
                 if amb.size:
-                    local = np.searchsorted(cum, amb, side="right")
                     sph = self.lists.take(pos[amb]).astype(np.int64)
-                    skip[amb] = self._seen_before(ray[local], sph, history, it)
+                    skip[amb] = self._seen_before(ray.take(local[amb]), sph, history, it)
         if np.any(own >= 0):
-            mine = self.lists.take(pos) == np.repeat(own, cnt)
+            mine = self.lists.take(pos) == own.take(local)
             skip = mine if skip is None else skip | mine
         ntest = cnt
         if skip is not None:
@@ -462,12 +461,15 @@ class Grid(Accelerator):
             ntest = cnt - (sums[cum] - sums[seg])
         idx = np.flatnonzero(cand)
         if idx.size:
-            local = np.searchsorted(cum, idx, side="right")
-            sph = self.lists.take(pos[idx]).astype(np.int64)
-            o = np.stack([S["o0"].take(local), S["o1"].take(local), S["o2"].take(local)], axis=1)
-            d = np.stack([S["d0"].take(local), S["d1"].take(local), S["d2"].take(local)], axis=1)
+            loc = local.take(idx)
+            sph = self.lists.take(pos.take(idx)).astype(np.int64)
+            o = np.stack([S["o0"].take(loc), S["o1"].take(loc), S["o2"].take(loc)], axis=1)
+            d = np.stack([S["d0"].take(loc), S["d1"].take(loc), S["d2"].take(loc)], axis=1)
             t = pair_hits(o, d, self.scene.centres[sph], self.scene.radii[sph], self.dtype)
-            nearest(ray.take(local), t, sph, best_t, best_i)
+            rid = ray.take(loc)
+            may = t <= best_t.take(rid)  # only these can win (ties go to nearest's index rule)
+            if may.any():
+                nearest(rid[may], t[may], sph[may], best_t, best_i)
         return ntest
 
     def _seen_before(self, ray, sph, history, it):
