@@ -30,22 +30,30 @@ steps, never over rays.  The next-plane distances are recomputed from the stored
 on every step (no accumulated drift); a zero direction component (of either sign) never steps.
 In a cell every sphere on its list is tested (the paper's counting: no early exit inside a cell),
 with :func:`kernel.pair_hits` on the scene's own coordinates (answers bit-identical to the brute
-force).  Stop rule: a ray stops in a cell only when its best hit lies inside that cell,
+force).  Before the kernel, a float32 filter on a per-entry copy of the centre (relative to its
+cell's corner) and r^2 drops pairs whose line passes farther than r from the centre, with a margin
+of 1e-5 (cell diagonal + 2 r_max)^2 on r^2 - |perpendicular|^2, thousands of times float32 rounding,
+so no hitting pair is dropped; dropped pairs still count as tests (the filter is work of the
+vectorisation, not a change of the algorithm).  Stop rule: a ray stops in a cell only when its best hit lies inside that cell,
 t_best <= t_exit of the cell; a hit found beyond the cell is kept and may still be beaten later.
 
 Mailboxing (option ``mailbox``): a sphere is tested at most once per ray; N_I counts the tests after
 the mailbox check.  The mailbox is exact and needs no per-ray memory: the ray's cells form a path
 monotone in each index, so the cells of the path inside a sphere's index box B_s (the cells its
 bounding box meets) are a contiguous run.  With the weak criterion the sphere's cells are B_s, so
-it was tested before iff the previous cell of the path is in B_s: one comparison on the axis of the
-last step.  With the exact criterion its cells are a subset of B_s; a pair whose previous cell lies
-in B_s but misses the sphere walks back along the path (kept per step) until it leaves B_s or
-meets a cell on the sphere's list.  A tested sphere's hit distance stays in the ray's best hit, so
+it was tested before iff the previous cell of the path is in B_s, which is one bit per entry and
+neighbour direction (``flags``, set at build time).  With the exact criterion its cells are a
+subset of B_s; a second bit per direction says whether the neighbour has the sphere on its list,
+and a pair whose previous cell lies in B_s without listing it (a corner of B_s the ball misses)
+walks back along the path (kept per step) until it leaves B_s or meets a cell listing the sphere.  A tested sphere's hit distance stays in the ray's best hit, so
 a hit beyond the current cell is never lost.
 
 Counters: N_I (``tests``) per ray, ``steps`` = cells visited per ray.  :meth:`Grid.cell_histogram`
-gives the objects-per-cell histogram; memory counts the offsets, the lists, the plane coordinates
-and (with mailboxing) the spheres' index boxes.
+gives the objects-per-cell histogram; memory counts the offsets, the lists, the plane coordinates,
+the filter's entry copies (16 bytes per entry) and, with mailboxing, the flags (1 or 2 bytes per
+entry) and, for the exact criterion, the spheres' index boxes.  The build is vectorised: index
+boxes from floors, Arvo's test separably (a table of squared distances per axis), entries made in
+chunks of spheres and put in cell order by a 16-bit radix sort, so its time is linear in n.
 
 Exactness limit: origins more than about 10^6 grid sizes away from the grid lose the cover of the
 pad (the ray's own rounding, eps |o|, exceeds it).
