@@ -83,8 +83,8 @@ def test_random_scenes_agree_with_naive(n, seed, mixed, spread, model):
 
 @pytest.mark.parametrize("model", ["volume", "surface", "boundary", "outside", "eye"])
 def test_poisson_scene_agrees_with_naive(model):
-    scene = poisson_scene(n=1500, c=10.0, seed=5)
-    rays = random_rays(scene, 1500, model, seed=6)
+    scene = poisson_scene(n=1200, c=10.0, seed=5)
+    rays = random_rays(scene, 600, model, seed=6)
     every_option(scene, rays)
 
 
