@@ -77,8 +77,15 @@ def test_random_scenes_agree_with_naive(n, seed, mixed, spread, model):
     else:
         scale = spread * (1.0 if model == "inside" else 4.0)
         rays = make_rays(rng.uniform(-scale, scale, (m, 3)), rng.normal(size=(m, 3)))
+    got = {}
     for combo in COMBOS:
-        assert_same_hits(scene, rays, "grid", **combo)
+        got[tuple(combo.values())] = assert_same_hits(scene, rays, "grid", **combo)[1]
+    for res in ("pow2", "proportional"):
+        for ct in ("exact", "weak"):
+            off, on = got[(res, ct, False)], got[(res, ct, True)]
+            # the mailbox never changes a hit, and lowers or keeps N_I ray by ray; same cells visited
+            assert np.array_equal(off.index, on.index) and np.array_equal(off.t, on.t)
+            assert np.all(on.tests <= off.tests) and np.array_equal(on.steps, off.steps)
 
 
 @pytest.mark.parametrize("model", ["volume", "surface", "boundary", "outside", "eye"])
