@@ -8,6 +8,8 @@ Commands:
   paper     reproduce the paper's Tables 3 to 6 (and measure Tables 1 and 2's growth exponents):
             paper --out DIR [--tables 3,4,5,6] [--c LIST] [--n LIST] [--rays M] [--target-ci X]
                   [--quick] [--workers K]
+  complexity  section 4's worst case: the 2D complementer plane against the heuristics, the 3D count,
+            the lower bound; log-log plots and a Markdown summary: complexity --out DIR [--full]
 """
 from __future__ import annotations
 
@@ -144,7 +146,22 @@ def cmd_paper(argv: list[str]) -> int:
     return _sweep_cli().cmd_paper(argv, Parser, fail)
 
 
-COMMANDS = {"measure": cmd_measure, "demo": cmd_demo, "run": cmd_run, "paper": cmd_paper}
+def cmd_complexity(argv: list[str]) -> int:
+    """The worst-case report (see raycomplex_addon/core/worstcase/report.py)."""
+    p = Parser(prog="sweep.py complexity", description="Section 4: the price of logarithmic time, measured.")
+    p.add_argument("--out", required=True, help="output folder (plots, summary.md, records.json)")
+    p.add_argument("--full", action="store_true", help="the fuller mode (n up to 256 in 2D, 32 in 3D; many minutes)")
+    p.add_argument("--smoke", action="store_true", help="tiny sizes (seconds; for tests)")
+    args = p.parse_args(argv)
+    from raycomplex_addon.core.worstcase.report import complexity_report
+    try:
+        complexity_report(args.out, "full" if args.full else "smoke" if args.smoke else "quick")
+    except (ValueError, OSError) as exc:
+        fail(str(exc))
+    return 0
+
+
+COMMANDS = {"measure": cmd_measure, "demo": cmd_demo, "run": cmd_run, "paper": cmd_paper, "complexity": cmd_complexity}
 
 
 def main(argv: list[str] | None = None) -> int:
