@@ -1,0 +1,428 @@
+"""What the operators do, as plain functions (the live timer and the tests call them too).
+
+Each reads the scene settings and the spheres object's scene spec, asks :mod:`.engine` (the core,
+through the cache) for numbers, and turns them into scene geometry with :mod:`.scene_build`. No
+Python reference to Blender data outlives a call.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from . import engine, geometry, scene_build as sb
+from .cache import CACHE, key
+
+# roles of the ray's objects and of each visualisation (all in the visuals collection)
+RAY_ROLES = ("ray", "hit_point", "hit_sphere")
+VISUAL_ROLES = {"grid_cells": ("grid_cells", "grid_heat"), "voronoi": ("voronoi_cells",),
+                "test_order": ("test_order",)}
+
+
+class UserError(ValueError):
+    """A message for the user (the operator reports it and cancels)."""
+
+
+# --------------------------------------------------------------------------- the current scene
+def current_spec(scene) -> dict:
+    obj = sb.spheres_of_scene(scene)
+    if obj is None or "raycomplex_scene" not in obj:
+        raise UserError("no RayComplex scene: scatter spheres or use a collection first")
+    return json.loads(obj["raycomplex_scene"])
+
+
+def rebuild_user(scene, spec):
+    """Recompute a user's bounding spheres from its collection (after the cache dropped them)."""
+    def rebuild():
+        coll = scene.raycomplex.collection
+        if coll is None or coll.name != spec.get("collection"):
+            raise UserError(f"collection {spec.get('collection')!r} is gone: run 'Use my scene' again")
+        centres, radii, _ = bounding_spheres(coll)
+        from ..core import user_scene
+        return user_scene(centres, radii)
+    return rebuild
+
+
+def core_scene(scene):
+    spec = current_spec(scene)
+    return spec, engine.scene_from_spec(spec, rebuild_user(scene, spec))
+
+
+def scatter(scene) -> dict:
+    """Build the scene the settings describe and (re)place the one spheres object; returns the spec."""
+    settings = scene.raycomplex
+    if settings.source == "WORST":
+        spec = engine.worst_spec(settings.worst_case, settings.n, settings.seed)
+    else:
+        spec = engine.poisson_spec(settings)
+        settings.source = "POISSON"
+    return place_spheres(scene, spec)
+
+
+def place_spheres(scene, spec: dict) -> dict:
+    sc = engine.scene_from_spec(spec)
+    sb.clear_visuals(scene)
+    sb.spheres_object(scene, sc.centres, sc.radii, json.dumps(spec, sort_keys=True))
+    settings = scene.raycomplex
+    settings.has_ray = False
+    settings.results.clear()
+    return spec
+
+
+# --------------------------------------------------------------------------- the ray
+def read_ray(context) -> tuple[np.ndarray, np.ndarray, int]:
+    """The ray of the settings' source, in float64. Cursor and camera rays are stored in the
+    settings (so later visualisations use the same ray); a random ray is redrawn from its seed."""
+    scene = context.scene
+    s = scene.raycomplex
+    if s.ray_source == "RANDOM":
+        _, sc = core_scene(scene)
+        o, d, own = engine.random_ray(sc, s.ray_model, s.ray_seed)
+        s.ray_origin, s.ray_direction = o.tolist(), d.tolist()
+        return o, d, own
+    if s.ray_source == "CURSOR":
+        m = scene.cursor.matrix
+        s.ray_origin = tuple(m.translation)
+        s.ray_direction = tuple(-m.col[2].xyz)
+    elif s.ray_source == "CAMERA":
+        cam = scene.camera
+        if cam is None:
+            raise UserError("the scene has no active camera")
+        m = cam.matrix_world
+        s.ray_origin = tuple(m.translation)
+        s.ray_direction = tuple(-m.col[2].xyz.normalized())
+    return stored_ray(scene)
+
+
+def stored_ray(scene):
+    s = scene.raycomplex
+    if s.ray_source == "RANDOM":
+        _, sc = core_scene(scene)
+        return engine.random_ray(sc, s.ray_model, s.ray_seed)
+    o = np.array(s.ray_origin, dtype=np.float64)
+    d = np.array(s.ray_direction, dtype=np.float64)
+    if not np.any(d):
+        raise UserError(f"the ray direction must be non-zero, got {d.tolist()}")
+    return o, d, -1
+
+
+def shoot(context, read: bool = True) -> list[dict]:
+    """Shoot the current ray with every selected algorithm; write the results table, draw the ray,
+    its hit point and the hit sphere, and refresh the visualisations already shown."""
+    scene = context.scene
+    s = scene.raycomplex
+    spec, sc = core_scene(scene)
+    o, d, own = read_ray(context) if read else stored_ray(scene)
+    results = engine.shoot(spec, s, o, d, own, rebuild_user(scene, spec))
+    s.results.clear()
+    for r in results:
+        row = s.results.add()
+        row.algorithm, row.n_i, row.steps = r["algorithm"], r["tests"], r["steps"]
+        row.hit, row.t, row.ms, row.rays, row.n = r["hit"], min(r["t"], 3.0e38), r["ms"], 1, sc.n
+    s.has_ray = True
+    hit = results[0]["hit"] if results else -1
+    t = results[0]["t"] if results else math.inf
+    draw_ray(scene, sc, o, d, hit, t)
+    for name, roles in VISUAL_ROLES.items():
+        if any(sb.objects_with_role(r, scene) for r in roles):
+            VISUALS[name](context)
+    return results
+
+
+def draw_ray(scene, sc, o, d, hit: int, t: float) -> None:
+    for role in RAY_ROLES:
+        sb.replace_role(scene, role)
+    dn = d / np.linalg.norm(d)
+    end = engine.ray_end(sc, o, dn, t)
+    length = float(np.linalg.norm(end - o))
+    rmin = float(sc.radii.min()) if sc.n else 1.0
+    width = max(0.04 * rmin, 1e-4 * length)
+    curve = sb.polyline_curve("RayComplex Ray", np.stack([o, end]), width)
+    obj = sb.new_object(scene, "RayComplex Ray", curve, "ray")
+    curve.materials.append(sb.emission_material("RayComplex Ray", geometry.COLOURS["ray"], strength=2.0))
+    if hit >= 0:
+        dot = sb.new_object(scene, "RayComplex Hit Point", sb.icosphere_mesh("RayComplex Hit Point", 2), "hit_point")
+        dot.location = tuple(end)
+        dot.scale = (3 * width,) * 3
+        dot.data.materials.append(sb.emission_material("RayComplex Hit Point", geometry.COLOURS["hit_point"], strength=2.0))
+        sph = sb.new_object(scene, "RayComplex Hit Sphere", sb.icosphere_mesh("RayComplex Hit Sphere", 3), "hit_sphere")
+        sph.location = tuple(sc.centres[hit])
+        sph.scale = (float(sc.radii[hit]) * 1.01,) * 3
+        sph.data.materials.append(sb.emission_material("RayComplex Hit Sphere", geometry.COLOURS["hit_sphere"]))
+        sph["sphere_index"] = int(hit)
+    obj["length"] = length
+
+
+def _need_ray(scene):
+    if not scene.raycomplex.has_ray:
+        raise UserError("shoot a ray first")
+    spec, sc = core_scene(scene)
+    o, d, own = stored_ray(scene)
+    return spec, sc, o, d, own
+
+
+# --------------------------------------------------------------------------- visualisations
+def show_grid_cells(context) -> dict:
+    """The grid cells the current ray visits (wireframe boxes) and their sphere counts (heat boxes)."""
+    scene = context.scene
+    s = scene.raycomplex
+    spec, sc, o, d, own = _need_ray(scene)
+    opts = engine.algorithm_options(s, "grid")
+    grid = engine.structure(spec, "grid", opts, rebuild_user(scene, spec))
+    res = engine.shoot(spec, _Only(s, "grid"), o, d, own, rebuild_user(scene, spec))[0]
+    k = key({"visual": "grid_cells", "scene": spec, "options": opts, "ray": [o.tolist(), d.tolist()]})
+
+    def compute():
+        dn = d / np.linalg.norm(d)
+        cells = geometry.cells_along_ray(grid, o, dn, limit=res["steps"])
+        counts = grid.cell_counts()
+        n = grid.cells
+        flat = (cells[:, 0] * n[1] + cells[:, 1]) * n[2] + cells[:, 2]
+        lo, hi = geometry.cell_boxes(grid, cells)
+        return cells, counts[flat], lo, hi
+
+    cells, counts, lo, hi = CACHE.get("visual", k, compute, "visual:grid_cells")
+    for role in VISUAL_ROLES["grid_cells"]:
+        sb.replace_role(scene, role)
+    verts, faces = geometry.box_mesh(lo, hi)
+    wire = sb.new_object(scene, "RayComplex Grid Cells", sb.faces_mesh("RayComplex Grid Cells", verts, faces), "grid_cells")
+    mod = wire.modifiers.new("Wireframe", "WIREFRAME")
+    mod.thickness = float(0.03 * grid.width.min())
+    mod.use_replace = True
+    wire.data.materials.append(sb.emission_material("RayComplex Grid Cells", geometry.COLOURS["cells"], strength=1.5))
+    shrink = 0.02 * (hi - lo)
+    hverts, hfaces = geometry.box_mesh(lo + shrink, hi - shrink)
+    heat_mesh = sb.faces_mesh("RayComplex Grid Heat", hverts, hfaces)
+    sb.set_attribute(heat_mesh, "rc_color", np.repeat(geometry.heat(counts), 6, axis=0), domain="FACE")
+    sb.set_attribute(heat_mesh, "spheres_per_cell", np.repeat(counts.astype(np.int32), 6), domain="FACE")
+    heat_obj = sb.new_object(scene, "RayComplex Grid Heat", heat_mesh, "grid_heat")
+    heat_mesh.materials.append(sb.emission_material("RayComplex Heat", (1, 1, 1), alpha=0.35, attribute="rc_color",
+                                                    attribute_type="GEOMETRY"))
+    wire["cells"] = len(cells)
+    heat_obj["counts"] = counts.tolist()[:10000]
+    return {"cells": cells, "counts": counts, "steps": res["steps"], "tests": res["tests"]}
+
+
+class _Only:
+    """The settings with one algorithm selected (for the visualisation of that algorithm)."""
+
+    def __init__(self, settings, name):
+        self._s, self.algorithms = settings, name
+
+    def __getattr__(self, attr):
+        return getattr(self._s, attr)
+
+
+def show_test_order(context) -> dict:
+    """The provocative algorithm's tests for the current ray: the spheres it tests, in order
+    (section 5.1: sorted by centre distance from the eye, the ray's origin), coloured by order, the
+    ones the ray passes through and its first hit distinguished; one test revealed per frame."""
+    from ..core.kernel import pair_hits
+
+    scene = context.scene
+    s = scene.raycomplex
+    spec, sc, o, d, own = _need_ray(scene)
+    res = engine.shoot(spec, _Only(s, "provocative"), o, d, own, rebuild_user(scene, spec))[0]
+    prov = engine.structure(spec, "provocative", engine.algorithm_options(s, "provocative", eye=o.tolist()),
+                            rebuild_user(scene, spec))
+    k = key({"visual": "test_order", "scene": spec, "ray": [o.tolist(), d.tolist()]})
+
+    def compute():
+        tested = prov.order[:res["tests"]]
+        tested = tested[tested != own]
+        dn = np.broadcast_to(d / np.linalg.norm(d), (tested.size, 3))
+        t = pair_hits(np.broadcast_to(o, (tested.size, 3)), dn, sc.centres[tested], sc.radii[tested], np.float64)
+        return tested, np.isfinite(t)
+
+    tested, passes = CACHE.get("visual", k, compute, "visual:test_order")
+    sb.replace_role(scene, "test_order")
+    rank = np.flatnonzero(tested == res["hit"])
+    hit_rank = int(rank[0]) if rank.size else -1
+    order = np.arange(tested.size)
+    colours = geometry.order_colours(order, passes, hit_rank)
+    mesh = sb.points_mesh("RayComplex Test Order", sc.centres[tested],
+                          {"radius": sc.radii[tested] * 1.03, "test_order": order.astype(np.float32),
+                           "index": tested.astype(np.int32), "rc_color": colours,
+                           "passes": passes.astype(np.int32)})
+    obj = sb.new_object(scene, "RayComplex Test Order", mesh, "test_order")
+    mat = sb.emission_material("RayComplex Test Order", (1, 1, 1), attribute="rc_color", attribute_type="INSTANCER")
+    sb.add_instancer(obj, mat, reveal=True)
+    obj["tests"] = int(tested.size)
+    obj["hit_rank"] = hit_rank
+    # the order also goes on the spheres object (-1: not tested)
+    spheres = sb.spheres_of_scene(scene)
+    if spheres is not None and len(spheres.data.vertices) == sc.n:
+        full = np.full(sc.n, -1, np.int32)
+        full[tested] = order
+        sb.set_attribute(spheres.data, "test_order", full)
+    scene.frame_start, scene.frame_end = 0, max(int(tested.size) - 1, 0)
+    scene.frame_current = scene.frame_end
+    return {"tested": tested, "passes": passes, "hit_rank": hit_rank, "tests": res["tests"]}
+
+
+def show_voronoi_regions(context) -> dict:
+    """The Voronoi cells the current ray walks through (convex, translucent), from the Voronoi
+    structure's own cell geometry, clipped to the scene's bounds."""
+    from ..core import ALGORITHMS
+
+    if "voronoi" not in ALGORITHMS:
+        raise UserError("the Voronoi algorithm is not available in this build of the core")
+    scene = context.scene
+    s = scene.raycomplex
+    spec, sc, o, d, own = _need_ray(scene)
+    opts = engine.algorithm_options(s, "voronoi")
+    vor = engine.structure(spec, "voronoi", opts, rebuild_user(scene, spec))
+    res = engine.shoot(spec, _Only(s, "voronoi"), o, d, own, rebuild_user(scene, spec))[0]
+    k = key({"visual": "voronoi", "scene": spec, "options": opts, "ray": [o.tolist(), d.tolist()]})
+
+    def compute():
+        dn = d / np.linalg.norm(d)
+        t_end = res["t"] if math.isfinite(res["t"]) else math.inf
+        cells = geometry.voronoi_cells_along_ray(vor, o, dn, t_end, res["steps"])
+        parts = vor.cell_geometry(cells) if cells.size else []
+        verts, tris, base = [], [], 0
+        for v, f in parts:
+            verts.append(np.asarray(v, float))
+            tris.append(np.asarray(f, np.int64) + base)
+            base += len(v)
+        verts = np.concatenate(verts) if verts else np.zeros((0, 3))
+        tris = np.concatenate(tris) if tris else np.zeros((0, 3), np.int64)
+        return cells, verts, tris
+
+    cells, verts, tris = CACHE.get("visual", k, compute, "visual:voronoi")
+    sb.replace_role(scene, "voronoi_cells")
+    mesh = sb.faces_mesh("RayComplex Voronoi Cells", verts, tris)
+    obj = sb.new_object(scene, "RayComplex Voronoi Cells", mesh, "voronoi_cells")
+    mesh.materials.append(sb.emission_material("RayComplex Voronoi", geometry.COLOURS["voronoi"], alpha=0.3))
+    obj["cells"] = len(cells)
+    obj["steps"] = res["steps"]
+    return {"cells": cells, "steps": res["steps"], "tests": res["tests"]}
+
+
+VISUALS = {"grid_cells": show_grid_cells, "voronoi": show_voronoi_regions, "test_order": show_test_order}
+
+
+# --------------------------------------------------------------------------- a user's collection
+def bounding_spheres(coll):
+    """Bounding spheres (centres (k, 3), radii (k,)) of the collection's objects with geometry,
+    from their evaluated world-space bounding boxes; and the objects' names in the same order."""
+    centres, radii, names = [], [], []
+    for obj in sorted(coll.all_objects, key=lambda o: o.name):
+        if obj.type not in ("MESH", "CURVE", "SURFACE", "META", "FONT", "POINTCLOUD", "VOLUME"):
+            continue
+        corners = np.array([tuple(obj.matrix_world @ _vec(c)) for c in obj.bound_box], dtype=np.float64)
+        c, r = geometry.bounding_sphere(corners)
+        if r <= 0:
+            continue
+        centres.append(c)
+        radii.append(r)
+        names.append(obj.name)
+    if not names:
+        raise UserError(f"collection {coll.name!r} has no object with geometry")
+    return np.array(centres), np.array(radii), names
+
+
+def _vec(c):
+    from mathutils import Vector
+
+    return Vector(c)
+
+
+def use_collection(context, coll) -> dict:
+    """Make a collection the current scene: one bounding sphere per object (section 5.4)."""
+    scene = context.scene
+    centres, radii, names = bounding_spheres(coll)
+    spec = engine.user_spec(centres, radii, coll.name)
+    s = scene.raycomplex
+    s.collection = coll
+    s.source = "COLLECTION"
+    sb.clear_visuals(scene)
+    obj = sb.spheres_object(scene, centres, radii, json.dumps(spec, sort_keys=True), name="RayComplex Bounding Spheres")
+    obj["objects"] = json.dumps(names)
+    obj.display_type = "WIRE"
+    obj.hide_render = True
+    s.has_ray = False
+    return spec
+
+
+def exact_stage(context, rays: int, seed: int = 0) -> dict:
+    """Random rays on the user's scene: the core finds the first bounding-sphere hit; a BVH tree of
+    that object's real (evaluated, world-space) mesh then says whether the ray really hits it.
+    Returns the counts and the fraction of bounding-sphere hits that are real hits."""
+    from mathutils import Vector
+    from mathutils.bvhtree import BVHTree
+
+    from ..core import random_rays
+
+    scene = context.scene
+    spec, sc = core_scene(scene)
+    if spec["kind"] != "user":
+        raise UserError("the exact mesh stage needs 'Use my scene' first")
+    names = json.loads(sb.spheres_of_scene(scene)["objects"])
+    batch = random_rays(sc, rays, "volume", seed=seed)
+    acc = engine.structure(spec, "naive", {}, rebuild_user(scene, spec))
+    hits = acc.intersect(batch)
+    depsgraph = context.evaluated_depsgraph_get()
+    trees = {}
+    real = 0
+    sphere_hits = np.flatnonzero(hits.index >= 0)
+    for i in sphere_hits:  # one BVH query per bounding-sphere hit (the mesh stage)
+        j = int(hits.index[i])
+        if j not in trees:
+            obj = scene.objects.get(names[j]) or context.blend_data.objects.get(names[j])
+            ev = obj.evaluated_get(depsgraph)
+            mesh = ev.to_mesh()
+            mw = ev.matrix_world
+            verts = [mw @ v.co for v in mesh.vertices]
+            polys = [tuple(p.vertices) for p in mesh.polygons]
+            trees[j] = BVHTree.FromPolygons(verts, polys) if polys else None
+            ev.to_mesh_clear()
+        tree = trees[j]
+        if tree is not None:
+            loc, _, _, _ = tree.ray_cast(Vector(batch.origins[i]), Vector(batch.directions[i]))
+            real += loc is not None
+    k = int(sphere_hits.size)
+    return {"rays": rays, "sphere_hits": k, "real_hits": int(real), "fraction": (real / k) if k else float("nan"),
+            "N_I_mean": float(hits.tests.mean())}
+
+
+# --------------------------------------------------------------------------- measurements
+def measure(context, rays: int, seed: int = 0, label: str = "") -> list[dict]:
+    """Each selected algorithm on the current scene with ``rays`` rays of its default origin model:
+    the same record as ``scripts/sweep.py -- measure`` (:func:`..core.measure.measure`)."""
+    from ..core.measure import measure as core_measure
+
+    scene = context.scene
+    s = scene.raycomplex
+    spec, sc = core_scene(scene)
+    out = []
+    for name in engine.algorithm_names(s):
+        rec = core_measure(name, sc, rays=rays, seed=seed, **engine.algorithm_options(s, name))
+        add_row(s, rec, label or spec.get("kind", ""))
+        out.append(rec)
+    return out
+
+
+def add_row(settings, rec: dict, label: str = "") -> None:
+    row = settings.rows.add()
+    row.algorithm = str(rec.get("algorithm", ""))
+    row.label = label
+    row.n = int(rec.get("n") or 0)
+    row.c = float(rec.get("c") or 0.0)
+    row.rays = int(rec.get("rays") or 0)
+    row.n_i = float(rec.get("N_I_mean", float("nan")))
+    row.n_i_ci = float(rec.get("N_I_ci95", float("nan")) or 0.0)
+    row.steps = float(rec.get("steps_mean", 0.0) or 0.0)
+    row.hit_rate = float(rec.get("hit_rate", float("nan")))
+    row.ms = 1000.0 * float(rec.get("query_s", 0.0) or 0.0)
+    row.extra = json.dumps(rec, default=_plain, sort_keys=True)
+
+
+def _plain(x):
+    if hasattr(x, "tolist"):
+        return x.tolist()
+    if isinstance(x, (set, tuple)):
+        return list(x)
+    return str(x)

@@ -1,0 +1,167 @@
+"""The bridge from the scene settings to the core: scene specs, algorithm options, rays and shots.
+
+No algorithm lives here: scenes come from :func:`..core.poisson_scene` / :mod:`..core.worst_cases`
+/ :func:`..core.user_scene`, answers from each algorithm's ``intersect`` (so the numbers are the
+core's and the command line's), and every result goes through :mod:`.cache`, keyed by what it
+depends on. This module does not import bpy: ``settings`` is any object with the attributes of
+:class:`.props.RAYCOMPLEX_PG_settings`, which keeps it testable and fast to import.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+
+import numpy as np
+
+from ..core import ALGORITHMS, build, make_rays, poisson_scene, random_rays, user_scene
+from ..core.worst_cases import worst_case_scene
+from .cache import CACHE, key
+
+
+def _numbers(text: str, name: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.replace(";", ",").split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{name} must be comma-separated numbers, got {name}={text!r}") from None
+    if not values:
+        raise ValueError(f"{name} must not be empty, got {name}={text!r}")
+    return values
+
+
+# --------------------------------------------------------------------------- scenes
+def poisson_spec(settings) -> dict:
+    """The scene spec of the Poisson settings: the arguments of :func:`..core.poisson_scene`."""
+    spec = {"kind": "poisson", "n": int(settings.n), "count": settings.count.lower(), "seed": int(settings.seed),
+            "origin": [float(v) for v in settings.origin]}
+    if settings.density == "OCCUPANCY":
+        spec["c"] = float(settings.c)
+    else:
+        spec["rho"] = float(settings.rho)
+    if settings.radius_mode == "MIX":
+        spec["radii"] = _numbers(settings.radii, "radii")
+        spec["proportions"] = _numbers(settings.proportions, "proportions")
+    else:
+        spec["r"] = float(settings.radius)
+    return spec
+
+
+def worst_spec(case: str, n: int, seed: int = 0, **kwargs) -> dict:
+    return {"kind": "worst", "case": case, "n": int(n), "seed": int(seed), **kwargs}
+
+
+def user_spec(centres: np.ndarray, radii: np.ndarray, name: str) -> dict:
+    """A user's scene spec: the collection's name and a digest of its bounding spheres; the scene
+    itself is put in the cache (it is not recomputable from the spec alone)."""
+    centres = np.ascontiguousarray(centres, dtype=np.float64)
+    radii = np.ascontiguousarray(radii, dtype=np.float64)
+    digest = hashlib.sha256(centres.tobytes() + radii.tobytes()).hexdigest()[:16]
+    spec = {"kind": "user", "collection": name, "digest": digest, "n": int(radii.size)}
+    CACHE.get("scene", key(spec), lambda: user_scene(centres, radii), "scene")
+    return spec
+
+
+def scene_from_spec(spec: dict, rebuild=None):
+    """The core scene of a spec (cached). ``rebuild()`` recomputes a user's scene after eviction."""
+    def compute():
+        kind = spec["kind"]
+        if kind == "poisson":
+            args = {k: v for k, v in spec.items() if k != "kind"}
+            return poisson_scene(**args)
+        if kind == "worst":
+            args = {k: v for k, v in spec.items() if k not in ("kind", "case")}
+            return worst_case_scene(spec["case"], **args)
+        if kind == "user":
+            if rebuild is None:
+                raise ValueError(f"the user scene of collection {spec.get('collection')!r} is no longer cached; "
+                                 "run 'Use my scene' again")
+            return rebuild()
+        raise ValueError(f"unknown scene kind {kind!r}")
+
+    return CACHE.get("scene", key(spec), compute, "scene")
+
+
+# --------------------------------------------------------------------------- algorithms
+# Answer bundles of coherent rays; one ray at a time takes them 0.05 to 0.4 s: shot when listed.
+BATCH_ONLY = ("ray_classification", "ray_coherence")
+
+
+def algorithm_names(settings) -> list[str]:
+    """The algorithms to run: the settings' comma-separated list, or every registered one except
+    the bundle algorithms of :data:`BATCH_ONLY` (name them in the list to include them)."""
+    text = settings.algorithms.strip()
+    if not text:
+        return [a for a in sorted(ALGORITHMS) if a not in BATCH_ONLY]
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    unknown = [x for x in names if x not in ALGORITHMS]
+    if unknown:
+        raise ValueError(f"unknown algorithm(s) {', '.join(unknown)}; known: {', '.join(sorted(ALGORITHMS))}")
+    return names
+
+
+def algorithm_options(settings, name: str, eye=None) -> dict:
+    """Options of ``name`` from the settings (the grid's panel options); the provocative algorithm
+    gets the ray's origin as its eye (it answers rays from its eye only, section 5.1)."""
+    opts: dict = {}
+    if name == "grid":
+        opts = {"resolution": settings.grid_resolution, "cell_test": settings.grid_cell_test,
+                "mailbox": bool(settings.grid_mailbox)}
+        if settings.grid_resolution == "proportional":
+            opts["k"] = float(settings.grid_k)
+        if settings.grid_resolution == "explicit":
+            opts["cells"] = int(settings.grid_cells)
+    if eye is not None and "eye" in ALGORITHMS[name].all_options():
+        opts["eye"] = tuple(float(v) for v in eye)
+    return opts
+
+
+def structure(spec: dict, name: str, options: dict, rebuild=None):
+    """The built algorithm (cached by scene spec, algorithm and options)."""
+    scene = scene_from_spec(spec, rebuild)
+    k = key({"scene": spec, "algorithm": name, "options": options})
+    return CACHE.get("structure", k, lambda: build(name, scene, **options), f"build:{name}")
+
+
+# --------------------------------------------------------------------------- rays and shots
+def random_ray(scene, model: str, seed: int):
+    """One ray of an origin model (the first ray of ``random_rays(scene, m, model, seed=seed)``)."""
+    rays = random_rays(scene, 1, model, seed=seed)
+    return rays.origins[0].copy(), rays.directions[0].copy(), int(rays.origin_sphere[0])
+
+
+def shoot(spec: dict, settings, origin, direction, origin_sphere: int = -1, rebuild=None) -> list[dict]:
+    """Shoot one ray with every selected algorithm; one dict per algorithm: N_I (``tests``),
+    ``steps``, ``hit`` (sphere index, -1: miss), ``t`` (distance, inf: miss) and ``ms`` (query time)."""
+    rays = make_rays(np.asarray(origin, float)[None], np.asarray(direction, float)[None], [origin_sphere])
+    o, d = rays.origins[0].tolist(), rays.directions[0].tolist()
+    out = []
+    for name in algorithm_names(settings):
+        options = algorithm_options(settings, name, eye=o)
+        acc = structure(spec, name, options, rebuild)
+
+        def run(acc=acc):
+            start = time.perf_counter()
+            hits = acc.intersect(rays)
+            ms = 1000.0 * (time.perf_counter() - start)
+            return {"algorithm": acc.name, "tests": int(hits.tests[0]), "steps": int(hits.steps[0]),
+                    "hit": int(hits.index[0]), "t": float(hits.t[0]), "ms": ms}
+
+        k = key({"scene": spec, "algorithm": name, "options": options, "ray": [o, d, origin_sphere]})
+        out.append(dict(CACHE.get("shot", k, run, f"shoot:{name}")))
+    return out
+
+
+def ray_end(scene, origin, direction, t: float) -> np.ndarray:
+    """Where to draw the ray's end: its hit, or its exit from the scene's bounds (or a scene side)."""
+    from ..core.slab import clip
+
+    o = np.asarray(origin, float)
+    d = np.asarray(direction, float)
+    d = d / np.linalg.norm(d)
+    if math.isfinite(t):
+        return o + t * d
+    lo, hi = scene.bounds
+    t0, t1, inside = clip(o[None], d[None], lo, hi)
+    length = float(t1[0]) if bool(inside[0]) and math.isfinite(float(t1[0])) else float(scene.side) or 1.0
+    return o + max(length, 1e-6) * d

@@ -1,0 +1,175 @@
+"""NumPy geometry for the visualisations: cell paths, box meshes, colours, bounding spheres, plots.
+
+Pure NumPy (no bpy), so it is tested without Blender and fast. Nothing here answers a ray query:
+the algorithms' answers and counters come from the core; this turns them into drawable arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.slab import clip
+
+# Colours (linear RGB) the rendered check looks for: keep them saturated and far apart.
+COLOURS = {
+    "ray": (1.0, 0.85, 0.0),
+    "hit_point": (1.0, 0.0, 0.0),
+    "hit_sphere": (1.0, 0.0, 1.0),
+    "cells": (0.0, 1.0, 0.2),
+    "voronoi": (0.0, 0.6, 1.0),
+    "miss": (0.1, 0.2, 1.0),
+    "pass": (1.0, 0.45, 0.0),
+}
+
+
+def grid_planes(grid) -> list[np.ndarray]:
+    """The plane coordinates of a built grid per axis (cells[a] + 1 of them), from its public arrays."""
+    out, start = [], 0
+    for a in range(3):
+        m = int(grid.cells[a]) + 1
+        out.append(np.asarray(grid.planes[start:start + m], float))
+        start += m
+    return out
+
+
+def cells_along_ray(grid, origin, direction, limit: int | None = None) -> np.ndarray:
+    """(k, 3) integer cells of a built grid crossed by the ray, in the order the ray meets them,
+    the first ``limit`` of them (the grid's ``steps`` for the ray: the cells its traversal visited).
+
+    The ray is clipped to the grid's box; the cells are those holding the midpoints between
+    consecutive plane crossings (intervals of zero length, at edges and corners, are skipped)."""
+    o = np.asarray(origin, float)
+    d = np.asarray(direction, float) + 0.0
+    t0, t1, inside = clip(o[None], d[None], grid.lo, grid.hi)
+    if not bool(inside[0]):
+        return np.zeros((0, 3), np.int64)
+    t0, t1 = float(t0[0]), float(t1[0])
+    ts = [np.array([t0, t1])]
+    for a, planes in enumerate(grid_planes(grid)):
+        if d[a] != 0:
+            t = (planes - o[a]) / d[a]
+            ts.append(t[(t > t0) & (t < t1)])
+    t = np.unique(np.concatenate(ts))
+    mid = (t[:-1] + t[1:]) / 2.0
+    mid = mid[t[1:] > t[:-1]]
+    pts = o + mid[:, None] * d
+    cells = np.floor((pts - grid.lo) / grid.width).astype(np.int64)
+    cells = np.clip(cells, 0, np.asarray(grid.cells) - 1)
+    if len(cells) > 1:  # the clip may repeat a cell at the box's faces
+        keep = np.concatenate([[True], np.any(cells[1:] != cells[:-1], axis=1)])
+        cells = cells[keep]
+    return cells[:limit] if limit is not None else cells
+
+
+def cell_boxes(grid, cells: np.ndarray):
+    """Lower and upper corners (k, 3) of grid cells (k, 3)."""
+    planes = grid_planes(grid)
+    lo = np.stack([planes[a][cells[:, a]] for a in range(3)], axis=1)
+    hi = np.stack([planes[a][cells[:, a] + 1] for a in range(3)], axis=1)
+    return lo, hi
+
+
+_CUBE_V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
+_CUBE_F = np.array([[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]], np.int64)
+
+
+def box_mesh(lo: np.ndarray, hi: np.ndarray):
+    """Vertices (8k, 3) and quad faces (6k, 4) of k axis-aligned boxes."""
+    k = lo.shape[0]
+    verts = lo[:, None, :] + _CUBE_V[None, :, :] * (hi - lo)[:, None, :]
+    faces = _CUBE_F[None, :, :] + 8 * np.arange(k)[:, None, None]
+    return verts.reshape(-1, 3), faces.reshape(-1, 4)
+
+
+def heat(values, vmax=None) -> np.ndarray:
+    """Heat colours (k, 4) linear RGBA for values >= 0: dark blue (0) through red to yellow (vmax)."""
+    v = np.asarray(values, float)
+    top = float(vmax if vmax is not None else (v.max() if v.size else 1.0)) or 1.0
+    x = np.clip(v / top, 0.0, 1.0)
+    rgb = np.stack([np.clip(2.0 * x, 0, 1), np.clip(2.0 * x - 1.0, 0, 1), np.clip(0.4 - x, 0, 1)], axis=1)
+    return np.concatenate([rgb, np.ones((v.size, 1))], axis=1)
+
+
+def order_colours(order: np.ndarray, intersects: np.ndarray, hit_rank: int) -> np.ndarray:
+    """Colours (k, 4) of tested spheres by test order: misses dark to light blue, spheres the ray
+    passes through but that are not its first hit orange, the first hit in the hit-sphere colour."""
+    k = order.size
+    x = order / max(k - 1, 1)
+    miss = np.stack([0.05 + 0.25 * x, 0.1 + 0.6 * x, np.full(k, 1.0)], axis=1)
+    rgb = np.where(intersects[:, None], np.array(COLOURS["pass"])[None], miss)
+    if 0 <= hit_rank < k:
+        rgb[hit_rank] = COLOURS["hit_sphere"]
+    return np.concatenate([rgb, np.ones((k, 1))], axis=1)
+
+
+def bounding_sphere(corners: np.ndarray):
+    """Centre (3,) and radius of a sphere holding the 8 world-space corners of a bounding box:
+    the box's centre and its largest corner distance (the 'well-shaped' objects of section 5.4)."""
+    c = np.asarray(corners, float)
+    centre = (c.min(axis=0) + c.max(axis=0)) / 2.0
+    radius = float(np.sqrt(np.max(np.sum((c - centre) ** 2, axis=1))))
+    return centre, radius
+
+
+# --------------------------------------------------------------------------- plots
+def plot_rgba(series: dict, width: int = 320, height: int = 200) -> np.ndarray:
+    """A line plot as RGBA float pixels (height, width, 4), bottom row first (Blender's order).
+
+    ``series``: {label: (x, y)}; each series gets its own colour; axes at x = min, y = 0. Labels are
+    not drawn (Blender has no font rasteriser for images); the panel lists the colours."""
+    img = np.ones((height, width, 4), np.float32)
+    xs = np.concatenate([np.asarray(x, float) for x, _ in series.values()]) if series else np.zeros(1)
+    ys = np.concatenate([np.asarray(y, float) for _, y in series.values()]) if series else np.zeros(1)
+    ok = np.isfinite(ys)
+    x0, x1 = (float(xs.min()), float(xs.max())) if xs.size else (0.0, 1.0)
+    y1 = float(ys[ok].max()) if ok.any() else 1.0
+    x1, y1 = (x1 if x1 > x0 else x0 + 1.0), (y1 if y1 > 0 else 1.0)
+    pad = 12
+    img[pad, pad:width - pad, :3] = 0.0
+    img[pad:height - pad, pad, :3] = 0.0
+
+    def to_px(x, y):
+        return (pad + (x - x0) / (x1 - x0) * (width - 2 * pad - 1), pad + y / y1 * (height - 2 * pad - 1))
+
+    for j, (x, y) in enumerate(series.values()):
+        colour = PLOT_COLOURS[j % len(PLOT_COLOURS)]
+        px, py = to_px(np.asarray(x, float), np.asarray(y, float))
+        order = np.argsort(px)
+        px, py = px[order], py[order]
+        for a in range(len(px) - 1):  # segments sampled densely (a handful of points per plot)
+            s = np.linspace(0.0, 1.0, 200)
+            u, v = px[a] + s * (px[a + 1] - px[a]), py[a] + s * (py[a + 1] - py[a])
+            good = np.isfinite(u) & np.isfinite(v)
+            img[np.clip(v[good].astype(int), 0, height - 1), np.clip(u[good].astype(int), 0, width - 1), :3] = colour
+        for u, v in zip(px, py):
+            if np.isfinite(u) and np.isfinite(v):
+                img[max(int(v) - 2, 0):int(v) + 3, max(int(u) - 2, 0):int(u) + 3, :3] = colour
+    return img
+
+
+PLOT_COLOURS = ((0.85, 0.1, 0.1), (0.1, 0.4, 0.9), (0.1, 0.65, 0.2), (0.9, 0.55, 0.0), (0.6, 0.2, 0.8),
+                (0.0, 0.7, 0.7), (0.5, 0.5, 0.5))
+
+
+def voronoi_cells_along_ray(vor, origin, direction, t_end: float, steps: int, max_samples: int = 1 << 16) -> np.ndarray:
+    """Voronoi cells (site indices) the ray crosses between its entry into the structure's box and
+    ``t_end`` (its hit, or the box exit), in order: the cells of the nearest sites of points sampled
+    along the segment (``vor.tree``, relative to ``vor.ref``), sampling refined until as many cells
+    as the walk's ``steps`` are found (or ``max_samples``). For drawing only: a cell the ray only
+    grazes between two samples may be missing when the walk's count is not reached."""
+    o = np.asarray(origin, float)
+    d = np.asarray(direction, float) + 0.0
+    t0, t1, inside = clip(o[None], d[None], vor.lo, vor.hi)
+    if not bool(inside[0]) or getattr(vor, "tree", None) is None:
+        return np.zeros(0, np.int64)
+    a, b = float(t0[0]), min(float(t1[0]), float(t_end))
+    samples = 256
+    while True:
+        t = np.linspace(a, max(a, b), samples)
+        _, cell = vor.tree.query(o - vor.ref + t[:, None] * d, k=1)
+        cell = np.asarray(cell, np.int64)
+        keep = np.concatenate([[True], cell[1:] != cell[:-1]])
+        path = cell[keep]
+        if len(path) >= steps or samples >= max_samples:
+            return path[:steps] if steps else path
+        samples *= 4

@@ -1,0 +1,85 @@
+"""Plots of the result table as Blender images (N_I against the axis that varies), and export.
+
+The plot is rasterised with NumPy (:func:`.geometry.plot_rgba`) into the image datablock
+"RayComplex Plot" (Blender has no matplotlib); the export writes the rows as CSV and JSON with the
+core's writers (:mod:`..core.sweep.store`), plus the plot as PNG, into a folder the user chose.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import bpy
+import numpy as np
+
+from . import geometry
+
+PLOT = "RayComplex Plot"
+
+
+def records(settings) -> list[dict]:
+    out = []
+    for row in settings.rows:
+        try:
+            out.append(json.loads(row.extra))
+        except ValueError:
+            out.append({"algorithm": row.algorithm, "n": row.n, "c": row.c, "N_I_mean": row.n_i})
+    return out
+
+
+def series(recs: list[dict]) -> tuple[str, dict]:
+    """{label: (x, y)} of N_I_mean against n (or c, when n does not vary), per algorithm and options."""
+    xs = {"n": {r.get("n") for r in recs}, "c": {r.get("c") for r in recs}}
+    axis = "n" if len(xs["n"]) > 1 or len(xs["c"]) <= 1 else "c"
+    out: dict = {}
+    for r in recs:
+        opts = r.get("set_options") or {}
+        label = r.get("algorithm", "?") + ("" if not opts else " " + ",".join(f"{k}={v}" for k, v in sorted(opts.items())))
+        if r.get("N_I_mean") is None or r.get(axis) is None:
+            continue
+        x, y = out.setdefault(label, ([], []))
+        x.append(float(r[axis]))
+        y.append(float(r["N_I_mean"]))
+    return axis, out
+
+
+def update_plot(settings, width: int = 320, height: int = 200):
+    """Draw the table's plot into the image "RayComplex Plot" (created or resized); returns it."""
+    axis, data = series(records(settings))
+    if not data:
+        return None
+    img = bpy.data.images.get(PLOT)
+    if img is None or tuple(img.size) != (width, height):
+        if img is not None:
+            bpy.data.images.remove(img)
+        img = bpy.data.images.new(PLOT, width, height, alpha=True)
+    img.pixels.foreach_set(geometry.plot_rgba(data, width, height).ravel())
+    img.update()
+    img["axis"] = axis
+    img["series"] = json.dumps(list(data))
+    return img
+
+
+def export(settings, folder: str) -> list[str]:
+    """Write results.csv, results.json and (when there is a plot) plot.png into ``folder``."""
+    from ..core.sweep.store import atomic_write_text, rows_to_csv, to_json
+
+    recs = records(settings)
+    if not recs:
+        raise ValueError("no results to export: measure, shoot or run a sweep first")
+    folder = bpy.path.abspath(folder)
+    if not folder:
+        raise ValueError("choose an export folder")
+    os.makedirs(folder, exist_ok=True)
+    paths = [os.path.join(folder, "results.csv"), os.path.join(folder, "results.json")]
+    atomic_write_text(paths[0], rows_to_csv(recs))
+    atomic_write_text(paths[1], to_json(recs, indent=1))
+    img = update_plot(settings)
+    if img is not None:
+        png = os.path.join(folder, "plot.png")
+        img.filepath_raw = png
+        img.file_format = "PNG"
+        img.save()
+        paths.append(png)
+    return paths

@@ -1,0 +1,166 @@
+"""The sidebar (N key) of the 3D view, RayComplex tab: the main panel and its sub-panels."""
+
+import math
+import textwrap
+
+import bpy
+
+from .. import sweep_job
+from ..ops.run_sweep import JOBS
+
+
+class _Panel:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "RayComplex"
+
+
+class RAYCOMPLEX_PT_main(_Panel, bpy.types.Panel):
+    """Scene model: Poisson spheres (section 5) or a collection's bounding spheres."""
+
+    bl_idname = "RAYCOMPLEX_PT_main"
+    bl_label = "RayComplex"
+
+    def draw(self, context):
+        s = context.scene.raycomplex
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        col = layout.column(align=True)
+        col.label(text="Scene model")
+        col.prop(s, "density")
+        col.prop(s, "c" if s.density == "OCCUPANCY" else "rho")
+        col.prop(s, "n")
+        col.prop(s, "radius_mode")
+        if s.radius_mode == "SINGLE":
+            col.prop(s, "radius")
+        else:
+            col.prop(s, "radii")
+            col.prop(s, "proportions")
+        col.prop(s, "count")
+        col.prop(s, "seed")
+        col.prop(s, "origin")
+        layout.operator("raycomplex.scatter", icon="POINTCLOUD_DATA")
+        box = layout.box()
+        box.prop(s, "collection")
+        box.prop(s, "exact_rays")
+        box.operator("raycomplex.use_collection", icon="OUTLINER_COLLECTION")
+        if s.exact_hit_fraction >= 0:
+            box.label(text=f"Real hits: {100 * s.exact_hit_fraction:.1f} % of bounding-sphere hits")
+
+
+class RAYCOMPLEX_PT_ray(_Panel, bpy.types.Panel):
+    bl_idname = "RAYCOMPLEX_PT_ray"
+    bl_label = "Shoot a Ray"
+    bl_parent_id = "RAYCOMPLEX_PT_main"
+
+    def draw(self, context):
+        s = context.scene.raycomplex
+        layout = self.layout
+        layout.prop(s, "ray_source", expand=True)
+        if s.ray_source == "RANDOM":
+            row = layout.row(align=True)
+            row.prop(s, "ray_model", text="")
+            row.prop(s, "ray_seed")
+        elif s.ray_source == "GIVEN":
+            layout.prop(s, "ray_origin")
+            layout.prop(s, "ray_direction")
+        layout.prop(s, "algorithms")
+        row = layout.row(align=True)
+        row.operator("raycomplex.shoot_ray", icon="LIGHT_SUN")
+        row.prop(s, "live", toggle=True)
+        if s.results:
+            grid = layout.grid_flow(row_major=True, columns=5, even_columns=False, align=True)
+            for head in ("Algorithm", "N_I", "Steps", "Hit", "ms"):
+                grid.label(text=head)
+            for r in s.results:
+                grid.label(text=r.algorithm)
+                grid.label(text=str(int(r.n_i)))
+                grid.label(text=str(int(r.steps)))
+                grid.label(text=str(r.hit) if r.hit >= 0 else "miss")
+                grid.label(text=f"{r.ms:.2f}")
+
+
+class RAYCOMPLEX_PT_visualise(_Panel, bpy.types.Panel):
+    bl_idname = "RAYCOMPLEX_PT_visualise"
+    bl_label = "Visualise"
+    bl_parent_id = "RAYCOMPLEX_PT_main"
+
+    def draw(self, context):
+        s = context.scene.raycomplex
+        layout = self.layout
+        col = layout.column(align=True)
+        col.prop(s, "grid_resolution")
+        if s.grid_resolution == "proportional":
+            col.prop(s, "grid_k")
+        elif s.grid_resolution == "explicit":
+            col.prop(s, "grid_cells")
+        col.prop(s, "grid_cell_test")
+        col.prop(s, "grid_mailbox")
+        col = layout.column(align=True)
+        col.operator("raycomplex.show_grid_cells", icon="MESH_GRID")
+        col.operator("raycomplex.show_voronoi_regions", icon="MOD_EXPLODE")
+        col.operator("raycomplex.show_test_order", icon="SORTSIZE")
+        col.operator("raycomplex.clear_visuals", icon="TRASH")
+
+
+class RAYCOMPLEX_PT_presets(_Panel, bpy.types.Panel):
+    bl_idname = "RAYCOMPLEX_PT_presets"
+    bl_label = "Teaching Presets"
+    bl_parent_id = "RAYCOMPLEX_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.raycomplex
+        layout = self.layout
+        row = layout.row(align=True)
+        row.prop(s, "preset", text="")
+        row.operator("raycomplex.preset", text="Apply")
+        if s.explanation:
+            width = max(int(context.region.width / 7), 20) if context.region else 40
+            col = layout.column(align=True)
+            for line in textwrap.wrap(s.explanation, width):
+                col.label(text=line)
+
+
+class RAYCOMPLEX_PT_results(_Panel, bpy.types.Panel):
+    bl_idname = "RAYCOMPLEX_PT_results"
+    bl_label = "Measure and Sweep"
+    bl_parent_id = "RAYCOMPLEX_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.raycomplex
+        layout = self.layout
+        row = layout.row(align=True)
+        row.prop(s, "measure_rays")
+        row.operator("raycomplex.measure")
+        layout.prop(s, "spec_text")
+        layout.prop(s, "spec_path")
+        layout.operator("raycomplex.run_sweep", icon="PLAY")
+        job = JOBS.get("last")
+        if s.sweep_status:
+            layout.prop(s, "sweep_progress", slider=True)
+            layout.label(text=s.sweep_status)
+        if s.rows:
+            grid = layout.grid_flow(row_major=True, columns=5, even_columns=False, align=True)
+            for head in ("Algorithm", "n", "c", "N_I", "Hit rate"):
+                grid.label(text=head)
+            for r in list(s.rows)[:40]:
+                grid.label(text=r.algorithm)
+                grid.label(text=str(r.n))
+                grid.label(text=f"{r.c:g}")
+                grid.label(text=f"{r.n_i:.2f}" if math.isfinite(r.n_i) else "-")
+                grid.label(text=f"{r.hit_rate:.2f}" if math.isfinite(r.hit_rate) else "-")
+            if len(s.rows) > 40:
+                layout.label(text=f"... {len(s.rows) - 40} more rows (export for all)")
+        img = bpy.data.images.get("RayComplex Plot")
+        if img is not None and img.preview is not None:
+            layout.template_icon(icon_value=img.preview.icon_id, scale=8)
+        layout.prop(s, "export_dir")
+        layout.operator("raycomplex.export_results", icon="EXPORT")
+        del job
+
+
+classes = (RAYCOMPLEX_PT_main, RAYCOMPLEX_PT_ray, RAYCOMPLEX_PT_visualise, RAYCOMPLEX_PT_presets,
+           RAYCOMPLEX_PT_results)
