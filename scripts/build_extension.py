@@ -1,6 +1,17 @@
-"""Build the RayComplex extension zip with Blender's own tooling.
+"""Build the RayComplex extension zip(s) with Blender's own tooling.
 
-    .venv/blender/bin/python scripts/build_extension.py [--output-dir DIR]   (default: dist/)
+    .venv/blender/bin/python scripts/build_extension.py [--output-dir DIR] [--no-wheels]
+        [--platforms linux-x64,...] [--wheel-cache DIR]
+
+Default: one zip per platform (``--split-platforms``), each carrying the scipy wheels (SCIPY, for
+the Voronoi method and the 'outside' origin model) of that platform for both Pythons supported
+Blender versions use: CPython 3.11 (Blender 4.2 to 5.0) and 3.13 (5.1 and later; also Debian's
+4.3 build). Platforms: windows-x64, windows-arm64, linux-x64, linux-arm64, macos-x64, macos-arm64
+(scipy's macOS wheels need macOS 14). Wheels are fetched once with ``pip download --only-binary
+:all: --platform TAG --python-version X.Y scipy==SCIPY`` into the wheel cache (default
+~/.cache/raycomplex/wheels, or $RAYCOMPLEX_WHEEL_CACHE) and copied to ``wheels/`` of the staging
+folder, whose manifest copy lists them (``wheels``, ``platforms``). numpy is never bundled.
+``--no-wheels`` builds the single platform-independent zip (no scipy; fast, for tests).
 
 The repository keeps blender_manifest.toml at its root and the code in raycomplex_addon/, but an
 extension needs its manifest next to its ``__init__.py``. So this script stages the two together in a
@@ -15,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import shutil
 import subprocess
 import sys
@@ -27,6 +39,66 @@ PACKAGE_DIR = ROOT / "raycomplex_addon"
 MANIFEST = ROOT / "blender_manifest.toml"
 
 _IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.pyo", ".*")
+
+SCIPY = "1.17.1"
+PYTHONS = ("3.11", "3.13")  # Blender 4.2-5.0 and 5.1+
+# Blender platform -> pip platform tags (any of them; the first is what scipy 1.17 publishes)
+PLATFORMS = {
+    "linux-x64": ("manylinux_2_28_x86_64", "manylinux_2_27_x86_64", "manylinux2014_x86_64"),
+    "linux-arm64": ("manylinux_2_28_aarch64", "manylinux_2_27_aarch64", "manylinux2014_aarch64"),
+    "windows-x64": ("win_amd64",),
+    "windows-arm64": ("win_arm64",),
+    "macos-x64": ("macosx_14_0_x86_64", "macosx_10_14_x86_64"),
+    "macos-arm64": ("macosx_14_0_arm64", "macosx_12_0_arm64"),
+}
+# the part of a scipy wheel's file name that tells its platform
+_WHEEL_MARK = {"linux-x64": "x86_64.whl", "linux-arm64": "aarch64.whl", "windows-x64": "win_amd64.whl",
+               "windows-arm64": "win_arm64.whl", "macos-x64": "macosx_14_0_x86_64.whl",
+               "macos-arm64": "macosx_14_0_arm64.whl"}
+
+
+def wheel_cache() -> Path:
+    return Path(os.environ.get("RAYCOMPLEX_WHEEL_CACHE") or Path.home() / ".cache" / "raycomplex" / "wheels")
+
+
+def fetch_wheels(platforms, cache: Path | None = None) -> list[Path]:
+    """The scipy wheels for ``platforms`` and :data:`PYTHONS`, from the cache or ``pip download``."""
+    cache = Path(cache or wheel_cache())
+    cache.mkdir(parents=True, exist_ok=True)
+    out = []
+    for plat in platforms:
+        if plat not in PLATFORMS:
+            raise BuildError(f"unknown platform {plat!r}; known: {', '.join(PLATFORMS)}")
+        for py in PYTHONS:
+            tag = "cp" + py.replace(".", "")
+            pattern = f"scipy-{SCIPY}-{tag}-{tag}-*{_WHEEL_MARK[plat]}"
+            found = sorted(cache.glob(pattern))
+            if not found:
+                cmd = [sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--only-binary=:all:",
+                       "--python-version", py, "--dest", str(cache), f"scipy=={SCIPY}"]
+                for ptag in PLATFORMS[plat]:
+                    cmd += ["--platform", ptag]
+                proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+                found = sorted(cache.glob(pattern))
+                if proc.returncode != 0 or not found:
+                    raise BuildError(f"pip download of scipy=={SCIPY} for {plat}, Python {py} failed:\n"
+                                     + (proc.stdout + proc.stderr).strip())
+            out.append(found[-1])
+    return out
+
+
+def add_wheels(staged: Path, wheels: list[Path], platforms) -> None:
+    """Copy ``wheels`` into ``staged/wheels`` and list them (and ``platforms``) in the staged
+    manifest: top-level keys, inserted before its first table."""
+    (staged / "wheels").mkdir()
+    for w in wheels:
+        shutil.copy2(w, staged / "wheels" / w.name)
+    manifest_path = staged / "blender_manifest.toml"
+    text = manifest_path.read_text(encoding="utf-8")
+    lines = "wheels = [\n" + "".join(f'    "./wheels/{w.name}",\n' for w in wheels) + "]\n"
+    lines += "platforms = [" + ", ".join(f'"{p}"' for p in platforms) + "]\n\n"
+    first_table = text.index("\n[") + 1
+    manifest_path.write_text(text[:first_table] + lines + text[first_table:], encoding="utf-8")
 
 
 class BuildError(RuntimeError):
@@ -93,7 +165,7 @@ def validate(source: Path) -> str:
 
 
 def build(output_dir: Path) -> Path:
-    """Stage, validate, build; return the path of the zip."""
+    """Stage, validate, build the platform-independent zip without wheels; return its path."""
     output_dir = Path(output_dir).resolve()
     output_dir.mkdir(parents=True, exist_ok=True)
     meta = manifest()
@@ -111,6 +183,29 @@ def build(output_dir: Path) -> Path:
     return zip_path
 
 
+def build_with_wheels(output_dir: Path, platforms=tuple(PLATFORMS), cache: Path | None = None) -> list[Path]:
+    """Stage with the scipy wheels of ``platforms``, validate, build one zip per platform
+    (``--split-platforms``), validate each; return their paths."""
+    output_dir = Path(output_dir).resolve()
+    output_dir.mkdir(parents=True, exist_ok=True)
+    platforms = list(platforms)
+    wheels = fetch_wheels(platforms, cache)
+    meta = manifest()
+    with tempfile.TemporaryDirectory(prefix="raycomplex-stage-") as tmp:
+        staged = stage(Path(tmp) / meta["id"])
+        add_wheels(staged, wheels, platforms)
+        validate(staged)
+        proc = _run_blender_ext(["build", "--source-dir", str(staged), "--output-dir", str(output_dir),
+                                 "--split-platforms"])
+    zips = [output_dir / f"{meta['id']}-{meta['version']}-{p.replace('-', '_')}.zip" for p in platforms]
+    if proc.returncode != 0 or not all(z.is_file() for z in zips):
+        out = (proc.stdout + proc.stderr).strip()
+        raise BuildError(f"blender_ext.py build --split-platforms failed:\n{out}")
+    for z in zips:
+        validate(z)
+    return zips
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -119,13 +214,25 @@ def main(argv: list[str] | None = None) -> int:
     if argv is None:
         # Accept `python build_extension.py [--] ARGS` and `blender -b -P build_extension.py -- ARGS`.
         argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else sys.argv[1:]
+    parser.add_argument("--no-wheels", action="store_true",
+                        help="one platform-independent zip without the scipy wheels (fast; for tests)")
+    parser.add_argument("--platforms", default=",".join(PLATFORMS),
+                        help=f"comma-separated Blender platforms (default: all: {','.join(PLATFORMS)})")
+    parser.add_argument("--wheel-cache", type=Path, default=None,
+                        help="where downloaded wheels are kept (default: $RAYCOMPLEX_WHEEL_CACHE or "
+                             "~/.cache/raycomplex/wheels)")
     args = parser.parse_args(argv)
     try:
-        zip_path = build(args.output_dir)
+        if args.no_wheels:
+            zips = [build(args.output_dir)]
+        else:
+            plats = [p.strip() for p in args.platforms.split(",") if p.strip()]
+            zips = build_with_wheels(args.output_dir, plats, args.wheel_cache)
     except BuildError as exc:
         print(f"build_extension: {exc}", file=sys.stderr)
         return 1
-    print(zip_path)
+    for z in zips:
+        print(z)
     return 0
 
 

@@ -59,7 +59,7 @@ def test_validation_rejects_a_broken_manifest(build_ext, tmp_path, old, new, com
 def test_build_script_prints_the_zip_path(tmp_path, subprocess_env):
     out = tmp_path / "out"
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--output-dir", str(out)],
+        [sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--output-dir", str(out), "--no-wheels"],
         capture_output=True,
         text=True,
         env=subprocess_env,
@@ -75,7 +75,7 @@ def test_build_script_fails_without_bpy(tmp_path, subprocess_env):
     # The base interpreter of the venv has no bpy: the script must say so and exit non-zero.
     proc = subprocess.run(
         [sys.executable, "-I", "-S", str(ROOT / "scripts" / "build_extension.py"),
-         "--output-dir", str(tmp_path)],
+         "--output-dir", str(tmp_path), "--no-wheels"],
         capture_output=True,
         text=True,
         env=subprocess_env,
