@@ -71,7 +71,8 @@ from .slab import clip
 
 RESOLUTIONS = ("pow2", "proportional", "explicit")
 CELL_TESTS = ("exact", "weak")
-BUILD_CHUNK = 1 << 15  # spheres per build chunk
+BUILD_CHUNK = 1 << 15  # spheres per build chunk (at most)
+BUILD_ENTRIES = 1 << 20  # candidate entries per build chunk (about)
 PAD = 2.0**-30  # list padding, relative to the grid's scale (box extent plus its distance from 0)
 
 
@@ -227,8 +228,17 @@ class Grid(Accelerator):
         exact = self.options["cell_test"] == "exact"
         mailbox = self.options["mailbox"]
         lo_i, hi_i = self._sphere_boxes(sc.centres, sc.radii) if n else (np.zeros((0, 3), np.int64),) * 2
-        parts = [self._chunk_entries(s0, min(s0 + BUILD_CHUNK, n), lo_i, hi_i, exact, mailbox)
-                 for s0 in range(0, n, BUILD_CHUNK)]
+        # chunks of at most BUILD_CHUNK spheres and about BUILD_ENTRIES candidate entries (one big
+        # sphere may exceed it alone), so the temporaries stay bounded even for the worst cases
+        cand = np.cumsum((hi_i - lo_i + 1).prod(axis=1)) if n else np.zeros(0, np.int64)
+        bounds, s0 = [], 0
+        while s0 < n:
+            base = cand[s0 - 1] if s0 else 0
+            s1 = int(np.searchsorted(cand, base + BUILD_ENTRIES, side="right"))
+            s1 = min(max(s1, s0 + 1), s0 + BUILD_CHUNK, n)
+            bounds.append((s0, s1))
+            s0 = s1
+        parts = [self._chunk_entries(a, b, lo_i, hi_i, exact, mailbox) for a, b in bounds]
         cell = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
         order = stable_argsort(cell, ncell)  # spheres stay in index order inside a cell
         counts = np.bincount(cell, minlength=ncell)

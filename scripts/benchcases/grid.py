@@ -84,9 +84,12 @@ def paper(args):
 
 
 def worst(args):
-    """Section 2 / Table 2: N_I against n on the worst-case scenes (linear) and on Poisson (flat)."""
-    ns = [250, 1000, 4000] if args.quick else [250, 1000, 4000, 16000]
-    m = 1000 if args.quick else 4000
+    """Section 2 / Table 2: N_I against n on the worst-case scenes (linear) and on Poisson (flat).
+
+    Sizes stop at 4000: the worst cases also show Table 2's O(n^2) memory (each sphere meets a
+    fixed fraction of the ~n cells; 75 MB for the packed scene at n = 4000)."""
+    ns = [250, 1000, 4000] if args.quick else [250, 500, 1000, 2000, 4000]
+    m = 1000 if args.quick else 2000
     out = []
     for case in (*WORST_CASES, "poisson"):
         recs = []
