@@ -197,13 +197,16 @@ def _plots(out: Path, r2, rc, r3, lb) -> list[str]:
     fig, axes = plt.subplots(1, 3, figsize=(16, 5))
     for ax, key, label in zip(axes, ("query_us", "memory_bytes", "build_s"),
                               ("query time per ray [us]", "storage [bytes]", "preprocessing [s]")):
+        algs = sorted({r["algorithm"] for r in r2 + rc})
+        scenes = sorted({r["scene"] for r in r2 + rc})
         for (scene, alg) in sorted({(r["scene"], r["algorithm"]) for r in r2 + rc}):
             rows = sorted((r for r in r2 + rc if r["scene"] == scene and r["algorithm"] == alg), key=lambda r: r["n"])
             x, y = [r["n"] for r in rows], [r[key] for r in rows]
             if all(v <= 0 for v in y):
                 continue
-            style = "-o" if alg == "complementer plane" else ("--s" if "3D" in alg else ":^")
-            ax.loglog(x, y, style, ms=4, label=f"{alg} / {scene}")
+            ax.loglog(x, y, color=f"C{algs.index(alg)}", ls=("-", "--", ":", "-.", (0, (1, 3)))[scenes.index(scene) % 5],
+                      marker="os^vD"[scenes.index(scene) % 5], lw=2.2 if alg == "complementer plane" else 1.2, ms=4,
+                      label=f"{alg} / {scene}")
         ax.set_xlabel("n (objects)")
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
