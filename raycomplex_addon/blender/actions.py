@@ -138,7 +138,7 @@ def draw_ray(scene, sc, o, d, hit: int, t: float) -> None:
     end = engine.ray_end(sc, o, dn, t)
     length = float(np.linalg.norm(end - o))
     rmin = float(sc.radii.min()) if sc.n else 1.0
-    width = max(0.04 * rmin, 1e-4 * length)
+    width = max(0.07 * rmin, 1e-4 * length)
     curve = sb.polyline_curve("RayComplex Ray", np.stack([o, end]), width)
     obj = sb.new_object(scene, "RayComplex Ray", curve, "ray")
     curve.materials.append(sb.emission_material("RayComplex Ray", geometry.COLOURS["ray"], strength=2.0))

@@ -118,11 +118,11 @@ def emission_material(name: str, colour, alpha: float = 1.0, attribute: str | No
 def spheres_material():
     """Light grey, lit (Principled BSDF), so the scene reads as solid spheres."""
     mat, new = _material("RayComplex Spheres")
-    mat.diffuse_color = (0.7, 0.7, 0.72, 1.0)
+    mat.diffuse_color = (0.3, 0.3, 0.32, 1.0)
     if new:
         bsdf = mat.node_tree.nodes.get("Principled BSDF")
         if bsdf is not None:
-            bsdf.inputs["Base Color"].default_value = (0.7, 0.7, 0.72, 1.0)
+            bsdf.inputs["Base Color"].default_value = (0.3, 0.3, 0.32, 1.0)
             bsdf.inputs["Roughness"].default_value = 0.6
     return mat
 
