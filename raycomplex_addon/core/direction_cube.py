@@ -37,8 +37,19 @@ def cell_of(d: np.ndarray, N: int):
     return (face * N + iu) * N + iv, face, iu, iv
 
 
-def cell_cones(face: np.ndarray, iu: np.ndarray, iv: np.ndarray, N: int):
-    """Bounding cones of cells: unit axes (k, 3) and padded half-angles (k,) [rad]."""
+def face_uv(d: np.ndarray):
+    """(face, u, v) of unit directions d (m, 3): the dominant axis's face and the face coordinates."""
+    ad = np.abs(d)
+    axis = np.argmax(ad, axis=1)  # lowest axis among ties
+    rows = np.arange(d.shape[0])
+    big = ad[rows, axis]
+    oth = _OTHER[axis]
+    return axis + 3 * (d[rows, axis] < 0), d[rows, oth[:, 0]] / big, d[rows, oth[:, 1]] / big
+
+
+def rect_cones(face, u0, v0, u1, v1):
+    """Bounding cones of the direction sets {face, u in [u0, u1], v in [v0, v1]}: unit axes (k, 3)
+    and padded half-angles (k,) [rad] (the rectangle's centre and its farthest corner)."""
     face = np.asarray(face, np.int64)
     axis = face % 3
     sign = np.where(face >= 3, -1.0, 1.0)
@@ -53,15 +64,20 @@ def cell_cones(face: np.ndarray, iu: np.ndarray, iv: np.ndarray, N: int):
         p[rows, oth[:, 1]] = v
         return p / np.linalg.norm(p, axis=1)[:, None]
 
-    h = 2.0 / N
-    u0, v0 = -1.0 + h * np.asarray(iu), -1.0 + h * np.asarray(iv)
-    a = point(u0 + h / 2, v0 + h / 2)
+    a = point((u0 + u1) / 2, (v0 + v1) / 2)
     radius = np.zeros(k)
-    for du in (0.0, h):
-        for dv in (0.0, h):
-            c = point(u0 + du, v0 + dv)
+    for u in (u0, u1):
+        for v in (v0, v1):
+            c = point(u, v)
             radius = np.maximum(radius, np.arctan2(np.linalg.norm(np.cross(a, c), axis=1), np.einsum("ij,ij->i", a, c)))
     return a, radius + CONE_PAD
+
+
+def cell_cones(face: np.ndarray, iu: np.ndarray, iv: np.ndarray, N: int):
+    """Bounding cones of cells: unit axes (k, 3) and padded half-angles (k,) [rad]."""
+    h = 2.0 / N
+    u0, v0 = -1.0 + h * np.asarray(iu), -1.0 + h * np.asarray(iv)
+    return rect_cones(face, u0, v0, u0 + h, v0 + h)
 
 
 def all_cells(N: int):
