@@ -201,3 +201,11 @@ def test_local_dask_cluster(tmp_path):
         rows = run_sweep(s, tmp_path, scheduler=cluster.scheduler_address, report=False, note=lambda m: None)
     assert numbers(rows) == numbers([Runner().measure(c) for c in s.cells])
     assert len(list((tmp_path / "cells").glob("*.json"))) == 4
+
+
+def test_a_wall_time_cap_stops_a_cell_and_says_so():
+    text = SPEC.replace("count = 600", "count = 100000\nmax_seconds = 0.000001").replace("batch = 200", "batch = 50000")
+    row = Runner().measure(spec(text).cells[0])
+    assert row["time_capped"] is True and 0 < row["rays"] < 100000 and row["trajectory"][-1][0] == row["rays"]
+    row = Runner().measure(spec().cells[0])
+    assert row["time_capped"] is False and row["rays"] == 600

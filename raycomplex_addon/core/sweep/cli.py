@@ -73,10 +73,12 @@ def cmd_paper(argv, Parser, fail) -> int:
     p.add_argument("--tables", type=_ints, default=[3, 4, 5, 6], help="tables to run, e.g. 3,6")
     p.add_argument("--c", type=_floats, default=None, help="occupancies [%%] (default: the paper's)")
     p.add_argument("--n", type=_ints, default=None, help="sphere counts (default: each table's)")
-    p.add_argument("--rays", type=int, default=None, help="rays per row (default 10^6; --quick: 20000)")
+    p.add_argument("--rays", type=int, default=None, help="rays per row (default 10^6; --quick: 10000)")
     p.add_argument("--target-ci", type=float, default=None,
                    help="stop each row when the relative 95 %% half-width of N_I is below this (max: --rays)")
     p.add_argument("--quick", action="store_true", help="a reduced run of about a minute")
+    p.add_argument("--max-row-seconds", type=float, default=None,
+                   help="wall-time cap per row (default 180, --quick 3; 0: none); capped rows are marked")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--extras", choices=("auto", "yes", "no"), default="auto",
@@ -103,7 +105,7 @@ def cmd_paper(argv, Parser, fail) -> int:
         extras = args.extras == "yes" or (args.extras == "auto" and not subset)
         text = run_paper(args.out, tables=args.tables, cs=args.c, ns=args.n, rays=args.rays, target_ci=args.target_ci,
                          quick=args.quick, workers=args.workers, seed=args.seed, extras=extras,
-                         progress=ProgressBar(enabled=not args.quiet))
+                         progress=ProgressBar(enabled=not args.quiet), max_row_seconds=args.max_row_seconds)
     except KeyboardInterrupt:
         return _interrupted(args.out)
     except (ValueError, ImportError, OSError) as exc:

@@ -41,6 +41,7 @@ from .store import Store, atomic_write_text
 TABLES_FILE = Path(__file__).with_name("paper_tables.toml")
 PAPER_C = (0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
 PROTOCOL = {"origins": "volume", "grid": {"mailbox": False}}  # see the protocol study in the report
+ROW_SECONDS = {"cap": None}  # wall-time cap of every cell of a run (set by run_paper; capped rows say so)
 
 
 def paper_tables() -> dict[int, dict]:
@@ -112,6 +113,8 @@ def _cell(alg, opts, c, n, seed, origins, rays, target_ci=None, meta=None, metri
                    "radii": [1.0], "proportions": None, "eye": None, "case": None, "seed": int(seed)}
     ry = {"origins": origins, "count": None if target_ci else int(rays), "target_ci": target_ci,
           "max_count": int(rays) if target_ci else None, "batch": 65536 if rays > 65536 else max(1, int(rays) // 4)}
+    if ROW_SECONDS["cap"]:
+        ry["max_seconds"] = float(ROW_SECONDS["cap"])
     return Cell(sc, ry, alg, dict(opts), tuple(metrics), dict(meta or {}))
 
 
@@ -128,14 +131,18 @@ def _run(out, name, cells, workers, progress, notes=None) -> list[dict]:  # noqa
 
 
 def run_paper(out, *, tables=(3, 4, 5, 6), cs=None, ns=None, rays=None, target_ci=None, quick=False, workers=None,
-              seed=1, extras=True, progress=None) -> str:
-    """Run the reproduction into ``out``; returns the side-by-side text (also in report.md)."""
+              seed=1, extras=True, progress=None, max_row_seconds=None) -> str:
+    """Run the reproduction into ``out``; returns the side-by-side text (also in report.md).
+    ``max_row_seconds`` caps each cell's wall time (default 180 s, quick 3 s; 0: no cap): an
+    algorithm too slow for 10^6 rays gives a row with fewer rays, flagged ``time_capped``."""
     out = Path(out)
+    cap = (3.0 if quick else 180.0) if max_row_seconds is None else float(max_row_seconds)
+    ROW_SECONDS["cap"] = cap or None
     notes: list[str] = []
     if quick:
         cs = cs or [0.5, 10.0, 50.0]
         ns = ns or [10000, 20000]
-    rays = int(rays or (20000 if quick else 1_000_000))
+    rays = int(rays or (10000 if quick else 1_000_000))
     t0 = time.perf_counter()
     cells = table_cells(tables, cs, ns, rays, target_ci, seed, notes)
     rows = run_sweep(_spec("paper-tables", cells, notes), out, workers=workers, progress=progress, report=False,
@@ -156,7 +163,12 @@ def run_paper(out, *, tables=(3, 4, 5, 6), cs=None, ns=None, rays=None, target_c
     text = side_by_side(rows)
     from .paper_report import write_paper_report
     write_paper_report(out, rows, notes, sections, {"rays": rays, "quick": quick, "tables_s": tables_s,
-                                                     "total_s": time.perf_counter() - t0, "target_ci": target_ci})
+                                                     "total_s": time.perf_counter() - t0, "target_ci": target_ci,
+                                                     "cap": cap})
+    capped = [r for r in rows if r.get("time_capped")]
+    if capped:
+        notes.append(f"{len(capped)} rows stopped at the {cap:g} s cap per row, with fewer rays than asked (marked *): "
+                     + ", ".join(sorted({r['algorithm'] for r in capped})))
     return "\n".join(notes + ["", text, "", f"tables: {tables_s:.0f} s; total {time.perf_counter() - t0:.0f} s; "
                               f"report: {out / 'report.md'}"])
 
@@ -169,13 +181,15 @@ def side_by_side(rows: list[dict]) -> str:
         rs = [r for r in rows if r["table"] == k]
         lines.append(f"Table {k}: {rs[0]['algorithm']} ({', '.join(f'{a}={b}' for a, b in rs[0]['set_options'].items())}), "
                      f"origins {rs[0]['origins']}, {rs[0]['rays']} rays per row")
-        head = f"{'c [%]':>6} {'n':>7} {'paper N_I':>9} {'ours N_I +- 95%':>18} {'ratio':>6} {'paper M':>8} {'ours M':>8} {'ratio':>6}"
+        head = (f"{'c [%]':>6} {'n':>7} {'paper N_I':>9} {'ours N_I +- 95%':>19} {'ratio':>6} {'paper M':>8} {'ours M':>8} "
+                f"{'ratio':>6} {'rays':>8} {'wall [s]':>8}")
         lines += [head, "-" * len(head)]
         for r in rs:
-            ours = f"{r['N_I_mean']:.4g} +- {r['N_I_ci95']:.2g}"
-            lines.append(f"{r['c']:>6g} {r['n']:>7d} {fmt(r.get('paper_N_I'), '.4g'):>9} {ours:>18} "
+            ours = f"{r['N_I_mean']:.4g} +- {r['N_I_ci95']:.2g}" + ("*" if r.get("time_capped") else "")
+            lines.append(f"{r['c']:>6g} {r['n']:>7d} {fmt(r.get('paper_N_I'), '.4g'):>9} {ours:>19} "
                          f"{fmt(r.get('ratio_N_I'), '.3f'):>6} {fmt(r.get('paper_M_MB'), '.3g'):>8} "
-                         f"{r['memory_mb']:>8.3g} {fmt(r.get('ratio_M'), '.3f'):>6}")
+                         f"{r['memory_mb']:>8.3g} {fmt(r.get('ratio_M'), '.3f'):>6} {r['rays']:>8d} "
+                         f"{r['provenance']['timings']['wall_s']:>8.1f}")
         lines.append("")
     return "\n".join(lines)
 

@@ -27,9 +27,11 @@ def _opts_of(table: int) -> tuple[str, dict] | None:
 
 def protocol(out, table_rows, seed, small, workers, progress) -> dict:
     """Origin models and mailboxing against the paper's numbers for a few rows per table."""
-    rays = 10000 if small else 100000
+    rays = 4000 if small else 100000
     picks = {3: [(0.5, 20000), (10.0, 50000), (50.0, 20000)], 4: [(5.0, 10000), (50.0, 20000)],
              5: [(10.0, 10000)], 6: [(10.0, 10000), (50.0, 10000)]}
+    if small:
+        picks = {3: [(0.5, 20000), (50.0, 20000)], 4: [(50.0, 10000)], 5: [(10.0, 10000)], 6: [(50.0, 10000)]}
     tables = paper_tables()
     cells = []
     for k, pts in picks.items():
@@ -70,7 +72,7 @@ def protocol(out, table_rows, seed, small, workers, progress) -> dict:
 
 
 def ablations(out, seed, small, workers, progress) -> dict:
-    rays = 10000 if small else 200000
+    rays = 5000 if small else 200000
     text, all_rows = [], []
     grid = _opts_of(3)
     # 1. finite scene: at fixed c, larger n approaches the unbounded model
@@ -134,9 +136,9 @@ def ablations(out, seed, small, workers, progress) -> dict:
 
 def growth(out, seed, small, workers, progress) -> dict:
     """Fitted log-log slopes in n (Tables 1 and 2)."""
-    rays = 2000 if small else 20000
+    rays = 1000 if small else 20000
     poisson_n = [1000, 4000] if small else [2000, 8000, 32000, 128000]
-    worst_n = [100, 400] if small else [250, 1000, 4000]
+    worst_n = [100, 400] if small else [200, 800, 3200]
     budget = 20.0 if small else 60.0  # seconds of build + query above which larger n are skipped
     rows, skipped = [], []
     for alg in sorted(ALGORITHMS):

@@ -9,10 +9,10 @@ from .store import atomic_write_text
 COLUMNS = [("c", "c [%]", ".3g"), ("n", "n", "d"),
            (lambda r: None if r.get("paper_theory_lo") is None else f"[{r['paper_theory_lo']:g}, {r['paper_theory_hi']:g}]", "paper E[N_I] (theory)", "s"),
            ("paper_N_I", "paper N_I", ".4g"),
-           (lambda r: f"{r['N_I_mean']:.4g} +- {r['N_I_ci95']:.2g}", "ours N_I +- 95 %", "s"),
+           (lambda r: f"{r['N_I_mean']:.4g} +- {r['N_I_ci95']:.2g}" + (" *" if r.get("time_capped") else ""), "ours N_I +- 95 %", "s"),
            ("ratio_N_I", "ratio", ".3f"), ("paper_M_MB", "paper M [MB]", ".3g"), ("memory_mb", "ours M [MB]", ".3g"),
            ("ratio_M", "ratio", ".3f"), ("hit_rate", "hit rate", ".3f"), ("build_s", "build [s]", ".3g"),
-           ("query_s", "query [s]", ".3g")]
+           ("query_s", "query [s]", ".3g"), ("rays", "rays", "d")]
 
 
 def write_paper_report(out, rows, notes, sections, info) -> None:
@@ -26,7 +26,9 @@ def write_paper_report(out, rows, notes, sections, info) -> None:
              "core/stats.py). M: the structure's arrays in MB (2^20 bytes). ratio = ours / paper. Paper values are "
              "null where its copy has none (c = 2 % and 20 %, Table 3 n = 10000 at c >= 1 %): those rows are ours alone.",
              "Scenes: fixed count n, r = 1, centres uniform in a cube (section 5); rays: origins uniform in the cube "
-             "(`volume`), directions uniform; one scene and one ray set per row (seed in results.json).", ""]
+             "(`volume`), directions uniform; one scene and one ray set per row (seed in results.json).",
+             f"Rows marked * stopped at the wall-time cap of {info.get('cap') or 0:g} s per row with fewer rays "
+             "(column rays): their algorithm is too slow for the asked count on this machine.", ""]
     lines += [f"- {n}" for n in notes]
     for k in sorted({r["table"] for r in rows}):
         rs = [r for r in rows if r["table"] == k]

@@ -14,7 +14,9 @@ number of a row are the same whatever the batch sizes (timings aside).
 Stopping rule (``target_ci``): the cell shoots ``batch`` rays at a time and, after each batch,
 computes the relative 95 % half-width of N_I (half-width / mean, batch means over the rays shot
 so far, :func:`stats.mean_ci`: 30 batches of consecutive rays, honest for heavy-tailed counts);
-it stops below the target or at ``max_count`` rays.  The trajectory (rays, relative half-width,
+it stops below the target or at ``max_count`` rays.  ``max_seconds`` caps a cell's wall time
+(build included): the cell stops after the sub-batch that passes it, with ``time_capped`` true
+in its row (its ray count then depends on the machine's speed).  The trajectory (rays, relative half-width,
 seconds of query time) is recorded in every row, target or not.
 
 :meth:`Runner.steps` is a generator: it yields a :class:`Progress` after each build and each shot
@@ -206,8 +208,9 @@ class Runner:
         index = np.zeros(total, np.int64)
         t_all = np.zeros(total) if "t_error" in metrics else None
         blocks: dict[int, Rays] = {}
-        done, query_s, n_shoots, traj = 0, 0.0, 0, []
-        sub = batch if step_s is None else min(batch, 1024)
+        done, query_s, n_shoots, traj, capped = 0, 0.0, 0, [], False
+        cap = ry.get("max_seconds")
+        sub = batch if step_s is None and cap is None else min(batch, 1024 if step_s else 64)
         next_check = min(batch, total)
         while done < total:
             k = min(sub, next_check - done)
@@ -226,6 +229,15 @@ class Runner:
             done += k
             if step_s is not None and dt > 0:
                 sub = int(min(batch, max(256, k * step_s / dt)))
+            elif cap is not None and dt > 0:
+                sub = int(min(batch, max(256, k * (cap / 20) / dt)))
+            if cap is not None and time.perf_counter() - wall0 >= cap and done < total:
+                capped = True
+                if not traj or traj[-1][0] != done:
+                    mean, hw = mean_ci(tests[:done])
+                    traj.append([done, hw / mean if mean > 0 else float("inf"), query_s])
+                yield done / total
+                break
             if done == next_check:
                 mean, hw = mean_ci(tests[:done])
                 rel = hw / mean if mean > 0 else float("inf")
@@ -238,6 +250,7 @@ class Runner:
         self.rays_shot[cell.algorithm] += done
         row = self._row(cell, scene, acc, opts, built, before, started, wall0, done, tests[:done],
                         None if steps is None else steps[:done], index[:done], query_s, n_shoots, traj)
+        row["time_capped"] = capped
         if "t_error" in metrics:
             row.update(self._t_error(cell, scene, acc, opts, seed, eye, done, t_all[:done], index[:done], query_s))
         if "theory" in metrics:

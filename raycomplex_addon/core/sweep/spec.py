@@ -13,7 +13,8 @@ A spec (see ``specs/default.toml`` for a commented example) has four parts:
                    ``case`` (worst-case scene name, for kind = "worst");
 ``[rays]``         ``origins`` (origin model, see :mod:`rays`), ``count`` (rays per cell) or
                    ``target_ci`` (relative 95 % half-width of N_I at which a cell stops, with
-                   ``max_count`` rays at most), ``batch`` (rays between two checks of the target);
+                   ``max_count`` rays at most), ``batch`` (rays between two checks of the target),
+                   ``max_seconds`` (wall-time cap of a cell; a capped row says so);
 ``[[algorithm]]``  ``name`` (a registered algorithm), ``origins`` (overrides ``rays.origins`` for this
                    algorithm) and ``[algorithm.options]``: any option of its
                    ``OPTIONS``/``COMMON`` (cell criterion ``cell_test``, ``mailbox``, resolution rule
@@ -73,9 +74,10 @@ class Cell:
     @property
     def key(self) -> str:
         """Stable id of the cell: a hash of everything that determines its numbers (the execution
-        options ``workers`` and ``block`` excluded)."""
+        options ``workers`` and ``block`` and the wall-time cap ``max_seconds`` excluded)."""
         opts = {k: v for k, v in self.options.items() if k not in EXECUTION_OPTIONS}
-        body = canonical({"scene": self.scene, "rays": self.rays, "algorithm": self.algorithm,
+        rays = {k: v for k, v in self.rays.items() if k != "max_seconds"}  # a cap limits, never changes, a row
+        body = canonical({"scene": self.scene, "rays": rays, "algorithm": self.algorithm,
                           "options": opts, "metrics": list(self.metrics), "table": self.meta.get("table")})
         return hashlib.sha256(body.encode()).hexdigest()[:20]
 
@@ -203,7 +205,8 @@ SCHEMA = {
     "scene": {"kind": "kind", "c": "c", "rho": "num>0", "n": "int>=1", "r": "num>0", "radii": "radii",
               "proportions": "proportions", "count": "count", "free_eye": "bool", "eye": "point",
               "extent": "extent", "case": "case"},
-    "rays": {"origins": "origins", "count": "int>=1", "target_ci": "frac", "max_count": "int>=1", "batch": "int>=1"},
+    "rays": {"origins": "origins", "count": "int>=1", "target_ci": "frac", "max_count": "int>=1", "batch": "int>=1",
+             "max_seconds": "num>0"},
 }
 AXES = {("scene", "c"), ("scene", "rho"), ("scene", "n"), ("scene", "count"), ("scene", "free_eye"),
         ("scene", "case"), ("rays", "origins"), ("rays", "count")}
@@ -434,6 +437,8 @@ def parse_text(text: str, path: str = "<spec>") -> Spec:
                 ry = {"origins": origins, "count": m, "target_ci": rays.get("target_ci"),
                       "max_count": rays.get("max_count", 1_000_000 if "target_ci" in rays else None),
                       "batch": rays.get("batch", 65536)}
+                if "max_seconds" in rays:
+                    ry["max_seconds"] = float(rays["max_seconds"])
                 cells.append(Cell(sc, ry, name, opts, metrics))
     return Spec(data, path, text, cells, skipped)
 
