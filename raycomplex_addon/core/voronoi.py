@@ -1,0 +1,398 @@
+"""Voronoi-diagram space partitioning (Marton, "Acceleration of ray tracing via Voronoi-diagrams",
+Graphics Gems V, 1995, pp. 268-284; the paper's [Mar95a], sections 4 and 5.3, Table 6).
+
+Structure.  The cells are the Voronoi cells of the sphere centres ("sites").  Choices, and why:
+
+- Qhull (``scipy.spatial.Delaunay``, scipy's options plus its always-on 'Qt') triangulates the
+  sites; cell i's neighbours are its Delaunay neighbours, its faces lie on the bisector planes
+  n_ik . x = w_ik, n_ik = (s_k - s_i) / |s_k - s_i|, w_ik = n_ik . (s_i + s_k) / 2 (unit normals;
+  coordinates relative to the centre of the spheres' box, to keep rounding small).  A triangulation
+  of a degenerate (cospherical) Delaunay subdivision contains every edge of the subdivision, so the
+  neighbour sets are supersets of the true face neighbours: extra planes are still bisectors, so
+  the cells are exact.  scipy is imported when a structure is built: ``import raycomplex_addon.core``
+  works without it, and building gives an ImportError saying scipy is needed.
+- Duplicate centres are merged first (``np.unique`` on rows; Qhull would drop them silently): one
+  site per distinct centre, and every sphere at it is on the site's lists.
+- Unbounded cells are closed by eight *sentinel sites*, the corners of a cube of half-side
+  4 h around the box centre (h: half-diagonal of the box holding every sphere whole).  For a point x of
+  that box the nearest real site is at most 2 h away and every sentinel at least 4 sqrt(3) h - h, so
+  sentinel cells never meet the box: they hold no sphere, and every real cell is bounded.  The
+  sentinels also make every input full-dimensional: one or two spheres, coplanar or collinear
+  centres triangulate fine.  Should Qhull still fail, the structure falls back to a single cell
+  holding every sphere (the brute force; ``info()['fallback']``).
+- Lists (option ``cell_test``): ``weak`` is the paper's criterion (section 5.3, the Graphics Gems
+  code): no bisector plane of the cell separates sphere and cell, n_ik . c - w_ik <= r for every
+  plane.  ``exact``: the sphere meets the convex cell, dist(c, X_i) <= r, computed from the cell's
+  faces and edges (:mod:`voronoi_cells`).  Both grow r by ``pad`` = 2^-30 of the scene's scale, which
+  covers the rounding of the walk below.  Candidates come from a breadth-first search over the
+  Delaunay graph from the sphere's own cell (which it always meets), expanding through cells that
+  pass the weak test: the cells a sphere meets are face-connected through cells it meets (its open,
+  padded ball is connected and the cell boundaries are 2-dimensional), and every such cell passes
+  the weak test, so the search reaches all of them.  For ``weak`` the lists are therefore the weakly
+  passing cells reachable that way (in Poisson scenes: all of them), always a superset of ``exact``.
+  The first round tests |s_k - c| <= 2 (r + pad) first: the plane between k and the sphere's own
+  site is one of k's planes and separates them otherwise.
+
+Walk, vectorised over a block of rays (per-ray state in arrays, a loop over walk steps with a
+shrinking active set).  Rays are clipped to the box holding every sphere (:mod:`slab`); a ray starts at
+its entry point p0, in the cell of the site nearest p0 (``cKDTree.query``: any tied site is correct,
+p0 lies in all tied closed cells).  In cell i, entered at parameter t_in, every sphere on the list is
+tested (:func:`kernel.pair_hits` on the scene's own coordinates, answers bit-identical to the brute
+force; the ray's own sphere excluded).  The exit is the first bisector plane the ray crosses
+outward (n_ik . d > 0) at t_k = (w_ik - n_ik . o) / (n_ik . d), clamped to t_k >= t_in: a plane
+crossed at t_in exactly (the origin on a bisector, rays through Voronoi edges and vertices,
+cospherical and lattice sites) gives a zero-length step, never a skipped cell.  Ties go to the
+first neighbour in index order.  A zero-length step from i to k is taken only if d . s_k > d . s_i
+(the same products each time, bit for bit): along a run of zero-length steps d . s increases
+strictly, so no cycle is possible, while positive steps increase t.  A near-parallel plane whose
+two tests disagree (n . d > 0 but d . s_k <= d . s_i) is treated as parallel: the ray then stays
+within rounding of that plane, which the pad covers.  Stop rule (not the Graphics Gems code's
+walk to the end): stop in a cell when the best hit lies inside it, t_best <= t_exit, when the
+exit lies beyond the box exit, or at a sentinel cell (outside the box).  A safety cap of
+``4 S + 64`` steps sends any ray still walking to the brute force (never seen; it keeps the
+answers exact even then).
+
+Counters: N_I (``tests``) counts every sphere on each visited cell's list (the paper's counting),
+or, with ``mailbox`` (default), each sphere once per ray: a per-block sorted set of (ray, sphere)
+keys (the Voronoi path has no monotone index order to exploit as the grid's does).  A tested
+sphere's hit stays in the ray's best hit, so a hit beyond the current cell is never lost.
+``steps`` = cells visited.  Memory counts the CSR neighbour arrays with their planes (unit normals,
+offsets), the sites (with the sentinels), the cell lists and the KD-tree's arrays.
+
+Exactness limit: like the grid, origins more than about 10^6 scene sizes away lose the cover of
+the pad; sites closer than about 10^-6 of the scene size to each other (but distinct) too.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import voronoi_cells as vc
+from .accelerator import Accelerator, Hits, Option, register
+from .kernel import candidate_pairs, nearest, pair_hits
+from .rays import Rays
+from .slab import clip
+
+CELL_TESTS = ("exact", "weak")
+PAD = 2.0**-30  # list padding, relative to the scene's scale
+SENTINEL = 4.0  # sentinel cube half-side in half-diagonals of the spheres' box
+
+
+def scipy_spatial():
+    """``scipy.spatial``, or an ImportError that says what needs it."""
+    try:
+        import scipy.spatial as spatial
+    except ImportError as exc:  # Blender ships numpy only: the extension carries scipy wheels
+        raise ImportError("the Voronoi method needs scipy (scipy.spatial: Delaunay, cKDTree); "
+                          "install scipy, or use an algorithm that needs numpy only (grid, octree, naive)") from exc
+    return spatial
+
+
+def unique_rows(c: np.ndarray):
+    """Distinct rows of c (sorted) and, per row of c, the index of its distinct row (a lexsort, not
+    np.unique, which is slow for rows in numpy 2)."""
+    order = np.lexsort((c[:, 2], c[:, 1], c[:, 0]))
+    cs = c[order]
+    new = np.ones(len(c), dtype=bool)
+    new[1:] = np.any(cs[1:] != cs[:-1], axis=1)
+    inverse = np.empty(len(c), dtype=np.int32)
+    inverse[order] = np.cumsum(new) - 1
+    return cs[new], inverse
+
+
+def bisector_planes(points: np.ndarray, i: np.ndarray, k: np.ndarray):
+    """Unit normals (s_k - s_i) / |s_k - s_i| and offsets n . (s_i + s_k) / 2 of the bisector planes
+    of site pairs (i, k): the half-space of site i is n . x <= w."""
+    si, sk = points[i], points[k]
+    nrm = sk - si
+    unit = nrm / np.sqrt(np.einsum("ij,ij->i", nrm, nrm))[:, None]
+    return unit, np.einsum("ij,ij->i", unit, (si + sk) * 0.5)
+
+
+@register
+class Voronoi(Accelerator):
+    name = "voronoi"
+    OPTIONS = {
+        "cell_test": Option("exact", str, "sphere on a cell's list: exact (meets the cell) or weak (no bisector plane separates them)", CELL_TESTS),
+        "mailbox": Option(True, bool, "test a sphere at most once per ray"),
+    }
+    COMMON = {**Accelerator.COMMON, "block": Option(8192, int, "rays per block")}
+    MAX_STEPS = (4, 64)  # cap a, b: a ray still walking after a S + b steps goes to the brute force
+
+    # -- build -------------------------------------------------------------------------------------
+    def _build(self) -> None:
+        sc = self.scene
+        n = sc.n
+        self.fallback = False
+        self.S = 0
+        self.ref = np.zeros(3)
+        self.lo = self.hi = np.zeros(3)
+        self.pad = 0.0
+        self._set_points(np.zeros((0, 3)))
+        self.nbr_off, self.nbr = np.zeros(1, np.int64), np.zeros(0, np.int32)
+        self.planes = np.zeros((0, 4))
+        self.list_off, self.lists = np.zeros(1, np.int64), np.zeros(0, np.int32)
+        self.site_of = np.zeros(0, np.int32)
+        self.tree = None
+        self.exact_fallback_cells = 0
+        if n == 0:
+            return
+        spatial = scipy_spatial()
+        c, r = sc.centres, sc.radii
+        lo, hi = (c - r[:, None]).min(axis=0), (c + r[:, None]).max(axis=0)
+        self.ref = (lo + hi) / 2.0
+        scale = float(np.max(hi - lo) + np.max(np.abs(np.concatenate([lo, hi]))))
+        self.pad = PAD * scale
+        self.lo, self.hi = lo - self.pad, hi + self.pad
+        sites, self.site_of = unique_rows(c)
+        S = self.S = sites.shape[0]
+        rel = sites - self.ref
+        h = 0.5 * float(np.sqrt(np.sum((self.hi - self.lo) ** 2)))
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+        self._set_points(np.vstack([rel, SENTINEL * h * corners]))
+        try:
+            tri = spatial.Delaunay(self.points)
+        except (spatial.QhullError, ValueError):
+            self._single_cell()
+            return
+        indptr, indices = tri.vertex_neighbor_vertices
+        cnt = np.diff(indptr[:S + 1]).astype(np.int64)
+        if cnt.min() < 4:  # a real cell with fewer than 4 planes would be unbounded: Qhull misbehaved
+            self._single_cell()
+            return
+        row = np.repeat(np.arange(S), cnt)
+        nb = indices[:indptr[S]].astype(np.int64)
+        order = np.argsort(row * (S + 8) + nb)  # rows in neighbour order (the walk's tie rule)
+        row, nb = row[order], nb[order]
+        self.nbr_off = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)
+        self.nbr = nb.astype(np.int32)
+        si, sk = self.points[row], self.points[nb]
+        # walk planes n . x = h with n = s_k - s_i, h = (|s_k|^2 - |s_i|^2) / 2: exactly antisymmetric
+        # (plane ki is bit for bit minus plane ik), so both cells compute the same crossing t
+        self.planes = np.empty((nb.size, 4))
+        self.planes[:, :3] = sk - si
+        self.planes[:, 3] = (self.q[nb] - self.q[row]) * 0.5
+        self._unit, self._w = bisector_planes(self.points, row, nb)  # build only
+        self._tri = tri
+        self._build_lists()
+        del self._tri, self._unit, self._w
+        self.tree = spatial.cKDTree(rel)
+
+    def _set_points(self, pts: np.ndarray) -> None:
+        """Sites (and sentinels) relative to ``ref``: coordinates as separate arrays, |s|^2 (for the walk)."""
+        self.points = np.ascontiguousarray(pts, dtype=np.float64)
+        self.px, self.py, self.pz = (np.ascontiguousarray(self.points[:, a]) for a in range(3))
+        self.q = self.px * self.px + self.py * self.py + self.pz * self.pz
+
+    def _single_cell(self) -> None:
+        """Qhull failed: one cell holding every sphere (the brute force), still exact."""
+        n = self.scene.n
+        self.fallback, self.S = True, 1
+        self._set_points(np.zeros((1, 3)))
+        self.nbr_off, self.nbr = np.zeros(2, np.int64), np.zeros(0, np.int32)
+        self.list_off = np.array([0, n], np.int64)
+        self.lists = np.arange(n, dtype=np.int32)
+        self.site_of = np.zeros(n, np.int32)
+
+    def cell_planes(self, i: int):
+        """Bisector planes of cell i: unit normals (k, 3) and offsets (k,), n . x <= w inside
+        (coordinates relative to ``ref``)."""
+        a, b = int(self.nbr_off[i]), int(self.nbr_off[i + 1])
+        return bisector_planes(self.points, np.full(b - a, i), self.nbr[a:b].astype(np.int64))
+
+    def _weak(self, sph, cell, c_rel):
+        """Weak criterion for pairs: max over the cell's planes of n . c - w <= r + pad."""
+        item, ent, cnt = vc.row_expand(cell, self.nbr_off)
+        sd = np.einsum("ij,ij->i", self._unit[ent], c_rel[sph[item]]) - self._w[ent]
+        return np.maximum.reduceat(sd, np.cumsum(cnt) - cnt) <= self.scene.radii[sph] + self.pad
+
+    def _build_lists(self) -> None:
+        sc, S, pad = self.scene, self.S, self.pad
+        n = sc.n
+        c_rel = sc.centres - self.ref
+        rp = sc.radii + pad
+        js = np.arange(n, dtype=np.int64)
+        cs = self.site_of.astype(np.int64)
+        acc_j, acc_c = [js], [cs]
+        visited = np.sort(js * S + cs)
+        fj, fc, first = js, cs, True
+        while fj.size:
+            item, ent, _ = vc.row_expand(fc, self.nbr_off)
+            pk = self.nbr[ent].astype(np.int64)
+            pj = fj[item]
+            real = pk < S
+            pj, pk = pj[real], pk[real]
+            if first:  # round one: k neighbours the sphere's own site (see the module docstring)
+                g = self.points[pk] - c_rel[pj]
+                near = np.einsum("ij,ij->i", g, g) <= (2.0 * rp[pj]) ** 2 * (1.0 + 1e-9)
+                pj, pk = pj[near], pk[near]
+            key = np.sort(pj * S + pk)
+            fresh = np.ones(key.size, dtype=bool)
+            fresh[1:] = key[1:] != key[:-1]
+            pos = np.minimum(np.searchsorted(visited, key), visited.size - 1)
+            fresh &= visited[pos] != key
+            key = key[fresh]
+            visited = np.sort(np.concatenate([visited, key]), kind="stable")
+            pj, pk = key // S, key % S
+            first = False
+            if pj.size:
+                ok = self._weak(pj, pk, c_rel)
+                pj, pk = pj[ok], pk[ok]
+            acc_j.append(pj), acc_c.append(pk)
+            fj, fc = pj, pk
+        sph, cell = np.concatenate(acc_j), np.concatenate(acc_c)
+        if self.options["cell_test"] == "exact":
+            own = cell == self.site_of[sph]
+            test = np.flatnonzero(~own)
+            keep = own.copy()
+            keep[test] = self._exact(sph[test], cell[test], c_rel)
+            sph, cell = sph[keep], cell[keep]
+        order = np.argsort(cell * n + sph)
+        counts = np.bincount(cell, minlength=S)
+        self.list_off = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.lists = sph[order].astype(np.int32)
+
+    def _exact(self, sph, cell, c_rel):
+        tri = self._tri
+        ecell, P, Q, fallback = vc.cell_edges(self.points, tri.simplices, tri.neighbors, self.S, np.unique(cell))
+        if fallback.size:  # cells touching an unresolved flat tetrahedron: edges from their polytopes
+            extra_c, extra_p, extra_q = [], [], []
+            for i in fallback:
+                lo, hi = self.nbr_off[i], self.nbr_off[i + 1]
+                verts, _, edges = vc.hull_edges(self._unit[lo:hi], self._w[lo:hi], self.points[i])
+                extra_c.append(np.full(len(edges), i)), extra_p.append(verts[edges[:, 0]]), extra_q.append(verts[edges[:, 1]])
+            ecell = np.concatenate([ecell] + extra_c)
+            P, Q = np.concatenate([P] + extra_p), np.concatenate([Q] + extra_q)
+        self.exact_fallback_cells = int(fallback.size)
+        order = np.argsort(ecell, kind="stable")
+        edge_off = np.concatenate([[0], np.cumsum(np.bincount(ecell, minlength=self.S))])
+        return vc.exact_meets(sph, cell, c_rel, self.scene.radii, self.pad, self.nbr_off, self._unit, self._w,
+                              edge_off, P[order], Q[order])
+
+    def _structure_arrays(self):
+        arrays = [self.px, self.py, self.pz, self.nbr_off, self.nbr, self.planes, self.list_off, self.lists]
+        if self.tree is not None:
+            arrays += [self.tree.data, self.tree.indices]
+        return arrays
+
+    # -- statistics --------------------------------------------------------------------------------
+    def cell_counts(self) -> np.ndarray:
+        """Spheres on each cell's list (S,), cells in the order of the unique sites."""
+        return np.diff(self.list_off)
+
+    def info(self) -> dict:
+        counts = self.cell_counts()
+        return {**super().info(), "sites": self.S, "fallback": self.fallback, "entries": int(self.lists.size),
+                "neighbours_mean": float(self.nbr.size / max(self.S, 1)),
+                "objects_per_cell_mean": float(counts.mean()) if counts.size else 0.0,
+                "objects_per_cell_max": int(counts.max(initial=0)),
+                "exact_fallback_cells": getattr(self, "exact_fallback_cells", 0)}
+
+    def cell_geometry(self, cells=None, box=None):
+        """Vertices and triangles of cells clipped to ``box`` (default: the scene's bounds); see
+        :func:`voronoi_cells.cell_geometry`."""
+        from .voronoi_cells import cell_geometry
+
+        return cell_geometry(self, cells, box)
+
+    # -- the walk ----------------------------------------------------------------------------------
+    def _intersect(self, rays: Rays) -> Hits:
+        m, n = len(rays), self.scene.n
+        best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+        tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
+        if n == 0 or m == 0:
+            return Hits(best_t, best_i, tests, steps)
+        d_all = rays.directions + 0.0
+        t0, t1, inside = clip(rays.origins, d_all, self.lo, self.hi)
+        ray = np.flatnonzero(inside)
+        if ray.size == 0:
+            return Hits(best_t, best_i, tests, steps)
+        o = rays.origins[ray] - self.ref
+        d = d_all[ray]
+        t_in, t_out = t0[ray], t1[ray]
+        own = rays.origin_sphere[ray]
+        if self.fallback:
+            cell = np.zeros(ray.size, np.int64)
+        else:
+            _, cell = self.tree.query(o + t_in[:, None] * d, k=1, workers=1)
+            cell = cell.astype(np.int64)
+        mailbox = bool(self.options["mailbox"])
+        seen = np.zeros(0, np.int64)
+        centres, radii, S = self.scene.centres, self.scene.radii, self.S
+        origins = rays.origins
+        cap = self.MAX_STEPS[0] * S + self.MAX_STEPS[1]
+        it = 0
+        while ray.size:
+            if it >= cap:
+                self._brute(rays, ray, best_t, best_i, tests)
+                break
+            item, ent, _ = vc.row_expand(cell, self.list_off)
+            if item.size:
+                sph = self.lists[ent].astype(np.int64)
+                keep = sph != own[item]
+                if mailbox:
+                    key = ray[item] * n + sph  # sorted: rays ascend, lists ascend
+                    if seen.size:
+                        pos = np.minimum(np.searchsorted(seen, key), seen.size - 1)
+                        keep &= seen[pos] != key
+                    seen = np.sort(np.concatenate([seen, key[keep]]), kind="stable")  # a merge of two runs
+                if not keep.all():
+                    item, sph = item[keep], sph[keep]
+                if item.size:
+                    t = pair_hits(origins[ray[item]], d[item], centres[sph], radii[sph], self.dtype)
+                    nearest(ray[item], t, sph, best_t, best_i)
+                    tests[ray] += np.bincount(item, minlength=ray.size)
+            steps[ray] += 1
+            it += 1
+            if self.fallback:
+                break
+            t_exit, nxt = self._exit(cell, o, d, t_in)
+            go = (best_t[ray] > t_exit) & (t_exit < t_out) & (nxt < S)
+            if not go.all():
+                ray, o, d, t_out, own, t_exit, nxt = (a[go] for a in (ray, o, d, t_out, own, t_exit, nxt))
+            t_in, cell = t_exit, nxt
+        return Hits(best_t, best_i, tests, steps)
+
+    def _exit(self, cell, o, d, t_in):
+        """First outward bisector crossing of each ray beyond t_in (module docstring): (t, next cell).
+
+        Plane e of cell i (n = s_k - s_i, h = (|s_k|^2 - |s_i|^2) / 2) is crossed outward (n . d > 0)
+        at t = (h - n . o) / (n . d)."""
+        start = self.nbr_off[cell]
+        cnt = self.nbr_off[cell + 1] - start
+        first = np.cumsum(cnt) - cnt
+        ent = np.arange(int(cnt.sum()), dtype=np.int64) + np.repeat(start - first, cnt)
+        pl = np.take(self.planes, ent, axis=0)
+        dr = [np.repeat(d[:, a], cnt) for a in range(3)]
+        orr = [np.repeat(o[:, a], cnt) for a in range(3)]
+        nd = pl[:, 0] * dr[0] + pl[:, 1] * dr[1] + pl[:, 2] * dr[2]
+        num = pl[:, 3] - (pl[:, 0] * orr[0] + pl[:, 1] * orr[1] + pl[:, 2] * orr[2])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tk = num / nd
+        tk[nd <= 0] = np.inf  # inward or parallel: never crossed outward
+        ti = np.repeat(t_in, cnt)
+        low = np.flatnonzero(tk <= ti)
+        if low.size:  # crossed at (or, by rounding, before) t_in: a zero-length step if d . s grows
+            row = np.searchsorted(first, low, side="right") - 1
+            k = self.nbr[ent[low]]
+            dl = d[row]
+            rise = self._phi(k, dl) > self._phi(cell[row], dl)
+            tk[low] = np.where(rise, ti[low], np.inf)
+        t_exit = np.minimum.reduceat(tk, first)
+        hit = np.flatnonzero(tk == np.repeat(t_exit, cnt))
+        choice = hit[np.searchsorted(hit, first)]  # the first tied entry of each row
+        return t_exit, self.nbr[ent[choice]].astype(np.int64)
+
+    def _phi(self, k, d):
+        """d . s_k in a fixed operation order (the same bits for the same site and direction)."""
+        return self.px[k] * d[:, 0] + self.py[k] * d[:, 1] + self.pz[k] * d[:, 2]
+
+    def _brute(self, rays, ray, best_t, best_i, tests):
+        """The brute force for rays still walking at the step cap."""
+        sc = self.scene
+        o, d = rays.origins[ray], rays.directions[ray]
+        ri, si = candidate_pairs(o - self.ref, d, sc.centres - self.ref, sc.radii, self.dtype)
+        keep = si != rays.origin_sphere[ray][ri]
+        ri, si = ri[keep], si[keep]
+        t = pair_hits(o[ri], d[ri], sc.centres[si], sc.radii[si], self.dtype)
+        nearest(ray[ri], t, si, best_t, best_i)
+        tests[ray] += sc.n - (rays.origin_sphere[ray] >= 0)
