@@ -128,7 +128,9 @@ def poisson_scene(
     spheres, or ``radii`` with ``proportions`` (default: equal) for a finite mix (section 5.4).
     ``count="fixed"`` draws exactly ``n`` centres (the paper's tables); ``count="poisson"`` draws
     ``Poisson(n)`` of them in the same cube.  The same seed gives the same scene on every platform
-    (PCG64 uniforms scaled and shifted: IEEE arithmetic only).
+    (PCG64 uniforms scaled and shifted: IEEE arithmetic only).  Scenes of different ``n`` (or ``c``)
+    drawn from one seed share their uniforms, so they are rescaled copies of each other: use one
+    seed per scene where a sweep needs independent scenes.
     """
     if (c is None) == (rho is None):
         raise ValueError(f"give exactly one of c and rho, got c={c!r}, rho={rho!r}")
