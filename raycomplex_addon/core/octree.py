@@ -58,6 +58,7 @@ from .rays import Rays
 from .slab import clip
 
 MAX_DEPTH_LIMIT = 40  # beyond ~50 halvings a float64 box stops shrinking
+MAX_REFS_PER_SPHERE = 200  # a build beyond this many references per sphere is refused (memory)
 _BITS = np.array([1, 2, 4], dtype=np.uint8)
 _CHILD_BITS = ((np.arange(8)[:, None] >> np.arange(3)[None, :]) & 1).astype(bool)  # (8, 3): bit k of j
 
@@ -144,7 +145,8 @@ class Octree(Accelerator):
                 mid = self.plane(2 * ijk + 1, depth + 1)
                 mask = self._child_mask(cell_lo[cpn], mid[cpn], cell_hi[cpn], centres[cps], radii[cps], exact)
                 child_refs = np.bincount(cpn, weights=mask.sum(axis=1), minlength=k)
-                split &= child_refs <= growth * cnt
+                if growth != np.inf:
+                    split &= child_refs <= growth * cnt
             fc = np.full(k, -1, dtype=np.int64)
             rank = np.cumsum(split) - 1
             next_base = base + k
@@ -163,6 +165,11 @@ class Octree(Accelerator):
             ijk = (2 * ijk[sp][:, None, :] + _CHILD_BITS[None, :, :]).reshape(-1, 3)
             parent = np.repeat(sp + base, 8)
             acc = split[cpn]
+            refs = int(mask[acc].sum())
+            if refs > MAX_REFS_PER_SPHERE * n + 10**6:
+                raise ValueError(f"octree: depth {depth + 1} would hold {refs} sphere references for n={n} (more than "
+                                 f"{MAX_REFS_PER_SPHERE} per sphere); raise leaf_size={leaf_size} or lower "
+                                 f"max_depth={max_depth} or max_growth={growth}")
             pair_i, child_j = np.nonzero(mask[acc])
             child = 8 * rank[cpn[acc][pair_i]] + child_j
             order = np.argsort(child, kind="stable")  # spheres stay in index order inside a node
@@ -274,26 +281,45 @@ class Octree(Accelerator):
         return hits, {"leaf_steps": cat(1), "internal_steps": cat(2)}
 
     def _trace(self, rays: Rays):
+        """Answer one block: (Hits, leaf steps, internal steps) per ray (see the module docstring)."""
         m = len(rays)
         best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
-        tests = np.zeros(m, np.int64)
-        leaf_steps, internal_steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
-        if m == 0 or self.scene.n == 0:
-            return Hits(best_t, best_i, tests, leaf_steps + internal_steps), leaf_steps, internal_steps
+        counts = np.zeros((3, m), np.int64)  # N_I, leaf steps, internal steps
+        if m and self.scene.n:
+            self._run(rays, best_t, best_i, counts)
+        tests, leaf_steps, internal_steps = counts
+        return Hits(best_t, best_i, tests, leaf_steps + internal_steps), leaf_steps, internal_steps
+
+    # rows of the integer ray state I (the float state F: origin 0:3, direction 3:6, 1/d 6:9, t_cur 9)
+    _IJK, _LEVEL, _NODE, _RAY, _OWN, _COUNT = slice(0, 3), 3, 4, 5, 6, slice(7, 10)
+
+    def _fresh(self, rays, new, t_in):
+        """State of fresh rays, placed at the node the first descent reaches at depth <= D0."""
+        Fn = np.empty((10, new.size))
+        Fn[0:3] = rays.origins[new].T
+        Fn[3:6] = rays.directions[new].T
+        with np.errstate(divide="ignore"):
+            np.divide(1.0, Fn[3:6], out=Fn[6:9])
+        Fn[9] = t_in[new]
+        In = np.zeros((10, new.size), dtype=np.int64)
+        In[self._RAY] = new
+        In[self._OWN] = rays.origin_sphere[new]
+        self._start(Fn, In)
+        In[9] = In[self._LEVEL]  # the ancestors entered on the way down
+        return Fn, In
+
+    def _run(self, rays, best_t, best_i, counts) -> None:
         t_in, _, enter = clip(rays.origins, rays.directions, self.root_lo, self.root_hi)
         queue = np.flatnonzero(enter)  # rays that meet the root, started in order as others finish
         width = int(self.options["in_flight"])
         has_own = bool((rays.origin_sphere[queue] >= 0).any())
         mailbox = bool(self.options["mailbox"])
-        fc_all, parent_all, offs, sph_all, entry = self.first_child, self.parent, self.offsets, self.spheres, self.entry
+        offs, sph_all, entry = self.offsets, self.spheres, self.entry
         centres, radii = self.scene.centres, self.scene.radii
         cen, half = self.cen[:, None], self.half[:, None]
         scale, diag = self._scale, self._diag
-        eps32, eps64 = float(np.finfo(np.float32).eps), float(np.finfo(np.float64).eps)
-        # per-ray state, axis-major (rows contiguous) and packed so that retiring rays is two gathers:
-        # F rows: origin 0:3, direction 3:6, 1/direction 6:9, t_cur 9
-        # I rows: integer coordinates 0:3, level 3, node 4, ray 5, origin sphere 6
-        F, I = np.empty((10, 0)), np.empty((7, 0), dtype=np.int64)
+        # per-ray state, axis-major (rows contiguous) and packed so that retiring rays is two gathers
+        F, I = np.empty((10, 0)), np.empty((10, 0), dtype=np.int64)
         hist, hcount = np.full((0, 16), -1, dtype=self.spheres.dtype), np.zeros(0, dtype=np.int64)
         has_zero, taken, k = False, 0, 0
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
@@ -301,16 +327,7 @@ class Octree(Accelerator):
                 if k < width // 2 and taken < queue.size:  # refill the working set from the queue
                     new = queue[taken:taken + width - k]
                     taken += new.size
-                    Fn = np.empty((10, new.size))
-                    Fn[0:3] = rays.origins[new].T
-                    Fn[3:6] = rays.directions[new].T
-                    np.divide(1.0, Fn[3:6], out=Fn[6:9])
-                    Fn[9] = t_in[new]
-                    In = np.zeros((7, new.size), dtype=np.int64)
-                    In[5] = new
-                    In[6] = rays.origin_sphere[new]
-                    self._start(Fn, In)
-                    internal_steps[new] += In[3]
+                    Fn, In = self._fresh(rays, new, t_in)
                     # a zero (or subnormal) component: the ray is parallel to that axis's planes
                     has_zero = has_zero or not bool(np.isfinite(Fn[6:9]).all())
                     F, I = np.concatenate([F, Fn], axis=1), np.concatenate([I, In], axis=1)
@@ -321,20 +338,19 @@ class Octree(Accelerator):
                 if k == 0:
                     break
                 o, d, inv, tcur = F[0:3], F[3:6], F[6:9], F[9]
-                ijk, level, node, rid = I[0:3], I[3], I[4], I[5]
-                neg = d < 0  # -0.0 is not negative: a zero component is never mirrored
-                zero = ~np.isfinite(inv) if has_zero else None
+                ijk, level, node = I[0:3], I[3], I[4]
                 # descend to the leaf holding the ray at t_cur (Revelles' first_node)
-                inner = np.flatnonzero(fc_all.take(node) >= 0)
+                inner = np.flatnonzero(self.first_child.take(node) >= 0)
                 if inner.size:
-                    self._descend(F, I, inner, has_zero, internal_steps)
+                    self._descend(F, I, inner, has_zero)
                 # the leaf: its box, and its exit through the mirrored far face (Revelles' new_node:
-                # the smallest exit parameter)
+                # the smallest exit parameter); -0.0 is not negative, a zero component never mirrored
+                neg = d < 0
                 sc = scale.take(level)
                 leaf_lo = cen + half * (ijk * sc - 1.0)
                 t1 = (cen + half * ((ijk + ~neg) * sc - 1.0) - o) * inv
                 if has_zero:
-                    t1[zero] = np.inf
+                    t1[~np.isfinite(inv)] = np.inf
                 t_exit = np.minimum(np.minimum(t1[0], t1[1]), t1[2])
                 axis = np.where(t1[0] == t_exit, 0, np.where(t1[1] == t_exit, 1, 2))
                 rows = np.arange(k)
@@ -342,13 +358,13 @@ class Octree(Accelerator):
                 start = offs.take(node)
                 cnt = (offs.take(node + 1) - start).astype(np.int64)
                 total = int(cnt.sum())
+                I[8] += 1
                 if total:
                     cum = np.cumsum(cnt)
                     pos = np.arange(total) + np.repeat(start - (cum - cnt), cnt)
-                    passed = self._filter(o, d, tcur, leaf_lo, diag.take(level), cnt, entry, pos, eps32, eps64)
-                    ntest = cnt
-                    sph = None
-                    if has_own or mailbox:
+                    passed = self._filter(o, d, tcur, leaf_lo, diag.take(level), cnt, entry, pos)
+                    ntest, sph = cnt, None
+                    if has_own or mailbox:  # the ray's own sphere is excluded, mailboxed ones skipped
                         pr = np.repeat(rows, cnt)
                         sph = sph_all.take(pos).astype(np.int64)
                         keep = sph != I[6].take(pr) if has_own else np.ones(total, dtype=bool)
@@ -358,23 +374,25 @@ class Octree(Accelerator):
                         if not keep.all():
                             ntest = np.bincount(pr[keep], minlength=k)
                             passed &= keep
-                    tests[rid] += ntest
+                    I[7] += ntest
                     cand = np.flatnonzero(passed)
                     if cand.size:
                         pc = np.searchsorted(cum, cand, side="right")
                         sc_ = sph.take(cand) if sph is not None else sph_all.take(pos.take(cand)).astype(np.int64)
                         t = pair_hits(o.take(pc, axis=1).T, d.take(pc, axis=1).T, centres.take(sc_, axis=0),
                                       radii.take(sc_), self.dtype)
-                        nearest(rid.take(pc), t, sc_, best_t, best_i)
-                leaf_steps[rid] += 1
+                        nearest(I[5].take(pc), t, sc_, best_t, best_i)
                 # pop (Revelles' new_node, returning while the exit bit is set): the stack of mirrored
                 # child indices is the binary expansion of the coordinate XOR a, so the levels to pop
                 # are the trailing ones of the mirrored coordinate on the exit axis
                 i_ax = ijk[axis, rows]
                 step = 1 - 2 * neg[axis, rows].astype(np.int64)
                 nxt = i_ax + step
-                go = (best_t.take(rid) > t_exit) & (nxt >= 0) & (nxt < (np.int64(1) << level))
+                # stop: the best hit lies in this leaf (t_best <= t_exit), or the ray leaves the root
+                go = (best_t.take(I[5]) > t_exit) & (nxt >= 0) & (nxt < (np.int64(1) << level))
                 if not go.all():
+                    done = np.flatnonzero(~go)
+                    counts[:, I[5].take(done)] = np.take(I[7:10], done, axis=1)
                     keep_i = np.flatnonzero(go)
                     F, I = F.take(keep_i, axis=1), I.take(keep_i, axis=1)
                     i_ax, nxt, step, axis, t_exit = (v.take(keep_i) for v in (i_ax, nxt, step, axis, t_exit))
@@ -386,15 +404,14 @@ class Octree(Accelerator):
                 node = I[4].copy()
                 for s_ in range(int(up.max(initial=0))):
                     sel = np.flatnonzero(up > s_)
-                    node[sel] = parent_all.take(node.take(sel))
+                    node[sel] = self.parent.take(node.take(sel))
                 I[0:3] >>= up
                 I[axis, rows] = nxt >> up
                 I[3] -= up
                 I[4] = node + (step << axis)
                 F[9] = t_exit
-        return Hits(best_t, best_i, tests, leaf_steps + internal_steps), leaf_steps, internal_steps
 
-    def _descend(self, F, I, inner, has_zero, internal_steps) -> None:
+    def _descend(self, F, I, inner, has_zero) -> None:
         """Take the rays ``inner`` (at internal nodes) down to the leaf holding them at t_cur, one
         level per pass (Revelles' first_node): bit k of the mirrored child index is set iff the
         mid-plane parameter t_mk <= t_cur, i.e. the actual child bit is (t_mk <= t_cur) XOR (d_k < 0);
@@ -405,8 +422,8 @@ class Octree(Accelerator):
         neg = d < 0
         zero = ~np.isfinite(inv) if has_zero else None
         ijk, lev, node = np.take(I[0:3], inner, axis=1), I[3].take(inner), I[4].take(inner)
-        rid, idx = I[5].take(inner), inner
-        fcn = fc_all.take(node).astype(np.int64)
+        lev0, idx = lev, inner
+        fcn = fc_all.take(node)
         while True:
             i2 = 2 * ijk + 1
             mid = cen + half * (i2 * scale.take(lev + 1) - 1.0)
@@ -416,24 +433,23 @@ class Octree(Accelerator):
             ijk = i2 - 1 + bit
             node = fcn + bit[0] + 2 * bit[1] + 4 * bit[2]
             lev = lev + 1
-            internal_steps[rid] += 1
-            fcn = fc_all.take(node).astype(np.int64)
+            fcn = fc_all.take(node)
             more = fcn >= 0
             if more.all():
                 continue
-            out = ~more
-            at = idx[out]
-            for r in range(3):
-                I[r][at] = ijk[r][out]
-            I[3][at] = lev[out]
-            I[4][at] = node[out]
-            if not more.any():
+            out = np.flatnonzero(~more)
+            at = idx.take(out)
+            I[0:3, at] = np.take(ijk, out, axis=1)
+            I[3, at] = lev.take(out)
+            I[4, at] = node.take(out)
+            I[9, at] += (lev - lev0).take(out)  # internal nodes entered
+            if out.size == more.size:
                 return
             keep = np.flatnonzero(more)
-            o, d, inv, neg, ijk = (np.take(v, keep, axis=1) for v in (o, d, inv, neg, ijk))
+            o, inv, neg, ijk = (np.take(v, keep, axis=1) for v in (o, inv, neg, ijk))
             if has_zero:
                 zero = np.take(zero, keep, axis=1)
-            tc, lev, node, rid, idx, fcn = (v.take(keep) for v in (tc, lev, node, rid, idx, fcn))
+            tc, lev, lev0, node, idx, fcn = (v.take(keep) for v in (tc, lev, lev0, node, idx, fcn))
 
     def _start(self, F, I) -> None:
         """Place fresh rays (state F, I at the root) at the node Revelles' first descent reaches at
@@ -477,7 +493,7 @@ class Octree(Accelerator):
         I[3] = lev
         I[4] = node
 
-    def _filter(self, o, d, tcur, leaf_lo, diag, cnt, entry, pos, eps32, eps64) -> np.ndarray:
+    def _filter(self, o, d, tcur, leaf_lo, diag, cnt, entry, pos) -> np.ndarray:
         """Which pairs the exact kernel may call a hit, by a float32 filter (one flag per pair).
 
         From q = o + t_cur d - leaf corner (a point of the ray near the leaf) and the entry's centre e
@@ -486,6 +502,7 @@ class Octree(Accelerator):
         margin = 64 eps32 R^2 + 64 eps64 S^2 (R >= |f| + r: the float32 rounding of the casts and
         products; S bounds the coordinates: the float64 rounding of q and of the kernel's own disc),
         a few times the worst-case rounding, so no hit the kernel finds is dropped."""
+        eps32, eps64 = float(np.finfo(np.float32).eps), float(np.finfo(np.float64).eps)
         q = o + tcur * d - leaf_lo
         reach = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]) + diag + 2.0 * self.rmax
         big = np.abs(o).sum(axis=0) + np.abs(tcur) + np.abs(leaf_lo).sum(axis=0) + reach
