@@ -5,8 +5,18 @@ import textwrap
 
 import bpy
 
-from .. import sweep_job
-from ..ops.run_sweep import JOBS
+
+
+def table(layout, heads, rows):
+    """A table of labels: one row per entry, the first column wider."""
+    col = layout.column(align=True)
+    for cells in (heads, *rows):
+        row = col.row(align=True)
+        split = row.split(factor=0.34, align=True)
+        split.label(text=cells[0])
+        rest = split.row(align=True)
+        for cell in cells[1:]:
+            rest.label(text=cell)
 
 
 class _Panel:
@@ -70,15 +80,9 @@ class RAYCOMPLEX_PT_ray(_Panel, bpy.types.Panel):
         row.operator("raycomplex.shoot_ray", icon="LIGHT_SUN")
         row.prop(s, "live", toggle=True)
         if s.results:
-            grid = layout.grid_flow(row_major=True, columns=5, even_columns=False, align=True)
-            for head in ("Algorithm", "N_I", "Steps", "Hit", "ms"):
-                grid.label(text=head)
-            for r in s.results:
-                grid.label(text=r.algorithm)
-                grid.label(text=str(int(r.n_i)))
-                grid.label(text=str(int(r.steps)))
-                grid.label(text=str(r.hit) if r.hit >= 0 else "miss")
-                grid.label(text=f"{r.ms:.2f}")
+            table(layout.box(), ("Algorithm", "N_I", "Steps", "Hit", "ms"),
+                  [(r.algorithm, str(int(r.n_i)), str(int(r.steps)), str(r.hit) if r.hit >= 0 else "miss",
+                    f"{r.ms:.2f}") for r in s.results])
 
 
 class RAYCOMPLEX_PT_visualise(_Panel, bpy.types.Panel):
@@ -138,20 +142,13 @@ class RAYCOMPLEX_PT_results(_Panel, bpy.types.Panel):
         layout.prop(s, "spec_text")
         layout.prop(s, "spec_path")
         layout.operator("raycomplex.run_sweep", icon="PLAY")
-        job = JOBS.get("last")
         if s.sweep_status:
             layout.prop(s, "sweep_progress", slider=True)
             layout.label(text=s.sweep_status)
         if s.rows:
-            grid = layout.grid_flow(row_major=True, columns=5, even_columns=False, align=True)
-            for head in ("Algorithm", "n", "c", "N_I", "Hit rate"):
-                grid.label(text=head)
-            for r in list(s.rows)[:40]:
-                grid.label(text=r.algorithm)
-                grid.label(text=str(r.n))
-                grid.label(text=f"{r.c:g}")
-                grid.label(text=f"{r.n_i:.2f}" if math.isfinite(r.n_i) else "-")
-                grid.label(text=f"{r.hit_rate:.2f}" if math.isfinite(r.hit_rate) else "-")
+            table(layout.box(), ("Algorithm", "n", "c", "N_I", "Hit rate"),
+                  [(r.algorithm, str(r.n), f"{r.c:g}", f"{r.n_i:.2f}" if math.isfinite(r.n_i) else "-",
+                    f"{r.hit_rate:.2f}" if math.isfinite(r.hit_rate) else "-") for r in list(s.rows)[:40]])
             if len(s.rows) > 40:
                 layout.label(text=f"... {len(s.rows) - 40} more rows (export for all)")
         img = bpy.data.images.get("RayComplex Plot")
@@ -159,7 +156,6 @@ class RAYCOMPLEX_PT_results(_Panel, bpy.types.Panel):
             layout.template_icon(icon_value=img.preview.icon_id, scale=8)
         layout.prop(s, "export_dir")
         layout.operator("raycomplex.export_results", icon="EXPORT")
-        del job
 
 
 classes = (RAYCOMPLEX_PT_main, RAYCOMPLEX_PT_ray, RAYCOMPLEX_PT_visualise, RAYCOMPLEX_PT_presets,
