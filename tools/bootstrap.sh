@@ -171,6 +171,10 @@ run_tests() {
     lane "core (no bpy)" "$CORE_VENV" tests/core
     lane "blender" "$BLENDER_VENV" tests/blender
     lane "core on bpy's numpy" "$BLENDER_VENV" tests/core
+    # Debian 13's real Blender 4.3.2 with its UI, in a trixie rootfs cached under
+    # /var/cache/raycomplex-trixie (first run about 3 min and 1.5 GB, later runs about 1 min);
+    # its tests skip without root; RAYCOMPLEX_REALBLENDER=0 skips them.
+    lane "real blender" "$CORE_VENV" tests/realblender
 
     printf '\n[bootstrap] ===== summary =====\n'
     local j what

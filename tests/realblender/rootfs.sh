@@ -16,6 +16,16 @@ STAMP="$ROOTFS/.raycomplex-rootfs-v1"
 
 log() { printf '[rootfs] %s\n' "$*" >&2; }
 
+retry() {  # retry N CMD...: mirrors fail now and then
+    local n="$1" i; shift
+    for i in $(seq 1 "$n"); do
+        "$@" && return 0
+        log "attempt $i of $n failed: $*"
+        sleep $((5 * i))
+    done
+    return 1
+}
+
 run_in() {
     unshare --mount --pid --fork --mount-proc="$ROOTFS/proc" \
         chroot "$ROOTFS" env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin HOME=/root LANG=C.UTF-8 \
@@ -30,18 +40,18 @@ ensure() {
     [ "$(id -u)" -eq 0 ] || { log "needs root to build $ROOTFS"; exit 3; }
     command -v debootstrap >/dev/null 2>&1 || apt-get install -y -qq debootstrap </dev/null >/dev/null
     local t0=$SECONDS
-    if [ ! -x "$ROOTFS/usr/bin/apt-get" ]; then
-        rm -rf "$ROOTFS"
-        mkdir -p "$(dirname "$ROOTFS")"
+    if [ ! -f "$ROOTFS/.raycomplex-debootstrap" ]; then
         log "debootstrap trixie into $ROOTFS"
-        debootstrap --variant=minbase trixie "$ROOTFS" "$MIRROR" >/dev/null
+        mkdir -p "$(dirname "$ROOTFS")"
+        retry 3 sh -c 'rm -rf "$1" && debootstrap --variant=minbase trixie "$1" "$2" >/dev/null' _ "$ROOTFS" "$MIRROR"
+        touch "$ROOTFS/.raycomplex-debootstrap"
     fi
     cp /etc/resolv.conf "$ROOTFS/etc/resolv.conf"
     ln -sf ../proc/self/mounts "$ROOTFS/etc/mtab"
     log "apt-get install $PACKAGES"
-    run_in apt-get update -qq
+    retry 3 run_in apt-get update -qq
     # shellcheck disable=SC2086
-    run_in apt-get install -y -qq --no-install-recommends $PACKAGES >/dev/null
+    retry 3 run_in apt-get install -y -qq --no-install-recommends $PACKAGES >/dev/null
     run_in apt-get clean
     printf '%s\n' "$PACKAGES" >"$STAMP"
     log "rootfs ready in $((SECONDS - t0)) s"
