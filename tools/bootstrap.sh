@@ -1,9 +1,13 @@
 #!/usr/bin/env bash
-# RayComplex set-up and entry points: the README's two set-up commands.
+# RayComplex set-up and entry points: the README's two set-up commands, and the benchmark's.
 #
 #   bash tools/bootstrap.sh main   set everything up, then run the main job
 #                                  (.venv/core/bin/python scripts/sweep.py -- demo)
 #   bash tools/bootstrap.sh test   set everything up, then run every test lane
+#   bash tools/bootstrap.sh peers [ARGS]
+#                                  set everything up, add the benchmark peers (requirements/peers.txt,
+#                                  embreex, into .venv/core; the BVH tree comes with .venv/blender's
+#                                  bpy), then run scripts/bench.py -- peers ARGS (issue 8)
 #
 # Set-up (idempotent; a second run with unchanged requirements only checks stamps):
 #   1. apt libraries the bpy wheel links against (and pythonX.Y-venv), only those missing;
@@ -35,10 +39,12 @@ die() { printf '[bootstrap] error: %s\n' "$*" >&2; exit 1; }
 
 usage() {
     cat <<'EOF'
-usage: bash tools/bootstrap.sh main|test
+usage: bash tools/bootstrap.sh main|test|peers [ARGS]
 
   main   set up everything, then run the main job: scripts/sweep.py -- demo
   test   set up everything, then run all tests (core lane and Blender lane)
+  peers  set up everything and the benchmark peers (embreex into .venv/core), then run
+         scripts/bench.py -- peers ARGS (e.g. --n 100000 --c 5 --rays 1000000)
 EOF
 }
 
@@ -140,11 +146,36 @@ setup() {
     log "set-up done in $((SECONDS - t0)) s"
 }
 
+ensure_peers() {
+    # The benchmark's peers on top of the core venv, with their own stamp (a rebuilt core venv
+    # loses them and its stamp with them).  Not needed by the core or the tests.
+    local hash stamp="$CORE_VENV/.raycomplex-peers-stamp"
+    hash="$(requirements_hash requirements/peers.txt)"
+    if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$hash" ]; then
+        log "peers: up to date (requirements/peers.txt in $CORE_VENV)"
+        return 0
+    fi
+    log "peers: installing requirements/peers.txt into $CORE_VENV"
+    "$CORE_VENV/bin/python" -m pip install --quiet --no-input --disable-pip-version-check \
+        --prefer-binary -r requirements/peers.txt </dev/null
+    "$CORE_VENV/bin/python" -m pip check >/dev/null || die "peers: pip check found broken requirements"
+    "$CORE_VENV/bin/python" -c 'import embreex.rtcore_scene' || die "peers: embreex does not import"
+    printf '%s\n' "$hash" >"$stamp"
+    log "peers: ready"
+}
+
 # --------------------------------------------------------------------------- jobs
 run_main() {
     [ -f scripts/sweep.py ] || die "scripts/sweep.py is missing"
     log "main: .venv/core/bin/python scripts/sweep.py -- demo"
     PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}" exec "$CORE_VENV/bin/python" scripts/sweep.py -- demo
+}
+
+run_peers() {
+    [ -f scripts/bench.py ] || die "scripts/bench.py is missing"
+    log "peers: .venv/core/bin/python scripts/bench.py -- peers $*"
+    PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}" RAYCOMPLEX_BLENDER_PYTHON="$BLENDER_VENV/bin/python" \
+        exec "$CORE_VENV/bin/python" scripts/bench.py -- peers "$@"
 }
 
 run_tests() {
@@ -209,6 +240,7 @@ main() {
     case "$cmd" in
         main) setup; run_main ;;
         test) setup; run_tests ;;
+        peers) shift; setup; ensure_peers; run_peers "$@" ;;
         -h|--help|help) usage ;;
         *) usage >&2; exit 2 ;;
     esac

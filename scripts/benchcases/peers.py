@@ -1,0 +1,364 @@
+"""Performance against peers (issue 8): every project algorithm beside Embree and Blender's BVH tree,
+on ONE scene and ONE ray batch, in one run.
+
+``python scripts/bench.py -- peers --n N --c C --rays M [--format json] [--scaling]``
+
+Contestants.  Every algorithm registered in :data:`raycomplex_addon.core.ALGORITHMS` (exact spheres,
+counting N_I, the ray-sphere tests of section 5), on 'volume' rays; an algorithm whose own origin
+model is not 'volume' (``DEFAULT_ORIGINS``: the provocative algorithm and ray coherence answer rays
+from an eye or from sphere surfaces only) gets a batch of that model instead, of the same size and
+seed, and the table says so.  The peers trace the spheres tessellated as icospheres of ``--level``
+(:mod:`raycomplex_addon.core.tessellate`): ``embree`` through ``embreex`` (Embree 4, single rays
+from ``EmbreeScene.run``, which releases the GIL, so ray blocks run in one thread per core) and
+``bvhtree``, ``mathutils.bvhtree.BVHTree.ray_cast`` called from a Python loop in the bpy-wheel venv
+(:file:`scripts/peers_bvhtree.py`, one thread).  A peer that is not installed gives a row saying
+why (``bash tools/bootstrap.sh peers`` installs both).
+
+Exact answer.  The naive brute force is the reference: it runs on the first ``--naive-rays`` rays
+of each batch (prefix-stable draws: the same rays), default about 5e8 / n rays, since all 10^6 rays
+would take 10^11 tests.  ``agreement`` is the share of those rays whose sphere index matches the
+naive one (for the peers: hit triangle // triangles per sphere); ``hit_rate_diff`` is the
+contestant's hit rate minus the exact one on those rays (what the tessellation costs a peer).
+
+Figures.  ``rays_per_s`` = rays / query seconds (best of ``--repeat``), ``build_s`` the build
+[s], ``memory_bytes`` the bytes the structure keeps: the project's arrays (``Accelerator.memory_bytes``),
+the peers' resident-set growth during their build (their mesh copy included).  ``x_embree`` and
+``x_bvhtree`` are rays/s ratios to the peers (above 1: faster than the peer).
+
+``--scaling`` runs n = 10^4, 10^5, 10^6 at c = 5 % and writes log-log plots of build time, memory
+and rays/s against n (``--out``, PNG) with one curve per contestant.
+"""
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from raycomplex_addon.core import ALGORITHMS, build, poisson_scene, random_rays
+from raycomplex_addon.core.tessellate import sphere_of, tessellate, triangles_per_sphere
+
+ROOT = Path(__file__).resolve().parents[2]
+NAIVE_PAIRS = 5e8          # default naive reference budget: rays x spheres
+SCALING_N = (10_000, 100_000, 1_000_000)
+BVH_TRIANGLE_LIMIT = 20_000_000   # Python lists of more triangles than this need > ~4 GB
+EMBREE_BLOCK = 65536
+
+ARGS = [
+    (("--n",), dict(type=int, default=None, help="peers: spheres (default 100000; --quick 10000)")),
+    (("--c",), dict(type=float, default=None, help="peers: occupancy [%%] (default 5)")),
+    (("--rays",), dict(type=int, default=None, help="peers: rays per batch (default 10^6; --quick 10^5)")),
+    (("--seed",), dict(type=int, default=1, help="peers: scene and ray seed")),
+    (("--level",), dict(type=int, default=1, help="peers: icosphere level of the tessellated peers (20*4^L triangles)")),
+    (("--naive-rays",), dict(type=int, default=None, help="peers: rays the naive reference answers (default ~5e8/n)")),
+    (("--bvh-rays",), dict(type=int, default=None, help="peers: rays the BVH tree casts (default: all)")),
+    (("--repeat",), dict(type=int, default=1, help="peers: query timings, best of this many")),
+    (("--algorithms",), dict(default=None, help="peers: comma-separated contestants (default: all; names as in the table)")),
+    (("--blender-python",), dict(default=None, help="peers: the bpy wheel's python (default .venv/blender/bin/python)")),
+    (("--scaling",), dict(action="store_true", help="peers: n = 10^4, 10^5, 10^6 at c = 5 %%, log-log plots")),
+    (("--out",), dict(default=None, help="peers --scaling: folder of the plots and records (default results/peers)")),
+]
+
+COLUMNS = {"peers": [
+    ("algorithm", "algorithm", "s"), ("origins", "origins", "s"), ("n", "n", "d"), ("rays", "rays", "d"),
+    ("build_s", "build [s]", ".3g"), ("memory_bytes", "memory [B]", ".3g"), ("rays_per_s", "rays/s", ".3g"),
+    ("x_embree", "x embree", ".3g"), ("x_bvhtree", "x bvhtree", ".3g"), ("N_I_mean", "N_I", ".4g"),
+    ("hit_rate", "hit rate", ".4f"), ("agreement", "agree", ".4f"), ("hit_rate_diff", "hit-exact", "+.4f"),
+    ("note", "note", "s")]}
+
+
+# --------------------------------------------------------------------------- header
+def _version(dist: str):
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def blender_python(args) -> Path | None:
+    p = Path(getattr(args, "blender_python", None) or os.environ.get("RAYCOMPLEX_BLENDER_PYTHON")
+             or ROOT / ".venv" / "blender" / "bin" / "python")
+    return p if p.exists() else None
+
+
+def HEADER(args) -> dict:
+    import scipy
+
+    head = {"scipy": scipy.__version__, "embreex": _version("embreex"), "bpy": None}
+    py = blender_python(args)
+    if py is not None:
+        try:
+            out = subprocess.run([str(py), "-c", "import bpy, numpy; print(bpy.app.version_string, numpy.__version__)"],
+                                 capture_output=True, text=True, timeout=120)
+            if out.returncode == 0 and out.stdout.strip():
+                words = out.stdout.split()
+                head["bpy"], head["bpy_numpy"] = " ".join(words[:-1]), words[-1]
+        except (OSError, subprocess.SubprocessError):
+            pass
+    return head
+
+
+# --------------------------------------------------------------------------- helpers
+def rss_bytes() -> int:
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except OSError:
+        return 0
+
+
+def best_of(repeat: int, fn):
+    best, out = np.inf, None
+    for _ in range(max(1, repeat)):
+        start = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - start)
+    return out, best
+
+
+def compare(index: np.ndarray, ref: np.ndarray) -> dict:
+    """Agreement with the exact first hit on the reference's rays (the first len(ref) rays)."""
+    k = len(ref)
+    if k == 0:
+        return {"agreement": None, "hit_rate_diff": None, "reference_rays": 0}
+    mine = index[:k]
+    return {"agreement": float(np.mean(mine == ref)), "hit_rate_diff": float(np.mean(mine >= 0) - np.mean(ref >= 0)),
+            "reference_rays": k}
+
+
+def skipped(name: str, reason: str, base: dict) -> dict:
+    return {**base, "algorithm": name, "rays_per_s": None, "build_s": None, "memory_bytes": None, "hit_rate": None,
+            "skipped": reason, "note": f"skipped: {reason}"}
+
+
+# --------------------------------------------------------------------------- contestants
+def run_project(name: str, scene, rays, repeat: int) -> dict:
+    acc = build(name, scene)
+    hits, sec = best_of(repeat, lambda: acc.intersect(rays))
+    m = len(rays)
+    return {"algorithm": name, "origins": rays.model, "rays": m, "rays_per_s": m / sec, "query_s": sec,
+            "tests_per_s": float(hits.tests.sum()) / sec, "N_I_mean": float(hits.tests.mean()) if m else None,
+            "steps_mean": float(hits.steps.mean()) if m else None, "hit_rate": float(np.mean(hits.index >= 0)),
+            "build_s": acc.build_s, "memory_bytes": acc.memory_bytes, "threads": int(acc.options["workers"]) or os.cpu_count(),
+            "options": acc.options, "_index": hits.index}
+
+
+def run_embree(scene, rays, level: int, repeat: int) -> dict:
+    from embreex import mesh_construction, rtcore_scene
+
+    verts, faces = tessellate(scene.centres, scene.radii, level, dtype=np.float32)
+    o = np.ascontiguousarray(rays.origins, dtype=np.float32)
+    d = np.ascontiguousarray(rays.directions, dtype=np.float32)
+    before = rss_bytes()
+    start = time.perf_counter()
+    es = rtcore_scene.EmbreeScene()
+    mesh_construction.TriangleMesh(es, verts, faces)
+    es.run(o[:1], d[:1])  # the first run commits the scene: Embree builds its BVH there
+    build_s = time.perf_counter() - start
+    memory = rss_bytes() - before
+    del verts, faces
+    threads = os.cpu_count() or 1
+    spans = [slice(s, min(s + EMBREE_BLOCK, len(o))) for s in range(0, len(o), EMBREE_BLOCK)]
+
+    def query():
+        # EmbreeScene.run casts its rays one by one with the GIL released: one thread per core
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            parts = list(pool.map(lambda s: es.run(o[s], d[s], output=1)["primID"], spans))
+        return np.concatenate(parts) if parts else np.zeros(0, np.int32)
+
+    prim, sec = best_of(repeat, query)
+    index = sphere_of(prim, level)
+    m = len(o)
+    return {"algorithm": "embree", "origins": rays.model, "rays": m, "rays_per_s": m / sec, "query_s": sec,
+            "tests_per_s": None, "N_I_mean": None, "hit_rate": float(np.mean(index >= 0)), "build_s": build_s,
+            "memory_bytes": int(memory), "threads": threads, "level": level,
+            "triangles": int(scene.n * triangles_per_sphere(level)), "_index": index}
+
+
+def run_bvhtree(scene, rays, level: int, repeat: int, py: Path) -> dict:
+    tmp = Path(tempfile.mkdtemp(prefix="raycomplex-bvh-"))
+    try:
+        np.savez(tmp / "in.npz", centres=scene.centres, radii=scene.radii, origins=rays.origins,
+                 directions=rays.directions, level=level, repeat=repeat)
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+        proc = subprocess.run([str(py), str(ROOT / "scripts" / "peers_bvhtree.py"), "--", str(tmp / "in.npz"), str(tmp / "out")],
+                              capture_output=True, text=True, env=env)
+        if proc.returncode != 0:
+            lines = (proc.stderr or proc.stdout).strip().splitlines()
+            raise RuntimeError(f"peers_bvhtree.py exited {proc.returncode}: {lines[-1] if lines else ''}")
+        res = json.loads((tmp / "out" / "result.json").read_text())
+        tri = np.load(tmp / "out" / "triangle.npy")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    index = sphere_of(tri, level)
+    m = len(tri)
+    return {"algorithm": "bvhtree", "origins": rays.model, "rays": m, "rays_per_s": m / res["query_s"],
+            "query_s": res["query_s"], "tests_per_s": None, "N_I_mean": None, "hit_rate": float(np.mean(index >= 0)),
+            "build_s": res["build_s"], "lists_s": res["lists_s"], "memory_bytes": res["memory_bytes"], "threads": 1,
+            "level": level, "triangles": int(scene.n * triangles_per_sphere(level)), "bpy": res["bpy"],
+            "_index": index}
+
+
+# --------------------------------------------------------------------------- one run
+def contestants(args) -> list[str]:
+    names = list(ALGORITHMS) + ["embree", "bvhtree"]
+    if not getattr(args, "algorithms", None):
+        return names
+    wanted = [w.strip() for w in args.algorithms.split(",") if w.strip()]
+    unknown = [w for w in wanted if w not in names]
+    if unknown:
+        raise ValueError(f"--algorithms: unknown contestant(s) {', '.join(unknown)}; known: {', '.join(names)}")
+    return wanted
+
+
+def one_run(args, n: int, c: float, m: int) -> list[dict]:
+    level, seed, repeat = int(args.level), int(args.seed), int(args.repeat)
+    from raycomplex_addon.core.tessellate import check_level
+    check_level(level)
+    for key, value in (("n", n), ("rays", m), ("repeat", repeat)):
+        if value < 1:
+            raise ValueError(f"peers: --{key} must be >= 1, got {value}")
+    scene = poisson_scene(n=n, c=c, seed=seed)
+    base = {"n": scene.n, "c": c, "seed": seed}
+    k = int(args.naive_rays) if args.naive_rays else int(min(m, max(1000, NAIVE_PAIRS // max(n, 1))))
+    k = min(k, m)
+    batches: dict = {}
+    refs: dict = {}
+
+    def batch(model: str):
+        if model not in batches:
+            batches[model] = random_rays(scene, m, model, seed=seed)
+        return batches[model]
+
+    def reference(model: str) -> tuple[np.ndarray, dict]:
+        if model not in refs:
+            rays = batch(model)[:k]
+            acc = build("naive", scene)
+            hits, sec = best_of(1, lambda: acc.intersect(rays))
+            refs[model] = (hits.index, {"algorithm": "naive", "origins": model, "rays": k, "rays_per_s": k / sec,
+                                        "query_s": sec, "tests_per_s": float(hits.tests.sum()) / sec,
+                                        "N_I_mean": float(hits.tests.mean()), "hit_rate": float(np.mean(hits.index >= 0)),
+                                        "build_s": acc.build_s, "memory_bytes": acc.memory_bytes,
+                                        "threads": os.cpu_count(), "agreement": 1.0, "hit_rate_diff": 0.0,
+                                        "reference_rays": k, "note": f"the exact reference: first {k} rays"})
+        return refs[model]
+
+    rows = []
+    names = contestants(args)
+    reference("volume")
+    for name in names:
+        if name == "naive":
+            continue
+        if name in ("embree", "bvhtree"):
+            rows.append(peer(name, args, scene, batch("volume"), reference("volume")[0], base, level, repeat))
+            continue
+        model = ALGORITHMS[name].DEFAULT_ORIGINS if name in ALGORITHMS else "volume"
+        try:
+            rec = run_project(name, scene, batch(model), repeat)
+        except Exception as exc:  # an algorithm still being written must not stop the others
+            rows.append(skipped(name, f"failed: {type(exc).__name__}: {exc}"[:160], {**base, "origins": model}))
+            continue
+        ref = reference(model)[0]
+        rec.update(compare(rec.pop("_index"), ref))
+        if model != "volume":
+            rec["note"] = f"own '{model}' batch (not the volume rays)"
+        rows.append({**base, **rec})
+    if "naive" in names:
+        rows.insert(0, {**base, **refs["volume"][1]})
+    for model, (_, rec) in refs.items():
+        if model != "volume" and "naive" in names:
+            rows.append({**base, **rec, "note": f"exact reference of the '{model}' batch: first {k} rays"})
+    by = {r["algorithm"]: r for r in rows if r.get("origins") == "volume" and r.get("rays_per_s")}
+    for r in rows:
+        for peer_name in ("embree", "bvhtree"):
+            p = by.get(peer_name)
+            r[f"x_{peer_name}"] = (r["rays_per_s"] / p["rays_per_s"]) if (p and r.get("rays_per_s")) else None
+    return rows
+
+
+def peer(name: str, args, scene, rays, ref, base: dict, level: int, repeat: int) -> dict:
+    meta = {**base, "origins": rays.model, "level": level}
+    if name == "embree":
+        try:
+            import embreex  # noqa: F401
+        except ImportError as exc:
+            return skipped(name, f"embreex not importable ({exc}); bash tools/bootstrap.sh peers installs it", meta)
+        rec = run_embree(scene, rays, level, repeat)
+        note = f"icosphere level {level}, {rec['threads']} threads"
+    else:
+        py = blender_python(args)
+        if py is None:
+            return skipped(name, "no bpy-wheel python (.venv/blender; --blender-python); bash tools/bootstrap.sh peers", meta)
+        tris = scene.n * triangles_per_sphere(level)
+        if tris > BVH_TRIANGLE_LIMIT:
+            return skipped(name, f"{tris} triangles > {BVH_TRIANGLE_LIMIT} (Python lists would not fit in memory)", meta)
+        m = min(len(rays), int(args.bvh_rays)) if args.bvh_rays else len(rays)
+        try:
+            rec = run_bvhtree(scene, rays[:m], level, repeat, py)
+        except RuntimeError as exc:
+            return skipped(name, str(exc)[:200], meta)
+        note = f"icosphere level {level}, Python loop, 1 thread" + ("" if m == len(rays) else f", first {m} rays")
+    rec.update(compare(rec.pop("_index"), ref))
+    return {**meta, **rec, "note": note}
+
+
+# --------------------------------------------------------------------------- scaling
+def plot_scaling(rows: list[dict], out: Path) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for key, label in (("build_s", "build [s]"), ("memory_bytes", "memory [bytes]"), ("rays_per_s", "rays per second")):
+        fig, ax = plt.subplots(figsize=(6.4, 4.4))
+        names = list(dict.fromkeys(r["algorithm"] for r in rows))
+        for name in names:
+            pts = sorted((r["n"], r[key]) for r in rows if r["algorithm"] == name and r.get(key) and r.get("origins") == "volume")
+            if key == "build_s" and name == "naive":
+                continue
+            if pts:
+                x, y = zip(*pts)
+                peer_style = name in ("embree", "bvhtree")
+                ax.loglog(x, y, "--s" if peer_style else "-o", label=name + (" (peer)" if peer_style else ""))
+        ax.set_xlabel("n (spheres), c = 5 %")
+        ax.set_ylabel(label)
+        ax.set_title(f"{label} against n: project algorithms and peers")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        path = out / f"peers_{key}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def peers(args):
+    """Every algorithm beside Embree and Blender's BVH tree on one scene and one ray batch (issue 8)."""
+    quick = getattr(args, "quick", False)
+    if getattr(args, "scaling", False):
+        m = args.rays or (20_000 if quick else 200_000)
+        sizes = (1000, 10_000) if quick else SCALING_N
+        rows = []
+        for n in sizes:
+            rows.extend(one_run(args, n, args.c if args.c is not None else 5.0, m))
+        out = Path(args.out) if args.out else ROOT / "results" / "peers"
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "peers_scaling.jsonl").write_text("".join(json.dumps({k: v for k, v in r.items() if k != "options"}) + "\n" for r in rows))
+        for path in plot_scaling(rows, out):
+            print(f"wrote {path}", file=sys.stderr)
+        return rows
+    n = args.n or (10_000 if quick else 100_000)
+    m = args.rays or (100_000 if quick else 1_000_000)
+    return one_run(args, n, args.c if args.c is not None else 5.0, m)
+
+
+CASES = {"peers": peers}
