@@ -14,31 +14,49 @@ cell, i.e. bounding boxes overlap).  The radius is widened by a rounding margin 
 root's size so that floating-point error in the traversal never loses a sphere (it only adds
 spheres lying within that margin of a cell).
 
-Storage (``_structure_arrays``): per node its box ``lo``/``hi`` (float64, so every plane is the same
-float in the build and in the traversal), ``first_child`` (the 8 children are consecutive; -1: a
-leaf), ``depth`` (uint8), and the leaves' sphere lists in one CSR array (``offsets`` per node,
-internal nodes empty).  Integer widths: int32 while the counts fit, int64 beyond.  The build is
-level by level, vectorised over all nodes and (node, sphere) pairs of a level.
+Storage (``_structure_arrays``).  Nodes are numbered level by level; the 8 children of a node are
+consecutive (child index x | y << 1 | z << 2): ``first_child`` (-1: a leaf), ``parent``, ``depth``
+(uint8), the leaves' sphere lists in one CSR array (``offsets`` per node, internal nodes empty,
+``spheres``), the float32 filter's copy of each list entry (``entry``: centre relative to its leaf's
+lower corner, r^2) and the dense top (``top``, below).  Integer widths: int32 while the counts fit,
+int64 beyond.  No box is stored: the plane of integer index i at depth L is
+cen + half (i 2^(1-L) - 1) (``plane``), exact in i 2^(1-L), so every plane has one float whatever
+level names it, in the build and in the traversal alike (the root's mid-planes pass exactly through
+the centre of the scene's box).  The build is level by level, vectorised over all nodes and
+(node, sphere) pairs of a level.
 
 Traversal (Revelles et al. 2000, section 3).  With a = the bitmask of negative direction components
 the ray is mirrored into the positive octant: child index j is in mirrored space and the real child
 is j XOR a.  Instead of mirroring coordinates (which rounds), every parameter is computed from the
-real planes, t = (plane - o) / d; the mirrored near plane of an axis is ``hi`` when d < 0.  Entering
-a node at t*, the first child has bit k set iff t_mk <= t* (t_mk: the parameter of the node's
-mid-plane k) -- the rule Revelles' Table 1 encodes (its printed table has the X and Z bits
-swapped; the rule itself is used here, so that erratum cannot bite).  Leaving a child through its
-mirrored far face of axis k (the smallest exit parameter), the next node is the sibling with bit k
-set, or, when bit k is already set, the same step one level up (Revelles' Table 2, new_node).
-A zero direction component (either sign) never divides: its slab is (-inf, inf) while the origin
-lies in it, and a mid-plane parameter is +inf or -inf by the side of the origin (on the plane: the
-lower child, which holds the plane as the cells are closed).
+real planes, t = (plane - o) * (1/d); the mirrored far plane of an axis is the lower one when d < 0.
+Entering a node at t* (= max(t_enter of the root, 0), then the exit parameter of the previous leaf),
+the first child has bit k set iff t_mk <= t* (t_mk: the parameter of the node's mid-plane k) -- the
+rule that Revelles' Table 1 tabulates (its printed table has the X and Z bits swapped; the rule
+itself is used here, so that erratum cannot bite; the tests compare every counter with a literal
+recursive proc_subtree/first_node/new_node walk).  Leaving a leaf through its mirrored far face of
+axis k (the smallest exit parameter), the next node is the sibling with bit k set, or, when bit k is
+already set, the same step one level up (Revelles' Table 2, new_node).  A zero (or subnormal)
+direction component never divides: its slab is (-inf, inf), and its child bit is the side of the
+origin (on the plane: the lower child, which holds the plane as cells are closed); -0.0 is not
+negative, so it is never mirrored.
 
-The traversal runs all rays of a block in lock step, one leaf per iteration (an explicit per-ray
-stack of node ids and child indices as (rays, max_depth + 1) arrays; the active set shrinks as rays
-finish).  At a leaf every sphere on its list is tested (N_I counts them, after the mailbox check;
-the ray's own sphere is excluded, not counted), and the ray stops when its best hit lies within the
-leaf, t_best <= t_exit.  ``mailbox=True`` tests a sphere at most once per ray (a per-ray history;
-a hit beyond the current leaf is kept in t_best, never lost).
+Vectorised over rays: a block's rays run in lock step, one leaf per iteration, as a working set of
+``in_flight`` rays refilled from the block as rays finish (no per-ray Python loop; the state is two
+axis-major arrays).  The per-ray stack of Revelles' recursion (the mirrored child index at each
+level) is exactly the binary expansion of the node's integer coordinates XOR a, so the state keeps
+(coordinates, level, node): popping while the exit bit is set is counting the trailing ones of the
+mirrored coordinate on the exit axis, and ``parent`` gives the node at the pop level.  A fresh ray's
+first descent is done in one step down to depth D0 (``top``: the regular 2^D0 grid of the deepest
+node at depth <= D0 for each cell; D0 the deepest level with 8^D0 <= nodes): per axis the descent is
+a binary search over the mid-planes, done as one monotone search over the planes of depth D0 (the
+same floats); the nodes entered on the way are counted as internal steps as the recursion would.
+
+At a leaf every sphere on its list is tested: N_I counts them (after the mailbox check; the ray's
+own sphere is excluded, not counted).  The hit distance comes from ``kernel.pair_hits`` on the
+scene's own coordinates, folded by ``kernel.nearest``; a conservative float32 filter (``_filter``)
+only spares the exact kernel the pairs it cannot call a hit.  The ray stops when its best hit lies
+within the leaf, t_best <= t_exit.  ``mailbox=True`` tests a sphere at most once per ray (a per-ray
+history of tested spheres; a hit beyond the current leaf is kept in t_best, never lost).
 
 Counters: ``Hits.steps`` = nodes entered (internal nodes + leaves); ``intersect_stats`` returns the
 two counts separately.  ``depth_histogram`` and ``structure_stats`` describe the tree.  Units: t and
@@ -89,9 +107,9 @@ class Octree(Accelerator):
         "cell_test": Option("exact", str, "sphere/cell criterion: exact (Arvo) or weak (bounding boxes overlap)",
                             ("exact", "weak")),
         "mailbox": Option(False, _parse_bool, "test each sphere at most once per ray"),
-        "in_flight": Option(8192, int, "rays traversed in lock step per block (refilled as rays finish)"),
+        "in_flight": Option(32768, int, "rays traversed in lock step per block (refilled as rays finish)"),
     }
-    COMMON = {**Accelerator.COMMON, "block": Option(65536, int, "rays per block")}
+    COMMON = {**Accelerator.COMMON, "block": Option(131072, int, "rays per block")}
 
     # -- build -------------------------------------------------------------------------------------
     def _check_options(self) -> None:
@@ -385,14 +403,17 @@ class Octree(Accelerator):
                 # pop (Revelles' new_node, returning while the exit bit is set): the stack of mirrored
                 # child indices is the binary expansion of the coordinate XOR a, so the levels to pop
                 # are the trailing ones of the mirrored coordinate on the exit axis
-                i_ax = ijk[axis, rows]
-                step = 1 - 2 * neg[axis, rows].astype(np.int64)
+                flat = axis * k + rows  # (axis, ray) in the (3, k) arrays, flattened
+                i_ax = ijk.reshape(-1).take(flat)
+                step = 1 - 2 * neg.reshape(-1).take(flat).astype(np.int64)
                 nxt = i_ax + step
                 # stop: the best hit lies in this leaf (t_best <= t_exit), or the ray leaves the root
                 go = (best_t.take(I[5]) > t_exit) & (nxt >= 0) & (nxt < (np.int64(1) << level))
                 if not go.all():
                     done = np.flatnonzero(~go)
-                    counts[:, I[5].take(done)] = np.take(I[7:10], done, axis=1)
+                    out = I[5].take(done)
+                    for r in range(3):
+                        counts[r, out] = I[7 + r].take(done)
                     keep_i = np.flatnonzero(go)
                     F, I = F.take(keep_i, axis=1), I.take(keep_i, axis=1)
                     i_ax, nxt, step, axis, t_exit = (v.take(keep_i) for v in (i_ax, nxt, step, axis, t_exit))
@@ -406,7 +427,7 @@ class Octree(Accelerator):
                     sel = np.flatnonzero(up > s_)
                     node[sel] = self.parent.take(node.take(sel))
                 I[0:3] >>= up
-                I[axis, rows] = nxt >> up
+                I[0:3].reshape(-1)[axis * k + rows] = nxt >> up
                 I[3] -= up
                 I[4] = node + (step << axis)
                 F[9] = t_exit
@@ -439,7 +460,8 @@ class Octree(Accelerator):
                 continue
             out = np.flatnonzero(~more)
             at = idx.take(out)
-            I[0:3, at] = np.take(ijk, out, axis=1)
+            for r in range(3):
+                I[r, at] = ijk[r].take(out)
             I[3, at] = lev.take(out)
             I[4, at] = node.take(out)
             I[9, at] += (lev - lev0).take(out)  # internal nodes entered
