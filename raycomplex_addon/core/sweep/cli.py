@@ -78,7 +78,7 @@ def cmd_paper(argv, Parser, fail) -> int:
                    help="stop each row when the relative 95 %% half-width of N_I is below this (max: --rays)")
     p.add_argument("--quick", action="store_true", help="a reduced run of about a minute")
     p.add_argument("--max-row-seconds", type=float, default=None,
-                   help="wall-time cap per row (default 180, --quick 3; 0: none); capped rows are marked")
+                   help="wall-time cap per row (default 180, --quick 10; 0: none); capped rows are marked")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--extras", choices=("auto", "yes", "no"), default="auto",

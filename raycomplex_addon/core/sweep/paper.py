@@ -133,10 +133,10 @@ def _run(out, name, cells, workers, progress, notes=None) -> list[dict]:  # noqa
 def run_paper(out, *, tables=(3, 4, 5, 6), cs=None, ns=None, rays=None, target_ci=None, quick=False, workers=None,
               seed=1, extras=True, progress=None, max_row_seconds=None) -> str:
     """Run the reproduction into ``out``; returns the side-by-side text (also in report.md).
-    ``max_row_seconds`` caps each cell's wall time (default 180 s, quick 3 s; 0: no cap): an
+    ``max_row_seconds`` caps each cell's wall time (default 180 s, quick 10 s; 0: no cap): an
     algorithm too slow for 10^6 rays gives a row with fewer rays, flagged ``time_capped``."""
     out = Path(out)
-    cap = (3.0 if quick else 180.0) if max_row_seconds is None else float(max_row_seconds)
+    cap = (10.0 if quick else 180.0) if max_row_seconds is None else float(max_row_seconds)
     ROW_SECONDS["cap"] = cap or None
     notes: list[str] = []
     if quick:
@@ -180,7 +180,7 @@ def side_by_side(rows: list[dict]) -> str:
     for k in sorted({r["table"] for r in rows}):
         rs = [r for r in rows if r["table"] == k]
         lines.append(f"Table {k}: {rs[0]['algorithm']} ({', '.join(f'{a}={b}' for a, b in rs[0]['set_options'].items())}), "
-                     f"origins {rs[0]['origins']}, {rs[0]['rays']} rays per row")
+                     f"origins {rs[0]['origins']}, {rs[0]['provenance']['rays']['count'] or rs[0]['provenance']['rays']['max_count']} rays per row")
         head = (f"{'c [%]':>6} {'n':>7} {'paper N_I':>9} {'ours N_I +- 95%':>19} {'ratio':>6} {'paper M':>8} {'ours M':>8} "
                 f"{'ratio':>6} {'rays':>8} {'wall [s]':>8}")
         lines += [head, "-" * len(head)]
