@@ -22,29 +22,27 @@ CONE_PAD = 1e-9  # [rad] covers the rounding of u, v and of the cone's own axis 
 _OTHER = np.array([[1, 2], [0, 2], [0, 1]])
 
 
+def face_uv(d: np.ndarray):
+    """(face, u, v) of unit directions d (m, 3): the dominant axis's face and the face coordinates."""
+    d = np.asarray(d, dtype=np.float64)
+    x, y, z = d[:, 0], d[:, 1], d[:, 2]
+    ax, ay, az = np.abs(x), np.abs(y), np.abs(z)
+    is_x = (ax >= ay) & (ax >= az)  # the lowest axis among ties (argmax's rule)
+    is_z = ~is_x & (az > ay)
+    axis = np.where(is_x, 0, np.where(is_z, 2, 1))
+    big = np.where(is_x, ax, np.where(is_z, az, ay))
+    neg = np.where(is_x, x, np.where(is_z, z, y)) < 0
+    u = np.where(is_x, y, x) / big  # the other axes in increasing order: (1, 2), (0, 2), (0, 1)
+    v = np.where(is_z, y, z) / big
+    return axis + 3 * neg, u, v
+
+
 def cell_of(d: np.ndarray, N: int):
     """(cell id, face, iu, iv) of unit directions d (m, 3) on the N x N direction cube."""
-    ad = np.abs(d)
-    axis = np.argmax(ad, axis=1)  # lowest axis among ties
-    rows = np.arange(d.shape[0])
-    big = ad[rows, axis]
-    face = axis + 3 * (d[rows, axis] < 0)
-    oth = _OTHER[axis]
-    u = d[rows, oth[:, 0]] / big
-    v = d[rows, oth[:, 1]] / big
+    face, u, v = face_uv(d)
     iu = np.clip(np.floor((u + 1.0) * (N / 2.0)).astype(np.int64), 0, N - 1)
     iv = np.clip(np.floor((v + 1.0) * (N / 2.0)).astype(np.int64), 0, N - 1)
     return (face * N + iu) * N + iv, face, iu, iv
-
-
-def face_uv(d: np.ndarray):
-    """(face, u, v) of unit directions d (m, 3): the dominant axis's face and the face coordinates."""
-    ad = np.abs(d)
-    axis = np.argmax(ad, axis=1)  # lowest axis among ties
-    rows = np.arange(d.shape[0])
-    big = ad[rows, axis]
-    oth = _OTHER[axis]
-    return axis + 3 * (d[rows, axis] < 0), d[rows, oth[:, 0]] / big, d[rows, oth[:, 1]] / big
 
 
 def rect_cones(face, u0, v0, u1, v1):

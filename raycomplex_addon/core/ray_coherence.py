@@ -14,15 +14,23 @@ query looks up the cell of the ray's direction in its origin's cube and tests th
 stopping when the next lb exceeds the best hit (ties are tested, so the lowest-index rule of the
 brute force holds): it tests exactly the list's spheres with lb <= t*, which is N_I.
 
-What is stored (memory).  A dense cube per sphere is out of reach: a sphere j at distance D covers
-about 6 N^2 / D^2 cells of sphere i's cube, so cube i holds about 9000 H entries up to a distance H
-(N = 100, c = 5 %): 10^5 cubes of 10^5 entries.  And no per-sphere list can be complete and small:
-from a sphere thousands of others are visible (the first hit of some direction).  So:
+What is stored (memory).  Complete per-sphere cubes cannot fit in the paper's memory.  A sphere
+j at distance D covers a cap of angular radius about (r_i + r_j) / D = 2 / D of sphere i's cube,
+about 6 N^2 / D^2 cells (a cap of 4 pi / D^2 sr, a cell of 4 pi / (6 N^2) sr); the shell [D, D + dD] holds
+4 pi rho D^2 dD spheres each on about 6 N^2 / D^2 cells, so a cube complete up to a distance H holds
+about 24 pi rho N^2 H entries, 9000 H at N = 100, c = 5 %.  A cell's list can only stop (soundly)
+at a sphere covering the whole cell, which for a cell of ~0.02 rad needs a sphere well inside the
+cell's cone, typically tens of units away (the mean free path is 26.7): H ~ 30, so ~3e5 entries per
+sphere (the eye cube, truncated so, holds 3.4e5), ~3e10 entries (100 GB) at n = 10^5, against the
+paper's 31.9 MB = ~80 four-byte entries per sphere.  And without a horizon no per-sphere list is small: from a sphere thousands of others are
+the first hit of some direction.  So:
 
-* The eye cube is stored for real (CSR: ``eye_offsets`` per cell, ``eye_lists``), built on the first
-  eye ray when ``lazy`` (default), else at build time.  Its lists are truncated soundly: once a
-  sphere j covers the whole cell (every ray of the cell hits it, :func:`direction_cube.cone_covers`,
-  so at most U_j = |c_j - eye| + r_j away), spheres with lb > min U_j are dropped.
+* The eye cube is stored for real (CSR: ``eye_offsets`` per cell, ``eye_lists``, and ``eye_lb``
+  the lb of every sphere from the eye), built on the first eye ray when ``lazy`` (default), else at
+  build time.  Its lists are truncated soundly: once a sphere j covers the whole cell (every ray of
+  the cell hits it, :func:`direction_cube.cone_covers`, so at most U_j = |c_j - eye| + r_j away),
+  spheres with lb > min U_j are dropped.  Eye-ray query: rounds over list positions for all
+  active rays at once (:meth:`RayCoherence._eye_rays`).
 * A sphere's cube is stored as the union of its cells' lists up to a horizon: the ``list_size``
   spheres of smallest lb (``sphere_lists``, one row per sphere), and the horizon H_i below which the
   row holds every sphere (``horizon``, from the KD-tree distance of the first sphere left out).  A
@@ -30,6 +38,17 @@ from a sphere thousands of others are visible (the first hit of some direction).
   cell is met by about one ray of 10^6 at n = 10^5, so caching cells would only cost memory).
   A ray whose best hit is below H_i is answered exactly (every sphere left out starts at or beyond
   H_i); the others are finished by the uniform grid (:mod:`grid`, exact, its tests added to N_I).
+  With the default 48 spheres (192 B per sphere, inside the paper's ~300 B per sphere) about 70 %
+  of surface rays at n = 10^5, c = 5 % go past the horizon, and N_I (~60) is the grid's, not Table 4's.
+
+Which protocol reproduces Table 4.  Rays from the eye at the centre of the scene's cube ('eye'
+origins): at n = 100,000, c = 5 %, N = 100 the measured N_I is 1.80 (Table 4: 1.8), with the whole
+structure (sphere rows and grid included) at 27.9 MB (Table 4: 31.9 MB).  The match is not complete:
+our eye-ray N_I rises slowly with n (1.35, 1.51, 1.62, 1.80 at n = 10k, 20k, 50k, 100k) where
+Table 4's falls (3.5, 2.3, 2.0, 1.8), and Table 4's memory, linear in n at ~300 B per sphere,
+suggests per-sphere storage, which an eye cube (independent of n) is not.  Surface rays with the
+bounded sphere cubes are exact but far from Table 4's N_I (see above): Table 4's small N_I and
+memory together are only possible for rays from one origin object, the eye.
 
 Rays must start on an origin object: a ray with ``origin_sphere`` i >= 0 must start in the ball
 of sphere i (its surface, up to a rounding tolerance), a ray with ``origin_sphere`` -1 exactly at
@@ -40,6 +59,7 @@ never skipped for rounding.  Units: lengths in the scene's unit, angles in radia
 """
 from __future__ import annotations
 
+import itertools
 import threading
 
 import numpy as np
@@ -50,6 +70,7 @@ from .direction_cube import all_cells, cell_cones, cell_of, cone_covers, cone_me
 from .kernel import nearest, pair_hits
 from .rays import Rays
 
+SPHERE_BLOCK = 4096  # sphere rays answered together (their work arrays are rays x list_size)
 ORIGIN_TOL = 1e-9  # rays from sphere i may start up to this times the scene's scale outside it
 
 
@@ -79,7 +100,7 @@ class RayCoherence(Accelerator):
         "list_size": Option(48, int, "spheres kept per sphere cube (its horizon: the first sphere left out)"),
         "lazy": Option(True, _parse_bool, "build the eye cube on the first eye ray (else at build time)"),
     }
-    COMMON = {**Accelerator.COMMON, "block": Option(4096, int, "rays per block")}
+    COMMON = {**Accelerator.COMMON, "block": Option(65536, int, "rays per block (sphere rays: in sub-blocks of 4096)")}
     DEFAULT_ORIGINS = "surface"
     _truncate_eye = True  # the coverage truncation of the eye cube (tests switch it off to compare)
 
@@ -102,7 +123,7 @@ class RayCoherence(Accelerator):
         self.origin_tol = ORIGIN_TOL * scale
         self._R = sc.radii + self.origin_tol  # origin balls of the sphere cubes
         self._lock = threading.Lock()
-        self.eye_offsets = self.eye_lists = None
+        self.eye_offsets = self.eye_lists = self.eye_lb = None
         self._build_sphere_lists()
         self.fallback = None
         if n:
@@ -164,10 +185,10 @@ class RayCoherence(Accelerator):
             wide = (dist <= sc.radii) | (ang > 1.0)
             unit = np.where(dist[:, None] > 0, w / np.where(dist > 0, dist, 1)[:, None], 0.0)
             narrow = np.flatnonzero(~wide)
-            found = tree.query_ball_point(unit[narrow], chord[narrow]) if narrow.size else []
-            counts = np.array([len(f) for f in found], np.int64)
-            sph = [np.repeat(narrow, counts)] if narrow.size else []
-            cel = [np.concatenate([np.asarray(f, np.int64) for f in found])] if counts.sum() else []
+            found = tree.query_ball_point(unit[narrow], chord[narrow], workers=2) if narrow.size else []
+            counts = np.fromiter(map(len, found), np.int64, count=len(found))
+            sph = [np.repeat(narrow, counts)]
+            cel = [np.fromiter(itertools.chain.from_iterable(found), np.int64, count=int(counts.sum()))]
             for j in np.flatnonzero(wide):
                 sph.append(np.full(cells, j, np.int64))
                 cel.append(np.arange(cells, dtype=np.int64))
@@ -187,20 +208,22 @@ class RayCoherence(Accelerator):
             sph = cel = np.zeros(0, np.int64)
         offsets = np.zeros(cells + 1, np.int64)
         offsets[1:] = np.cumsum(np.bincount(cel, minlength=cells))
-        self.eye_lists = sph.astype(np.int32)
+        self.eye_lb = lb  # per sphere: the lower bound of its hit distance from the eye [scene units]
         self.eye_offsets = offsets.astype(np.int32 if offsets[-1] < 2**31 else np.int64)
+        # one sentinel entry (sphere 0) after the last list: the query reads the entry after a list's end
+        self.eye_lists = np.append(sph, 0).astype(np.int32)  # set last: other threads test it to see the cube is built
 
     def _structure_arrays(self):
         arrays = [self.sphere_lists, self.horizon]
         if self.eye_lists is not None:
-            arrays += [self.eye_lists, self.eye_offsets]
+            arrays += [self.eye_lists, self.eye_offsets, self.eye_lb]
         if self.fallback is not None:
             arrays += self.fallback._structure_arrays()
         return arrays
 
     def info(self) -> dict:
         out = super().info()
-        out["eye_cube_entries"] = None if self.eye_lists is None else int(self.eye_lists.size)
+        out["eye_cube_entries"] = None if self.eye_lists is None else int(self.eye_offsets[-1])
         return out
 
     # -- query -------------------------------------------------------------------------------------
@@ -233,8 +256,8 @@ class RayCoherence(Accelerator):
                     if self.eye_lists is None:
                         self._build_eye_cube()
             self._eye_rays(rays, from_eye, best_t, best_i, tests)
-        if from_sphere.size:
-            late = self._sphere_rays(rays, from_sphere, best_t, best_i, tests)
+        for s in range(0, from_sphere.size, SPHERE_BLOCK):  # sphere rays: (rays, list_size) arrays
+            late = self._sphere_rays(rays, from_sphere[s:s + SPHERE_BLOCK], best_t, best_i, tests)
             if late.size:
                 sub = Rays(rays.origins[late], rays.directions[late], rays.origin_sphere[late], rays.model)
                 h = self.fallback._intersect(sub)
@@ -244,38 +267,40 @@ class RayCoherence(Accelerator):
         return Hits(best_t, best_i, tests, steps)
 
     def _eye_rays(self, rays, sel, best_t, best_i, tests) -> None:
-        """Eye cube: each ray walks its cell's list in doubling chunks, tests the entries with
-        lb <= its best hit, and retires once the next entry starts beyond it."""
-        sc = self.scene
-        cell = cell_of(rays.directions[sel], self.N)[0]
-        start = self.eye_offsets[cell].astype(np.int64)
-        length = self.eye_offsets[cell + 1].astype(np.int64) - start
-        pos, size = 0, 4
-        active = np.arange(sel.size)[length > 0]
-        tested_ray, tested_lb = [], []
-        while active.size:
-            take = np.minimum(length[active] - pos, size)
-            ray_l = np.repeat(active, take)
-            entry = np.repeat(start[active] + pos, take) + (np.arange(ray_l.size) - np.repeat(np.cumsum(take) - take, take))
-            sph = self.eye_lists[entry].astype(np.int64)
-            ray = sel[ray_l]
-            lb = np.maximum(_dist(self.eye[None, :], sc.centres[sph]) - sc.radii[sph], 0.0) - self.tol
-            go = lb <= best_t[ray]
-            ray, sph, lb, ray_l = ray[go], sph[go], lb[go], ray_l[go]
-            t = pair_hits(rays.origins[ray], rays.directions[ray], sc.centres[sph], sc.radii[sph], self.dtype)
-            nearest(ray, t, sph, best_t, best_i)
-            tested_ray.append(ray), tested_lb.append(lb)
-            pos += size
-            size *= 2
-            nxt = active[length[active] > pos]
-            if nxt.size:
-                e = self.eye_lists[start[nxt] + pos].astype(np.int64)
-                nlb = np.maximum(_dist(self.eye[None, :], sc.centres[e]) - sc.radii[e], 0.0) - self.tol
-                nxt = nxt[nlb <= best_t[sel[nxt]]]
-            active = nxt
-        if tested_ray:
-            ray, lb = np.concatenate(tested_ray), np.concatenate(tested_lb)
-            np.add.at(tests, ray[lb <= best_t[ray]], 1)  # the sequential count: entries with lb <= t*
+        """Eye cube, in rounds over list positions: round k tests entry k of every active ray's
+        cell list (one gather by CSR offset, one kernel call for all of them), then retires the
+        rays whose list ends or whose next entry's lb exceeds their best hit.  So a ray tests
+        exactly its list's prefix with lb <= t* (the sequential count, N_I).  The loop runs over
+        list positions (at most the longest list), never over rays; the active rays' state (local
+        id, position, list end, best hit) travels with them and is compressed when rays retire,
+        so no round touches an array of all the block's rays.  ``eye_lists`` ends with one
+        sentinel entry, so the next entry of a finished list can be read without a bound check."""
+        sc, lists, lbs, cen, rad = self.scene, self.eye_lists, self.eye_lb, self.scene.centres, self.scene.radii
+        d = rays.directions[sel]
+        cell = cell_of(d, self.N)[0]
+        first = self.eye_offsets[cell].astype(np.int64)
+        stop = self.eye_offsets[cell + 1].astype(np.int64)
+        idx = np.flatnonzero(stop > first)
+        pos, stop = first[idx], stop[idx]
+        bt, bi = np.full(idx.size, np.inf), np.full(idx.size, -1, np.int64)
+        out_t, out_i, out_pos = best_t[sel], best_i[sel], first.copy()
+        eye = self.eye[None, :]
+        sph = lists[pos]
+        while idx.size:
+            t = pair_hits(np.broadcast_to(eye, (idx.size, 3)), d[idx], cen[sph], rad[sph], self.dtype)
+            better = (t < bt) | ((t == bt) & (sph < bi))
+            bt = np.minimum(t, bt)
+            bi = np.where(better, sph, bi)
+            pos += 1
+            sph = lists[pos]
+            go = (pos < stop) & (lbs[sph] <= bt)  # the next entry may still beat the best hit (ties tested)
+            if not go.all():
+                done = ~go
+                r = idx[done]
+                out_t[r], out_i[r], out_pos[r] = bt[done], bi[done], pos[done]
+                idx, pos, stop, sph, bt, bi = idx[go], pos[go], stop[go], sph[go], bt[go], bi[go]
+        best_t[sel], best_i[sel] = out_t, out_i
+        tests[sel] += out_pos - first
 
     def _sphere_rays(self, rays, sel, best_t, best_i, tests) -> np.ndarray:
         """Sphere cubes: the origin's row filtered by the cell's cone test is the cell's list; test

@@ -2,6 +2,8 @@
 classification (Arvo and Kirk 1987), with the paper's Tables 4 and 5 for comparison (c = 5 %)."""
 from __future__ import annotations
 
+import time
+
 from raycomplex_addon.core import build, poisson_scene, random_rays
 
 from benchcases.core import record, timed
@@ -16,20 +18,51 @@ def _paper(rec, table):
     return rec
 
 
+def _cpu_timed(acc, rays):
+    """(hits, wall [s], process CPU [s]): the CPU time is the load-independent figure on a shared machine."""
+    cpu = time.process_time()
+    hits, sec = timed(acc, rays)
+    return hits, sec, time.process_time() - cpu
+
+
 def ray_coherence(args):
-    """Ray coherence, N = 100, c = 5 %, 'surface' origins at n = 10^5 (targets: <= 31.9 MB, build
-    < 60 s, >= 1e6 rays/s) and 'eye' origins; N_I next to Table 4."""
+    """Ray coherence, N = 100, c = 5 %, rays from the eye at the scene's centre (Table 4's protocol):
+    n = 10k, 20k, 50k, 100k, the eye cube built before the timed query, and at n = 100k once more
+    including its lazy build (targets at 100k: <= 31.9 MB, build < 60 s, >= 1e6 rays/s); N_I and
+    memory next to Table 4."""
     m = 100000 if args.quick else 1000000
     out = []
-    for n in ((20000,) if args.quick else (10000, 100000)):
+    for n in ((20000,) if args.quick else (10000, 20000, 50000, 100000)):
         scene = poisson_scene(n=n, c=5.0, seed=1)
-        for model in ("surface", "eye"):
-            rays = random_rays(scene, m, model, seed=1)
+        rays = random_rays(scene, m, "eye", seed=1)
+        for lazy_in_query in ((False, True) if n == max(TABLE4_C5) or args.quick else (False,)):
             acc = build("ray_coherence", scene, N=100, eye=tuple(scene.centre))
-            hits, sec = timed(acc, rays)
-            fb = float((hits.steps > 1).mean())
-            out.append(_paper(record(acc, scene, rays, hits, sec, continued=fb,
-                                     note=f"{model}; {100 * fb:.0f} % continued past the horizon"), TABLE4_C5))
+            cube_s = 0.0
+            if not lazy_in_query:  # build the eye cube with a first (untimed) eye ray
+                start = time.perf_counter()
+                acc.intersect(rays[:1])
+                cube_s = time.perf_counter() - start
+            hits, sec, cpu = _cpu_timed(acc, rays)
+            note = "eye; lazy eye-cube build inside the timed query" if lazy_in_query else f"eye; cube built first ({cube_s:.2f} s)"
+            out.append(_paper(record(acc, scene, rays, hits, sec, cpu_s=cpu, rays_per_cpu_s=m / cpu, eye_cube_s=cube_s,
+                                     lazy_in_query=lazy_in_query, note=f"{note}; {m / cpu:.3g} rays per CPU s"), TABLE4_C5))
+    return out
+
+
+def ray_coherence_surface(args):
+    """Ray coherence, N = 100, c = 5 %, rays from sphere surfaces at n = 100k: per-sphere cubes kept
+    to each sphere's ``list_size`` nearest spheres, the rest continued exactly by the uniform grid
+    (not Table 4's protocol: complete sphere cubes do not fit in its memory, see the module)."""
+    m = 100000 if args.quick else 1000000
+    out = []
+    for n in ((20000,) if args.quick else (100000,)):
+        scene = poisson_scene(n=n, c=5.0, seed=1)
+        rays = random_rays(scene, m, "surface", seed=1)
+        acc = build("ray_coherence", scene, N=100, eye=tuple(scene.centre))
+        hits, sec, cpu = _cpu_timed(acc, rays)
+        fb = float((hits.steps > 1).mean())
+        out.append(_paper(record(acc, scene, rays, hits, sec, cpu_s=cpu, rays_per_cpu_s=m / cpu, continued=fb,
+                                 note=f"surface; {100 * fb:.0f} % continued past the horizon"), TABLE4_C5))
     return out
 
 
@@ -48,4 +81,5 @@ def ray_classification(args):
     return out
 
 
-CASES = {"ray-coherence": ray_coherence, "ray-classification": ray_classification}
+CASES = {"ray-coherence": ray_coherence, "ray-coherence-surface": ray_coherence_surface,
+         "ray-classification": ray_classification}
