@@ -23,6 +23,7 @@ import pkgutil
 import sys
 import time
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # blender -P does not add it; python does
 import _cli  # noqa: F401
 from _cli import fail, script_args, table, to_json
 

@@ -24,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # blender -P does not add it; python does
 import _cli  # noqa: F401  (repository on sys.path)
 from _cli import fail, script_args
 

@@ -14,8 +14,10 @@ Commands:
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # blender -P does not add it; python does
 import _cli  # noqa: F401  (puts the repository on sys.path)
 from _cli import fail, script_args, table, to_json
 

@@ -11,7 +11,10 @@ scene's unit.  Bad arguments exit with status 2 and a one-line message.
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # blender -P does not add it; python does
 import _cli  # noqa: F401  (repo root on sys.path)
 from _cli import fail, script_args, table, to_json
 

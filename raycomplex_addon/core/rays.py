@@ -94,16 +94,26 @@ def random_rays(scene: Scene, m: int, model: str = "volume", *, seed: int = 0, e
     eye_pt = None
     if model == "eye":
         eye_pt = scene.centre.astype(float) if eye is None else as_finite_array(eye, "eye", shape=(3,))
-    parts_o, parts_d, parts_i = [], [], []
-    for block in range(0, -(-m // BLOCK)):
-        k = min(BLOCK, m - block * BLOCK)
-        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(RAY_STREAM, block))))
-        o, d, i = _draw(scene, model, k, rng, eye_pt)
-        parts_o.append(o), parts_d.append(d), parts_i.append(i)
-    if not parts_o:
-        parts_o, parts_d, parts_i = [np.zeros((0, 3))], [np.zeros((0, 3))], [np.zeros(0, np.int64)]
-    rays = make_rays(np.concatenate(parts_o), np.concatenate(parts_d), np.concatenate(parts_i), model=model)
-    return Rays(rays.origins, rays.directions, rays.origin_sphere, model, eye_pt)
+    blocks = [ray_block(scene, model, seed, b, eye_pt, min(BLOCK, m - b * BLOCK)) for b in range(-(-m // BLOCK))]
+    if not blocks:
+        return Rays(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64), model, eye_pt)
+    if len(blocks) == 1:
+        return blocks[0]
+    return Rays(*(np.concatenate([getattr(b, k) for b in blocks]) for k in ("origins", "directions", "origin_sphere")),
+                model, eye_pt)
+
+
+def ray_block(scene: Scene, model: str, seed: int, block: int, eye=None, count: int = BLOCK) -> Rays:
+    """Block number ``block`` of :func:`random_rays`: rays ``block * BLOCK`` onwards (``count`` of
+    them, at most BLOCK), drawn from the block's own seed, without drawing the blocks before it.
+    ``eye`` defaults to the cube's centre for the eye model."""
+    eye_pt = None
+    if model == "eye":
+        eye_pt = scene.centre.astype(float) if eye is None else np.asarray(eye, dtype=float)
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(RAY_STREAM, block))))
+    o, d, i = _draw(scene, model, count, rng, eye_pt)
+    r = make_rays(o, d, i, model=model)
+    return Rays(r.origins, r.directions, r.origin_sphere, model, eye_pt)
 
 
 def _draw(scene: Scene, model: str, k: int, rng: np.random.Generator, eye):

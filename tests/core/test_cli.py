@@ -71,3 +71,15 @@ def test_bench_lists_its_cases_and_rejects_unknown_ones():
     assert p.returncode == 0 and "naive" in p.stdout and "provocative-theory" in p.stdout
     p = run("bench.py", "no-such-case")
     assert p.returncode != 0 and "unknown case" in p.stderr
+
+
+@pytest.mark.parametrize("script", ["sweep.py", "bench.py", "theory.py"])
+def test_scripts_run_without_their_folder_on_sys_path(script, tmp_path):
+    """``blender -b -P scripts/X.py`` runs the file without putting scripts/ on sys.path (runpy.run_path
+    does the same), from any working directory."""
+    code = (f"import runpy, sys; sys.argv = [{script!r}, '--', '--help']; "
+            f"runpy.run_path({str(ROOT / 'scripts' / script)!r}, run_name='__main__')")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120,
+                       env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+    assert p.returncode == 0, p.stderr
+    assert "usage" in (p.stdout + p.stderr).lower() or "commands" in p.stdout.lower()

@@ -37,7 +37,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from ..accelerator import ALGORITHMS
-from ..rays import BLOCK, RAY_STREAM, Rays, _draw, make_rays
+from ..rays import BLOCK, Rays, ray_block
 from ..scene import Scene, poisson_scene
 from ..stats import mean_ci
 from ..worst_cases import worst_case_scene
@@ -71,16 +71,6 @@ def make_scene(sc: dict) -> Scene:
     if sc.get("free_eye"):
         scene = scene.without_spheres_containing(scene.centre if sc.get("eye") is None else sc["eye"])
     return scene
-
-
-def ray_block(scene: Scene, model: str, seed: int, block: int, eye=None) -> Rays:
-    """Block ``block`` (BLOCK rays) of :func:`rays.random_rays` for this scene, model and seed:
-    rays ``block * BLOCK`` to ``(block + 1) * BLOCK - 1`` of every larger batch."""
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(RAY_STREAM, block))))
-    eye_pt = None if model != "eye" else (scene.centre.astype(float) if eye is None else np.asarray(eye, float))
-    o, d, i = _draw(scene, model, BLOCK, rng, eye_pt)
-    r = make_rays(o, d, i, model=model)
-    return Rays(r.origins, r.directions, r.origin_sphere, model, eye_pt)
 
 
 def environment() -> dict:
