@@ -161,8 +161,9 @@ class Octree(Accelerator):
                 cpn, cps = pn[on], ps[on]
                 cell_hi = self.plane(ijk + 1, depth)
                 mid = self.plane(2 * ijk + 1, depth + 1)
-                mask = self._child_mask(cell_lo[cpn], mid[cpn], cell_hi[cpn], centres[cps], radii[cps], exact)
-                child_refs = np.bincount(cpn, weights=mask.sum(axis=1), minlength=k)
+                mask = self._child_mask(cell_lo.take(cpn, axis=0), mid.take(cpn, axis=0), cell_hi.take(cpn, axis=0),
+                                        centres.take(cps, axis=0), radii.take(cps), exact)
+                child_refs = np.bincount(cpn, weights=self._row_counts(mask), minlength=k)
                 if growth != np.inf:
                     split &= child_refs <= growth * cnt
             fc = np.full(k, -1, dtype=np.int64)
@@ -174,7 +175,7 @@ class Octree(Accelerator):
             leaf_pair = ~split[pn]
             level_leaf_node.append(pn[leaf_pair] + base)
             level_leaf_sph.append(ps[leaf_pair])
-            level_leaf_lo.append(cell_lo[pn[leaf_pair]])
+            level_leaf_lo.append(cell_lo.take(pn[leaf_pair], axis=0))
             level_ijk.append(ijk)
             if not split.any():
                 break
@@ -206,7 +207,7 @@ class Octree(Accelerator):
         self.spheres = sph.astype(_index_dtype(n))
         # the float32 filter's copy of each entry: centre relative to its leaf's lower corner, r^2
         self.entry = np.empty((4, sph.size), dtype=np.float32)  # axis-major, like the ray state
-        self.entry[:3] = (centres[sph] - np.concatenate(level_leaf_lo)).T
+        self.entry[:3] = (centres.take(sph, axis=0) - np.concatenate(level_leaf_lo)).T
         self.entry[3] = sc.radii[sph] ** 2
         self.tree_depth = depth
         self._scale = np.ldexp(1.0, 1 - np.arange(depth + 2))  # 2^(1 - level)
@@ -246,17 +247,26 @@ class Octree(Accelerator):
 
     @staticmethod
     def _child_mask(plo, mid, phi, c, r, exact: bool) -> np.ndarray:
-        """(P, 8) which octants of each pair's node the sphere meets (closed cells)."""
+        """(P, 8) which octants of each pair's node the sphere meets (closed cells); column j is the
+        child x | y << 1 | z << 2 (built as a (P, z, y, x) array)."""
         if exact:  # Arvo: per-axis squared distance from the centre to each half, summed
-            dl = np.maximum(np.maximum(plo - c, c - mid), 0.0)
-            du = np.maximum(np.maximum(mid - c, c - phi), 0.0)
-            dl *= dl
-            du *= du
-            d2 = np.where(_CHILD_BITS[None, :, :], du[:, None, :], dl[:, None, :]).sum(axis=2)
-            return d2 <= (r * r)[:, None]
-        lower = c - r[:, None] <= mid
-        upper = c + r[:, None] >= mid
-        return np.where(_CHILD_BITS[None, :, :], upper[:, None, :], lower[:, None, :]).all(axis=2)
+            half = []
+            for a in range(3):
+                ca = c[:, a]
+                dl = np.maximum(np.maximum(plo[:, a] - ca, ca - mid[:, a]), 0.0)
+                du = np.maximum(np.maximum(mid[:, a] - ca, ca - phi[:, a]), 0.0)
+                half.append(np.stack([dl * dl, du * du], axis=1))
+            d2 = half[0][:, None, None, :] + half[1][:, None, :, None] + half[2][:, :, None, None]
+            return (d2 <= (r * r)[:, None, None, None]).reshape(-1, 8)
+        side = [np.stack([c[:, a] - r <= mid[:, a], c[:, a] + r >= mid[:, a]], axis=1) for a in range(3)]
+        return (side[0][:, None, None, :] & side[1][:, None, :, None] & side[2][:, :, None, None]).reshape(-1, 8)
+
+    @staticmethod
+    def _row_counts(mask: np.ndarray) -> np.ndarray:
+        """Number of True per row of a C-contiguous (P, 8) bool mask (the bytes of one uint64, summed
+        by a multiply: each byte is 0 or 1, so no carry crosses a byte)."""
+        v = np.ascontiguousarray(mask).view(np.uint64).ravel()
+        return ((v * np.uint64(0x0101010101010101)) >> np.uint64(56)).astype(np.int64)
 
     def _structure_arrays(self):
         return [self.first_child, self.parent, self.depth, self.offsets, self.spheres, self.entry, self.top]

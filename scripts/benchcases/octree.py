@@ -65,7 +65,7 @@ def octree_scaling(args):
     x = np.log(np.array(ns, float))
     slope_b = float(np.polyfit(x, np.log(builds), 1)[0])
     slope_m = float(np.polyfit(x, np.log(mems), 1)[0])
-    out.append({"case": "octree-scaling", "algorithm": "octree", "n": list(ns), "c": 5.0, "rays": 0,
+    out.append({"case": "octree-scaling", "algorithm": "octree", "n": ns[-1], "ns": list(ns), "c": 5.0, "rays": 0,
                 "build_slope": slope_b, "memory_slope": slope_m,
                 "note": f"log-log slopes: build {slope_b:.3f}, memory {slope_m:.3f}"})
     return out
