@@ -81,17 +81,6 @@ _BITS = np.array([1, 2, 4], dtype=np.uint8)
 _CHILD_BITS = ((np.arange(8)[:, None] >> np.arange(3)[None, :]) & 1).astype(bool)  # (8, 3): bit k of j
 
 
-def _parse_bool(text):
-    if isinstance(text, str):
-        low = text.strip().lower()
-        if low in ("1", "true", "yes", "on"):
-            return True
-        if low in ("0", "false", "no", "off"):
-            return False
-        raise ValueError(f"expected a boolean, got {text!r}")
-    return bool(text)
-
-
 def _index_dtype(largest: int):
     return np.int32 if largest < 2**31 - 1 else np.int64
 
@@ -106,7 +95,7 @@ class Octree(Accelerator):
                                          "references (inf: Glassner's rule alone)"),
         "cell_test": Option("exact", str, "sphere/cell criterion: exact (Arvo) or weak (bounding boxes overlap)",
                             ("exact", "weak")),
-        "mailbox": Option(False, _parse_bool, "test each sphere at most once per ray"),
+        "mailbox": Option(False, bool, "test each sphere at most once per ray"),
         "in_flight": Option(32768, int, "rays traversed in lock step per block (refilled as rays finish)"),
     }
     COMMON = {**Accelerator.COMMON, "block": Option(131072, int, "rays per block")}
