@@ -75,6 +75,7 @@ from .slab import clip
 CELL_TESTS = ("exact", "weak")
 PAD = 2.0**-30  # list padding, relative to the scene's scale
 SENTINEL = 4.0  # sentinel cube half-side in half-diagonals of the spheres' box
+CHUNK = 1 << 20  # (ray, sphere) or (pair, plane) entries processed at once: bounds the working memory
 
 
 def scipy_spatial():
@@ -115,8 +116,9 @@ class Voronoi(Accelerator):
         "cell_test": Option("exact", str, "sphere on a cell's list: exact (meets the cell) or weak (no bisector plane separates them)", CELL_TESTS),
         "mailbox": Option(True, bool, "test a sphere at most once per ray"),
     }
-    COMMON = {**Accelerator.COMMON, "block": Option(8192, int, "rays per block")}
+    COMMON = {**Accelerator.COMMON, "block": Option(65536, int, "rays per block")}
     MAX_STEPS = (4, 64)  # cap a, b: a ray still walking after a S + b steps goes to the brute force
+    WINDOW = 8192  # active rays per walk step (refilled from the block as rays retire)
 
     # -- build -------------------------------------------------------------------------------------
     def _build(self) -> None:
@@ -199,8 +201,18 @@ class Voronoi(Accelerator):
         a, b = int(self.nbr_off[i]), int(self.nbr_off[i + 1])
         return bisector_planes(self.points, np.full(b - a, i), self.nbr[a:b].astype(np.int64))
 
+    def _pairwise(self, fn, sph, cell, *rest):
+        """fn over pairs in chunks of about CHUNK plane entries."""
+        step = max(1, CHUNK // 32)
+        if sph.size <= step:
+            return fn(sph, cell, *rest)
+        return np.concatenate([fn(sph[a:a + step], cell[a:a + step], *rest) for a in range(0, sph.size, step)])
+
     def _weak(self, sph, cell, c_rel):
         """Weak criterion for pairs: max over the cell's planes of n . c - w <= r + pad."""
+        return self._pairwise(self._weak_part, sph, cell, c_rel)
+
+    def _weak_part(self, sph, cell, c_rel):
         item, ent, cnt = vc.row_expand(cell, self.nbr_off)
         sd = np.einsum("ij,ij->i", self._unit[ent], c_rel[sph[item]]) - self._w[ent]
         return np.maximum.reduceat(sd, np.cumsum(cnt) - cnt) <= self.scene.radii[sph] + self.pad
@@ -214,14 +226,19 @@ class Voronoi(Accelerator):
         cs = self.site_of.astype(np.int64)
         acc_j, acc_c = [js], [cs]
         visited = np.sort(js * S + cs)
-        fj, fc, first = js, cs, True
-        while fj.size:
+        queue = [(js, cs, True)]  # frontier chunks (spheres, cells, from the spheres' own cells)
+        step = max(1, CHUNK // 32)
+        while queue:
+            fj, fc, first = queue.pop()
+            if fj.size > step:
+                queue.append((fj[step:], fc[step:], first))
+                fj, fc = fj[:step], fc[:step]
             item, ent, _ = vc.row_expand(fc, self.nbr_off)
             pk = self.nbr[ent].astype(np.int64)
             pj = fj[item]
             real = pk < S
             pj, pk = pj[real], pk[real]
-            if first:  # round one: k neighbours the sphere's own site (see the module docstring)
+            if first:  # k neighbours the sphere's own site (see the module docstring)
                 g = self.points[pk] - c_rel[pj]
                 near = np.einsum("ij,ij->i", g, g) <= (2.0 * rp[pj]) ** 2 * (1.0 + 1e-9)
                 pj, pk = pj[near], pk[near]
@@ -233,12 +250,12 @@ class Voronoi(Accelerator):
             key = key[fresh]
             visited = np.sort(np.concatenate([visited, key]), kind="stable")
             pj, pk = key // S, key % S
-            first = False
             if pj.size:
                 ok = self._weak(pj, pk, c_rel)
                 pj, pk = pj[ok], pk[ok]
-            acc_j.append(pj), acc_c.append(pk)
-            fj, fc = pj, pk
+            if pj.size:
+                acc_j.append(pj), acc_c.append(pk)
+                queue.append((pj, pk, False))
         sph, cell = np.concatenate(acc_j), np.concatenate(acc_c)
         if self.options["cell_test"] == "exact":
             own = cell == self.site_of[sph]
@@ -265,8 +282,9 @@ class Voronoi(Accelerator):
         self.exact_fallback_cells = int(fallback.size)
         order = np.argsort(ecell, kind="stable")
         edge_off = np.concatenate([[0], np.cumsum(np.bincount(ecell, minlength=self.S))])
-        return vc.exact_meets(sph, cell, c_rel, self.scene.radii, self.pad, self.nbr_off, self._unit, self._w,
-                              edge_off, P[order], Q[order])
+        P, Q = P[order], Q[order]
+        return self._pairwise(lambda a, b: vc.exact_meets(a, b, c_rel, self.scene.radii, self.pad, self.nbr_off,
+                                                          self._unit, self._w, edge_off, P, Q), sph, cell)
 
     def _structure_arrays(self):
         arrays = [self.px, self.py, self.pz, self.nbr_off, self.nbr, self.planes, self.list_off, self.lists]
@@ -302,31 +320,38 @@ class Voronoi(Accelerator):
         if n == 0 or m == 0:
             return Hits(best_t, best_i, tests, steps)
         d_all = rays.directions + 0.0
-        t0, t1, inside = clip(rays.origins, d_all, self.lo, self.hi)
-        ray = np.flatnonzero(inside)
-        if ray.size == 0:
-            return Hits(best_t, best_i, tests, steps)
-        o = rays.origins[ray] - self.ref
-        d = d_all[ray]
-        t_in, t_out = t0[ray], t1[ray]
-        own = rays.origin_sphere[ray]
-        if self.fallback:
-            cell = np.zeros(ray.size, np.int64)
-        else:
-            _, cell = self.tree.query(o + t_in[:, None] * d, k=1, workers=1)
-            cell = cell.astype(np.int64)
+        origins = rays.origins
+        t0, t1, inside = clip(origins, d_all, self.lo, self.hi)
+        queue = np.flatnonzero(inside)
+        window = int(self.WINDOW)
         mailbox = bool(self.options["mailbox"])
         seen = np.zeros(0, np.int64)
         centres, radii, S = self.scene.centres, self.scene.radii, self.S
-        origins = rays.origins
         cap = self.MAX_STEPS[0] * S + self.MAX_STEPS[1]
-        it = 0
-        while ray.size:
-            if it >= cap:
-                self._brute(rays, ray, best_t, best_i, tests)
+        ray = np.zeros(0, np.int64)
+        o, d = np.zeros((0, 3)), np.zeros((0, 3))
+        t_in, t_out, own, cell = np.zeros(0), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64)
+        head = 0
+        while True:
+            # keep the active set full: admit queued rays (indices ascend, so ``ray`` stays sorted)
+            if ray.size < window // 2 and head < queue.size:
+                new = queue[head:head + window - ray.size]
+                head += new.size
+                o_new, d_new, t_new = origins[new] - self.ref, d_all[new], t0[new]
+                if self.fallback:
+                    c_new = np.zeros(new.size, np.int64)
+                else:
+                    c_new = self.tree.query(o_new + t_new[:, None] * d_new, k=1, workers=1)[1].astype(np.int64)
+                ray, o, d = np.concatenate([ray, new]), np.concatenate([o, o_new]), np.concatenate([d, d_new])
+                t_in, t_out = np.concatenate([t_in, t_new]), np.concatenate([t_out, t1[new]])
+                own, cell = np.concatenate([own, rays.origin_sphere[new]]), np.concatenate([cell, c_new])
+            if ray.size == 0:
                 break
-            item, ent, _ = vc.row_expand(cell, self.list_off)
-            if item.size:
+            for part in self._chunks(cell):
+                item, ent, _ = vc.row_expand(cell[part], self.list_off)
+                if item.size == 0:
+                    continue
+                item = item + part.start
                 sph = self.lists[ent].astype(np.int64)
                 keep = sph != own[item]
                 if mailbox:
@@ -342,15 +367,37 @@ class Voronoi(Accelerator):
                     nearest(ray[item], t, sph, best_t, best_i)
                     tests[ray] += np.bincount(item, minlength=ray.size)
             steps[ray] += 1
-            it += 1
             if self.fallback:
-                break
-            t_exit, nxt = self._exit(cell, o, d, t_in)
-            go = (best_t[ray] > t_exit) & (t_exit < t_out) & (nxt < S)
+                go = np.zeros(ray.size, dtype=bool)
+            else:
+                t_exit, nxt = self._exit(cell, o, d, t_in)
+                go = (best_t[ray] > t_exit) & (t_exit < t_out) & (nxt < S)
+                capped = go & (steps[ray] >= cap)
+                if capped.any():
+                    self._brute(rays, ray[capped], best_t, best_i, tests)
+                    go &= ~capped
             if not go.all():
-                ray, o, d, t_out, own, t_exit, nxt = (a[go] for a in (ray, o, d, t_out, own, t_exit, nxt))
+                if mailbox and seen.size:  # forget the retired rays' keys
+                    alive = np.zeros(m, dtype=bool)
+                    alive[ray[go]] = True
+                    seen = seen[alive[seen // n]]
+                ray, o, d, t_out, own = (a[go] for a in (ray, o, d, t_out, own))
+                if self.fallback:
+                    continue
+                t_exit, nxt = t_exit[go], nxt[go]
             t_in, cell = t_exit, nxt
         return Hits(best_t, best_i, tests, steps)
+
+    def _chunks(self, cell):
+        """Slices of the active rays whose cell lists hold at most CHUNK entries together (one slice
+        when they fit: worst-case scenes have lists of O(n) spheres)."""
+        cnt = self.list_off[cell + 1] - self.list_off[cell]
+        total = int(cnt.sum())
+        if total <= CHUNK:
+            return [slice(0, cell.size)]
+        cut = np.searchsorted(np.cumsum(cnt), np.arange(CHUNK, total, CHUNK), side="left")
+        bounds = np.unique(np.concatenate([[0], np.maximum(cut, 1), [cell.size]]))
+        return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
     def _exit(self, cell, o, d, t_in):
         """First outward bisector crossing of each ray beyond t_in (module docstring): (t, next cell).
