@@ -26,14 +26,16 @@ def pair_hits(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: np.ndarray, dtype=
 
     ``dtype=np.float32`` computes in single precision (the result is returned as float64)."""
     o, d, c, r = (np.asarray(a, dtype=dtype) for a in (o, d, c, r))
-    f = o - c
-    b = -np.einsum("ij,ij->i", f, d)
-    l = f + b[:, None] * d
+    # column arithmetic: 3-wide rows through einsum or sum(axis=1) are several times slower
+    fx, fy, fz = o[:, 0] - c[:, 0], o[:, 1] - c[:, 1], o[:, 2] - c[:, 2]
+    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    b = -(fx * dx + fy * dy + fz * dz)
+    lx, ly, lz = fx + b * dx, fy + b * dy, fz + b * dz
     rr = r * r
-    disc = rr - np.einsum("ij,ij->i", l, l)
+    disc = rr - (lx * lx + ly * ly + lz * lz)
     sq = np.sqrt(np.maximum(disc, 0))
     q = np.where(b >= 0, b + sq, b - sq)
-    cterm = np.einsum("ij,ij->i", f, f) - rr
+    cterm = (fx * fx + fy * fy + fz * fz) - rr
     safe = q != 0  # q = 0 only when b = 0 and disc = 0: the ray grazes the sphere at its origin
     other = np.divide(cterm, q, out=np.zeros_like(q), where=safe)
     near, far = np.minimum(q, other), np.maximum(q, other)
@@ -68,20 +70,19 @@ def candidate_pairs(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: np.ndarray, 
 def nearest(ray_ids: np.ndarray, t: np.ndarray, sphere_ids: np.ndarray, best_t: np.ndarray, best_i: np.ndarray) -> None:
     """Fold hits (ray_ids, t, sphere_ids) into best_t/best_i in place: smallest t, then lowest index.
 
-    The tie rule (lowest sphere index among equal t) makes answers unique for duplicate spheres."""
+    The tie rule (lowest sphere index among equal t) makes answers unique for duplicate spheres.
+    Unbuffered ``ufunc.at`` reductions, no sort: a ray whose best t drops forgets its index, then
+    the lowest index among the pairs at the new best t wins."""
     hit = np.isfinite(t)
-    if not hit.any():
+    if not hit.all():
+        ray_ids, t, sphere_ids = ray_ids[hit], t[hit], sphere_ids[hit]
+    if ray_ids.size == 0:
         return
-    ray_ids, t, sphere_ids = ray_ids[hit], t[hit], sphere_ids[hit]
-    order = np.lexsort((sphere_ids, t, ray_ids))
-    ray_ids, t, sphere_ids = ray_ids[order], t[order], sphere_ids[order]
-    first = np.ones(ray_ids.size, dtype=bool)
-    first[1:] = ray_ids[1:] != ray_ids[:-1]
-    ray_ids, t, sphere_ids = ray_ids[first], t[first], sphere_ids[first]
-    cur_t, cur_i = best_t[ray_ids], best_i[ray_ids]
-    better = (t < cur_t) | ((t == cur_t) & (sphere_ids < cur_i))
-    best_t[ray_ids[better]] = t[better]
-    best_i[ray_ids[better]] = sphere_ids[better]
+    better = t < best_t[ray_ids]
+    best_i[ray_ids[better]] = np.iinfo(best_i.dtype).max
+    np.minimum.at(best_t, ray_ids, t)
+    win = t == best_t[ray_ids]
+    np.minimum.at(best_i, ray_ids[win], sphere_ids[win])
 
 
 def eye_filter_terms(c_rel: np.ndarray, r: np.ndarray, dtype=np.float64):
