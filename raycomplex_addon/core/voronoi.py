@@ -11,7 +11,7 @@ Structure.  The cells are the Voronoi cells of the sphere centres ("sites").  Ch
   neighbour sets are supersets of the true face neighbours: extra planes are still bisectors, so
   the cells are exact.  scipy is imported when a structure is built: ``import raycomplex_addon.core``
   works without it, and building gives an ImportError saying scipy is needed.
-- Duplicate centres are merged first (``np.unique`` on rows; Qhull would drop them silently): one
+- Duplicate centres are merged first (a lexsort of the rows; Qhull would drop them silently): one
   site per distinct centre, and every sphere at it is on the site's lists.
 - Unbounded cells are closed by eight *sentinel sites*, the corners of a cube of half-side
   4 h around the box centre (h: half-diagonal of the box holding every sphere whole).  For a point x of
@@ -29,35 +29,42 @@ Structure.  The cells are the Voronoi cells of the sphere centres ("sites").  Ch
   pass the weak test: the cells a sphere meets are face-connected through cells it meets (its open,
   padded ball is connected and the cell boundaries are 2-dimensional), and every such cell passes
   the weak test, so the search reaches all of them.  For ``weak`` the lists are therefore the weakly
-  passing cells reachable that way (in Poisson scenes: all of them), always a superset of ``exact``.
+  passing cells reachable that way: the paper's test, except for a weakly passing cell cut off from
+  the sphere by cells failing it (not checked to be absent); always a superset of ``exact``.
   The first round tests |s_k - c| <= 2 (r + pad) first: the plane between k and the sphere's own
   site is one of k's planes and separates them otherwise.
 
-Walk, vectorised over a block of rays (per-ray state in arrays, a loop over walk steps with a
-shrinking active set).  Rays are clipped to the box holding every sphere (:mod:`slab`); a ray starts at
-its entry point p0, in the cell of the site nearest p0 (``cKDTree.query``: any tied site is correct,
-p0 lies in all tied closed cells).  In cell i, entered at parameter t_in, every sphere on the list is
-tested (:func:`kernel.pair_hits` on the scene's own coordinates, answers bit-identical to the brute
-force; the ray's own sphere excluded).  The exit is the first bisector plane the ray crosses
-outward (n_ik . d > 0) at t_k = (w_ik - n_ik . o) / (n_ik . d), clamped to t_k >= t_in: a plane
-crossed at t_in exactly (the origin on a bisector, rays through Voronoi edges and vertices,
-cospherical and lattice sites) gives a zero-length step, never a skipped cell.  Ties go to the
-first neighbour in index order.  A zero-length step from i to k is taken only if d . s_k > d . s_i
-(the same products each time, bit for bit): along a run of zero-length steps d . s increases
-strictly, so no cycle is possible, while positive steps increase t.  A near-parallel plane whose
-two tests disagree (n . d > 0 but d . s_k <= d . s_i) is treated as parallel: the ray then stays
-within rounding of that plane, which the pad covers.  Stop rule (not the Graphics Gems code's
-walk to the end): stop in a cell when the best hit lies inside it, t_best <= t_exit, when the
-exit lies beyond the box exit, or at a sentinel cell (outside the box).  A safety cap of
-``4 S + 64`` steps sends any ray still walking to the brute force (never seen; it keeps the
-answers exact even then).
+Walk, vectorised over a block of rays: per-ray state in arrays, a loop over walk steps over a window
+of ``WINDOW`` active rays, refilled from the block as rays retire (so the loop's Python overhead is
+not paid for a long tail of few rays).  Rays are clipped to the box holding every sphere
+(:mod:`slab`); a ray starts at its entry point p0, in the cell of the site nearest p0
+(``cKDTree.query``: any tied site is correct, p0 lies in all tied closed cells).  In cell i, entered
+at parameter t_in, every sphere on the list is tested (:func:`kernel.pair_hits` on the scene's own
+coordinates, answers bit-identical to the brute force; the ray's own sphere excluded).  The walk
+keeps, per directed Delaunay edge, the plane n . x = h with n = s_k - s_i and
+h = (|s_k|^2 - |s_i|^2) / 2: plane ki is bit for bit minus plane ik, so two adjacent cells compute
+the same crossing.  The exit is the first plane crossed outward (n . d > 0), at
+t_k = (h - n . o) / (n . d); a plane crossed at t_in or, by rounding, just before it gives a
+zero-length step (the origin on a bisector, rays through Voronoi edges and vertices, cospherical and
+lattice sites): never a skipped cell.  Ties go to the first neighbour in index order.  A zero-length
+step from i to k is taken only if d . s_k > d . s_i (products formed in one fixed order: the same
+bits every time), so along a run of zero-length steps d . s increases strictly and no cycle is
+possible, while positive steps increase t.  A plane whose two tests disagree (n . d > 0 but
+d . s_k <= d . s_i) is nearly parallel to the ray, which then stays within rounding of it: the pad
+covers that.  Stop rule (not the Graphics Gems code's walk to the end): stop in a cell when the best
+hit lies inside it, t_best <= t_exit, when the exit lies beyond the box exit, or at a sentinel cell
+(outside the box).  A safety cap of ``4 S + 64`` steps per ray hands any ray still walking to the
+brute force (never seen; it keeps the answers exact even then).  List tests and the build's pair
+tests run in chunks of ``CHUNK`` entries, so worst-case scenes (lists of O(n) spheres, Table 2)
+stay in bounded memory.
 
 Counters: N_I (``tests``) counts every sphere on each visited cell's list (the paper's counting),
-or, with ``mailbox`` (default), each sphere once per ray: a per-block sorted set of (ray, sphere)
-keys (the Voronoi path has no monotone index order to exploit as the grid's does).  A tested
+or, with ``mailbox`` (default), each sphere once per ray: a sorted set of (ray, sphere) keys of the
+active rays (the Voronoi path has no monotone index order to exploit as the grid's does).  A tested
 sphere's hit stays in the ray's best hit, so a hit beyond the current cell is never lost.
-``steps`` = cells visited.  Memory counts the CSR neighbour arrays with their planes (unit normals,
-offsets), the sites (with the sentinels), the cell lists and the KD-tree's arrays.
+``steps`` = cells visited.  Memory counts the neighbour CSR (offsets, int32 neighbours) with the
+walk planes (4 float64 per directed edge: about 15.5 per cell), the sites with the sentinels, the
+cell lists (CSR, int32) and the KD-tree's arrays: about 31.6 MB at n = 50,000 (the paper: 37.6 MB).
 
 Exactness limit: like the grid, origins more than about 10^6 scene sizes away lose the cover of
 the pad; sites closer than about 10^-6 of the scene size to each other (but distinct) too.

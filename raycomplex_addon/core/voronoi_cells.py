@@ -120,9 +120,9 @@ def cell_edges(points: np.ndarray, simplices: np.ndarray, neighbors: np.ndarray,
     u = neighbors[t, f]
     tri = simplices[t]  # the triangle is the tetrahedron without vertex f
     verts = np.stack([tri[np.arange(t.size), (f + j) % 4] for j in (1, 2, 3)], axis=1)
-    # each triangle once: from its lower-numbered tetrahedron, or from the only one of ``tets``
-    # holding it (the other tetrahedron has no wanted vertex then... but it shares the triangle's
-    # wanted vertex, so both are in ``tets``); hull triangles (u = -1) join sentinels only
+    # each triangle once, from its lower-numbered tetrahedron (both tetrahedra of a triangle with a
+    # wanted vertex hold that vertex, so both are in ``tets``); hull triangles (u = -1) join
+    # sentinels only
     keep = u > t
     t, u, verts = t[keep], u[keep], verts[keep]
     seg = np.repeat(np.arange(t.size), 3)
