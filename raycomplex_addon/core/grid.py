@@ -25,35 +25,46 @@ traversal below: a sphere is never missing from a cell the ray is taken to be in
 
 Traversal (3DDDA, Amanatides and Woo 1987), vectorised over a block of rays: the rays are clipped
 to the box (:mod:`slab`), started in the cell of the entry point, and stepped cell by cell; each
-loop iteration advances every active ray by one cell, and rays retire, so the loop runs over DDA
-steps, never over rays.  The next-plane distances are recomputed from the stored plane coordinates
-on every step (no accumulated drift); a zero direction component (of either sign) never steps.
-In a cell every sphere on its list is tested (the paper's counting: no early exit inside a cell),
-with :func:`kernel.pair_hits` on the scene's own coordinates (answers bit-identical to the brute
-force).  Before the kernel, a float32 filter on a per-entry copy of the centre (relative to its
-cell's corner) and r^2 drops pairs whose line passes farther than r from the centre, with a margin
-of 1e-5 (cell diagonal + 2 r_max)^2 on r^2 - |perpendicular|^2, thousands of times float32 rounding,
-so no hitting pair is dropped; dropped pairs still count as tests (the filter is work of the
-vectorisation, not a change of the algorithm).  Stop rule: a ray stops in a cell only when its best hit lies inside that cell,
-t_best <= t_exit of the cell; a hit found beyond the cell is kept and may still be beaten later.
+loop iteration advances every ray of a working set (``WORKING_SET`` rays) by one cell, rays retire,
+and the set is refilled from the block's pending rays when it has shrunk to half, so the loop runs
+over DDA steps, never over rays, and every iteration works on large arrays (NumPy's cost per call,
+not per element, is what a thin set pays).  The next-plane distances are recomputed from the
+stored plane coordinates on every step (no accumulated drift); a zero direction component (of
+either sign) never steps.  In a cell every sphere on its list is tested (the paper's counting: no
+early exit inside a cell), with :func:`kernel.pair_hits` on the scene's own coordinates (answers
+bit-identical to the brute force).  Before the kernel, a float32 filter on a per-entry copy of the
+centre (relative to its cell's corner) and r^2 drops pairs whose line passes farther than r from
+the centre, with a margin of 1e-5 (cell diagonal + 2 r_max)^2 on r^2 - |perpendicular|^2, thousands
+of times float32 rounding, so no hitting pair is dropped; dropped pairs still count as tests (the
+filter is work of the vectorisation, not a change of the algorithm).  Stop rule: a ray stops in a
+cell only when its best hit lies inside that cell, t_best <= t_exit of the cell; a hit found
+beyond the cell is kept and may still be beaten later.
 
 Mailboxing (option ``mailbox``): a sphere is tested at most once per ray; N_I counts the tests after
 the mailbox check.  The mailbox is exact and needs no per-ray memory: the ray's cells form a path
 monotone in each index, so the cells of the path inside a sphere's index box B_s (the cells its
 bounding box meets) are a contiguous run.  With the weak criterion the sphere's cells are B_s, so
-it was tested before iff the previous cell of the path is in B_s, which is one bit per entry and
-neighbour direction (``flags``, set at build time).  With the exact criterion its cells are a
-subset of B_s; a second bit per direction says whether the neighbour has the sphere on its list,
-and a pair whose previous cell lies in B_s without listing it (a corner of B_s the ball misses)
-walks back along the path (kept per step) until it leaves B_s or meets a cell listing the sphere.  A tested sphere's hit distance stays in the ray's best hit, so
-a hit beyond the current cell is never lost.
+it was tested before iff the previous cell of the path is in B_s; with the exact criterion its
+cells are a subset of B_s, and it was tested before if the previous cell lists it, not if the
+previous cell is outside B_s, and otherwise (a corner of B_s the ball misses: "ambiguous") iff a
+walk back along the path (kept per loop iteration) meets a cell of B_s listing it before leaving
+B_s.  All but the ambiguous case depend only on the cell and the direction of the last step, so
+the build counts them per cell and direction (``skips``, ``ambiguous``: 6 counters per cell) and a
+step's N_I is the list's length less ``skips`` less the ambiguous entries resolved as seen, with no
+work per pair.  A sphere the mailbox skips may still go through the filter and the kernel in the
+vectorised tests: the same pair gives the same t, already in the ray's best hit, so that changes no
+answer (and is not counted).  A tested sphere's hit distance stays in the ray's best hit, so a hit
+beyond the current cell is never lost.  A ray leaving a sphere never tests it: the sphere is taken
+off N_I in the cells whose list holds it (from its index box and, exact criterion, Arvo's test), once
+only with the mailbox.
 
 Counters: N_I (``tests``) per ray, ``steps`` = cells visited per ray.  :meth:`Grid.cell_histogram`
 gives the objects-per-cell histogram; memory counts the offsets, the lists, the plane coordinates,
-the filter's entry copies (16 bytes per entry) and, with mailboxing, the flags (1 or 2 bytes per
-entry) and, for the exact criterion, the spheres' index boxes.  The build is vectorised: index
-boxes from floors, Arvo's test separably (a table of squared distances per axis), entries made in
-chunks of spheres and put in cell order by a 16-bit radix sort, so its time is linear in n.
+the filter's entry copies (16 bytes per entry) and, with mailboxing, the per-cell counters (12 or 6
+small integers per cell) and, for the exact criterion, the spheres' index boxes.  The build is
+vectorised: index boxes from floors, Arvo's test separably (a table of squared distances per axis),
+entries made in chunks of spheres and put in cell order by a 16-bit radix sort, so its time is
+linear in n.
 
 Exactness limit: origins more than about 10^6 grid sizes away from the grid lose the cover of the
 pad (the ray's own rounding, eps |o|, exceeds it).
@@ -73,6 +84,7 @@ RESOLUTIONS = ("pow2", "proportional", "explicit")
 CELL_TESTS = ("exact", "weak")
 BUILD_CHUNK = 1 << 15  # spheres per build chunk (at most)
 BUILD_ENTRIES = 1 << 20  # candidate entries per build chunk (about)
+WORKING_SET = 1 << 15  # rays stepped together (the working set, refilled from the block)
 PAD = 2.0**-30  # list padding, relative to the grid's scale (box extent plus its distance from 0)
 
 
@@ -146,7 +158,7 @@ class Grid(Accelerator):
         "cell_test": Option("exact", str, "sphere on a cell's list: exact (meets the cell) or weak (bounding boxes overlap)", CELL_TESTS),
         "mailbox": Option(True, bool, "test a sphere at most once per ray"),
     }
-    COMMON = {**Accelerator.COMMON, "block": Option(32768, int, "rays per block")}
+    COMMON = {**Accelerator.COMMON, "block": Option(1 << 18, int, "rays per block")}
 
     # -- build -------------------------------------------------------------------------------------
     def _build(self) -> None:
@@ -208,20 +220,23 @@ class Grid(Accelerator):
     def meets(self, sphere: np.ndarray, ijk: np.ndarray) -> np.ndarray:
         """Exact criterion for pairs: padded sphere ``sphere`` meets the closed cell ``ijk`` (k, 3)
         (Arvo: sum of squared distances from the centre to the cell's slabs <= (r + pad)^2)."""
-        c = self.scene.centres[sphere]
+        return self._meets(sphere, *(ijk[:, a] for a in range(3)))
+
+    def _meets(self, sphere, i, j, k):
+        """:meth:`meets` with the cell indices as three arrays (no (k, 3) temporaries)."""
         dist2 = np.zeros(sphere.shape[0])
-        for a in range(3):
+        for a, idx in enumerate((i, j, k)):
             off = self._poff(a)
-            lo_p = self.planes[off + ijk[:, a]]
-            hi_p = self.planes[off + ijk[:, a] + 1]
-            x = c[:, a]
+            lo_p = self.planes.take(idx + off)
+            hi_p = self.planes.take(idx + (off + 1))
+            x = self.scene.centres[sphere, a]  # (a column view would be copied whole by take)
             g = np.maximum(np.maximum(lo_p - x, x - hi_p), 0.0)
             dist2 += g * g
-        rp = self.scene.radii[sphere] + self.pad
+        rp = self.scene.radii.take(sphere) + self.pad
         return dist2 <= rp * rp
 
     def _build_lists(self) -> None:
-        """CSR lists, the filter's entry copies and the mailbox flags, built in chunks of spheres
+        """CSR lists, the filter's entry copies and the mailbox counters, built in chunks of spheres
         (each chunk's temporaries stay in cache, so the build is linear in n) and sorted by cell."""
         sc = self.scene
         n, ncell = sc.n, int(np.prod(self.cells))
@@ -247,20 +262,35 @@ class Grid(Accelerator):
         np.cumsum(counts, out=self.offsets[1:])
         ldt = index_dtype(max(n - 1, 0))
         self.lists = np.concatenate([p[1].astype(ldt) for p in parts] or [np.zeros(0, ldt)])[order]
-        self.entry = np.concatenate([p[2] for p in parts] or [np.zeros((0, 4), np.float32)])[order]
-        fdt = np.uint16 if exact else np.uint8
-        self.flags = np.concatenate([p[3] for p in parts] or [np.zeros(0, fdt)])[order] if mailbox else np.zeros(0, fdt)
+        # the filter's copies as four contiguous float32 rows (x, y, z relative to the cell's corner, r^2)
+        entry = np.concatenate([p[2] for p in parts] or [np.zeros((0, 4), np.float32)])[order]
+        self.entry = np.ascontiguousarray(entry.T)
+        del entry
+        # the mailbox as per-cell counts: skips[6 cell + k] = entries of the cell whose sphere was on
+        # the list of the neighbour the ray came from (k = 2a for the lower neighbour on axis a, 2a + 1
+        # for the upper one), ambiguous[6 cell + k] (exact criterion) = entries whose sphere's index
+        # box holds that neighbour although the neighbour does not list it (resolved per ray)
+        self.skips = self.ambiguous = None
+        if mailbox:
+            for key, col in (("skips", 3), ("ambiguous", 4)):
+                if key == "ambiguous" and not exact:
+                    continue
+                keys = np.concatenate([p[col] for p in parts] or [np.zeros(0, np.int64)])
+                table = np.bincount(keys, minlength=6 * ncell)
+                del keys
+                setattr(self, key, table.astype(index_dtype(int(table.max(initial=0)), np.uint8)))
         # the filter's margin on r^2 - |l|^2 (see _cell_tests): 1e-5 of the squared size of an entry
         # (cell diagonal plus the largest radius, both sides), a few hundred float32 roundings
         size = float(np.sqrt(np.sum(self.width**2))) + 2.0 * (float(sc.radii.max()) if n else 0.0)
         self.margin = 1e-5 * size * size
         self.boxes = None
-        if exact and mailbox:  # the walk back of the exact mailbox needs B_s
+        if exact and mailbox:  # the ambiguous entries and the walk back of the exact mailbox need B_s
             bdt = index_dtype(int(self.cells.max()), np.uint8)
-            self.boxes = np.concatenate([lo_i, hi_i], axis=1).astype(bdt)  # (n, 6): lo_xyz, hi_xyz
+            self.boxes = np.ascontiguousarray(np.concatenate([lo_i, hi_i], axis=1).T, dtype=bdt)  # (6, n): lo_xyz, hi_xyz rows
 
     def _chunk_entries(self, s0, s1, lo_all, hi_all, exact, mailbox):
-        """Entries of spheres s0..s1-1: (flat cell, sphere, filter copy (k, 4) float32, flags)."""
+        """Entries of spheres s0..s1-1: (flat cell, sphere, filter copy (k, 4) float32, and the keys
+        6 cell + direction of the mailbox's skipped and ambiguous entries)."""
         sc = self.scene
         ny, nz = int(self.cells[1]), int(self.cells[2])
         c, r = sc.centres[s0:s1], sc.radii[s0:s1]
@@ -304,32 +334,30 @@ class Grid(Accelerator):
         for a in range(3):
             entry[:, a] = c[sphere, a] - self.planes[self._poff(a) + ijk[a]]
         entry[:, 3] = r[sphere] ** 2
-        # per entry, for axis a: bit 2a (2a+1): the lower (upper) neighbour cell lies in the sphere's
-        # index box B_s; with the exact criterion bits 6 + 2a (7 + 2a): it is on that cell's list too
-        flags = np.zeros(sphere.size if mailbox else 0, dtype=np.uint16 if exact else np.uint8)
+        # per entry and neighbour direction k = 2a (lower neighbour on axis a) or 2a + 1 (upper): the
+        # neighbour lies in the sphere's index box B_s (weak: it lists the sphere); with the exact
+        # criterion also whether it lists the sphere; counted per (cell, k)
+        skips, amb = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
         if mailbox and sphere.size:
             span_e = span[sphere]
             rp2_e = rp2[sphere]
             for a in range(3):
                 for side, delta in ((0, -1), (1, 1)):
                     inb = t[a] > 0 if delta < 0 else t[a] < span_e[:, a] - 1
-                    flags |= inb.astype(flags.dtype) << (2 * a + side)
-                    if exact and inb.any():
-                        rows = np.flatnonzero(inb)
+                    rows = np.flatnonzero(inb)
+                    if exact and rows.size:
                         terms = [G[b][gi[b][rows] + (delta if b == a else 0)] for b in range(3)]
                         d2 = terms[0] + terms[1]
                         d2 += terms[2]
-                        on = rows[d2 <= rp2_e[rows]]
-                        flags[on] |= np.uint16(1 << (6 + 2 * a + side))
-        return cell, sphere + s0, entry, flags
+                        on = d2 <= rp2_e[rows]
+                        amb.append(6 * cell[rows[~on]] + (2 * a + side))
+                        rows = rows[on]
+                    skips.append(6 * cell[rows] + (2 * a + side))
+        return cell, sphere + s0, entry, np.concatenate(skips), np.concatenate(amb)
 
     def _structure_arrays(self):
-        arrays = [self.offsets, self.lists, self.planes, self.entry]
-        if self.options["mailbox"]:
-            arrays.append(self.flags)
-        if self.boxes is not None:
-            arrays.append(self.boxes)
-        return arrays
+        return [a for a in (self.offsets, self.lists, self.planes, self.entry, self.skips, self.ambiguous, self.boxes)
+                if a is not None]
 
     # -- statistics --------------------------------------------------------------------------------
     def cell_counts(self) -> np.ndarray:
@@ -361,38 +389,67 @@ class Grid(Accelerator):
         N = [int(v) for v in self.cells]
         planes = [self.planes[self._poff(a):self._poff(a) + N[a] + 1] for a in range(3)]
         stride = (N[1] * N[2], N[2], 1)
-        # the active rays' state, one contiguous array per quantity (retiring rays: one take each)
-        S = {"ray": ray, "own": rays.origin_sphere[ray], "tin": t0[ray], "ntest": np.zeros(ray.size, np.int64),
-             "flat": np.zeros(ray.size, np.int64)}
-        for a in range(3):
-            o_a, d_a = rays.origins[ray, a].copy(), d_all[ray, a].copy()
-            x = o_a + S["tin"] * d_a
-            c_a = np.clip(np.floor((x - self.lo[a]) / self.width[a]), 0, N[a] - 1).astype(np.int64)
-            up = d_a > 0
-            t = np.full(ray.size, np.inf)
-            moving = np.flatnonzero(d_a != 0)
-            t[moving] = (planes[a].take(c_a[moving] + up[moving]) - o_a[moving]) / d_a[moving]
-            S["flat"] += c_a * stride[a]
-            S.update({f"o{a}": o_a, f"d{a}": d_a, f"f{a}": d_a.astype(np.float32), f"c{a}": c_a,
-                      f"s{a}": up.astype(np.int64) - (d_a < 0), f"t{a}": t})
+        own_any = bool(np.any(rays.origin_sphere >= 0))
+
+        def enter(ray, it):
+            """The state of rays ``ray`` (sorted ids) in their first cell, one array per quantity."""
+            S = {"ray": ray, "tin": t0[ray], "ntest": np.zeros(ray.size, np.int64), "flat": np.zeros(ray.size, np.int64),
+                 "born": np.full(ray.size, it, np.int64), "kin": np.zeros(ray.size, np.int64)}
+            for a in range(3):
+                o_a, d_a = rays.origins[ray, a], d_all[ray, a]
+                x = o_a + S["tin"] * d_a
+                c_a = np.clip(np.floor((x - self.lo[a]) / self.width[a]), 0, N[a] - 1).astype(np.int64)
+                up = d_a > 0
+                t = np.full(ray.size, np.inf)
+                moving = np.flatnonzero(d_a != 0)
+                t[moving] = (planes[a].take(c_a[moving] + up[moving]) - o_a[moving]) / d_a[moving]
+                S["flat"] += c_a * stride[a]
+                S.update({f"o{a}": o_a, f"d{a}": d_a, f"f{a}": d_a.astype(np.float32), f"c{a}": c_a,
+                          f"s{a}": up.astype(np.int64) - (d_a < 0), f"t{a}": t,
+                          f"k{a}": np.where(d_a < 0, 2 * a + 1, 2 * a)})  # the mailbox direction of a step
+            if own_any:  # index boxes of the rays' own spheres: is the own sphere on a cell's list
+                own = rays.origin_sphere[ray]
+                olo, ohi = self._sphere_boxes(self.scene.centres[np.maximum(own, 0)], self.scene.radii[np.maximum(own, 0)])
+                S.update({"own": own, "mine": own >= 0, "oseen": np.zeros(ray.size, bool)})
+                S.update({f"olo{a}": olo[:, a].copy() for a in range(3)})
+                S.update({f"ohi{a}": ohi[:, a].copy() for a in range(3)})
+            return S
+
+        # a working set of rays, refilled from the pending ones when it has shrunk to half, so every
+        # loop iteration (one DDA step of each ray in the set) works on large arrays
+        pending = np.flatnonzero(inside)
+        work = WORKING_SET
+        S = enter(pending[:work], 0)
+        pending = pending[work:]
         mailbox = self.options["mailbox"]
-        if mailbox:
-            S["mask"] = np.zeros(ray.size, dtype=self.flags.dtype)
-            bits = [(self.flags.dtype.type(1 << (2 * a)), self.flags.dtype.type(1 << (2 * a + 1))) for a in range(3)]
-        history = [] if self.boxes is not None else None
+        history = [] if self.ambiguous is not None else None
         it = 0
         while S["ray"].size:
+            if pending.size and S["ray"].size <= work // 2:
+                add = enter(pending[:work - S["ray"].size], it)  # ids above every active one: still sorted
+                pending = pending[add["ray"].size:]
+                S = {key: np.concatenate([v, add[key]]) for key, v in S.items()}
             ray, flat = S["ray"], S["flat"]
             start = self.offsets.take(flat).astype(np.int64)
             cnt = self.offsets.take(flat + 1).astype(np.int64) - start
+            # N_I of the cell: its list, less the spheres tested in earlier cells (mailbox), less the
+            # ray's own sphere
+            S["ntest"] += cnt
+            if mailbox and it > 0:
+                later = S["born"] < it  # not the ray's first cell
+                key = flat * 6 + S["kin"]
+                S["ntest"] -= self.skips.take(key) * later
+                if self.ambiguous is not None:
+                    self._resolve_ambiguous(S, key, later, start, cnt, history, it)
+            if own_any:
+                self._own_on_list(S, mailbox)
+            if history is not None:
+                history.append((ray, flat))
             cum = np.cumsum(cnt)
             if cum[-1]:
                 q = [(S[f"o{a}"] + S["tin"] * S[f"d{a}"] - planes[a].take(S[f"c{a}"])).astype(np.float32)
                      for a in range(3)]
-                S["ntest"] += self._cell_tests(S, q, start, cnt, cum, mailbox and it > 0, history, it,
-                                               best_t, best_i)
-            if history is not None:
-                history.append((ray, flat.copy()))
+                self._cell_tests(S, q, start, cnt, cum, best_t, best_i)
             # the cell's exit: the nearest next plane; ties step x before y before z (then the other
             # axis at the same t on the next iteration)
             t0_, t1_, t2_ = S["t0"], S["t1"], S["t2"]
@@ -402,6 +459,9 @@ class Grid(Accelerator):
             t_exit = np.minimum(np.minimum(t0_, t1_), t2_)
             go = best_t.take(ray) > t_exit
             S["tin"] = t_exit
+            S["flat"] = flat = flat.copy()  # (the history keeps the old one)
+            if mailbox:  # the previous cell: the lower (step +) or upper (step -) neighbour
+                S["kin"] = np.where(on0, S["k0"], np.where(on1, S["k1"], S["k2"]))
             # step the exit axis; its next plane is recomputed from the stored planes (no drift)
             for a, on in enumerate((on0, on1, on2)):
                 idx = np.flatnonzero(on)
@@ -413,102 +473,136 @@ class Grid(Accelerator):
                 if out.any():
                     go[idx[out]] = False
                 S[f"c{a}"][idx] = c_new
-                S["flat"][idx] += s_a * stride[a]
+                flat[idx] += s_a * stride[a]
                 plane = planes[a].take(c_new + (s_a > 0), mode="clip")
                 S[f"t{a}"][idx] = (plane - S[f"o{a}"].take(idx)) / S[f"d{a}"].take(idx)
-                if mailbox:  # the previous cell: the lower (step +) or upper (step -) neighbour
-                    S["mask"][idx] = np.where(s_a < 0, bits[a][1], bits[a][0])
             if not go.all():
                 done = np.flatnonzero(~go)
                 rid = ray.take(done)
                 tests[rid] = S["ntest"].take(done)
-                steps[rid] = it + 1  # every ray starts in the first iteration, one cell per iteration
+                steps[rid] = it + 1 - S["born"].take(done)  # one cell per iteration
                 keep = np.flatnonzero(go)
                 S = {key: v.take(keep) for key, v in S.items()}
             it += 1
         return Hits(best_t, best_i, tests, steps)
 
-    def _cell_tests(self, S, q, start, cnt, cum, use_mailbox, history, it, best_t, best_i):
-        """Test the spheres of each active ray's current cell; returns N_I of the step per ray.
+    def _resolve_ambiguous(self, S, key, later, start, cnt, history, it):
+        """Exact-criterion mailbox for the entries of the current cell whose index box B_s holds the
+        previous cell although that cell does not list them: walk back along the path (see
+        :meth:`_seen_before`); those tested in an earlier cell are taken off the step's N_I."""
+        sel = np.flatnonzero(self.ambiguous.take(key) * later)
+        if sel.size == 0:
+            return
+        n_s = cnt.take(sel)
+        local = np.repeat(np.arange(sel.size), n_s)
+        pos = np.repeat(start.take(sel) - (np.cumsum(n_s) - n_s), n_s)
+        pos += np.arange(local.size)
+        sph = self.lists.take(pos).astype(np.int64)
+        # the previous cell of each pair's ray: one step back along the axis of the last step
+        k = S["kin"].take(sel)
+        inb = np.ones(local.size, bool)
+        prev = []
+        for a in range(3):
+            c = S[f"c{a}"].take(sel)
+            c -= k == 2 * a
+            c += k == 2 * a + 1
+            c = c.take(local)
+            inb &= (c >= self.boxes[a].take(sph)) & (c <= self.boxes[3 + a].take(sph))
+            prev.append(c)
+        amb = np.flatnonzero(inb)
+        amb = amb[~self._meets(sph.take(amb), *(c.take(amb) for c in prev))]
+        rows = sel.take(local.take(amb))
+        seen = self._seen_before(S["ray"].take(rows), S["born"].take(rows), sph.take(amb), history, it)
+        S["ntest"][sel] -= np.bincount(local.take(amb[seen]), minlength=sel.size)
+
+    def _own_on_list(self, S, mailbox):
+        """A ray leaving its own sphere never tests it: take it off N_I where it is on the current
+        cell's list (its index box holds the cell and, exact criterion, the sphere meets the cell),
+        unless the mailbox already did (it was on an earlier cell's list)."""
+        on = S["mine"].copy()
+        for a in range(3):
+            on &= (S[f"c{a}"] >= S[f"olo{a}"]) & (S[f"c{a}"] <= S[f"ohi{a}"])
+        if self.options["cell_test"] == "exact":
+            idx = np.flatnonzero(on)
+            on[idx] = self._meets(S["own"].take(idx), *(S[f"c{a}"].take(idx) for a in range(3)))
+        S["ntest"] -= on & ~(S["oseen"] if mailbox else False)
+        S["oseen"] |= on
+
+    def _cell_tests(self, S, q, start, cnt, cum, best_t, best_i):
+        """Test the spheres of each active ray's current cell and fold the hits into the best hits.
 
         The gathered pairs go through a float32 filter first: with f = e - q (centre and a point of
         the ray inside the cell, both relative to the cell's corner), a pair can hit only if
         r^2 - |f|^2 + (f.d)^2 >= 0; the filter keeps it when that value is >= -margin, far above
-        float32 rounding, so no hit is lost.  Kept pairs get the exact :func:`kernel.pair_hits`;
-        every pair on the list counts as a test (N_I), filtered or not."""
-        ray, own = S["ray"], S["own"]
+        float32 rounding, so no hit is lost.  Kept pairs get the exact :func:`kernel.pair_hits`.
+        Every pair on the list counts as a test (N_I, counted per cell in :meth:`_intersect`),
+        filtered or not; a sphere the mailbox skips may be tested again here, which changes no hit
+        (the same pair gives the same t, already folded into the best hit)."""
+        ray = S["ray"]
         seg = cum - cnt
         local = np.repeat(np.arange(cnt.size), cnt)  # the pair's ray (position in the active set)
-        pos = np.arange(int(cum[-1]))
-        pos += (start - seg).take(local)
-        eg = self.entry.take(pos, axis=0)
-        fx = eg[:, 0] - q[0].take(local)
-        fy = eg[:, 1] - q[1].take(local)
-        fz = eg[:, 2] - q[2].take(local)
+        pos = (start - seg).take(local)
+        pos += np.arange(int(cum[-1]))
+        e = self.entry
+        fx = e[0].take(pos)
+        fx -= q[0].take(local)
+        fy = e[1].take(pos)
+        fy -= q[1].take(local)
+        fz = e[2].take(pos)
+        fz -= q[2].take(local)
         b = fx * S["f0"].take(local)
-        b += fy * S["f1"].take(local)
-        b += fz * S["f2"].take(local)
+        tmp = fy * S["f1"].take(local)
+        b += tmp
+        np.multiply(fz, S["f2"].take(local), out=tmp)
+        b += tmp
         b *= b
-        b += eg[:, 3]
+        b += e[3].take(pos)
         fx *= fx
         fy *= fy
         fz *= fz
         b -= fx
         b -= fy
         b -= fz
-        cand = b >= -self.margin
-        skip = None
-        if use_mailbox:  # pairs whose sphere was on an earlier cell of the path
-            fl = self.flags.take(pos)
-            mrep = S["mask"].take(local)
-            skip = (fl & mrep) != 0
-            if self.boxes is not None:  # exact criterion: in B_s is not enough, be on the list
-                on = (fl & (mrep << 6)) != 0
-                amb = np.flatnonzero(skip & ~on)
-                skip = on
-                if amb.size:
-                    sph = self.lists.take(pos[amb]).astype(np.int64)
-                    skip[amb] = self._seen_before(ray.take(local[amb]), sph, history, it)
-        if np.any(own >= 0):
-            mine = self.lists.take(pos) == own.take(local)
-            skip = mine if skip is None else skip | mine
-        ntest = cnt
-        if skip is not None:
-            cand &= ~skip
-            sums = np.concatenate([[0], np.cumsum(skip)])
-            ntest = cnt - (sums[cum] - sums[seg])
-        idx = np.flatnonzero(cand)
-        if idx.size:
-            loc = local.take(idx)
-            sph = self.lists.take(pos.take(idx)).astype(np.int64)
-            o = np.stack([S["o0"].take(loc), S["o1"].take(loc), S["o2"].take(loc)], axis=1)
-            d = np.stack([S["d0"].take(loc), S["d1"].take(loc), S["d2"].take(loc)], axis=1)
-            t = pair_hits(o, d, self.scene.centres[sph], self.scene.radii[sph], self.dtype)
-            rid = ray.take(loc)
-            may = t <= best_t.take(rid)  # only these can win (ties go to nearest's index rule)
-            if may.any():
-                nearest(rid[may], t[may], sph[may], best_t, best_i)
-        return ntest
+        idx = np.flatnonzero(b >= -self.margin)
+        if idx.size == 0:
+            return
+        loc = local.take(idx)
+        sph = self.lists.take(pos.take(idx)).astype(np.int64)
+        if "own" in S:  # never the ray's own sphere
+            keep = np.flatnonzero(sph != S["own"].take(loc))
+            loc, sph = loc.take(keep), sph.take(keep)
+        o = np.stack([S["o0"].take(loc), S["o1"].take(loc), S["o2"].take(loc)], axis=1)
+        d = np.stack([S["d0"].take(loc), S["d1"].take(loc), S["d2"].take(loc)], axis=1)
+        t = pair_hits(o, d, self.scene.centres[sph], self.scene.radii[sph], self.dtype)
+        rid = ray.take(loc)
+        may = t <= best_t.take(rid)  # only these can win (ties go to nearest's index rule)
+        if may.any():
+            nearest(rid[may], t[may], sph[may], best_t, best_i)
 
-    def _seen_before(self, ray, sph, history, it):
+    def _seen_before(self, ray, born, sph, history, it):
         """Exact-criterion mailbox for pairs whose previous cell lies in B_s but misses the sphere:
-        walk back along the ray's path while the cells stay in B_s (a contiguous run, see the module
-        docstring); True when one of them has the sphere on its list."""
+        walk back along the ray's path (``history``: per loop iteration the sorted ids of the rays
+        in the working set and their cells; a ray entered at iteration ``born``) while the cells
+        stay in B_s (a contiguous run, see the module docstring); True when one of them has the
+        sphere on its list."""
         seen = np.zeros(ray.size, dtype=bool)
-        open_ = np.arange(ray.size)
+        open_ = np.flatnonzero(born <= it - 2)
         N = self.cells
         nyz, nz = int(N[1] * N[2]), int(N[2])
         j = it - 2
         while open_.size and j >= 0:
             ids, flats = history[j]
-            f = flats[np.searchsorted(ids, ray[open_])]  # ids are sorted: rays keep their order
-            ijk = np.stack([f // nyz, (f // nz) % N[1], f % nz], axis=1)
-            s = sph[open_]
-            box = self.boxes[s].astype(np.int64)
-            inb = np.all((ijk >= box[:, :3]) & (ijk <= box[:, 3:]), axis=1)
-            open_, ijk, s = open_[inb], ijk[inb], s[inb]
-            met = self.meets(s, ijk)
+            f = flats.take(np.searchsorted(ids, ray.take(open_)))
+            s = sph.take(open_)
+            ijk = (f // nyz, (f // nz) % int(N[1]), f % nz)
+            inb = np.ones(f.size, bool)
+            for a in range(3):
+                inb &= (ijk[a] >= self.boxes[a].take(s)) & (ijk[a] <= self.boxes[3 + a].take(s))
+            keep = np.flatnonzero(inb)
+            open_, s = open_.take(keep), s.take(keep)
+            met = self._meets(s, *(v.take(keep) for v in ijk))
             seen[open_[met]] = True
             open_ = open_[~met]
             j -= 1
+            open_ = open_[born.take(open_) <= j]  # not before the ray's first cell
         return seen

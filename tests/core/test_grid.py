@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from agreement import assert_same_hits, axis_rays, brute_force, lattice_scene
 from raycomplex_addon.core import Rays, build, make_rays, poisson_scene, random_rays, user_scene
+from raycomplex_addon.core import grid as grid_module
 from raycomplex_addon.core.grid import pow2_cells
 from raycomplex_addon.core.slab import clip
 
@@ -296,6 +297,27 @@ def test_counters_match_a_scalar_reference(cell_test, scene_kind):
         assert a.tests[i] == allp.size  # every sphere on every visited list
         assert b.tests[i] == np.unique(allp).size  # each sphere once
     assert np.all(b.tests <= a.tests) and b.tests.sum() < a.tests.sum()
+
+
+@pytest.mark.parametrize("cell_test", ["exact", "weak"])
+@pytest.mark.parametrize("scene_kind", ["poisson", "lattice"])
+def test_counters_match_with_a_refilled_working_set(monkeypatch, cell_test, scene_kind):
+    """The traversal steps a working set refilled from the block as rays retire: rays entering at
+    later loop iterations must count their steps, mailbox and own sphere from their own first cell."""
+    monkeypatch.setattr(grid_module, "WORKING_SET", 12)
+    test_counters_match_a_scalar_reference(cell_test, scene_kind)
+
+
+@pytest.mark.parametrize("model", ["volume", "surface"])
+def test_refilled_working_set_agrees_with_naive(monkeypatch, model):
+    scene = poisson_scene(n=1500, c=10.0, seed=17)
+    rays = random_rays(scene, 700, model, seed=17)
+    whole = {key: build("grid", scene, **combo).intersect(rays) for key, combo in enumerate(COMBOS)}
+    monkeypatch.setattr(grid_module, "WORKING_SET", 20)
+    for key, combo in enumerate(COMBOS):
+        _, got, _ = assert_same_hits(scene, rays, "grid", **combo)
+        for field in ("t", "index", "tests", "steps"):  # the working set changes no answer, no counter
+            assert np.array_equal(getattr(got, field), getattr(whole[key], field)), (combo, field)
 
 
 def test_mailbox_keeps_hits_found_beyond_the_cell():
