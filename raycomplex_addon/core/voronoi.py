@@ -128,6 +128,9 @@ class Voronoi(Accelerator):
     WINDOW = 8192  # active rays per walk step (refilled from the block as rays retire)
 
     # -- build -------------------------------------------------------------------------------------
+    def _load_libraries(self) -> None:
+        scipy_spatial()
+
     def _build(self) -> None:
         sc = self.scene
         n = sc.n
