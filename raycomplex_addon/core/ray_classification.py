@@ -1,177 +1,279 @@
 """Ray classification (Arvo and Kirk 1987, "Fast ray tracing by ray classification"; section 4 and
-Table 5 of the paper).
+Table 5 of the paper: "r = 1, a in [1, 2] rho^(-1/3)", lists "built in a lazy evaluation fashion").
 
-Ray space.  A ray is a point of 5D space: the face of the direction cube its dominant axis points to
-(6 faces, :mod:`direction_cube`), its origin (x, y, z) and its direction's face coordinates (u, v)
-in [-1, 1]^2.  A hypercube is a 3D origin box times a (u, v) rectangle on one face; the rays in it
-sweep a beam, {b + t d : b in the box, d in the rectangle's direction pyramid, t >= 0}.
+Ray space.  A ray is a point of 5D space: its origin (x, y, z) and its direction, a cell of the
+direction cube (:mod:`direction_cube`: 6 faces of ``M`` x ``M`` cells, face coordinates (u, v)).
+A hypercube is (origin cell, direction cell): the origin space is cut into cubes of width a by the
+uniform grid's power-of-two rule (:func:`grid.pow2_cells`, a in [1, 2) rho^(-1/3), the header of
+Table 5; the box holding every sphere whole), so there are cells x 6 M^2 fixed hypercubes.  The
+rays of a hypercube sweep a beam {b + t d : b in the origin cell, d in the direction cell, t >= 0}.
 
-Structure.  One root hypercube per face, origin box = the scene's bounds (every sphere whole), with
-every sphere on its candidate list.  Hypercubes are binary trees: a node at depth k splits its
-dimension k mod 5 (x, y, z, u, v) at the midpoint.  Subdivision is lazy ("built in a lazy evaluation
-fashion" during tracing): a ray landing in a leaf with more than ``max_candidates`` candidates and
-depth < ``max_depth`` splits it; all leaves needing it in a round split in one vectorised pass, and
-rays descend again.  A child keeps the parent's candidates that pass the beam test, a parent's list
-is dropped once split (only leaves keep lists).  Lists are sorted by the lower bound lb_j =
-dist(c_j, origin box) - r_j (Arvo's box distance, clamped at 0), the termination rule: test in
-order, stop when the next lb exceeds the best hit (ties tested).  N_I = candidates with lb <= t*.
+Candidate lists.  A hypercube's list holds the spheres that can meet its beam within the horizon
+H = ``horizon`` x a: lb_j <= H, lb_j = dist(c_j, origin cell) - r_j (Arvo's box distance, clamped at
+0, minus a rounding margin, rounded down to a multiple of q = H / 65000), a lower bound of the hit
+distance of every ray of the hypercube; sorted by lb (a 16-bit key: radix sort).  Lists are built
+lazily ("lazy evaluation"), the first time a ray falls in a hypercube, for all 6 M^2 hypercubes of
+its origin cell at once (they share the cell's neighbourhood query, and a block of 10^4 rays meets
+nearly every cell, so per-hypercube builds would repeat that query for each direction cell); all
+the cells a block of rays needs are built in one vectorised pass
+(:meth:`RayClassification._build_cells`): one KD-tree ball query per origin cell (radius H + the
+cell's half diagonal rb + the largest radius) gives the spheres near the cell; for each, the cap of
+directions that can reach it from the cell's bounding ball (centre m, radius rb) is the ray
+coherence theorem's cone, half-angle alpha = arcsin((r_j + rb) / |c_j - m|) about c_j - m (all
+directions if the balls overlap); the direction cells it may meet are those of its (u, v) ranges on
+each face (the longitude extent of a spherical cap about an axis, arcsin(sin alpha / sin theta));
+the beam test keeps a cell if its bounding cone (axis a, half-angle delta,
+:func:`direction_cube.cell_cones`) meets the cap, angle(a, c_j - m) <= alpha + delta (cosines,
+margin 1e-9).  Every test is conservative (the randomized test in
+tests/core/test_ray_classification.py checks it against brute force).
 
-Beam test (conservative).  The beam lies in the Minkowski sum of the origin box's bounding ball
-(centre m, radius rho) and the cone (apex 0, the pyramid's bounding cone: axis a, half-angle theta,
-:func:`direction_cube.rect_cones`).  A sphere (c, r) can meet the beam only if its distance to the
-cone with apex m is <= r + rho, i.e. angle(a, c - m) <= theta + arcsin((r + rho) / |c - m|), or
-|c - m| <= r + rho: the ray coherence theorem's cone test, :func:`direction_cube.cone_meets`.
+Query and sound truncation.  A ray starting in the box is classified at its origin; one starting
+outside at s_0 = its entry distance minus the pad (a ray missing the box misses every sphere).  At
+its "leg" start s (a point p = o + s d of the ray, within the pad of the cell it is put in) it walks
+its hypercube's list in chunks, tests the entries with s + lb_j <= best hit, stops when the next one
+starts beyond the best hit (ties tested).  Every sphere the ray hits at t in [s, s + H] is on the
+list (its hit point is reached from p within H, so lb_j <= t - s <= H), so a best hit t* <= s + H
+is final; otherwise the ray continues with a new leg at s + H (the next origin cell along the ray,
+its tests added to N_I, ``steps`` = legs), until s passes the ray's exit from the box.  N_I per leg
+is the sequential count: the list entries with s + lb_j <= t* (the owner sphere of a surface ray
+is excluded and not counted).  Hit distances are always the kernel's (:func:`kernel.pair_hits`) from
+the ray's own origin; a float64 line-distance pre-filter with a relative margin of 1e-10 (far above
+the two computations' rounding difference) drops pairs whose line misses the sphere before the
+kernel; dropped pairs still count as tests.
 
-Rays from anywhere.  A ray starting outside the root box is classified at its entry point into the
-box (:func:`slab.clip`; every hit lies in the box); a ray missing the box misses every sphere.  Its
-lower bounds add the entry distance.  Hit distances are always the kernel's, from the ray's own
-origin.  Memory (``memory_bytes``) grows as the structure does: node arrays and the leaves' lists.
+Memory (``memory_bytes``) grows with the built hypercubes: the lists ``pool`` (uint16 for
+n < 65536, else int32), ``row`` (origin cell -> row of ``offsets``, int32, -1: not built),
+``offsets`` (D + 1 list offsets per built origin cell, int64); plus the KD tree's points and index
+and per-axis copies of the centres (kept for the lazy builds and the query's gathers).  Arvo and
+Kirk's adaptive splitting of crowded hypercubes is not done: the hypercubes are fixed, as the
+paper's "a in [1, 2] rho^(-1/3)" implies.
+
+Cost.  Table 5's protocol tests ~100 spheres per ray (its N_I: 55.7 and 89.2 at n = 10k, 20k,
+c = 5 %; ours 120 at 20k with M = 3, H = 2a): the cell-based lower bound is weak (a cell is 1.3 to
+1.9 rho^(-1/3) wide, so every sphere near the cell has lb ~ 0) and rays continued past the
+horizon re-test the spheres near their new cell.  At n = 20,000 the whole structure is ~18e6
+entries, built in tens of seconds; the query costs ~0.1 us per (ray, entry) pair in NumPy.
 Units: lengths in the scene's unit, angles in radians.
 """
 from __future__ import annotations
 
+import itertools
+import math
 import threading
 
 import numpy as np
 
 from .accelerator import Accelerator, Hits, Option, register
-from .direction_cube import cone_meets, face_uv, rect_cones
-from .kernel import nearest, pair_hits
+from .direction_cube import all_cells, cell_cones, cell_of
+from .grid import PAD, index_dtype, pow2_cells, stable_argsort
+from .kernel import pair_hits
 from .rays import Rays
 from .slab import clip
+
+FACE_REACH = math.acos(1.0 / math.sqrt(3.0))  # [rad] largest angle from a face's axis to its directions
+CHUNK_PAIRS = 1 << 19  # (ray, entry) pairs per query chunk
+LB_STEPS = 65000  # lb keys 0 .. LB_STEPS + 1 fit 16 bits (radix sort)
+
+
+def _box_lb(cx, cy, cz, r, lo, hi, tol, q):
+    """Lower bound of the hit distance from a box [lo, hi] (arrays (..., 3) broadcasting against the
+    centre coordinates cx, cy, cz) to spheres of radius r: dist(c, box) - r - tol, rounded down to a
+    multiple of q.  Returns (key, lb) with lb = key * q, key an integer (float) >= -1.  The same
+    arithmetic at build and query, so the stored order is the query's order."""
+    g = np.maximum(np.maximum(lo[..., 0] - cx, cx - hi[..., 0]), 0.0)
+    d2 = g * g
+    g = np.maximum(np.maximum(lo[..., 1] - cy, cy - hi[..., 1]), 0.0)
+    d2 += g * g
+    g = np.maximum(np.maximum(lo[..., 2] - cz, cz - hi[..., 2]), 0.0)
+    d2 += g * g
+    key = np.floor((np.maximum(np.sqrt(d2) - r, 0.0) - tol) / q)
+    return key, key * q
 
 
 @register
 class RayClassification(Accelerator):
     name = "ray_classification"
     OPTIONS = {
-        "max_candidates": Option(96, int, "split a leaf a ray lands in while it has more candidates than this"),
-        "max_depth": Option(30, int, "never split a hypercube at this depth (root: 0; dims x,y,z,u,v in turn)"),
+        "M": Option(3, int, "direction cells per face side (6 M^2 direction cells per origin cell)"),
+        "horizon": Option(2.0, float, "beam length H in origin-cell widths: lists hold the spheres with lb <= H"),
     }
     COMMON = {**Accelerator.COMMON, "block": Option(32768, int, "rays per block")}
     DEFAULT_ORIGINS = "volume"
 
     def _build(self) -> None:
-        for key in ("max_candidates", "max_depth"):
-            v = self.options[key]
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (1 if key == "max_candidates" else 0):
-                raise ValueError(f"ray_classification option {key} must be a {'positive' if key == 'max_candidates' else 'non-negative'} integer, got {key}={v!r}")
+        M, h = self.options["M"], self.options["horizon"]
+        if isinstance(M, bool) or not isinstance(M, (int, np.integer)) or M < 1:
+            raise ValueError(f"ray_classification option M must be a positive integer, got M={M!r}")
+        if isinstance(h, bool) or not isinstance(h, (int, float, np.integer, np.floating)) or not math.isfinite(h) or h <= 0:
+            raise ValueError(f"ray_classification option horizon must be a finite number > 0, got horizon={h!r}")
         sc = self.scene
         lo, hi = sc.bounds
         if sc.n:
             lo = np.minimum(lo, (sc.centres - sc.radii[:, None]).min(0))
             hi = np.maximum(hi, (sc.centres + sc.radii[:, None]).max(0))
-        self.root_lo, self.root_hi = lo.astype(float), hi.astype(float)
-        scale = 1.0 + float(np.max(np.abs(np.concatenate([lo, hi]))))
-        self.tol = 64.0 * float(np.finfo(self.dtype).eps) * scale
-        self.pad = 1e-9 * scale
+        extent = hi - lo
+        scale = float(np.max(extent) + np.max(np.abs(np.concatenate([lo, hi]))))
+        self.pad = PAD * scale
+        hi = np.where(extent > 0, hi, lo + max(self.pad, 1e-300))
+        extent = hi - lo
+        self.lo, self.hi = lo.astype(float), hi.astype(float)
+        self.cells = pow2_cells(extent, sc.n / float(np.prod(extent))) if sc.n else np.ones(3, np.int64)
+        self.width = extent / self.cells
+        self.M = int(M)
+        self.D = 6 * self.M * self.M
+        self.H = float(h) * float(self.width.max())
+        self.tol = 64.0 * float(np.finfo(self.dtype).eps) * (1.0 + scale)
+        self.q = self.H / LB_STEPS  # lb quantum: lists are sorted by lb rounded down to a multiple of q
+        self.cx, self.cy, self.cz = (np.ascontiguousarray(sc.centres[:, k]) for k in range(3))
+        self.rmax = float(sc.radii.max()) if sc.n else 0.0
+        self.dir_axis, self.dir_delta = cell_cones(*all_cells(self.M), self.M)
+        self.dir_cos, self.dir_sin = np.cos(self.dir_delta + 1e-9), np.sin(self.dir_delta + 1e-9)
         self._lock = threading.Lock()
-        # nodes: 5D box (x, y, z, u, v), face, depth, first child (-1: leaf), list start and length
-        self.lo5 = np.tile(np.r_[lo, -1.0, -1.0], (6, 1))
-        self.hi5 = np.tile(np.r_[hi, 1.0, 1.0], (6, 1))
-        self.face = np.arange(6, dtype=np.int8)
-        self.depth = np.zeros(6, np.int8)
-        self.child = np.full(6, -1, np.int32)
-        every = np.arange(sc.n, dtype=np.int32)
-        self.pool = np.concatenate([self._sorted(every, k) for k in range(6)]) if sc.n else np.zeros(0, np.int32)
-        self.start = (np.arange(6) * sc.n).astype(np.int64)
-        self.length = np.full(6, sc.n, np.int64)
-        self.live = 6 * sc.n
+        self._tree = None
+        if sc.n:
+            from scipy.spatial import cKDTree
+            self._tree = cKDTree(sc.centres)
+        # built origin cells: ``row`` per origin cell (-1: not built), per built cell the D + 1 list
+        # offsets of its hypercubes into ``pool`` (the lists, sorted by (lb, index))
+        self.row = np.full(int(np.prod(self.cells)), -1, np.int32)
+        self.offsets = np.zeros((0, self.D + 1), np.int64)
+        self.pool = np.zeros(0, index_dtype(max(sc.n - 1, 0)) if sc.n < 2**16 else np.int32)
 
     # -- geometry --------------------------------------------------------------------------------
-    def _box_lb(self, sph: np.ndarray, node: np.ndarray, lo5=None, hi5=None) -> np.ndarray:
-        """dist(c_j, origin box of node) - r_j, clamped at 0, minus the rounding margin."""
-        lo5 = self.lo5 if lo5 is None else lo5
-        hi5 = self.hi5 if hi5 is None else hi5
-        c = self.scene.centres[sph]
-        g = np.maximum(np.maximum(lo5[node, :3] - c, c - hi5[node, :3]), 0.0)
-        return np.maximum(np.sqrt(g[:, 0] * g[:, 0] + g[:, 1] * g[:, 1] + g[:, 2] * g[:, 2]) - self.scene.radii[sph], 0.0) - self.tol
+    def _cell_boxes(self, oc):
+        """Boxes of origin cells (linear ids), grown by the pad: lo, hi (k, 3)."""
+        nx, ny, nz = (int(v) for v in self.cells)
+        ijk = np.stack([oc // (ny * nz), (oc // nz) % ny, oc % nz], axis=1)
+        lo = self.lo + ijk * self.width - self.pad
+        return lo, lo + self.width + 2 * self.pad
 
-    def _sorted(self, sph: np.ndarray, node: int) -> np.ndarray:
-        lb = self._box_lb(sph, np.full(sph.size, node))
-        return sph[np.lexsort((sph, lb))].astype(np.int32)
+    def _cell_of_points(self, p):
+        ijk = np.floor((p - self.lo) / self.width).astype(np.int64)
+        ijk = np.clip(ijk, 0, self.cells - 1)
+        return (ijk[:, 0] * self.cells[1] + ijk[:, 1]) * self.cells[2] + ijk[:, 2]
 
-    def _beam(self, nodes: np.ndarray):
-        """Bounding ball (centre, radius) of the origin boxes and bounding cones of the pyramids."""
-        lo, hi = self.lo5[nodes], self.hi5[nodes]
-        m = (lo[:, :3] + hi[:, :3]) / 2
-        rho = np.linalg.norm(hi[:, :3] - lo[:, :3], axis=1) / 2 * (1 + 1e-12) + self.pad
-        a, theta = rect_cones(self.face[nodes], lo[:, 3], lo[:, 4], hi[:, 3], hi[:, 4])
-        return m, rho, a, theta
+    def _cap_cells(self, w, dist, reach):
+        """(pair, direction cell) candidates: the direction cells that may hold a direction of the cap
+        {angle(d, w) <= alpha}, alpha = arcsin(reach / dist) (everything if dist <= reach)."""
+        M, k = self.M, w.shape[0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sa = np.where(dist > reach, reach / np.where(dist > 0, dist, 1.0), 1.0)
+            wu = np.where(dist[:, None] > 0, w / np.where(dist > 0, dist, 1.0)[:, None], 0.0)
+        alpha = np.arcsin(np.minimum(sa, 1.0)) + 1e-9
+        every = (dist <= reach) | (alpha >= 0.5 * np.pi)
+        pairs, cells = [], []
+        if every.any():
+            e = np.flatnonzero(every)
+            pairs.append(np.repeat(e, self.D))
+            cells.append(np.tile(np.arange(self.D), e.size))
+        rest = np.flatnonzero(~every)
+        wu, alpha = wu[rest], alpha[rest]
+        sin_a, cos_reach = np.sin(alpha), np.cos(np.minimum(alpha + FACE_REACH + 1e-9, np.pi))
+        q = np.pi / 4
+        for face in range(6):
+            ax, s = face % 3, (-1.0 if face >= 3 else 1.0)
+            a1, a2 = [i for i in range(3) if i != ax]
+            sel = np.flatnonzero(s * wu[:, ax] >= cos_reach)  # the cap reaches the face's pyramid
+            w_f, sin_f, cos_f = wu[sel], sin_a[sel], np.cos(alpha[sel])
+            ranges = []
+            for other, third in ((a1, a2), (a2, a1)):  # u = d_a1 / |d_k|: longitude about a2; v: about a1
+                rho = np.hypot(w_f[:, ax], w_f[:, other])
+                phi = np.arctan2(w_f[:, other], s * w_f[:, ax])
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    beta = np.arcsin(np.minimum(sin_f / np.where(rho > 0, rho, 1.0), 1.0)) + 1e-9
+                full = (sin_f >= rho) | (np.abs(w_f[:, third]) >= cos_f)  # the cap holds a pole
+                lo_c = np.full(sel.size, np.inf)
+                hi_c = np.full(sel.size, -np.inf)
+                for shift in (0.0, 2 * np.pi, -2 * np.pi):
+                    lo_s = np.maximum(phi - beta + shift, -q)
+                    hi_s = np.minimum(phi + beta + shift, q)
+                    ok = lo_s <= hi_s
+                    lo_c = np.where(ok, np.minimum(lo_c, lo_s), lo_c)
+                    hi_c = np.where(ok, np.maximum(hi_c, hi_s), hi_c)
+                lo_c = np.where(full, -q, lo_c)
+                hi_c = np.where(full, q, hi_c)
+                ranges.append((lo_c, hi_c))
+            hit = (ranges[0][0] <= ranges[0][1]) & (ranges[1][0] <= ranges[1][1])
+            if not hit.any():
+                continue
+            sel = sel[hit]
+            cols = []
+            for lo_c, hi_c in ranges:
+                lo_u = np.tan(lo_c[hit]) - 1e-9
+                hi_u = np.tan(hi_c[hit]) + 1e-9
+                cols.append(np.clip(np.floor((lo_u + 1.0) * (M / 2.0)), 0, M - 1).astype(np.int64))
+                cols.append(np.clip(np.floor((hi_u + 1.0) * (M / 2.0)), 0, M - 1).astype(np.int64))
+            u0, u1, v0, v1 = cols
+            nu, nv = u1 - u0 + 1, v1 - v0 + 1
+            cnt = nu * nv
+            pr = np.repeat(sel, cnt)
+            local = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+            nvr = np.repeat(nv, cnt)
+            iu = np.repeat(u0, cnt) + local // nvr
+            iv = np.repeat(v0, cnt) + local % nvr
+            pairs.append(rest[pr])
+            cells.append((face * M + iu) * M + iv)
+        if not pairs:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.concatenate(pairs), np.concatenate(cells)
 
-    # -- lazy subdivision ------------------------------------------------------------------------
-    def _split(self, parents: np.ndarray) -> None:
-        """Split leaves ``parents`` (one pass): two children each, lists filtered by the beam test."""
-        k = parents.size
-        base = self.child.size
-        dim = self.depth[parents].astype(np.int64) % 5
-        rows = np.arange(k)
-        mid = (self.lo5[parents, dim] + self.hi5[parents, dim]) / 2
-        clo = np.repeat(self.lo5[parents], 2, axis=0)
-        chi = np.repeat(self.hi5[parents], 2, axis=0)
-        chi[2 * rows, dim] = mid
-        clo[2 * rows + 1, dim] = mid
-        self.lo5 = np.concatenate([self.lo5, clo])
-        self.hi5 = np.concatenate([self.hi5, chi])
-        self.face = np.concatenate([self.face, np.repeat(self.face[parents], 2)])
-        self.depth = np.concatenate([self.depth, np.repeat(self.depth[parents] + 1, 2).astype(np.int8)])
-        self.child = np.concatenate([self.child, np.full(2 * k, -1, np.int32)])
-        self.child[parents] = base + 2 * rows
-        # candidates: every parent entry against both children
-        plen = self.length[parents]
-        pair_parent = np.repeat(rows, plen)
-        entry = np.repeat(self.start[parents], plen) + (np.arange(pair_parent.size) - np.repeat(np.cumsum(plen) - plen, plen))
-        sph = self.pool[entry].astype(np.int64)
-        kids = base + 2 * np.repeat(pair_parent, 2) + np.tile([0, 1], pair_parent.size)
-        sph2 = np.repeat(sph, 2)
-        m, rho, a, theta = self._beam(np.arange(base, base + 2 * k))
-        loc = kids - base
-        w = self.scene.centres[sph2] - m[loc]
+    # -- lazy construction -----------------------------------------------------------------------
+    def _build_cells(self, oc: np.ndarray) -> None:
+        """Build the hypercube lists of origin cells ``oc`` (unique, none built), all their 6 M^2
+        direction cells at once, in one vectorised pass, and append them (new arrays: readers keep
+        their snapshots)."""
+        sc, D = self.scene, self.D
+        blo, bhi = self._cell_boxes(oc)
+        m = (blo + bhi) / 2
+        rb = np.linalg.norm(bhi - blo, axis=1) / 2 * (1 + 1e-12)
+        found = self._tree.query_ball_point(m, self.H + rb + self.rmax + 2 * self.tol, workers=2)
+        counts = np.fromiter(map(len, found), np.int64, count=len(found))
+        k = np.repeat(np.arange(oc.size), counts)
+        sph = np.fromiter(itertools.chain.from_iterable(found), np.int64, count=int(counts.sum()))
+        key, _ = _box_lb(self.cx[sph], self.cy[sph], self.cz[sph], sc.radii[sph], blo[k], bhi[k], self.tol, self.q)
+        near = key <= LB_STEPS  # lb <= H
+        k, sph, key = k[near], sph[near], (key[near] + 1).astype(np.int64)
+        w = sc.centres[sph] - m[k]
         dist = np.sqrt(np.einsum("ij,ij->i", w, w))
-        keep = cone_meets(a[loc], theta[loc], w, dist, self.scene.radii[sph2] + rho[loc])
-        kids, sph2 = kids[keep], sph2[keep]
-        lb = self._box_lb(sph2, kids)
-        order = np.lexsort((sph2, lb, kids))
-        kids, sph2 = kids[order], sph2[order]
-        counts = np.bincount(kids - base, minlength=2 * k)
-        self.start = np.concatenate([self.start, self.pool.size + np.cumsum(counts) - counts])
-        self.length = np.concatenate([self.length, counts])
-        self.pool = np.concatenate([self.pool, sph2.astype(np.int32)])
-        self.live += int(counts.sum()) - int(plen.sum())
-        self.length[parents] = 0
-        if self.pool.size > 2 * self.live + 1024:
-            self._compact()
+        reach = sc.radii[sph] + rb[k]
+        pr, dc = self._cap_cells(w, dist, reach)
+        # the beam test: the direction cell's bounding cone (axis a, half-angle delta) meets the cap
+        # (axis w, half-angle alpha): angle(a, w) <= alpha + delta, with cos(alpha + delta) expanded
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sa = np.where(dist > reach, reach / np.where(dist > 0, dist, 1.0), 1.0)
+        ca = np.sqrt(np.maximum(1.0 - sa * sa, 0.0))
+        cosb = np.einsum("ij,ij->i", self.dir_axis[dc], w[pr])
+        thr = ca[pr] * self.dir_cos[dc] - sa[pr] * self.dir_sin[dc]  # cos(alpha + delta), alpha + delta < pi
+        beam = (dist[pr] <= reach[pr]) | (cosb >= dist[pr] * (thr - 1e-9))
+        pr, dc = pr[beam], dc[beam]
+        hc = k[pr] * D + dc  # local hypercube id: row of the new cell, direction cell
+        order = stable_argsort(key[pr], LB_STEPS + 2)
+        order = order[stable_argsort(hc[order], oc.size * D)]
+        entries, hc = sph[pr][order], hc[order]
+        offsets = np.zeros((oc.size, D + 1), np.int64)
+        offsets[:, 1:] = np.cumsum(np.bincount(hc, minlength=oc.size * D).reshape(oc.size, D), axis=1)
+        rows = self.offsets.shape[0]
+        start = np.r_[0, np.cumsum(offsets[:, -1])[:-1]] + self.pool.size
+        self.offsets = np.concatenate([self.offsets, (offsets + start[:, None]).astype(self.offsets.dtype)])
+        self.pool = np.concatenate([self.pool, entries.astype(self.pool.dtype)])
+        row = self.row.copy()
+        row[oc] = rows + np.arange(oc.size, dtype=np.int32)
+        self.row = row  # set last: readers see the cells built only once their lists are in place
 
-    def _compact(self) -> None:
-        """Drop the dead lists of split hypercubes from the pool (new arrays: readers keep theirs)."""
-        lens = self.length
-        entry = np.repeat(self.start, lens) + (np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens))
-        self.pool = self.pool[entry]
-        self.start = np.cumsum(lens) - lens
-
-    def _locate(self, face, pt5, snap):
-        """Leaf of each ray point (descend the binary trees: one loop step per depth level)."""
-        lo5, hi5, child, depth = snap
-        node = face.astype(np.int64)
-        while True:
-            c = child[node]
-            inner = np.flatnonzero(c >= 0)
-            if not inner.size:
-                return node
-            nd = node[inner]
-            dim = depth[nd].astype(np.int64) % 5
-            mid = (lo5[nd, dim] + hi5[nd, dim]) / 2
-            node[inner] = c[inner] + (pt5[inner, dim] >= mid)
-
-    def leaf_count(self) -> int:
-        return int(np.sum(self.child < 0))
+    def hypercube_count(self) -> int:
+        """Hypercubes built so far (6 M^2 per origin cell built)."""
+        return int(self.offsets.shape[0] * self.D)
 
     def _structure_arrays(self):
-        return [self.lo5, self.hi5, self.face, self.depth, self.child, self.pool[: self.pool.size], self.start, self.length]
+        arrays = [self.row, self.offsets, self.pool, self.cx, self.cy, self.cz]
+        if self._tree is not None:
+            arrays += [self._tree.data, self._tree.indices]
+        return arrays
 
     def info(self) -> dict:
         out = super().info()
-        out.update(nodes=int(self.child.size), leaves=self.leaf_count(), candidates=int(self.live))
+        out.update(hypercubes=self.hypercube_count(), candidates=int(self.pool.size), cells=self.cells.tolist(),
+                   width=self.width.tolist(), H=self.H)
         return out
 
     # -- query -----------------------------------------------------------------------------------
@@ -179,55 +281,86 @@ class RayClassification(Accelerator):
         m, sc = len(rays), self.scene
         best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
         tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
-        o, d = rays.origins, rays.directions
-        t0, _, inbox = clip(o, d, self.root_lo, self.root_hi)
-        sel = np.flatnonzero(inbox) if sc.n else np.zeros(0, np.int64)
-        if not sel.size:
+        if not sc.n:
             return Hits(best_t, best_i, tests, steps)
-        t0 = t0[sel] * (1.0 - 1e-9)  # a lower bound of the entry distance, whatever its rounding
-        q = np.clip(o[sel] + t0[:, None] * d[sel], self.root_lo, self.root_hi)
-        face, u, v = face_uv(d[sel])
-        pt5 = np.column_stack([q, u, v])
-        cap, deep = int(self.options["max_candidates"]), int(self.options["max_depth"])
-        with self._lock:
-            while True:
-                snap = (self.lo5, self.hi5, self.child, self.depth)
-                leaf = self._locate(face, pt5, snap)
-                big = np.unique(leaf[(self.length[leaf] > cap) & (self.depth[leaf] < deep)])
-                if not big.size:
-                    break
-                self._split(big)
-            pool, start, length, lo5, hi5 = self.pool, self.start, self.length, self.lo5, self.hi5
-        steps[sel] = self.depth[leaf] + 1
-        self._scan(rays, sel, t0, leaf, pool, start[leaf], length[leaf], lo5, hi5, best_t, best_i, tests)
+        o, d = rays.origins, rays.directions
+        t0, t1, inbox = clip(o, d, self.lo, self.hi)
+        idx = np.flatnonzero(inbox)
+        s = np.where(t0[idx] > 0, np.maximum(t0[idx] - self.pad, 0.0), 0.0)  # leg starts
+        t1 = t1[idx]
+        dc = cell_of(d[idx], self.M)[0]
+        while idx.size:
+            p = np.clip(o[idx] + s[:, None] * d[idx], self.lo, self.hi)
+            oc = self._cell_of_points(p)
+            if np.any(self.row[oc] < 0):
+                with self._lock:
+                    new = np.unique(oc[self.row[oc] < 0])
+                    if new.size:
+                        self._build_cells(new)
+            row, offsets, pool = self.row, self.offsets, self.pool
+            r = row[oc]
+            first, end = offsets[r, dc], offsets[r, dc + 1]
+            steps[idx] += 1
+            self._scan(rays, idx, s, oc, first, end, pool, best_t, best_i, tests)
+            # every sphere hit at t <= s + H is found: continue the others from s + H (inside the box)
+            s_next = s + self.H * (1.0 - 1e-9)
+            go = (best_t[idx] > s + self.H * (1.0 - 1e-9)) & (s_next <= t1)
+            idx, s, t1, dc = idx[go], s_next[go], t1[go], dc[go]
         return Hits(best_t, best_i, tests, steps)
 
-    def _scan(self, rays, sel, t0, leaf, pool, start, length, lo5, hi5, best_t, best_i, tests) -> None:
-        """Each ray walks its leaf's sorted list in doubling chunks, tests entries whose lower
-        bound (entry distance + box lb) is <= its best hit, and retires when the next one is not."""
-        sc, own = self.scene, rays.origin_sphere
-        pos, size = 0, 8
-        active = np.flatnonzero(length > 0)
-        tr, tl = [], []
-        while active.size:
-            take = np.minimum(length[active] - pos, size)
-            rl = np.repeat(active, take)
-            entry = np.repeat(start[active] + pos, take) + (np.arange(rl.size) - np.repeat(np.cumsum(take) - take, take))
-            sph = pool[entry].astype(np.int64)
-            lb = t0[rl] * (1.0 - 1e-9) + self._box_lb(sph, leaf[rl], lo5, hi5)
-            ray = sel[rl]
-            go = (lb <= best_t[ray]) & (sph != own[ray])
-            ray, sph, lb = ray[go], sph[go], lb[go]
-            t = pair_hits(rays.origins[ray], rays.directions[ray], sc.centres[sph], sc.radii[sph], self.dtype)
-            nearest(ray, t, sph, best_t, best_i)
-            tr.append(ray), tl.append(lb)
-            pos += size
-            size *= 2
-            nxt = active[length[active] > pos]
-            if nxt.size:
-                e = pool[start[nxt] + pos].astype(np.int64)
-                nxt = nxt[t0[nxt] * (1.0 - 1e-9) + self._box_lb(e, leaf[nxt], lo5, hi5) <= best_t[sel[nxt]]]
-            active = nxt
-        if tr:
-            ray, lb = np.concatenate(tr), np.concatenate(tl)
-            np.add.at(tests, ray[lb <= best_t[ray]], 1)
+    def _scan(self, rays, idx, s, oc, first, end, pool, best_t, best_i, tests) -> None:
+        """Rays idx walk their lists [first, end) in chunks of doubling size: entries with
+        s + lb <= best hit are tested, a ray retires once its chunk's last lb exceeds its best hit."""
+        sc, cen, rad = self.scene, self.scene.centres, self.scene.radii
+        off = s * (1.0 - 1e-12)
+        act = np.flatnonzero(end > first)
+        pos = first[act]
+        C = 16
+        while act.size:
+            for part in range(0, act.size, max(1, CHUNK_PAIRS // C)):
+                sub = act[part:part + max(1, CHUNK_PAIRS // C)]
+                keep = self._chunk(rays, idx[sub], off[sub], oc[sub], pos[part:part + sub.size], end[sub], C, pool,
+                                   best_t, best_i, tests)
+                act[part:part + sub.size] = np.where(keep, sub, -1)
+            pos = pos + C
+            live = act >= 0
+            act, pos = act[live], pos[live]
+            C = min(2 * C, 256)
+
+    def _chunk(self, rays, ray, off, oc, pos, end, C, pool, best_t, best_i, tests):
+        """One chunk of C list entries for each ray ``ray``: (rays, C) arrays, one axis at a time."""
+        sc = self.scene
+        ent = pos[:, None] + np.arange(C)[None, :]
+        valid = ent < end[:, None]
+        sph = pool[np.minimum(ent, end[:, None] - 1)].astype(np.intp)
+        cx, cy, cz, r = self.cx[sph], self.cy[sph], self.cz[sph], sc.radii[sph]
+        blo, bhi = self._cell_boxes(oc)
+        _, lb = _box_lb(cx, cy, cz, r, blo[:, None, :], bhi[:, None, :], self.tol, self.q)
+        lb += off[:, None]
+        bt = best_t[ray]
+        go = valid & (lb <= bt[:, None]) & (sph != rays.origin_sphere[ray][:, None])
+        o, d = rays.origins[ray], rays.directions[ray]
+        fx, fy, fz = o[:, 0:1] - cx, o[:, 1:2] - cy, o[:, 2:3] - cz
+        b = fx * d[:, 0:1]
+        b += fy * d[:, 1:2]
+        b += fz * d[:, 2:3]
+        ff = fx * fx
+        ff += fy * fy
+        ff += fz * fz
+        rr = r * r
+        # line pre-filter: the kernel's disc = r^2 - |f + b d|^2 ~ r^2 - ff + b^2 (b here is -kernel's b),
+        # and a hit needs the far root -b + sqrt(disc) >= 0, so b <= r; margins 1e-10 relative
+        hit = go & (rr - ff + b * b >= -1e-10 * (ff + rr)) & (b <= r + 1e-10 * (np.sqrt(ff) + r))
+        rows, cols = np.nonzero(hit)
+        T = np.full(sph.shape, np.inf)
+        if rows.size:
+            c = sc.centres[sph[rows, cols]]
+            T[rows, cols] = pair_hits(o[rows], d[rows], c, r[rows, cols], self.dtype)
+        tmin = T.min(axis=1)
+        imin = np.where(T == tmin[:, None], sph, np.iinfo(np.intp).max).min(axis=1)
+        bi = best_i[ray]
+        better = np.isfinite(tmin) & ((tmin < bt) | ((tmin == bt) & (imin < bi)))
+        bt = np.where(better, tmin, bt)
+        best_t[ray], best_i[ray] = bt, np.where(better, imin, bi)
+        tests[ray] += np.count_nonzero(go & (lb <= bt[:, None]), axis=1)
+        return (pos + C < end) & (lb[:, -1] <= bt)

@@ -67,17 +67,20 @@ def ray_coherence_surface(args):
 
 
 def ray_classification(args):
-    """Ray classification, c = 5 %, n = 20,000, 10^6 'volume' rays, lazy construction inside the
-    timed query (targets: <= 46.8 MB after the rays, >= 2e5 rays/s); N_I next to Table 5."""
+    """Ray classification, c = 5 %, n = 10,000 and 20,000, 10^6 'volume' rays, hypercubes = (pow2
+    origin cell, M x M direction cell), lazy construction inside the timed query (targets at 20k:
+    <= 46.8 MB after the rays, >= 2e5 rays/s); N_I next to Table 5."""
     m = 100000 if args.quick else 1000000
     out = []
     for n in ((10000,) if args.quick else (10000, 20000)):
         scene = poisson_scene(n=n, c=5.0, seed=1)
-        for model in ("volume", "surface"):
-            rays = random_rays(scene, m, model, seed=1)
-            acc = build("ray_classification", scene)
-            hits, sec = timed(acc, rays)
-            out.append(_paper(record(acc, scene, rays, hits, sec, leaves=acc.leaf_count(), note=model), TABLE5_C5))
+        rays = random_rays(scene, m, "volume", seed=1)
+        acc = build("ray_classification", scene)
+        hits, sec, cpu = _cpu_timed(acc, rays)
+        legs = float(hits.steps.mean())
+        out.append(_paper(record(acc, scene, rays, hits, sec, cpu_s=cpu, rays_per_cpu_s=m / cpu,
+                                 hypercubes=acc.hypercube_count(), entries=int(acc.pool.size), legs=legs,
+                                 note=f"volume; {legs:.2f} legs per ray; {m / cpu:.3g} rays per CPU s"), TABLE5_C5))
     return out
 
 

@@ -6,7 +6,7 @@ from hypothesis import given, settings, strategies as st
 
 from agreement import assert_same_hits, axis_rays, lattice_scene
 from raycomplex_addon.core import build, make_rays, poisson_scene, random_rays, user_scene
-from raycomplex_addon.core.direction_cube import face_uv
+from raycomplex_addon.core.direction_cube import cell_of
 from raycomplex_addon.core.kernel import pair_hits
 from raycomplex_addon.core.worst_cases import packed_scene
 
@@ -14,13 +14,13 @@ EDGE_DIRS = np.array([[1, 1, 1], [-1, 1, 1], [1, 1, 0], [0, -1, 1], [-0.0, 1, -0
 
 
 @settings(max_examples=20, deadline=None)
-@given(n=st.integers(0, 150), c=st.floats(1.0, 45.0), seed=st.integers(0, 10**6), cap=st.sampled_from([1, 8, 64]),
-       depth=st.sampled_from([0, 6, 30]))
-def test_agrees_with_naive_on_random_scenes(n, c, seed, cap, depth):
+@given(n=st.integers(0, 150), c=st.floats(1.0, 45.0), seed=st.integers(0, 10**6), M=st.sampled_from([1, 2, 5]),
+       horizon=st.sampled_from([0.2, 1.0, 3.0]))
+def test_agrees_with_naive_on_random_scenes(n, c, seed, M, horizon):
     scene = poisson_scene(n=n, c=c, seed=seed)
     for model in ("volume", "boundary", "eye") + (("surface",) if n else ()):
         rays = random_rays(scene, 300, model, seed=seed)
-        assert_same_hits(scene, rays, "ray_classification", max_candidates=cap, max_depth=depth, block=100)
+        assert_same_hits(scene, rays, "ray_classification", M=M, horizon=horizon, block=100)
 
 
 def test_hard_cases():
@@ -28,65 +28,89 @@ def test_hard_cases():
     dirs = np.concatenate([EDGE_DIRS, -EDGE_DIRS])
     for rays in (axis_rays(lat), make_rays(np.repeat(lat.centres[:8] + 1.5, len(dirs), 0), np.tile(dirs, (8, 1))),
                  random_rays(lat, 3000, "surface", seed=1)):
-        assert_same_hits(lat, rays, "ray_classification", max_candidates=4)
+        for M, h in ((1, 0.25), (3, 1.0), (4, 5.0)):
+            assert_same_hits(lat, rays, "ray_classification", M=M, horizon=h)
     dup = user_scene([[0, 0, 0], [0, 0, 0], [3, 0, 0], [1, 0.5, 0]], [1.0, 2.0, 1.0, 0.7])
-    assert_same_hits(dup, random_rays(dup, 2000, "surface", seed=1), "ray_classification", max_candidates=1)
+    assert_same_hits(dup, random_rays(dup, 2000, "surface", seed=1), "ray_classification", M=2, horizon=0.5)
     one = user_scene([[1.0, 2.0, 3.0]], 1.5)
-    far = make_rays(np.array([[100.0, 2, 3], [1, -50, 3], [1, 2, 3]]), np.array([[-1.0, 0, 0], [0, 1, 0], [1, 1, 1]]))
-    assert_same_hits(one, far, "ray_classification")  # origins outside the root box, and inside
+    far = make_rays(np.array([[100.0, 2, 3], [1, -50, 3], [1, 2, 3], [1, 2, 4.5]]),
+                    np.array([[-1.0, 0, 0], [0, 1, 0], [1, 1, 1], [0, 0, 1]]))
+    assert_same_hits(one, far, "ray_classification")  # origins outside the box, inside, on the surface
     empty = user_scene(np.zeros((0, 3)), np.zeros(0))
     assert np.all(build("ray_classification", empty).intersect(far).index == -1)
 
 
+def test_long_rays_continue_exactly_past_the_horizon():
+    """A short horizon forces many legs (continuations from the next origin cell along the ray)."""
+    scene = poisson_scene(n=600, c=2.0, seed=5)
+    rays = random_rays(scene, 3000, "boundary", seed=5)
+    acc, got, _ = assert_same_hits(scene, rays, "ray_classification", M=3, horizon=0.3)
+    assert got.steps.max() >= 5 and got.steps.mean() > 1.5
+
+
 def test_lazy_growth_and_memory():
     scene = poisson_scene(n=400, c=10.0, seed=1)
-    acc = build("ray_classification", scene, max_candidates=16)
-    assert acc.leaf_count() == 6
+    acc = build("ray_classification", scene, M=3)
+    assert acc.hypercube_count() == 0
     before = acc.memory_bytes
-    assert_same_hits(scene, random_rays(scene, 500, "volume", seed=1), "ray_classification", max_candidates=16)
-    acc.intersect(random_rays(scene, 500, "volume", seed=1))
-    assert acc.leaf_count() > 6 and acc.memory_bytes != before
-    leaves = acc.leaf_count()
-    acc.intersect(random_rays(scene, 500, "volume", seed=1))  # the same rays: nothing new to build
-    assert acc.leaf_count() == leaves
+    rays = random_rays(scene, 20, "volume", seed=1)
+    acc.intersect(rays)
+    assert 0 < acc.hypercube_count() < 0.5 * acc.row.size * acc.D  # only the cells the rays met
+    assert acc.memory_bytes > before
+    built, mem = acc.hypercube_count(), acc.memory_bytes
+    acc.intersect(rays)  # the same rays: nothing new to build
+    assert acc.hypercube_count() == built and acc.memory_bytes == mem
+    acc.intersect(random_rays(scene, 2000, "volume", seed=2))
+    assert acc.hypercube_count() > built
 
 
 def test_beam_test_never_drops_a_hittable_sphere():
-    """Rays drawn inside random leaves: every sphere the kernel says they hit is on the leaf's list."""
+    """Rays drawn inside random built hypercubes (origin in the cell, direction in the direction
+    cell): every sphere the kernel says they hit within the horizon is on the hypercube's list."""
     scene = poisson_scene(n=300, c=20.0, seed=4)
-    acc = build("ray_classification", scene, max_candidates=4, max_depth=25)
-    rays = random_rays(scene, 4000, "volume", seed=4)
-    acc.intersect(rays)
     rng = np.random.default_rng(0)
-    leaves = np.flatnonzero(acc.child < 0)
-    leaves = leaves[acc.depth[leaves] > 3]
-    for node in rng.choice(leaves, 60):
-        lo, hi = acc.lo5[node], acc.hi5[node]
-        u = rng.uniform(lo, hi, (500, 5))
-        axis, sign = acc.face[node] % 3, (-1.0 if acc.face[node] >= 3 else 1.0)
-        oth = [k for k in range(3) if k != axis]
-        d = np.empty((500, 3))
-        d[:, axis], d[:, oth[0]], d[:, oth[1]] = sign, u[:, 3], u[:, 4]
-        d /= np.linalg.norm(d, axis=1)[:, None]
-        o = u[:, :3]
-        listed = set(acc.pool[acc.start[node]:acc.start[node] + acc.length[node]].tolist())
-        t = pair_hits(np.repeat(o, scene.n, 0), np.repeat(d, scene.n, 0), np.tile(scene.centres, (500, 1)),
-                      np.tile(scene.radii, 500)).reshape(500, scene.n)
-        hit = set(np.flatnonzero(np.isfinite(t).any(0)).tolist())
-        assert hit <= listed
+    checked = 0
+    for M, h in ((1, 1.0), (3, 2.0), (6, 0.5)):
+        acc = build("ray_classification", scene, M=M, horizon=h)
+        acc.intersect(random_rays(scene, 2000, "volume", seed=4))
+        cells = np.flatnonzero(acc.row >= 0)
+        for oc in rng.choice(cells, 15):
+            lo, hi = acc._cell_boxes(np.array([oc]))
+            for dc in rng.choice(acc.D, 4):
+                face, iu, iv = dc // (M * M), (dc // M) % M, dc % M
+                k = 400
+                uv = np.column_stack([rng.uniform(iu, iu + 1, k), rng.uniform(iv, iv + 1, k)]) * (2.0 / M) - 1.0
+                uv[:8] = np.array([[iu, iv], [iu + 1, iv], [iu, iv + 1], [iu + 1, iv + 1]] * 2) * (2.0 / M) - 1.0
+                axis, sign = face % 3, (-1.0 if face >= 3 else 1.0)
+                oth = [a for a in range(3) if a != axis]
+                d = np.empty((k, 3))
+                d[:, axis], d[:, oth[0]], d[:, oth[1]] = sign, uv[:, 0], uv[:, 1]
+                d /= np.linalg.norm(d, axis=1)[:, None]
+                keep = cell_of(d, M)[0] == dc  # the ray's own cell (corners belong to one face only)
+                o = rng.uniform(lo[0] + acc.pad, hi[0] - acc.pad, (k, 3))
+                o[:8] = np.where(rng.random((8, 3)) < 0.5, lo[0] + acc.pad, hi[0] - acc.pad)  # cell corners
+                o, d = o[keep], d[keep]
+                r = acc.row[oc]
+                listed = set(acc.pool[acc.offsets[r, dc]:acc.offsets[r, dc + 1]].tolist())
+                t = pair_hits(np.repeat(o, scene.n, 0), np.repeat(d, scene.n, 0), np.tile(scene.centres, (len(o), 1)),
+                              np.tile(scene.radii, len(o))).reshape(len(o), scene.n)
+                hit = set(np.flatnonzero((t <= acc.H).any(0)).tolist())
+                assert hit <= listed, (M, h, oc, dc, sorted(hit - listed))
+                checked += len(hit)
+    assert checked > 200  # the check is not vacuous
 
 
 def test_worst_case_drives_n_i_up():
     means = []
     for n in (20, 80, 320):
         scene = packed_scene(n, spread=0.5)
-        _, got, _ = assert_same_hits(scene, random_rays(scene, 1000, "volume", seed=n), "ray_classification", max_depth=8)
+        _, got, _ = assert_same_hits(scene, random_rays(scene, 1000, "volume", seed=n), "ray_classification")
         means.append(got.tests.mean())
     assert means[1] > 2.5 * means[0] and means[2] > 2.5 * means[1]
 
 
 def test_bad_options():
     scene = poisson_scene(n=10, c=5.0, seed=1)
-    for bad in ({"max_candidates": 0}, {"max_depth": -1}):
+    for bad in ({"M": 0}, {"M": 1.5}, {"horizon": 0.0}, {"horizon": float("inf")}, {"horizon": "x"}):
         with pytest.raises(ValueError, match=list(bad)[0]):
             build("ray_classification", scene, **bad)
