@@ -59,7 +59,7 @@ ARGS = [
     (("--seed",), dict(type=int, default=1, help="peers: scene and ray seed")),
     (("--level",), dict(type=int, default=1, help="peers: icosphere level of the tessellated peers (20*4^L triangles)")),
     (("--naive-rays",), dict(type=int, default=None, help="peers: rays the naive reference answers (default ~5e8/n)")),
-    (("--bvh-rays",), dict(type=int, default=None, help="peers: rays the BVH tree casts (default: all)")),
+    (("--cap",), dict(default=None, help="peers: NAME=M[,NAME=M]: that contestant answers only the first M rays of its batch")),
     (("--repeat",), dict(type=int, default=1, help="peers: query timings, best of this many")),
     (("--algorithms",), dict(default=None, help="peers: comma-separated contestants (default: all; names as in the table)")),
     (("--blender-python",), dict(default=None, help="peers: the bpy wheel's python (default .venv/blender/bin/python)")),
@@ -115,6 +115,11 @@ def rss_bytes() -> int:
         return 0
 
 
+def progress(what: str, start: float) -> None:
+    """One line on stderr per contestant (a full run takes minutes)."""
+    print(f"[peers] {what}: {time.perf_counter() - start:.1f} s", file=sys.stderr, flush=True)
+
+
 def best_of(repeat: int, fn):
     best, out = np.inf, None
     for _ in range(max(1, repeat)):
@@ -126,10 +131,10 @@ def best_of(repeat: int, fn):
 
 def compare(index: np.ndarray, ref: np.ndarray) -> dict:
     """Agreement with the exact first hit on the reference's rays (the first len(ref) rays)."""
-    k = len(ref)
+    k = min(len(ref), len(index))
     if k == 0:
         return {"agreement": None, "hit_rate_diff": None, "reference_rays": 0}
-    mine = index[:k]
+    mine, ref = index[:k], ref[:k]
     return {"agreement": float(np.mean(mine == ref)), "hit_rate_diff": float(np.mean(mine >= 0) - np.mean(ref >= 0)),
             "reference_rays": k}
 
@@ -219,6 +224,23 @@ def contestants(args) -> list[str]:
     return wanted
 
 
+def caps(args) -> dict:
+    """``--cap NAME=M,...`` as {name: M}: a contestant too slow or too big for the whole batch
+    answers its first M rays (the same rays as everyone's first M)."""
+    out = {}
+    for item in (getattr(args, "cap", None) or "").split(","):
+        if not item.strip():
+            continue
+        name, _, value = item.partition("=")
+        try:
+            out[name.strip()] = int(value)
+        except ValueError:
+            raise ValueError(f"--cap wants NAME=M (M rays), got {item!r}") from None
+        if out[name.strip()] < 1:
+            raise ValueError(f"--cap: M must be >= 1, got {item!r}")
+    return out
+
+
 def one_run(args, n: int, c: float, m: int) -> list[dict]:
     level, seed, repeat = int(args.level), int(args.seed), int(args.repeat)
     from raycomplex_addon.core.tessellate import check_level
@@ -253,24 +275,33 @@ def one_run(args, n: int, c: float, m: int) -> list[dict]:
 
     rows = []
     names = contestants(args)
+    cap = caps(args)
+    start = time.perf_counter()
     reference("volume")
+    progress(f"n={scene.n} naive reference ({k} rays)", start)
     for name in names:
+        start = time.perf_counter()
         if name == "naive":
             continue
         if name in ("embree", "bvhtree"):
-            rows.append(peer(name, args, scene, batch("volume"), reference("volume")[0], base, level, repeat))
+            rows.append(peer(name, args, scene, batch("volume")[:cap.get(name, m)], reference("volume")[0], base, level, repeat, m))
+            progress(f"n={scene.n} {name}", start)
             continue
         model = ALGORITHMS[name].DEFAULT_ORIGINS if name in ALGORITHMS else "volume"
         try:
-            rec = run_project(name, scene, batch(model), repeat)
+            rec = run_project(name, scene, batch(model)[:cap.get(name, m)], repeat)
         except Exception as exc:  # an algorithm still being written must not stop the others
             rows.append(skipped(name, f"failed: {type(exc).__name__}: {exc}"[:160], {**base, "origins": model}))
             continue
         ref = reference(model)[0]
         rec.update(compare(rec.pop("_index"), ref))
-        if model != "volume":
-            rec["note"] = f"own '{model}' batch (not the volume rays)"
+        notes = [f"own '{model}' batch (not the volume rays)"] if model != "volume" else []
+        if name in cap and cap[name] < m:
+            notes.append(f"first {cap[name]} rays")
+        if notes:
+            rec["note"] = "; ".join(notes)
         rows.append({**base, **rec})
+        progress(f"n={scene.n} {name}", start)
     if "naive" in names:
         rows.insert(0, {**base, **refs["volume"][1]})
     for model, (_, rec) in refs.items():
@@ -284,7 +315,7 @@ def one_run(args, n: int, c: float, m: int) -> list[dict]:
     return rows
 
 
-def peer(name: str, args, scene, rays, ref, base: dict, level: int, repeat: int) -> dict:
+def peer(name: str, args, scene, rays, ref, base: dict, level: int, repeat: int, batch_size: int) -> dict:
     meta = {**base, "origins": rays.model, "level": level}
     if name == "embree":
         try:
@@ -300,12 +331,13 @@ def peer(name: str, args, scene, rays, ref, base: dict, level: int, repeat: int)
         tris = scene.n * triangles_per_sphere(level)
         if tris > BVH_TRIANGLE_LIMIT:
             return skipped(name, f"{tris} triangles > {BVH_TRIANGLE_LIMIT} (Python lists would not fit in memory)", meta)
-        m = min(len(rays), int(args.bvh_rays)) if args.bvh_rays else len(rays)
         try:
-            rec = run_bvhtree(scene, rays[:m], level, repeat, py)
+            rec = run_bvhtree(scene, rays, level, repeat, py)
         except RuntimeError as exc:
             return skipped(name, str(exc)[:200], meta)
-        note = f"icosphere level {level}, Python loop, 1 thread" + ("" if m == len(rays) else f", first {m} rays")
+        note = f"icosphere level {level}, Python loop, 1 thread"
+    if rec["rays"] < batch_size:
+        note += f", first {rec['rays']} rays"
     rec.update(compare(rec.pop("_index"), ref))
     return {**meta, **rec, "note": note}
 

@@ -23,7 +23,7 @@ HAVE_EMBREE = importlib.util.find_spec("embreex") is not None
 
 
 def namespace(**kw):
-    base = dict(n=None, c=None, rays=None, seed=1, level=1, naive_rays=None, bvh_rays=None, repeat=1,
+    base = dict(n=None, c=None, rays=None, seed=1, level=1, naive_rays=None, cap=None, repeat=1,
                 algorithms=None, blender_python=None, scaling=False, out=None, quick=False)
     return argparse.Namespace(**{**base, **kw})
 
@@ -108,9 +108,12 @@ def test_absent_peers_give_a_row_with_the_reason(monkeypatch, tmp_path):
 
 
 def test_naive_reference_on_a_prefix_and_bad_arguments():
-    rows = peers.one_run(namespace(algorithms="naive,octree", naive_rays=100), 200, 5.0, 700)
-    naive, octree = rows
+    rows = peers.one_run(namespace(algorithms="naive,octree,grid", naive_rays=100, cap="grid=50"), 200, 5.0, 700)
+    naive, octree, grid = rows
     assert naive["rays"] == 100 and octree["rays"] == 700 and octree["reference_rays"] == 100
+    assert grid["rays"] == 50 and grid["reference_rays"] == 50 and "first 50 rays" in grid["note"]
+    with pytest.raises(ValueError, match="--cap"):
+        peers.one_run(namespace(cap="grid=many"), 100, 5.0, 10)
     with pytest.raises(ValueError, match="no-such"):
         peers.one_run(namespace(algorithms="grid,no-such"), 100, 5.0, 10)
     with pytest.raises(ValueError, match="level"):
