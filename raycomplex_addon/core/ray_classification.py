@@ -63,6 +63,7 @@ import threading
 
 import numpy as np
 
+from ._optional import scipy_spatial
 from .accelerator import Accelerator, Hits, Option, register
 from .direction_cube import all_cells, cell_cones, cell_of
 from .grid import PAD, index_dtype, pow2_cells, stable_argsort
@@ -100,6 +101,9 @@ class RayClassification(Accelerator):
     COMMON = {**Accelerator.COMMON, "block": Option(32768, int, "rays per block")}
     DEFAULT_ORIGINS = "volume"
 
+    def _load_libraries(self) -> None:
+        scipy_spatial("ray classification")
+
     def _build(self) -> None:
         M, h = self.options["M"], self.options["horizon"]
         if isinstance(M, bool) or not isinstance(M, (int, np.integer)) or M < 1:
@@ -131,7 +135,7 @@ class RayClassification(Accelerator):
         self._lock = threading.Lock()
         self._tree = None
         if sc.n:
-            from scipy.spatial import cKDTree
+            cKDTree = scipy_spatial("ray classification").cKDTree
             self._tree = cKDTree(sc.centres)
         # built origin cells: ``row`` per origin cell (-1: not built), per built cell the D + 1 list
         # offsets of its hypercubes into ``pool`` (the lists, sorted by (lb, index))

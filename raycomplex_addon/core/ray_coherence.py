@@ -65,6 +65,7 @@ import threading
 import numpy as np
 
 from ._validate import as_finite_array
+from ._optional import scipy_spatial
 from .accelerator import Accelerator, Hits, Option, register
 from .direction_cube import all_cells, cell_cones, cell_of, cone_covers, cone_meets
 from .kernel import nearest, pair_hits
@@ -105,6 +106,9 @@ class RayCoherence(Accelerator):
     _truncate_eye = True  # the coverage truncation of the eye cube (tests switch it off to compare)
 
     # -- build -------------------------------------------------------------------------------------
+    def _load_libraries(self) -> None:
+        scipy_spatial("ray coherence")
+
     def _build(self) -> None:
         sc = self.scene
         for key in ("N", "list_size"):
@@ -144,7 +148,7 @@ class RayCoherence(Accelerator):
         self.horizon = np.full(n, np.inf)
         if n < 2 or K == 0:
             return
-        from scipy.spatial import cKDTree
+        cKDTree = scipy_spatial("ray coherence").cKDTree
         tree = cKDTree(sc.centres)
         q = min(K + 1, n)
         step = 20000
@@ -176,7 +180,7 @@ class RayCoherence(Accelerator):
         dist = _dist(self.eye[None, :], sc.centres) if sc.n else np.zeros(0)
         lb = np.maximum(dist - sc.radii, 0.0) - self.tol
         if sc.n:
-            from scipy.spatial import cKDTree
+            cKDTree = scipy_spatial("ray coherence").cKDTree
             tree = cKDTree(axes)
             with np.errstate(divide="ignore", invalid="ignore"):
                 alpha = np.arcsin(np.clip(np.where(dist > 0, sc.radii / np.where(dist > 0, dist, 1), 1.0), 0, 1))

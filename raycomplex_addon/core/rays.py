@@ -166,10 +166,9 @@ def _outside(scene: Scene, k: int, rng: np.random.Generator):
 
 def point_in_spheres(scene: Scene):
     """A function telling, for points (m, 3), whether each lies inside (or on) some sphere."""
-    try:
-        from scipy.spatial import cKDTree
-    except ImportError as exc:  # Blender ships numpy only; the extension carries scipy (issue 4)
-        raise ImportError("the 'outside' origin model needs scipy (scipy.spatial.cKDTree); install scipy") from exc
+    from ._optional import scipy_spatial
+
+    cKDTree = scipy_spatial("the 'outside' origin model").cKDTree
     tree = cKDTree(scene.centres)
     rmax = float(scene.radii.max())
 

@@ -74,6 +74,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import voronoi_cells as vc
+from . import _optional
 from .accelerator import Accelerator, Hits, Option, register
 from .kernel import candidate_pairs, nearest, pair_hits
 from .rays import Rays
@@ -86,13 +87,8 @@ CHUNK = 1 << 20  # (ray, sphere) or (pair, plane) entries processed at once: bou
 
 
 def scipy_spatial():
-    """``scipy.spatial``, or an ImportError that says what needs it."""
-    try:
-        import scipy.spatial as spatial
-    except ImportError as exc:  # Blender ships numpy only: the extension carries scipy wheels
-        raise ImportError("the Voronoi method needs scipy (scipy.spatial: Delaunay, cKDTree); "
-                          "install scipy, or use an algorithm that needs numpy only (grid, octree, naive)") from exc
-    return spatial
+    """``scipy.spatial``, or an ImportError that says the Voronoi method needs it."""
+    return _optional.scipy_spatial("the Voronoi method")
 
 
 def unique_rows(c: np.ndarray):
