@@ -102,7 +102,7 @@ class RayCoherence(Accelerator):
         "lazy": Option(True, _parse_bool, "build the eye cube on the first eye ray (else at build time)"),
     }
     COMMON = {**Accelerator.COMMON, "block": Option(65536, int, "rays per block (sphere rays: in sub-blocks of 4096)")}
-    DEFAULT_ORIGINS = "surface"
+    DEFAULT_ORIGINS = "eye"  # the protocol closest to Table 4 (module docstring); "surface" works too
     _truncate_eye = True  # the coverage truncation of the eye cube (tests switch it off to compare)
 
     # -- build -------------------------------------------------------------------------------------

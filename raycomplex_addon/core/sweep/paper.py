@@ -59,7 +59,8 @@ def paper_tables() -> dict[int, dict]:
 
 def table_origins(algorithm: str) -> str:
     """The origin model of the tables: uniform in the cube (``volume``) where the algorithm answers
-    such rays, else its own default (ray coherence answers rays leaving sphere surfaces)."""
+    such rays, else its own default (ray coherence: rays from the eye, the protocol closest to Table 4;
+    it answers rays leaving sphere surfaces too)."""
     return PROTOCOL["origins"] if accepts(algorithm, PROTOCOL["origins"]) else ALGORITHMS[algorithm].DEFAULT_ORIGINS
 
 
