@@ -77,7 +77,12 @@ def accuracy_table(rows: list[dict]) -> str:
 
 # --------------------------------------------------------------------------- plots
 def _plt():
-    import matplotlib
+    """matplotlib.pyplot on the Agg backend, or None where matplotlib is not installed (Blender ships
+    without it): every plot function then draws nothing and returns False, and reports say so."""
+    try:
+        import matplotlib
+    except ImportError:
+        return None
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
     return plt
@@ -99,6 +104,8 @@ def plot_vs_n(rows: list[dict], path: Path, y: str, ylabel: str, err: str | None
     if not rows:
         return False
     plt = _plt()
+    if plt is None:
+        return False
     panels = defaultdict(list)
     for r in rows:
         panels[series_key(r)].append(r)
@@ -137,6 +144,8 @@ def plot_accuracy(rows: list[dict], path: Path, title: str = "accuracy against t
     if not rows:
         return False
     plt = _plt()
+    if plt is None:
+        return False
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     for r in rows:
         tr = r["trajectory"]
@@ -155,15 +164,12 @@ def plot_accuracy(rows: list[dict], path: Path, title: str = "accuracy against t
 def write_plots(out, rows: list[dict]) -> list[str]:
     plots = Path(out) / "plots"
     made = []
-    try:
-        if plot_vs_n(rows, plots / "n_i_vs_n.png", "N_I_mean", "N_I (tests per ray)", "N_I_ci95", "N_I against n (dotted: paper)"):
-            made.append("n_i_vs_n.png")
-        if plot_vs_n(rows, plots / "memory_vs_n.png", "memory_mb", "memory [MB]", None, "memory against n (dotted: paper)"):
-            made.append("memory_vs_n.png")
-        if plot_accuracy(rows, plots / "accuracy_vs_time.png"):
-            made.append("accuracy_vs_time.png")
-    except ImportError:  # matplotlib missing (the Blender lane has no matplotlib): the report says so
-        return []
+    if plot_vs_n(rows, plots / "n_i_vs_n.png", "N_I_mean", "N_I (tests per ray)", "N_I_ci95", "N_I against n (dotted: paper)"):
+        made.append("n_i_vs_n.png")
+    if plot_vs_n(rows, plots / "memory_vs_n.png", "memory_mb", "memory [MB]", None, "memory against n (dotted: paper)"):
+        made.append("memory_vs_n.png")
+    if plot_accuracy(rows, plots / "accuracy_vs_time.png"):
+        made.append("accuracy_vs_time.png")
     return made
 
 
