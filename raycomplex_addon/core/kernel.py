@@ -49,21 +49,20 @@ def candidate_pairs(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: np.ndarray, 
     Inputs may be shifted by any common point (it improves the margin).  With o, c expanded,
     disc ~ r^2 - (|o|^2 - 2 o.c + |c|^2) + b^2 and b = d.c - d.o.  Each 3-term product and the sums
     carry a rounding error of at most ~17 eps (|o| + |c| + r)^2 in disc and ~5 eps (|o| + |c|) in b
-    (standard dot-product bounds, any summation order); the filter keeps pairs within twice that of
-    the hit conditions disc >= 0 and b >= -r (the far root b + sqrt(disc) is >= 0 only then)."""
+    (standard dot-product bounds, any summation order; the products below have 4 and 5 terms, which
+    stays within the same bound); the filter keeps pairs within twice that of the hit conditions
+    disc >= 0 and b >= -r (the far root b + sqrt(disc) is >= 0 only then)."""
     eps = np.finfo(dtype).eps
-    big = float(np.sqrt(np.max(np.einsum("ij,ij->i", o, o), initial=0.0))) + float(
-        np.sqrt(np.max(np.einsum("ij,ij->i", c, c), initial=0.0))) + float(np.max(r, initial=0.0))
-    od = np.einsum("ij,ij->i", o, d)
-    b = d @ c.T
-    b -= od[:, None]
-    keep_b = b >= -(r[None, :] + 10.0 * eps * big)
+    oo, cc = np.einsum("ij,ij->i", o, o), np.einsum("ij,ij->i", c, c)
+    big = float(np.sqrt(np.max(oo, initial=0.0))) + float(np.sqrt(np.max(cc, initial=0.0))) + float(np.max(r, initial=0.0))
+    # two augmented products, so that each full (rays x spheres) pass does one thing:
+    # b = [d, d.o] . [c, -1] and g = [2o, -|o|^2, 1] . [c, 1, r^2 - |c|^2], disc ~ b^2 + g
+    ones_b, ones_k = np.ones((o.shape[0], 1)), np.ones((c.shape[0], 1))
+    b = np.hstack([d, np.einsum("ij,ij->i", o, d)[:, None]]) @ np.hstack([c, -ones_k]).T
+    keep = b >= -(r[None, :] + 10.0 * eps * big)
     b *= b
-    b += (r * r - np.einsum("ij,ij->i", c, c))[None, :]
-    b += 2.0 * (o @ c.T)
-    b -= np.einsum("ij,ij->i", o, o)[:, None]
-    keep = b >= -34.0 * eps * big * big
-    keep &= keep_b
+    b += np.hstack([2.0 * o, -oo[:, None], ones_b]) @ np.hstack([c, ones_k, (r * r - cc)[:, None]]).T
+    keep &= b >= -34.0 * eps * big * big
     return np.nonzero(keep)
 
 
