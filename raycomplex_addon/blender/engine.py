@@ -85,6 +85,7 @@ def scene_from_spec(spec: dict, rebuild=None):
 # --------------------------------------------------------------------------- algorithms
 # Answer bundles of coherent rays; one ray at a time takes them 0.05 to 0.4 s: shot when listed.
 BATCH_ONLY = ("ray_classification", "ray_coherence")
+SHOT_CHUNK = 1 << 17  # naive's spheres per chunk for a single ray (one dense pass up to 131072 spheres)
 
 
 def algorithm_names(settings) -> list[str]:
@@ -138,6 +139,8 @@ def shoot(spec: dict, settings, origin, direction, origin_sphere: int = -1, rebu
     out = []
     for name in algorithm_names(settings):
         options = algorithm_options(settings, name, eye=o)
+        if name == "naive":  # one ray: the whole scene in one chunk (how, never what, it answers)
+            options["chunk"] = SHOT_CHUNK
         acc = structure(spec, name, options, rebuild)
 
         def run(acc=acc):

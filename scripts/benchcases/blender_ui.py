@@ -72,9 +72,9 @@ def scatter(args):
         dg = bpy.context.evaluated_depsgraph_get()
         dg.update()
         obj = addon.blender.scene_build.spheres_of_scene(bpy.context.scene)
-        ev = obj.evaluated_get(dg)
+        obj.evaluated_get(dg)
         t2 = time.perf_counter()
-        assert len(ev.data.vertices) == n
+        assert len(obj.data.vertices) == n
         out.append(_record("blender-scatter", n, t2 - t0, operator_s=t1 - t0, depsgraph_s=t2 - t1, attempt=attempt,
                            target_s=1.5))
     return out

@@ -85,6 +85,7 @@ def _tick():
             bpy.context.scene.cursor.rotation_euler = (2.5, 0.3, 0.6)
             state["shoot"] = sorted(bpy.ops.raycomplex.shoot_ray())
             state["show_grid_cells"] = sorted(bpy.ops.raycomplex.show_grid_cells())
+            state["measure"] = sorted(bpy.ops.raycomplex.measure(rays=300))  # the table and plot panels draw too
         state["results"] = {r.algorithm: [int(r.n_i), int(r.steps), r.hit] for r in s.results}
         r3d = area.spaces.active.region_3d
         r3d.view_distance = 60.0

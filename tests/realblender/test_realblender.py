@@ -96,6 +96,9 @@ def test_real_ui_tab_scatter_shoot_screenshot(out):
     assert gui["enabled"] and gui["tab"] == gui["tab_final"] == "RayComplex"
     assert gui["scatter"] == gui["shoot"] == gui["show_grid_cells"] == ["FINISHED"]
     assert gui["live_timer"]
+    assert gui["measure"] == ["FINISHED"]
+    log = (out / "gui.log").read_text()
+    assert "Traceback" not in log and "Error" not in log, log[-3000:]  # panels drew without errors
     hits = {v[2] for v in gui["results"].values()}
     assert len(hits) == 1  # every algorithm agrees on the first hit
     png = out / "window_scatter_shoot.png"

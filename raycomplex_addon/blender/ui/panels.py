@@ -112,7 +112,6 @@ class RAYCOMPLEX_PT_presets(_Panel, bpy.types.Panel):
     bl_idname = "RAYCOMPLEX_PT_presets"
     bl_label = "Teaching Presets"
     bl_parent_id = "RAYCOMPLEX_PT_main"
-    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         s = context.scene.raycomplex
@@ -131,7 +130,6 @@ class RAYCOMPLEX_PT_results(_Panel, bpy.types.Panel):
     bl_idname = "RAYCOMPLEX_PT_results"
     bl_label = "Measure and Sweep"
     bl_parent_id = "RAYCOMPLEX_PT_main"
-    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         s = context.scene.raycomplex
