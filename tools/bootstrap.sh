@@ -2,7 +2,7 @@
 # RayComplex set-up and entry points: the README's two set-up commands, and the benchmark's.
 #
 #   bash tools/bootstrap.sh main   set everything up, then run the main job
-#                                  (.venv/core/bin/python scripts/sweep.py -- demo)
+#                                  (scripts/sweep.py -- paper --quick: the paper's Tables 3-6, reduced)
 #   bash tools/bootstrap.sh test   set everything up, then run every test lane
 #   bash tools/bootstrap.sh peers [ARGS]
 #                                  set everything up, add the benchmark peers (requirements/peers.txt,
@@ -41,7 +41,7 @@ usage() {
     cat <<'EOF'
 usage: bash tools/bootstrap.sh main|test|peers [ARGS]
 
-  main   set up everything, then run the main job: scripts/sweep.py -- demo
+  main   set up everything, then run the main job: scripts/sweep.py -- paper --quick
   test   set up everything, then run all tests (core lane and Blender lane)
   peers  set up everything and the benchmark peers (embreex into .venv/core), then run
          scripts/bench.py -- peers ARGS (e.g. --n 100000 --c 5 --rays 1000000)
@@ -167,8 +167,8 @@ ensure_peers() {
 # --------------------------------------------------------------------------- jobs
 run_main() {
     [ -f scripts/sweep.py ] || die "scripts/sweep.py is missing"
-    log "main: .venv/core/bin/python scripts/sweep.py -- demo"
-    PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}" exec "$CORE_VENV/bin/python" scripts/sweep.py -- demo
+    log "main: .venv/core/bin/python scripts/sweep.py -- paper --quick --out results/paper-quick"
+    PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}" exec "$CORE_VENV/bin/python" scripts/sweep.py -- paper --quick --out results/paper-quick
 }
 
 run_peers() {
