@@ -351,15 +351,19 @@ def plot_scaling(rows: list[dict], out: Path) -> list[Path]:
     paths = []
     for key, label in (("build_s", "build [s]"), ("memory_bytes", "memory [bytes]"), ("rays_per_s", "rays per second")):
         fig, ax = plt.subplots(figsize=(6.4, 4.4))
-        names = list(dict.fromkeys(r["algorithm"] for r in rows))
-        for name in names:
-            pts = sorted((r["n"], r[key]) for r in rows if r["algorithm"] == name and r.get(key) and r.get("origins") == "volume")
+        # one curve per contestant and origin model (the naive reference of an eye batch is left out)
+        names = list(dict.fromkeys((r["algorithm"], r.get("origins")) for r in rows
+                                   if r["algorithm"] != "naive" or r.get("origins") == "volume"))
+        for j, (name, origins) in enumerate(names):  # colour j: the same curve, the same colour, in all plots
+            pts = sorted((r["n"], r[key]) for r in rows
+                         if r["algorithm"] == name and r.get("origins") == origins and r.get(key))
             if key == "build_s" and name == "naive":
                 continue
             if pts:
                 x, y = zip(*pts)
                 peer_style = name in ("embree", "bvhtree")
-                ax.loglog(x, y, "--s" if peer_style else "-o", label=name + (" (peer)" if peer_style else ""))
+                curve = name + (" (peer)" if peer_style else "") + ("" if origins == "volume" else f" ({origins} rays)")
+                ax.loglog(x, y, "--s" if peer_style else "-o", color=f"C{j % 10}", label=curve)
         ax.set_xlabel("n (spheres), c = 5 %")
         ax.set_ylabel(label)
         ax.set_title(f"{label} against n: project algorithms and peers")
