@@ -134,6 +134,9 @@ def ablations(out, seed, small, workers, progress) -> dict:
     return {"title": "Deviations explained: one effect at a time", "text": "\n".join(text), "rows": all_rows}
 
 
+MEMORY_BUDGET = 1e9  # bytes of a structure above which growth() stops increasing n (24 GB machines)
+
+
 def growth(out, seed, small, workers, progress) -> dict:
     """Fitted log-log slopes in n (Tables 1 and 2)."""
     rays = 1000 if small else 20000
@@ -154,6 +157,14 @@ def growth(out, seed, small, workers, progress) -> dict:
                     if prev and prev[-1]["build_s"] + prev[-1]["query_s"] > budget:
                         skipped.append(f"{alg} {kind} {case or ''} n={n}: skipped (previous n took "
                                        f"{prev[-1]['build_s'] + prev[-1]['query_s']:.0f} s > {budget:.0f} s)")
+                        continue
+                    # worst-case structures grow like n^2 (Table 2): extrapolate quadratically, and
+                    # skip a size whose structure alone would pass the budget (build temporaries
+                    # take several times more)
+                    if prev and prev[-1]["memory_bytes"] * (n / prev[-1]["n"]) ** 2 > MEMORY_BUDGET:
+                        skipped.append(f"{alg} {kind} {case or ''} n={n}: skipped (memory ~n^2 from "
+                                       f"{prev[-1]['memory_bytes'] / 1e6:.0f} MB at n={prev[-1]['n']} would pass "
+                                       f"{MEMORY_BUDGET / 1e9:.0f} GB)")
                         continue
                     sc = {"kind": kind, "c": 10.0 if kind == "poisson" else None, "rho": None, "n": n, "count": "fixed",
                           "free_eye": origins == "eye" and kind == "poisson", "radii": [1.0], "proportions": None,
