@@ -115,3 +115,11 @@ def main():
 
 if __name__ == "__main__":
     main()
+    if "bpy" in sys.modules and not sys.modules["bpy"].app.binary_path:
+        # the bpy wheel can hang at process exit (a delayed-close thread waits on a condition
+        # variable its global destructor destroys): leave without the C exit handlers
+        import os
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
