@@ -47,7 +47,9 @@ class Parser(argparse.ArgumentParser):
 def measure_parser(algorithm: str | None) -> Parser:
     p = Parser(prog="sweep.py measure", description="Measure one algorithm on one Poisson scene.")
     p.add_argument("--algorithm", required=True, choices=sorted(ALGORITHMS))
-    p.add_argument("--c", type=float, required=True, help="occupancy [%%], in (0, 100)")
+    # --occupancy is the spelling that works under Blender too: Cycles parses the arguments after --
+    # with abbreviations and takes --c for its own --cycles-* options
+    p.add_argument("--c", "--occupancy", dest="c", type=float, required=True, help="occupancy [%%], in (0, 100)")
     p.add_argument("--n", type=int, required=True, help="number of spheres (expected number for --count poisson)")
     p.add_argument("--rays", type=int, required=True)
     p.add_argument("--seed", type=int, default=0)

@@ -8,6 +8,7 @@ session fixture ``bpy_module``; tests that need a fresh Blender use subprocesses
 
 import importlib.util
 import os
+import sys
 import shutil
 import tempfile
 from pathlib import Path
@@ -39,8 +40,23 @@ def pytest_report_header(config):
     return f"raycomplex blender lane: {state}; HOME={_ISOLATED}"
 
 
+_EXIT = {"status": 0}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT["status"] = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config):
     shutil.rmtree(_ISOLATED, ignore_errors=True)
+    if "bpy" in sys.modules:
+        # The bpy wheel can hang at interpreter exit (GlobalState's destructor waiting for its
+        # delayed-close thread; seen twice under gdb): the reports are written by now, so leave
+        # without running bpy's exit handlers.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT["status"])
 
 
 def _load_build_extension():

@@ -26,17 +26,12 @@ blender -b --factory-startup --python-exit-code 1 --python "$SRC/tests/realblend
 step "sweep.py run"
 blender -b --factory-startup --python-exit-code 1 -P "$SRC/scripts/sweep.py" -- run "$SRC/tests/realblender/spec.toml" \
     --out /tmp/sweep-out --workers 1 --quiet >"$OUT/run.log" 2>&1 && echo 0 >"$OUT/run.rc" || echo $? >"$OUT/run.rc"
-# Blender does not put the script's folder on sys.path (sweep.py imports _cli from it): the same
-# run with scripts/ on PYTHONPATH, which Blender reads with --python-use-system-env.
-PYTHONPATH="$SRC/scripts" blender -b --factory-startup --python-use-system-env --python-exit-code 1 \
-    -P "$SRC/scripts/sweep.py" -- run "$SRC/tests/realblender/spec.toml" --out /tmp/sweep-out --workers 1 --quiet \
-    >"$OUT/run_syspath.log" 2>&1 && echo 0 >"$OUT/run_syspath.rc" || echo $? >"$OUT/run_syspath.rc"
 cp /tmp/sweep-out/results.json "$OUT/run_results.json" 2>/dev/null || true
 step "sweep.py measure"
-# Blender's Cycles add-on parses the arguments after `--` too (argparse, abbreviations allowed):
-# `--c` is then ambiguous with its --cycles-* options. Recorded, not fatal here; the host test asserts.
+# Blender's Cycles add-on parses the arguments after `--` too (argparse, abbreviations allowed) and
+# takes `--c` for its --cycles-* options: under Blender the occupancy is spelt --occupancy.
 blender -b --factory-startup --python-exit-code 1 -P "$SRC/scripts/sweep.py" -- measure --algorithm grid \
-    --c 10 --n 2000 --rays 500 --seed 3 --format json >"$OUT/measure.raw" 2>"$OUT/measure.log" \
+    --occupancy 10 --n 2000 --rays 500 --seed 3 --format json >"$OUT/measure.raw" 2>"$OUT/measure.log" \
     && echo 0 >"$OUT/measure.rc" || echo $? >"$OUT/measure.rc"
 step "background operators"
 blender -b --factory-startup --python-exit-code 1 --python "$SRC/tests/realblender/background.py" -- "$OUT/background.json" \

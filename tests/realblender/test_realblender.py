@@ -73,7 +73,7 @@ def test_operators_in_real_blender_match_the_host_core(out):
 def test_headless_sweep_matches_the_host_runner(out):
     from raycomplex_addon.core.sweep import Runner, parse_file
 
-    assert (out / "run_syspath.rc").read_text().strip() == "0", (out / "run_syspath.log").read_text()[-2000:]
+    assert (out / "run.rc").read_text().strip() == "0", (out / "run.log").read_text()[-2000:]
     rows = load(out, "run_results.json")
     spec = parse_file(HERE / "spec.toml")
     want = {c.scene["c"]: Runner().measure(c) for c in spec.cells}
@@ -83,11 +83,13 @@ def test_headless_sweep_matches_the_host_runner(out):
         assert row["hit_rate"] == want[row["c"]]["hit_rate"]
 
 
-@pytest.mark.xfail(strict=True, reason="scripts/sweep.py under real Blender: its folder is not on sys.path "
-                   "(import _cli fails), and Cycles' own argparse of the arguments after -- finds --c ambiguous")
 def test_documented_headless_commands(out):
+    """`blender -b --python-exit-code 1 -P scripts/sweep.py -- run|measure ...` as the README gives them
+    (with --occupancy: Cycles' own argument parser claims --c under Blender)."""
     assert (out / "run.rc").read_text().strip() == "0"
-    assert (out / "measure.rc").read_text().strip() == "0"
+    assert (out / "measure.rc").read_text().strip() == "0", (out / "measure.log").read_text()[-2000:]
+    rec = json.loads((out / "measure.raw").read_text().strip().splitlines()[-1])
+    assert rec["algorithm"] == "grid" and rec["n"] == 2000 and rec["rays"] == 500 and rec["c"] == pytest.approx(10)
 
 
 def test_real_ui_tab_scatter_shoot_screenshot(out):
