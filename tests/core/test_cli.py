@@ -83,3 +83,10 @@ def test_scripts_run_without_their_folder_on_sys_path(script, tmp_path):
                        env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
     assert p.returncode == 0, p.stderr
     assert "usage" in (p.stdout + p.stderr).lower() or "commands" in p.stdout.lower()
+
+
+def test_occupancy_is_also_spelt_out():
+    """--occupancy is the spelling that works under Blender (whose Cycles add-on claims --c)."""
+    a = json.loads(run("sweep.py", "measure", "--algorithm", "naive", "--occupancy", "10", "--n", "300", "--rays", "50", "--format", "json").stdout)
+    b = json.loads(run("sweep.py", "measure", "--algorithm", "naive", "--c", "10", "--n", "300", "--rays", "50", "--format", "json").stdout)
+    assert a["c"] == b["c"] == pytest.approx(10) and a["hit_rate"] == b["hit_rate"]
