@@ -171,7 +171,10 @@ def growth(out, seed, small, workers, progress) -> dict:
                           "eye": None, "case": case,
                           "seed": seed}
                     cell = _cell(alg, {}, 10.0, n, seed, origins, rays, meta={"growth": kind}, scene=sc)
-                    rows += _run(out, f"growth-{alg}", [cell], workers, progress)
+                    try:
+                        rows += _run(out, f"growth-{alg}", [cell], workers, progress)
+                    except MemoryError as exc:  # a worst-case build can ask for more than the machine has
+                        skipped.append(f"{alg} {kind} {case or ''} n={n}: skipped ({type(exc).__name__}: {exc})")
     fits = []
     for alg in sorted(ALGORITHMS):
         for kind, case in (("poisson", None), ("worst", "packed"), ("worst", "common_point")):
