@@ -158,11 +158,12 @@ def growth(out, seed, small, workers, progress) -> dict:
                         skipped.append(f"{alg} {kind} {case or ''} n={n}: skipped (previous n took "
                                        f"{prev[-1]['build_s'] + prev[-1]['query_s']:.0f} s > {budget:.0f} s)")
                         continue
-                    # worst-case structures grow like n^2 (Table 2): extrapolate quadratically, and
-                    # skip a size whose structure alone would pass the budget (build temporaries
-                    # take several times more)
-                    if prev and prev[-1]["memory_bytes"] * (n / prev[-1]["n"]) ** 2 > MEMORY_BUDGET:
-                        skipped.append(f"{alg} {kind} {case or ''} n={n}: skipped (memory ~n^2 from "
+                    # structures grow like n on Poisson scenes (Table 1) and up to n^2 on worst
+                    # cases (Table 2): extrapolate so, and skip a size whose structure alone would
+                    # pass the budget (build temporaries take several times more)
+                    k = 2 if kind == "worst" else 1
+                    if prev and prev[-1]["memory_bytes"] * (n / prev[-1]["n"]) ** k > MEMORY_BUDGET:
+                        skipped.append(f"{alg} {kind} {case or ''} n={n}: skipped (memory ~n^{k} from "
                                        f"{prev[-1]['memory_bytes'] / 1e6:.0f} MB at n={prev[-1]['n']} would pass "
                                        f"{MEMORY_BUDGET / 1e9:.0f} GB)")
                         continue
