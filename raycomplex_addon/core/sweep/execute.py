@@ -147,13 +147,17 @@ def _run_pool(todo, context, workers, take, progress, total, done0):
             for row in fut.result():
                 take(row)
                 done += 1
-                f = (done - done0) / max(total - done0, 1)
-                eta = (time.perf_counter() - t0) * (1 - f) / f if f > 0 else None
-                progress(Progress(done, total, done / total, eta, row, futures[fut][0].label()))
+                progress(Progress(done, total, done / total, _eta(t0, done, done0, total), row, futures[fut][0].label()))
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
+
+
+def _eta(t0: float, done: int, done0: int, total: int) -> float | None:
+    """Seconds left, from the pace of the cells finished since ``t0`` (None before the first)."""
+    f = (done - done0) / max(total - done0, 1)
+    return (time.perf_counter() - t0) * (1 - f) / f if f > 0 else None
 
 
 def _run_dask(todo, context, address, take, progress, total, done0):
@@ -172,9 +176,7 @@ def _run_dask(todo, context, address, take, progress, total, done0):
             for row in fut.result():
                 take(row)
                 done += 1
-                f = (done - done0) / max(total - done0, 1)
-                eta = (time.perf_counter() - t0) * (1 - f) / f if f > 0 else None
-                progress(Progress(done, total, done / total, eta, row, row.get("algorithm", "")))
+                progress(Progress(done, total, done / total, _eta(t0, done, done0, total), row, row.get("algorithm", "")))
     except BaseException:
         for fut in futures:
             fut.cancel()
