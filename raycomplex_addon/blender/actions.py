@@ -163,16 +163,23 @@ def _need_ray(scene):
     return spec, sc, o, d, own
 
 
+def _visual_ray(scene, name: str, visual: str):
+    """What a visual of algorithm ``name`` for the stored ray depends on: the ray (o, d), the
+    structure, its answer for the ray, and the cache key (visual, scene, options, ray)."""
+    s = scene.raycomplex
+    spec, sc, o, d, own = _need_ray(scene)
+    opts = engine.algorithm_options(s, name)
+    acc = engine.structure(spec, name, opts, rebuild_user(scene, spec))
+    res = engine.shoot(spec, _Only(s, name), o, d, own, rebuild_user(scene, spec))[0]
+    k = key({"visual": visual, "scene": spec, "options": opts, "ray": [o.tolist(), d.tolist()]})
+    return o, d, acc, res, k
+
+
 # --------------------------------------------------------------------------- visualisations
 def show_grid_cells(context) -> dict:
     """The grid cells the current ray visits (wireframe boxes) and their sphere counts (heat boxes)."""
     scene = context.scene
-    s = scene.raycomplex
-    spec, sc, o, d, own = _need_ray(scene)
-    opts = engine.algorithm_options(s, "grid")
-    grid = engine.structure(spec, "grid", opts, rebuild_user(scene, spec))
-    res = engine.shoot(spec, _Only(s, "grid"), o, d, own, rebuild_user(scene, spec))[0]
-    k = key({"visual": "grid_cells", "scene": spec, "options": opts, "ray": [o.tolist(), d.tolist()]})
+    o, d, grid, res, k = _visual_ray(scene, "grid", "grid_cells")
 
     def compute():
         dn = d / np.linalg.norm(d)
@@ -270,12 +277,7 @@ def show_voronoi_regions(context) -> dict:
     if "voronoi" not in ALGORITHMS:
         raise UserError("the Voronoi algorithm is not available in this build of the core")
     scene = context.scene
-    s = scene.raycomplex
-    spec, sc, o, d, own = _need_ray(scene)
-    opts = engine.algorithm_options(s, "voronoi")
-    vor = engine.structure(spec, "voronoi", opts, rebuild_user(scene, spec))
-    res = engine.shoot(spec, _Only(s, "voronoi"), o, d, own, rebuild_user(scene, spec))[0]
-    k = key({"visual": "voronoi", "scene": spec, "options": opts, "ray": [o.tolist(), d.tolist()]})
+    o, d, vor, res, k = _visual_ray(scene, "voronoi", "voronoi")
 
     def compute():
         dn = d / np.linalg.norm(d)
