@@ -5,7 +5,7 @@
 
 ``IN.npz`` holds the scene (``centres`` (n, 3), ``radii`` (n,)), the rays (``origins`` (m, 3),
 ``directions`` (m, 3)), the icosphere ``level`` and ``repeat``.  The spheres are tessellated by
-:func:`raycomplex_addon.core.tessellate.tessellate` (the same mesh Embree gets), handed to
+:func:`raycomplex_addon.core.geometry.tessellate.tessellate` (the same mesh Embree gets), handed to
 ``mathutils.bvhtree.BVHTree.FromPolygons`` as Python lists (as a user's script builds them; the
 benchmark keeps to at most 2e7 triangles, about 4 GB of lists), and every ray is cast by
 ``tree.ray_cast(origin, direction)`` from a Python loop: what a Blender user's script does.  One
@@ -48,7 +48,7 @@ def main(argv=None) -> int:
         from mathutils.bvhtree import BVHTree
     except ImportError as exc:
         fail(f"mathutils.bvhtree is not importable here ({exc}); run with the bpy wheel's python (.venv/blender)")
-    from raycomplex_addon.core.tessellate import tessellate
+    from raycomplex_addon.core.geometry.tessellate import tessellate
 
     data = np.load(src)
     level, repeat = int(data["level"]), max(1, int(data["repeat"]))

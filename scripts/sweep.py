@@ -22,7 +22,7 @@ import _cli  # noqa: F401  (puts the repository on sys.path)
 from _cli import fail, script_args, table, to_json
 
 from raycomplex_addon.core import ALGORITHMS, ORIGIN_MODELS
-from raycomplex_addon.core.measure import RECORD_KEYS, measure_poisson
+from raycomplex_addon.core.measure.loop import RECORD_KEYS, measure_poisson
 
 
 def _floats(text: str) -> list[float]:
@@ -107,7 +107,7 @@ def cmd_demo(argv: list[str]) -> int:
     p.add_argument("--format", choices=("table", "json"), default="table")
     args = p.parse_args(argv)
     from raycomplex_addon.core import poisson_scene
-    from raycomplex_addon.core.measure import measure
+    from raycomplex_addon.core.measure.loop import measure
     from raycomplex_addon.core.theory import provocative_expected_tests
 
     rows = []

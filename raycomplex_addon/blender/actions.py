@@ -226,7 +226,7 @@ def show_test_order(context) -> dict:
     """The provocative algorithm's tests for the current ray: the spheres it tests, in order
     (section 5.1: sorted by centre distance from the eye, the ray's origin), coloured by order, the
     ones the ray passes through and its first hit distinguished; one test revealed per frame."""
-    from ..core.kernel import pair_hits
+    from ..core.geometry.kernel import pair_hits
 
     scene = context.scene
     s = scene.raycomplex
@@ -393,8 +393,8 @@ def exact_stage(context, rays: int, seed: int = 0) -> dict:
 # --------------------------------------------------------------------------- measurements
 def measure(context, rays: int, seed: int = 0, label: str = "") -> list[dict]:
     """Each selected algorithm on the current scene with ``rays`` rays of its default origin model:
-    the same record as ``scripts/sweep.py -- measure`` (:func:`..core.measure.measure`)."""
-    from ..core.measure import measure as core_measure
+    the same record as ``scripts/sweep.py -- measure`` (:func:`..core.measure.loop.measure`)."""
+    from ..core.measure.loop import measure as core_measure
 
     scene = context.scene
     s = scene.raycomplex

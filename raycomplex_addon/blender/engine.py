@@ -1,6 +1,6 @@
 """The bridge from the scene settings to the core: scene specs, algorithm options, rays and shots.
 
-No algorithm lives here: scenes come from :func:`..core.poisson_scene` / :mod:`..core.worst_cases`
+No algorithm lives here: scenes come from :func:`..core.poisson_scene` / :mod:`..core.model.worst_case_scenes`
 / :func:`..core.user_scene`, answers from each algorithm's ``intersect`` (so the numbers are the
 core's and the command line's), and every result goes through :mod:`.cache`, keyed by what it
 depends on. This module does not import bpy: ``settings`` is any object with the attributes of
@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from ..core import ALGORITHMS, build, make_rays, poisson_scene, random_rays, user_scene
-from ..core.worst_cases import worst_case_scene
+from ..core.model.worst_case_scenes import worst_case_scene
 from .cache import CACHE, key
 
 
@@ -157,7 +157,7 @@ def shoot(spec: dict, settings, origin, direction, origin_sphere: int = -1, rebu
 
 def ray_end(scene, origin, direction, t: float) -> np.ndarray:
     """Where to draw the ray's end: its hit, or its exit from the scene's bounds (or a scene side)."""
-    from ..core.slab import clip
+    from ..core.geometry.slab import clip
 
     o = np.asarray(origin, float)
     d = np.asarray(direction, float)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.slab import clip
+from ..core.geometry.slab import clip
 
 # Colours (linear RGB) the rendered check looks for: keep them saturated and far apart.
 COLOURS = {

@@ -47,7 +47,7 @@ def _poisson(s, n, c, seed=1):
 
 
 def _measure(context, names, rays, label, seed=1, origins=None):
-    from ..core.measure import measure
+    from ..core.measure.loop import measure
 
     s = context.scene.raycomplex
     _, sc = actions.core_scene(context.scene)

@@ -20,8 +20,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .rays import Rays
-from .scene import Scene
+from .model.rays import Rays
+from .model.scene import Scene
 
 ALGORITHMS: dict[str, type["Accelerator"]] = {}
 

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from raycomplex_addon.core import build, mean_free_path, poisson_scene, random_rays, rho_from_c
-from raycomplex_addon.core.stats import mean_ci
+from raycomplex_addon.core.measure.stats import mean_ci
 from raycomplex_addon.core.theory import eq18_bounds, provocative_expected_tests
 
 

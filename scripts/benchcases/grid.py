@@ -8,8 +8,8 @@ import time
 import numpy as np
 
 from raycomplex_addon.core import build, poisson_scene, random_rays
-from raycomplex_addon.core.stats import mean_ci
-from raycomplex_addon.core.worst_cases import WORST_CASES, worst_case_scene
+from raycomplex_addon.core.measure.stats import mean_ci
+from raycomplex_addon.core.model.worst_case_scenes import WORST_CASES, worst_case_scene
 
 # Table 3 (regular space partitioning, c = 5 %): measured N_I and memory [MB] of the paper
 PAPER_C5 = {20000: (63.9, 1.6), 50000: (37.0, 4.3), 100000: (53.5, 8.2), 200000: (82.4, 15.9), 500000: (44.3, 42.3)}

@@ -8,7 +8,7 @@ import numpy as np
 
 from benchcases.core import record, timed
 from raycomplex_addon.core import build, poisson_scene, random_rays
-from raycomplex_addon.core.worst_cases import packed_scene
+from raycomplex_addon.core.model.worst_case_scenes import packed_scene
 
 
 def _octree_record(acc, scene, rays, seconds, **extra):

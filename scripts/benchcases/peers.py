@@ -8,7 +8,7 @@ counting N_I, the ray-sphere tests of section 5), on 'volume' rays; an algorithm
 model is not 'volume' (``DEFAULT_ORIGINS``: the provocative algorithm and ray coherence answer rays
 from an eye or from sphere surfaces only) gets a batch of that model instead, of the same size and
 seed, and the table says so.  The peers trace the spheres tessellated as icospheres of ``--level``
-(:mod:`raycomplex_addon.core.tessellate`): ``embree`` through ``embreex`` (Embree 4, single rays
+(:mod:`raycomplex_addon.core.geometry.tessellate`): ``embree`` through ``embreex`` (Embree 4, single rays
 from ``EmbreeScene.run``, which releases the GIL, so ray blocks run in one thread per core) and
 ``bvhtree``, ``mathutils.bvhtree.BVHTree.ray_cast`` called from a Python loop in the bpy-wheel venv
 (:file:`scripts/peers_bvhtree.py`, one thread).  A peer that is not installed gives a row saying
@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from raycomplex_addon.core import ALGORITHMS, build, poisson_scene, random_rays
-from raycomplex_addon.core.tessellate import sphere_of, tessellate, triangles_per_sphere
+from raycomplex_addon.core.geometry.tessellate import sphere_of, tessellate, triangles_per_sphere
 
 ROOT = Path(__file__).resolve().parents[2]
 NAIVE_PAIRS = 5e8          # default naive reference budget: rays x spheres
@@ -243,7 +243,7 @@ def caps(args) -> dict:
 
 def one_run(args, n: int, c: float, m: int) -> list[dict]:
     level, seed, repeat = int(args.level), int(args.seed), int(args.repeat)
-    from raycomplex_addon.core.tessellate import check_level
+    from raycomplex_addon.core.geometry.tessellate import check_level
     check_level(level)
     for key, value in (("n", n), ("rays", m), ("repeat", repeat)):
         if value < 1:

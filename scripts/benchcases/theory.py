@@ -8,8 +8,8 @@ import numpy as np
 
 from raycomplex_addon.core import build, make_rays, poisson_scene, rho_from_c
 from raycomplex_addon.core import theory
-from raycomplex_addon.core.rays import unit_vectors
-from raycomplex_addon.core.stats import mean_ci
+from raycomplex_addon.core.model.rays import unit_vectors
+from raycomplex_addon.core.measure.stats import mean_ci
 
 
 def _per_call(fn, repeat):

@@ -7,8 +7,8 @@ import time
 import numpy as np
 
 from raycomplex_addon.core import build, poisson_scene, random_rays
-from raycomplex_addon.core.stats import mean_ci
-from raycomplex_addon.core.worst_cases import worst_case_scene
+from raycomplex_addon.core.measure.stats import mean_ci
+from raycomplex_addon.core.model.worst_case_scenes import worst_case_scene
 
 # Table 6 (Voronoi diagram, c = 5 %): the paper's measured N_I and memory [MB]
 PAPER_C5 = {10000: (15.6, 7.5), 20000: (17.4, 15.0), 50000: (18.6, 37.6)}

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from raycomplex_addon.core.measure import RECORD_KEYS
+from raycomplex_addon.core.measure.loop import RECORD_KEYS
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 
 from agreement import assert_same_hits, axis_rays, brute_force, lattice_scene
 from raycomplex_addon.core import Rays, build, make_rays, poisson_scene, random_rays, user_scene
-from raycomplex_addon.core import grid as grid_module
-from raycomplex_addon.core.grid import pow2_cells
-from raycomplex_addon.core.slab import clip
+from raycomplex_addon.core.algorithms import grid as grid_module
+from raycomplex_addon.core.algorithms.grid import pow2_cells
+from raycomplex_addon.core.geometry.slab import clip
 
 COMBOS = [dict(resolution=res, cell_test=ct, mailbox=mb)
           for res, ct, mb in itertools.product(("pow2", "proportional"), ("exact", "weak"), (False, True))]

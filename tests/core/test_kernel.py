@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from raycomplex_addon.core import build, make_rays, user_scene
-from raycomplex_addon.core.kernel import candidate_pairs, pair_hits
+from raycomplex_addon.core.geometry.kernel import candidate_pairs, pair_hits
 
 getcontext().prec = 80
 

@@ -5,7 +5,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from agreement import assert_same_hits, axis_rays, brute_force, lattice_scene
 from raycomplex_addon.core import build, make_rays, poisson_scene, random_rays, user_scene
-from raycomplex_addon.core.kernel import pair_hits
+from raycomplex_addon.core.geometry.kernel import pair_hits
 
 
 def dense_reference(scene, rays):

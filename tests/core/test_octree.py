@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from agreement import assert_same_hits, axis_rays, brute_force, lattice_scene
 from raycomplex_addon.core import Rays, build, make_rays, poisson_scene, random_rays, user_scene
-from raycomplex_addon.core.worst_cases import packed_scene
+from raycomplex_addon.core.model.worst_case_scenes import packed_scene
 
 COMBOS = [dict(cell_test=ct, mailbox=mb, leaf_size=ls, max_depth=md)
           for ct, mb, (ls, md) in itertools.product(("exact", "weak"), (False, True),

@@ -6,9 +6,9 @@ from hypothesis import given, settings, strategies as st
 
 from agreement import assert_same_hits, axis_rays, lattice_scene
 from raycomplex_addon.core import build, make_rays, poisson_scene, random_rays, user_scene
-from raycomplex_addon.core.direction_cube import cell_of
-from raycomplex_addon.core.kernel import pair_hits
-from raycomplex_addon.core.worst_cases import packed_scene
+from raycomplex_addon.core.geometry.direction_cube import cell_of
+from raycomplex_addon.core.geometry.kernel import pair_hits
+from raycomplex_addon.core.model.worst_case_scenes import packed_scene
 
 EDGE_DIRS = np.array([[1, 1, 1], [-1, 1, 1], [1, 1, 0], [0, -1, 1], [-0.0, 1, -0.0], [0, 0, -1], [1, -1, 0]], float)
 

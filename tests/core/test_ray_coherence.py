@@ -6,10 +6,10 @@ from hypothesis import given, settings, strategies as st
 
 from agreement import assert_same_hits, brute_force, lattice_scene
 from raycomplex_addon.core import build, make_rays, poisson_scene, random_rays, user_scene
-from raycomplex_addon.core.direction_cube import cell_cones, cell_of, cone_covers, cone_meets
-from raycomplex_addon.core.kernel import pair_hits
-from raycomplex_addon.core.ray_coherence import RayCoherence
-from raycomplex_addon.core.worst_cases import line_scene, packed_scene
+from raycomplex_addon.core.geometry.direction_cube import cell_cones, cell_of, cone_covers, cone_meets
+from raycomplex_addon.core.geometry.kernel import pair_hits
+from raycomplex_addon.core.algorithms.ray_coherence import RayCoherence
+from raycomplex_addon.core.model.worst_case_scenes import line_scene, packed_scene
 
 EDGE_DIRS = np.array([[1, 1, 1], [-1, 1, 1], [1, -1, -1], [1, 1, 0], [0, -1, 1], [-1, 0, -1], [1, 0, 0], [-0.0, 1, -0.0],
                       [0, 0, -1], [-0.0, -0.0, 1], [1, 1e-17, 0], [0.5, 0.5 + 1e-16, -0.5], [1, -1, 0]], float)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from raycomplex_addon.core import poisson_scene, random_rays
-from raycomplex_addon.core.measure import measure_poisson
-from raycomplex_addon.core.rays import BLOCK
+from raycomplex_addon.core.measure.loop import measure_poisson
+from raycomplex_addon.core.model.rays import BLOCK
 from raycomplex_addon.core.sweep import Runner, parse_text
 from raycomplex_addon.core.sweep import store as store_mod
 from raycomplex_addon.core.sweep.execute import run_sweep

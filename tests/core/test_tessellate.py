@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from raycomplex_addon.core import build, make_rays, poisson_scene, random_rays, user_scene
-from raycomplex_addon.core.tessellate import (icosphere, sphere_of, tessellate, triangles_per_sphere,
+from raycomplex_addon.core.geometry.tessellate import (icosphere, sphere_of, tessellate, triangles_per_sphere,
                                               vertices_per_sphere)
 
 

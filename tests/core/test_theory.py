@@ -13,8 +13,8 @@ import pytest
 from scipy.integrate import quad
 
 from raycomplex_addon.core import ALGORITHMS, build, make_rays, poisson_scene, random_rays, rho_from_c, theory
-from raycomplex_addon.core.rays import unit_vectors
-from raycomplex_addon.core.stats import mean_ci
+from raycomplex_addon.core.model.rays import unit_vectors
+from raycomplex_addon.core.measure.stats import mean_ci
 from raycomplex_addon.core.theory import grid as tgrid
 from raycomplex_addon.core.theory import mixed, provocative as tp, voronoi
 
@@ -112,7 +112,7 @@ def test_volume_model_v_by_monte_carlo():
     p[:, :2] = rng.uniform(-r, r, (p.shape[0], 2))
     box = (R + 2 * r) * (2 * r) ** 2
     rays = make_rays(np.zeros((p.shape[0], 3)), np.tile([0.0, 0.0, 1.0], (p.shape[0], 1)))
-    from raycomplex_addon.core.kernel import pair_hits
+    from raycomplex_addon.core.geometry.kernel import pair_hits
 
     t = pair_hits(rays.origins, rays.directions, p, np.full(p.shape[0], r))
     est = box * np.mean(t <= R)
@@ -240,7 +240,7 @@ def test_grid_rejects_bad_arguments():
         theory.v(1.0, 1.0, "eye")
 
 
-@pytest.mark.skipif("grid" not in ALGORITHMS, reason="raycomplex_addon/core/grid.py is not there: no grid to check against")
+@pytest.mark.skipif("grid" not in ALGORITHMS, reason="core/algorithms/grid.py is not there: no grid to check against")
 def test_grid_prediction_agrees_with_the_core_grid():
     """c = 50 %, a = 1.5 rho^(-1/3); origins uniform in the interior (8 mean free paths from the
     walls), Poisson scenes; means over scenes with a Student interval."""

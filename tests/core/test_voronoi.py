@@ -1,4 +1,4 @@
-"""Voronoi-diagram space partitioning (core/voronoi.py): agreement with the brute force on random and
+"""Voronoi-diagram space partitioning (core/algorithms/voronoi.py): agreement with the brute force on random and
 adversarial scenes and rays, the cell lists against independent geometry, the cell polytopes, the
 scipy-missing error and the fallbacks."""
 from __future__ import annotations
@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from raycomplex_addon.core import build, make_rays, poisson_scene, random_rays, user_scene
-from raycomplex_addon.core import voronoi as vmod
-from raycomplex_addon.core.worst_cases import line_scene, packed_scene
+from raycomplex_addon.core.algorithms import voronoi as vmod
+from raycomplex_addon.core.model.worst_case_scenes import line_scene, packed_scene
 
 from agreement import assert_same_hits, axis_rays, lattice_scene
 

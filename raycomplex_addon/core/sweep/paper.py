@@ -66,8 +66,8 @@ def table_origins(algorithm: str) -> str:
 
 def accepts(algorithm: str, origins: str) -> bool:
     """Whether ``algorithm`` answers rays of origin model ``origins`` (probed on a tiny scene)."""
-    from ..rays import random_rays
-    from ..scene import poisson_scene
+    from ..model.rays import random_rays
+    from ..model.scene import poisson_scene
 
     tiny = poisson_scene(n=8, c=5.0, seed=0)
     rays = random_rays(tiny, 4, origins, seed=0)

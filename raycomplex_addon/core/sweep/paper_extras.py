@@ -10,7 +10,7 @@ import math
 import time
 
 from ..accelerator import ALGORITHMS
-from ..worst_cases import WORST_CASES
+from ..model.worst_case_scenes import WORST_CASES
 from .paper import PROTOCOL, _cell, _run, accepts, adapt_options, log_slope, paper_tables
 from .report import fmt, md_table
 
@@ -253,7 +253,7 @@ def theory_tolerance() -> str:
     except (ImportError, AttributeError):
         return ("### Theory: quadrature tolerance against time\n\nskipped: core/theory has no quad-based function "
                 "with a tol argument (provocative_expected_tests_integral) in this checkout.")
-    from ..scene import rho_from_c
+    from ..model.scene import rho_from_c
     out = []
     for c in (0.5, 10.0, 50.0):
         rho = rho_from_c(c)

@@ -23,7 +23,7 @@ def write_paper_report(out, rows, notes, sections, info) -> None:
              f"{'quick run (reduced rows); ' if info['quick'] else ''}tables in {info['tables_s']:.0f} s, everything in "
              f"{info['total_s']:.0f} s (wall).",
              "N_I: ray-sphere intersection tests per ray, ours with its 95 % half-width (batch means over the rays, "
-             "core/stats.py). M: the structure's arrays in MB (2^20 bytes). ratio = ours / paper. Paper values are "
+             "core/measure/stats.py). M: the structure's arrays in MB (2^20 bytes). ratio = ours / paper. Paper values are "
              "null where its copy has none (c = 2 % and 20 %, Table 3 n = 10000 at c >= 1 %): those rows are ours alone.",
              "Scenes: fixed count n, r = 1, centres uniform in a cube (section 5); rays: origins uniform in the cube "
              "(`volume`), directions uniform; one scene and one ray set per row (seed in results.json).",

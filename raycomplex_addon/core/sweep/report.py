@@ -50,7 +50,7 @@ SWEEP_COLUMNS = [("algorithm", "algorithm", "s"), (_opts, "options", "s"), ("ori
 
 def sweep_markdown(rows: list[dict], spec) -> str:
     lines = [f"# Sweep {spec.name}", "", f"Spec: `{spec.path}` (sha256 {spec.sha256[:12]}), {len(rows)} cells.",
-             "N_I: ray-sphere tests per ray, mean +- 95 % half-width (batch means, core/stats.py); "
+             "N_I: ray-sphere tests per ray, mean +- 95 % half-width (batch means, core/measure/stats.py); "
              "M: structure memory in MB (2^20 bytes).", ""]
     for line in getattr(spec, "skipped", []):
         lines.append(f"- {line}")

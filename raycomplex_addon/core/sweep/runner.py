@@ -37,10 +37,10 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from ..accelerator import ALGORITHMS
-from ..rays import BLOCK, Rays, ray_block
-from ..scene import Scene, poisson_scene
-from ..stats import mean_ci
-from ..worst_cases import worst_case_scene
+from ..model.rays import BLOCK, Rays, ray_block
+from ..model.scene import Scene, poisson_scene
+from ..measure.stats import mean_ci
+from ..model.worst_case_scenes import worst_case_scene
 from .spec import EXECUTION_OPTIONS, Cell, canonical, scene_key
 
 MIB = 2.0**20  # memory is reported in MB = 2^20 bytes

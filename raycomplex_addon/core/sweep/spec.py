@@ -43,8 +43,8 @@ except ImportError:  # pragma: no cover - Python 3.11+ ships tomllib
     tomllib = None
 
 from ..accelerator import ALGORITHMS
-from ..rays import ORIGIN_MODELS
-from ..worst_cases import WORST_CASES
+from ..model.rays import ORIGIN_MODELS
+from ..model.worst_case_scenes import WORST_CASES
 
 PLANNED = ("octree", "voronoi", "ray_coherence", "ray_classification")
 METRICS = ("N_I", "steps", "hit_rate", "memory", "time", "t_error", "theory")
@@ -454,7 +454,7 @@ def _mix_axis(v) -> list:
 def _dry_build(where: _Where, base: str, name: str, opts: dict) -> None:
     """Build the algorithm on a tiny scene so that out-of-range option values (which only the
     algorithm knows) are spec errors naming the option's key and line."""
-    from ..scene import poisson_scene
+    from ..model.scene import poisson_scene
 
     tiny = poisson_scene(n=8, c=5.0, seed=0)
     try:

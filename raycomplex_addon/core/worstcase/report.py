@@ -98,7 +98,7 @@ def measure_2d(ns, rays: int, log=print) -> list[dict]:
 def measure_core(ns, ns_worst, rays: int, log=print) -> list[dict]:
     """The core's 3D grid and provocative algorithms on Poisson and worst-case sphere scenes."""
     from .. import build, poisson_scene, random_rays
-    from ..worst_cases import packed_scene
+    from ..model.worst_case_scenes import packed_scene
 
     recs = []
     for scene_name, make, sizes in (("poisson c=10%", lambda n: poisson_scene(n=n, c=10.0, seed=1), ns),

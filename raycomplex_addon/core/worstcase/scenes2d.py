@@ -1,5 +1,5 @@
 """Flatland scenes: random disjoint discs (the 2D analogue of section 5's model), random segments,
-and adversarial configurations (the 2D analogues of :mod:`..worst_cases`).
+and adversarial configurations (the 2D analogues of :mod:`..model.worst_case_scenes`).
 
 ``random_discs``    n discs of radius r, centres uniform in a square of side sqrt(n pi r^2 / (c/100))
                     (occupancy c [%] of the plane), drawn one after another and redrawn while they

@@ -9,9 +9,9 @@ import time
 
 import numpy as np
 
-from .accelerator import build
-from .rays import random_rays
-from .scene import Scene, poisson_scene
+from ..accelerator import build
+from ..model.rays import random_rays
+from ..model.scene import Scene, poisson_scene
 from .stats import mean_ci
 
 RECORD_KEYS = ("algorithm", "options", "origins", "c", "rho", "r", "n", "rays", "seed", "N_I_mean", "N_I_ci95",
@@ -22,7 +22,7 @@ def measure(algorithm: str, scene: Scene, *, rays: int, origins: str | None = No
             **options) -> dict:
     """Build ``algorithm`` on ``scene``, shoot ``rays`` rays of origin model ``origins`` (the
     algorithm's default when None) and return the record (see :data:`RECORD_KEYS`)."""
-    from .accelerator import ALGORITHMS
+    from ..accelerator import ALGORITHMS
 
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(sorted(ALGORITHMS))}")

@@ -82,7 +82,7 @@ def tessellate(centres, radii, level: int = 1, dtype=np.float32) -> tuple[np.nda
     when n V does not fit), sphere i owning vertices ``i V ...`` and faces ``i F ...``.
 
     ``centres`` (n, 3) and ``radii`` (n,) as in :class:`~.scene.Scene`; radii must be > 0."""
-    from ._validate import as_finite_array
+    from .._validate import as_finite_array
 
     level = check_level(level)
     c = as_finite_array(centres, "centres")

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .accelerator import Accelerator, Hits, Option, register
-from .kernel import candidate_pairs, nearest, pair_hits
-from .rays import Rays
+from ..accelerator import Accelerator, Hits, Option, register
+from ..geometry.kernel import candidate_pairs, nearest, pair_hits
+from ..model.rays import Rays
 
 
 @register

@@ -75,10 +75,10 @@ import math
 
 import numpy as np
 
-from .accelerator import Accelerator, Hits, Option, register
-from .kernel import nearest, pair_hits
-from .rays import Rays
-from .slab import clip
+from ..accelerator import Accelerator, Hits, Option, register
+from ..geometry.kernel import nearest, pair_hits
+from ..model.rays import Rays
+from ..geometry.slab import clip
 
 RESOLUTIONS = ("pow2", "proportional", "explicit")
 CELL_TESTS = ("exact", "weak")

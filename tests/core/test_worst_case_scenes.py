@@ -9,7 +9,7 @@ import pytest
 
 from agreement import assert_same_hits
 from raycomplex_addon.core import build, poisson_scene, random_rays
-from raycomplex_addon.core.worst_cases import (WORST_CASES, common_point_scene, embedded_cluster_scene, line_scene,
+from raycomplex_addon.core.model.worst_case_scenes import (WORST_CASES, common_point_scene, embedded_cluster_scene, line_scene,
                                                packed_scene, worst_case_scene)
 
 

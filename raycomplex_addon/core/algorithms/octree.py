@@ -70,10 +70,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .accelerator import Accelerator, Hits, Option, register
-from .kernel import nearest, pair_hits
-from .rays import Rays
-from .slab import clip
+from ..accelerator import Accelerator, Hits, Option, register
+from ..geometry.kernel import nearest, pair_hits
+from ..model.rays import Rays
+from ..geometry.slab import clip
 
 MAX_DEPTH_LIMIT = 40  # beyond ~50 halvings a float64 box stops shrinking
 MAX_REFS_PER_SPHERE = 200  # a build beyond this many references per sphere is refused (memory)

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validate import as_finite_array, check_positive
+from .._validate import as_finite_array, check_positive
 from .scene import Scene, poisson_scene, scene_rng
 
 WORST_CASES = ("common_point", "packed", "line", "embedded_cluster")

@@ -17,7 +17,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ._validate import as_finite_array, check_positive
+from .._validate import as_finite_array, check_positive
 
 SCENE_STREAM = 0  # spawn key of the scene's random stream (rays use 1, see rays.py)
 

@@ -64,12 +64,12 @@ import threading
 
 import numpy as np
 
-from ._validate import as_finite_array
-from ._optional import scipy_spatial
-from .accelerator import Accelerator, Hits, Option, register
-from .direction_cube import all_cells, cell_cones, cell_of, cone_covers, cone_meets
-from .kernel import nearest, pair_hits
-from .rays import Rays
+from .._validate import as_finite_array
+from .._optional import scipy_spatial
+from ..accelerator import Accelerator, Hits, Option, register
+from ..geometry.direction_cube import all_cells, cell_cones, cell_of, cone_covers, cone_meets
+from ..geometry.kernel import nearest, pair_hits
+from ..model.rays import Rays
 
 SPHERE_BLOCK = 4096  # sphere rays answered together (their work arrays are rays x list_size)
 ORIGIN_TOL = 1e-9  # rays from sphere i may start up to this times the scene's scale outside it
@@ -131,7 +131,7 @@ class RayCoherence(Accelerator):
         self._build_sphere_lists()
         self.fallback = None
         if n:
-            from .accelerator import build
+            from ..accelerator import build
             self.fallback = build("grid", sc, dtype=self.options["dtype"], workers=1)
         if not self.options["lazy"]:
             self._build_eye_cube()

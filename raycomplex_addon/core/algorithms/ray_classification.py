@@ -63,13 +63,13 @@ import threading
 
 import numpy as np
 
-from ._optional import scipy_spatial
-from .accelerator import Accelerator, Hits, Option, register
-from .direction_cube import all_cells, cell_cones, cell_of
+from .._optional import scipy_spatial
+from ..accelerator import Accelerator, Hits, Option, register
+from ..geometry.direction_cube import all_cells, cell_cones, cell_of
 from .grid import PAD, index_dtype, pow2_cells, stable_argsort
-from .kernel import pair_hits
-from .rays import Rays
-from .slab import clip
+from ..geometry.kernel import pair_hits
+from ..model.rays import Rays
+from ..geometry.slab import clip
 
 FACE_REACH = math.acos(1.0 / math.sqrt(3.0))  # [rad] largest angle from a face's axis to its directions
 CHUNK_PAIRS = 1 << 19  # (ray, entry) pairs per query chunk

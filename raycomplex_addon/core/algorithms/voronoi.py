@@ -74,11 +74,11 @@ from __future__ import annotations
 import numpy as np
 
 from . import voronoi_cells as vc
-from . import _optional
-from .accelerator import Accelerator, Hits, Option, register
-from .kernel import candidate_pairs, nearest, pair_hits
-from .rays import Rays
-from .slab import clip
+from .. import _optional
+from ..accelerator import Accelerator, Hits, Option, register
+from ..geometry.kernel import candidate_pairs, nearest, pair_hits
+from ..model.rays import Rays
+from ..geometry.slab import clip
 
 CELL_TESTS = ("exact", "weak")
 PAD = 2.0**-30  # list padding, relative to the scene's scale

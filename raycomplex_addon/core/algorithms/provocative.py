@@ -24,10 +24,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validate import as_finite_array
-from .accelerator import Accelerator, Hits, Option, register
-from .kernel import candidate_pairs_from_eye, eye_filter_terms, nearest, pair_hits
-from .rays import Rays
+from .._validate import as_finite_array
+from ..accelerator import Accelerator, Hits, Option, register
+from ..geometry.kernel import candidate_pairs_from_eye, eye_filter_terms, nearest, pair_hits
+from ..model.rays import Rays
 
 
 def _parse_point(text):

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validate import as_finite_array
+from .._validate import as_finite_array
 from .scene import Scene
 
 RAY_STREAM = 1  # spawn key of the rays' random streams (the scene uses 0)
@@ -166,7 +166,7 @@ def _outside(scene: Scene, k: int, rng: np.random.Generator):
 
 def point_in_spheres(scene: Scene):
     """A function telling, for points (m, 3), whether each lies inside (or on) some sphere."""
-    from ._optional import scipy_spatial
+    from .._optional import scipy_spatial
 
     cKDTree = scipy_spatial("the 'outside' origin model").cKDTree
     tree = cKDTree(scene.centres)

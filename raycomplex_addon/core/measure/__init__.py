@@ -1,0 +1,1 @@
+"""Measuring an algorithm: the measure loop (:mod:`.loop`) and its statistics (:mod:`.stats`)."""
