@@ -24,7 +24,7 @@ def register():
 
 
 def unregister():
-    from .ops.run_sweep import JOBS
+    from .ops.sweep import JOBS
 
     for job in JOBS.values():
         job.cancel()

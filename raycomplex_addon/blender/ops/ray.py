@@ -1,4 +1,7 @@
-"""raycomplex.shoot_ray: one ray (cursor, camera, random or given) through every selected algorithm."""
+"""Operators that shoot rays.
+
+raycomplex.shoot_ray: one ray (cursor, camera, random or given) through every selected algorithm.
+"""
 
 from .. import actions
 from ._base import RayComplexOperator

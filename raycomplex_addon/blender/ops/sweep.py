@@ -1,14 +1,18 @@
-"""raycomplex.run_sweep: a sweep spec run as a modal operator (worker thread, TIMER polling).
+"""Operators that measure and sweep, filling the panel's results table, and export that table.
 
-Spec: the panel's text datablock if set, else the spec file, else the core's built-in default.
-ESC (or right click) cancels and keeps the finished cells. In background mode (no event loop) the
-operator runs the sweep inline and finishes when it is done.
+raycomplex.measure: each selected algorithm on the current scene with many random rays (the record
+of ``scripts/sweep.py -- measure``), one row per algorithm in the results table.
+raycomplex.run_sweep: a sweep spec run as a modal operator (worker thread, TIMER polling). Spec: the
+panel's text datablock if set, else the spec file, else the core's built-in default. ESC (or right
+click) cancels and keeps the finished cells. In background mode (no event loop) the operator runs the
+sweep inline and finishes when it is done.
+raycomplex.export_results: the result table as CSV and JSON (and the plot as PNG) in a folder.
 """
 
 import bpy
-from bpy.props import FloatProperty, StringProperty
+from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from .. import actions, sweep_job
+from .. import actions, plots, sweep_job
 from ._base import RayComplexOperator
 
 JOBS = {}  # the running job of this session (no Blender data inside); read by the panel and tests
@@ -133,9 +137,50 @@ def finish(context, job):
     state = "cancelled" if job.cancelled else "done"
     s.sweep_status = f"{state}: {len(job.rows)} of {job.total} cells"
     s.sweep_progress = 100.0 * len(job.rows) / max(job.total, 1)
-    from .. import plots
-
     plots.update_plot(s)
 
 
-classes = (RAYCOMPLEX_OT_run_sweep,)
+class RAYCOMPLEX_OT_measure(RayComplexOperator):
+    """Measure N_I, steps and hit rate of each algorithm on the current scene"""
+
+    bl_idname = "raycomplex.measure"
+    bl_label = "Measure"
+    bl_options = {"REGISTER"}
+
+    rays: IntProperty(name="Rays", default=0, min=0, description="Rays (0: the panel's setting)")
+    keep: BoolProperty(name="Keep rows", default=False, description="Add to the table instead of replacing it")
+
+    def run(self, context):
+        s = context.scene.raycomplex
+        if not self.keep:
+            s.rows.clear()
+        recs = actions.measure(context, self.rays or s.measure_rays, s.seed)
+        plots.update_plot(s)
+        return "; ".join(f"{r['algorithm']}: N_I {r['N_I_mean']:.2f}" for r in recs)
+
+
+class RAYCOMPLEX_OT_export_results(RayComplexOperator):
+    """Export the results table to CSV and JSON (and the plot to PNG) in a chosen folder"""
+
+    bl_idname = "raycomplex.export_results"
+    bl_label = "Export Results"
+    bl_options = {"REGISTER"}
+
+    directory: StringProperty(name="Folder", subtype="DIR_PATH", description="Where the files go")
+
+    def invoke(self, context, event):
+        if not self.directory and context.scene.raycomplex.export_dir:
+            self.directory = context.scene.raycomplex.export_dir
+        if self.directory:
+            return self.execute(context)
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def run(self, context):
+        folder = self.directory or context.scene.raycomplex.export_dir
+        paths = plots.export(context.scene.raycomplex, folder)
+        self.paths = paths
+        return "wrote " + ", ".join(paths)
+
+
+classes = (RAYCOMPLEX_OT_measure, RAYCOMPLEX_OT_run_sweep, RAYCOMPLEX_OT_export_results)
