@@ -1,73 +1,17 @@
 """Regular space partitioning (section 5.2; Fujimoto, Tanaka and Iwata 1986, "ARTS"): the uniform grid.
 
-Structure.  The grid covers the box holding every sphere whole (the centres' box grown by the
-largest radius, widened to the spheres' own box for a user's scene whose spheres stick out of its
-box), cut into nx x ny x nz cells.  Each cell keeps the list of spheres meeting it, all lists in one
-compressed (CSR) array: ``offsets`` (cells + 1) and ``lists`` (entries), integer widths chosen for n
-and for the number of entries (uint16 / int32 / int64), so n = 10^6 takes tens of MB.
+The box holding every sphere whole is cut into nx x ny x nz cells (option ``resolution``: ``pow2``,
+the paper's rule a in [1, 2) rho^(-1/3) behind Table 3's sawtooth; ``proportional``; ``explicit``),
+each listing the spheres meeting it (``cell_test``: ``exact``, Arvo's test, or ``weak``, the paper's
+section 5.3 criterion) in one CSR array.  Rays are walked cell by cell by the 3DDDA of Amanatides and
+Woo (1987), vectorised over a working set of rays.
 
-Resolution rules (option ``resolution``; the box's volume V and rho = n / V [1/unit^3]):
-
-``pow2``          the paper's: per axis the largest power of two of cells whose width a >= rho^(-1/3),
-                  so a in [1, 2) rho^(-1/3) and the cell count grows 8-fold each time n passes a power
-                  of 8 (the sawtooth of Table 3): 16^3 for n = 10,000 and 20,000, 32^3 for 50,000 to
-                  200,000, 64^3 for 500,000;
-``proportional``  cells = k n (FTK86's heuristic, pbrt style): width a = (V / (k n))^(1/3), per axis
-                  round(L / a) cells (at least one);
-``explicit``      ``cells`` = N or "nx,ny,nz".
-
-Cell criterion (option ``cell_test``): ``exact``, the sphere meets the closed cell (Arvo, Graphics
-Gems 1990: sum over axes of the squared distance from the centre to the cell's slab <= r^2), or
-``weak``, no face plane of the cell separates sphere and cell (the paper's implementation, section
-5.3), which for a box cell is the overlap of the sphere's bounding box with the cell.  Both lists are
-built with a radius grown by ``pad`` (2^-30 of the grid's scale), which covers the rounding of the
-traversal below: a sphere is never missing from a cell the ray is taken to be in.
-
-Traversal (3DDDA, Amanatides and Woo 1987), vectorised over a block of rays: the rays are clipped
-to the box (:mod:`slab`), started in the cell of the entry point, and stepped cell by cell; each
-loop iteration advances every ray of a working set (``WORKING_SET`` rays) by one cell, rays retire,
-and the set is refilled from the block's pending rays when it has shrunk to half, so the loop runs
-over DDA steps, never over rays, and every iteration works on large arrays (NumPy's cost per call,
-not per element, is what a thin set pays).  The next-plane distances are recomputed from the
-stored plane coordinates on every step (no accumulated drift); a zero direction component (of
-either sign) never steps.  In a cell every sphere on its list is tested (the paper's counting: no
-early exit inside a cell), with :func:`kernel.pair_hits` on the scene's own coordinates (answers
-bit-identical to the brute force).  Before the kernel, a float32 filter on a per-entry copy of the
-centre (relative to its cell's corner) and r^2 drops pairs whose line passes farther than r from
-the centre, with a margin of 1e-5 (cell diagonal + 2 r_max)^2 on r^2 - |perpendicular|^2, thousands
-of times float32 rounding, so no hitting pair is dropped; dropped pairs still count as tests (the
-filter is work of the vectorisation, not a change of the algorithm).  Stop rule: a ray stops in a
-cell only when its best hit lies inside that cell, t_best <= t_exit of the cell; a hit found
-beyond the cell is kept and may still be beaten later.
-
-Mailboxing (option ``mailbox``): a sphere is tested at most once per ray; N_I counts the tests after
-the mailbox check.  The mailbox is exact and needs no per-ray memory: the ray's cells form a path
-monotone in each index, so the cells of the path inside a sphere's index box B_s (the cells its
-bounding box meets) are a contiguous run.  With the weak criterion the sphere's cells are B_s, so
-it was tested before iff the previous cell of the path is in B_s; with the exact criterion its
-cells are a subset of B_s, and it was tested before if the previous cell lists it, not if the
-previous cell is outside B_s, and otherwise (a corner of B_s the ball misses: "ambiguous") iff a
-walk back along the path (kept per loop iteration) meets a cell of B_s listing it before leaving
-B_s.  All but the ambiguous case depend only on the cell and the direction of the last step, so
-the build counts them per cell and direction (``skips``, ``ambiguous``: 6 counters per cell) and a
-step's N_I is the list's length less ``skips`` less the ambiguous entries resolved as seen, with no
-work per pair.  A sphere the mailbox skips may still go through the filter and the kernel in the
-vectorised tests: the same pair gives the same t, already in the ray's best hit, so that changes no
-answer (and is not counted).  A tested sphere's hit distance stays in the ray's best hit, so a hit
-beyond the current cell is never lost.  A ray leaving a sphere never tests it: the sphere is taken
-off N_I in the cells whose list holds it (from its index box and, exact criterion, Arvo's test), once
-only with the mailbox.
-
-Counters: N_I (``tests``) per ray, ``steps`` = cells visited per ray.  :meth:`Grid.cell_histogram`
-gives the objects-per-cell histogram; memory counts the offsets, the lists, the plane coordinates,
-the filter's entry copies (16 bytes per entry) and, with mailboxing, the per-cell counters (12 or 6
-small integers per cell) and, for the exact criterion, the spheres' index boxes.  The build is
-vectorised: index boxes from floors, Arvo's test separably (a table of squared distances per axis),
-entries made in chunks of spheres and put in cell order by a 16-bit radix sort, so its time is
-linear in n.
-
-Exactness limit: origins more than about 10^6 grid sizes away from the grid lose the cover of the
-pad (the ray's own rounding, eps |o|, exceeds it).
+Invariants: answers bit-identical to the brute force (:func:`kernel.pair_hits` on the scene's own
+coordinates; lists built with a radius padded by 2^-30 of the grid's scale); a ray stops only in the
+cell holding its best hit (t_best <= t_exit); N_I (``tests``) counts every sphere of each visited
+cell's list (each once per ray with ``mailbox``, exact and without per-ray memory), ``steps`` the cells
+visited.  Lengths in the scene's unit, memory in bytes.  Design, mailbox proof, filter margins and
+limits: docs/algorithms/grid.md.
 """
 from __future__ import annotations
 
@@ -237,7 +181,13 @@ class Grid(Accelerator):
 
     def _build_lists(self) -> None:
         """CSR lists, the filter's entry copies and the mailbox counters, built in chunks of spheres
-        (each chunk's temporaries stay in cache, so the build is linear in n) and sorted by cell."""
+        (each chunk's temporaries stay in cache, so the build is linear in n) and sorted by cell.
+
+        Sets ``offsets`` (cells + 1), ``lists`` (sphere indices, index order inside a cell), ``entry``
+        ((4, entries) float32: centre relative to the cell's lower corner [unit], r^2 [unit^2]), ``margin``
+        (the filter's slack on r^2 - |l|^2 [unit^2]) and, with ``mailbox``, ``skips``/``ambiguous`` (6 counters
+        per cell, indexed 6 cell + k) and ``boxes`` (the spheres' index boxes, exact criterion).  Invariant: a
+        cell lists every sphere whose padded ball (``cell_test="exact"``) or padded box (``"weak"``) meets it."""
         sc = self.scene
         n, ncell = sc.n, int(np.prod(self.cells))
         exact = self.options["cell_test"] == "exact"
@@ -290,7 +240,13 @@ class Grid(Accelerator):
 
     def _chunk_entries(self, s0, s1, lo_all, hi_all, exact, mailbox):
         """Entries of spheres s0..s1-1: (flat cell, sphere, filter copy (k, 4) float32, and the keys
-        6 cell + direction of the mailbox's skipped and ambiguous entries)."""
+        6 cell + direction of the mailbox's skipped and ambiguous entries).
+
+        ``lo_all``/``hi_all`` are the spheres' inclusive index boxes B_s (cells per axis); ``exact`` keeps only
+        the cells the padded ball meets (Arvo's test, separable per axis, the same floats as :meth:`meets`),
+        else every cell of B_s.  Direction k = 2a (lower neighbour on axis a) or 2a + 1 (upper): an entry is a
+        skip when that neighbour lists the sphere too, ambiguous (exact criterion) when the neighbour is in
+        B_s but does not list it.  Cell and sphere arrays are int64; the filter copy is in the scene's unit."""
         sc = self.scene
         ny, nz = int(self.cells[1]), int(self.cells[2])
         c, r = sc.centres[s0:s1], sc.radii[s0:s1]
@@ -376,6 +332,18 @@ class Grid(Accelerator):
 
     # -- traversal ---------------------------------------------------------------------------------
     def _intersect(self, rays: Rays) -> Hits:
+        """First hits of ``rays`` by the 3DDDA (Amanatides and Woo 1987), vectorised over a working set.
+
+        Rays are clipped to the grid's box and started in the cell of their entry point; each iteration steps
+        every ray of the set by one cell (the nearest next plane, ties x before y before z, recomputed from the
+        stored planes), tests the cell's list (:meth:`_cell_tests`) and retires the rays whose best hit lies
+        in the cell (t_best <= t_exit) or that leave the grid; the set (``WORKING_SET`` rays) is refilled when
+        it has shrunk to half.  Per-ray state is a dict of arrays keyed by name (origin, direction, cell
+        index and next-plane t per axis, entry t, N_I so far, ...).
+
+        Returns :class:`Hits`: t [unit] and sphere index (inf, -1: a miss), ``tests`` = N_I (each list entry
+        of every visited cell, less the mailbox's skips and the ray's own sphere) and ``steps`` = cells
+        visited.  Invariant: answers bit-identical to the brute force (the kernel on the scene's own floats)."""
         m = len(rays)
         best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
         tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)

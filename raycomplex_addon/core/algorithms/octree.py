@@ -1,66 +1,17 @@
-"""The octree (Glassner 1984, section 5.2 of the paper) with the parametric top-down traversal of
+"""The octree (Glassner 1984; section 5.2 of the paper) with the parametric top-down traversal of
 Revelles, Urena and Lastra, "An efficient parametric algorithm for octree traversal" (WSCG 2000).
 
-Structure.  The root is the box holding every sphere whole (the scene's ``bounds``, widened to hold
-spheres lying outside the centres' box of a user's scene).  A node is split into its 8 octants while
-it holds more than ``leaf_size`` spheres and its depth is below ``max_depth`` (Glassner's rule); the
-guard ``max_growth`` refuses a split whose children would hold more than ``max_growth`` times the
-node's references (the split would copy the spheres instead of sorting them: spheres that all
-contain one small region, or cells much smaller than the spheres).  ``max_growth=inf`` is
-Glassner's rule alone.  A sphere is on a node's list when it meets the closed cell: ``exact`` is
-Arvo's test (Graphics Gems, 1990: the squared distance from the centre to the box, summed per axis,
-is at most r^2), ``weak`` the paper's own criterion (no face plane of the cell separates sphere and
-cell, i.e. bounding boxes overlap).  The radius is widened by a rounding margin of 2^-40 times the
-root's size so that floating-point error in the traversal never loses a sphere (it only adds
-spheres lying within that margin of a cell).
+A node holding more than ``leaf_size`` spheres below ``max_depth`` is split into its 8 octants
+(Glassner's rule; ``max_growth`` refuses splits that copy instead of sort); leaves list the spheres
+meeting them (``cell_test`` ``exact``, Arvo's test, or ``weak``, the paper's criterion).  Rays run in
+lock step, one leaf per iteration, by Revelles' first_node/new_node rules (section 3 of that paper).
 
-Storage (``_structure_arrays``).  Nodes are numbered level by level; the 8 children of a node are
-consecutive (child index x | y << 1 | z << 2): ``first_child`` (-1: a leaf), ``parent``, ``depth``
-(uint8), the leaves' sphere lists in one CSR array (``offsets`` per node, internal nodes empty,
-``spheres``), the float32 filter's copy of each list entry (``entry``: centre relative to its leaf's
-lower corner, r^2) and the dense top (``top``, below).  Integer widths: int32 while the counts fit,
-int64 beyond.  No box is stored: the plane of integer index i at depth L is
-cen + half (i 2^(1-L) - 1) (``plane``), exact in i 2^(1-L), so every plane has one float whatever
-level names it, in the build and in the traversal alike (the root's mid-planes pass exactly through
-the centre of the scene's box).  The build is level by level, vectorised over all nodes and
-(node, sphere) pairs of a level.
-
-Traversal (Revelles et al. 2000, section 3).  With a = the bitmask of negative direction components
-the ray is mirrored into the positive octant: child index j is in mirrored space and the real child
-is j XOR a.  Instead of mirroring coordinates (which rounds), every parameter is computed from the
-real planes, t = (plane - o) * (1/d); the mirrored far plane of an axis is the lower one when d < 0.
-Entering a node at t* (= max(t_enter of the root, 0), then the exit parameter of the previous leaf),
-the first child has bit k set iff t_mk <= t* (t_mk: the parameter of the node's mid-plane k) -- the
-rule that Revelles' Table 1 tabulates (its printed table has the X and Z bits swapped; the rule
-itself is used here, so that erratum cannot bite; the tests compare every counter with a literal
-recursive proc_subtree/first_node/new_node walk).  Leaving a leaf through its mirrored far face of
-axis k (the smallest exit parameter), the next node is the sibling with bit k set, or, when bit k is
-already set, the same step one level up (Revelles' Table 2, new_node).  A zero (or subnormal)
-direction component never divides: its slab is (-inf, inf), and its child bit is the side of the
-origin (on the plane: the lower child, which holds the plane as cells are closed); -0.0 is not
-negative, so it is never mirrored.
-
-Vectorised over rays: a block's rays run in lock step, one leaf per iteration, as a working set of
-``in_flight`` rays refilled from the block as rays finish (no per-ray Python loop; the state is two
-axis-major arrays).  The per-ray stack of Revelles' recursion (the mirrored child index at each
-level) is exactly the binary expansion of the node's integer coordinates XOR a, so the state keeps
-(coordinates, level, node): popping while the exit bit is set is counting the trailing ones of the
-mirrored coordinate on the exit axis, and ``parent`` gives the node at the pop level.  A fresh ray's
-first descent is done in one step down to depth D0 (``top``: the regular 2^D0 grid of the deepest
-node at depth <= D0 for each cell; D0 the deepest level with 8^D0 <= nodes): per axis the descent is
-a binary search over the mid-planes, done as one monotone search over the planes of depth D0 (the
-same floats); the nodes entered on the way are counted as internal steps as the recursion would.
-
-At a leaf every sphere on its list is tested: N_I counts them (after the mailbox check; the ray's
-own sphere is excluded, not counted).  The hit distance comes from ``kernel.pair_hits`` on the
-scene's own coordinates, folded by ``kernel.nearest``; a conservative float32 filter (``_filter``)
-only spares the exact kernel the pairs it cannot call a hit.  The ray stops when its best hit lies
-within the leaf, t_best <= t_exit.  ``mailbox=True`` tests a sphere at most once per ray (a per-ray
-history of tested spheres; a hit beyond the current leaf is kept in t_best, never lost).
-
-Counters: ``Hits.steps`` = nodes entered (internal nodes + leaves); ``intersect_stats`` returns the
-two counts separately.  ``depth_histogram`` and ``structure_stats`` describe the tree.  Units: t and
-boxes in the scene's length unit; memory in bytes.
+Invariants: every plane is one float, cen + half (i 2^(1-L) - 1), whatever level names it, and lists
+use a radius padded by 2^-40 of the root's size, so rounding never loses a sphere; answers
+bit-identical to the brute force (:func:`kernel.pair_hits`, :func:`kernel.nearest`); a ray stops in the
+leaf holding its best hit; N_I counts the spheres of each leaf entered (once per ray with ``mailbox``),
+``Hits.steps`` the nodes entered (internal + leaves).  Lengths in the scene's unit, memory in bytes.
+Storage, traversal and the Table 1 erratum of Revelles et al.: docs/algorithms/octree.md.
 """
 from __future__ import annotations
 
@@ -115,6 +66,15 @@ class Octree(Accelerator):
             raise ValueError(f"octree option mailbox must be a boolean, got {o['mailbox']!r}")
 
     def _build(self) -> None:
+        """Build the octree level by level, vectorised over the nodes and (node, sphere) pairs of a level.
+
+        The root is the box holding every sphere whole, centred on the scene's box (``cen``, ``half``: planes
+        cen + half (i 2^(1-L) - 1)); a node is split into its 8 octants while it holds more than ``leaf_size``
+        spheres below ``max_depth``, unless its children would hold more than ``max_growth`` times its
+        references; a sphere goes to the octants its ball (``exact``) or box (``weak``), grown by ``margin``
+        (2^-40 of the root's size), meets.  Sets ``first_child``, ``parent``, ``depth``, the leaves' CSR lists
+        (``offsets``, ``spheres``), the float32 filter copies ``entry`` (4, entries) and the dense top.
+        Raises ValueError when a level would hold more than MAX_REFS_PER_SPHERE references per sphere."""
         self._check_options()
         sc = self.scene
         n = sc.n
@@ -326,6 +286,18 @@ class Octree(Accelerator):
         return Fn, In
 
     def _run(self, rays, best_t, best_i, counts) -> None:
+        """Revelles' parametric traversal of the rays ``rays`` in lock step, one leaf per iteration.
+
+        A working set of ``in_flight`` rays is refilled from the rays meeting the root as others finish; each
+        iteration descends every ray to the leaf holding it at t_cur (:meth:`_descend`), tests the leaf's list
+        (float32 :meth:`_filter`, then :func:`kernel.pair_hits`, folded by :func:`kernel.nearest`), and pops to
+        the next node through the leaf's mirrored far face (new_node).  State: F (10, k) float64 rows o, d,
+        1/d, t_cur; I (10, k) int64 rows node coordinates, level, node, ray, own sphere, tests, leaves,
+        internal nodes.
+
+        Writes into ``best_t`` [unit], ``best_i`` (-1: miss) and ``counts`` (3, m: N_I, leaves, internal
+        nodes entered) in place.  Invariant: a ray stops only when its best hit lies in the current leaf
+        (t_best <= t_exit) or it leaves the root; with ``mailbox`` a sphere is tested at most once per ray."""
         t_in, _, enter = clip(rays.origins, rays.directions, self.root_lo, self.root_hi)
         queue = np.flatnonzero(enter)  # rays that meet the root, started in order as others finish
         width = int(self.options["in_flight"])

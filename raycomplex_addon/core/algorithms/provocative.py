@@ -1,24 +1,15 @@
 """The provocative algorithm (section 5.1): spheres sorted once by centre distance from a fixed eye.
 
-Preprocessing sorts the spheres by the distance of their centres from the eye (O(n log n)); a ray
-from the eye tests them in that order, whatever their direction.
+Preprocessing sorts the spheres by |c - eye| (O(n log n)); a ray from the eye tests them in that
+order and stops before sphere k when every sphere not yet tested starts beyond its best hit,
+min_{j >= k} (|c_j - eye| - r_j) > t_best: the rule eqs. 9 and 10 count (the paper's "stop at the
+first intersection found" taken literally returns non-nearest spheres).
 
-Stop rule.  The paper says "stop at the first intersection found"; taken literally that is wrong:
-a nearer sphere can come later in the order (3.8 % of rays at c = 50 % get a non-nearest sphere).
-The rule that eqs. 9 and 10 count is: stop before sphere k when every sphere not yet tested starts
-beyond the best hit so far, min_{j >= k} (|c_j - eye| - r_j) > t_best.  For equal radii the minimum
-is the next sphere's |c_k - eye| - r, exactly the paper's count; for mixed radii (section 5.4) the
-suffix minimum keeps the answer exact.  Ties (a later sphere starting exactly at t_best) are tested,
-so the lowest-index rule of the brute force holds.
-
-Vectorised evaluation.  The suffix minimum ``s_k`` is non-decreasing in k and t_best non-increasing,
-so the sequential algorithm stops at K* = #{k : s_k <= t*}, where t* is the true first hit: it cannot
-stop earlier (s_k <= t* <= t_best for k < K*), and the nearest sphere h has s_h <= |c_h - eye| - r_h
-<= t*, so h < K* is tested before it stops.  The implementation therefore tests the sorted spheres
-in doubling chunks, retiring a ray once the next chunk's s exceeds its best hit, and reports
-N_I = K* = searchsorted(s, t*, "right"): the count the one-at-a-time algorithm makes.  (Chunks
-compute a few more kernel evaluations than N_I; those are work of the vectorisation, not tests of
-the algorithm.)  A test checks N_I against a literal one-ray-at-a-time implementation.
+Invariants: answers equal the brute force's (ties tested: lowest index wins); N_I is the count of the
+one-ray-at-a-time algorithm, K* = searchsorted(s, t*, "right") over the suffix minima s, although the
+spheres are tested in doubling chunks (extra kernel calls are not counted).  Only rays from the eye
+are accepted.  Lengths in the scene's unit.  Why the rule, and the proof of the vectorised count:
+docs/algorithms/provocative.md.
 """
 from __future__ import annotations
 

@@ -1,59 +1,16 @@
 """Ray classification (Arvo and Kirk 1987, "Fast ray tracing by ray classification"; section 4 and
 Table 5 of the paper: "r = 1, a in [1, 2] rho^(-1/3)", lists "built in a lazy evaluation fashion").
 
-Ray space.  A ray is a point of 5D space: its origin (x, y, z) and its direction, a cell of the
-direction cube (:mod:`direction_cube`: 6 faces of ``M`` x ``M`` cells, face coordinates (u, v)).
-A hypercube is (origin cell, direction cell): the origin space is cut into cubes of width a by the
-uniform grid's power-of-two rule (:func:`grid.pow2_cells`, a in [1, 2) rho^(-1/3), the header of
-Table 5; the box holding every sphere whole), so there are cells x 6 M^2 fixed hypercubes.  The
-rays of a hypercube sweep a beam {b + t d : b in the origin cell, d in the direction cell, t >= 0}.
+A ray is a point of 5D ray space: its origin cell (the uniform grid's pow2 cells, :func:`grid.pow2_cells`)
+and its direction cell (:mod:`direction_cube`, ``M`` x ``M`` per face).  Each of the fixed hypercubes
+lists, sorted by a lower bound lb_j of the hit distance, the spheres that can meet its beam within
+the horizon H = ``horizon`` x a; lists are built lazily, per origin cell.  A ray walks its list, then
+continues with a new leg at s + H while its best hit lies beyond the leg.
 
-Candidate lists.  A hypercube's list holds the spheres that can meet its beam within the horizon
-H = ``horizon`` x a: lb_j <= H, lb_j = dist(c_j, origin cell) - r_j (Arvo's box distance, clamped at
-0, minus a rounding margin, rounded down to a multiple of q = H / 65000), a lower bound of the hit
-distance of every ray of the hypercube; sorted by lb (a 16-bit key: radix sort).  Lists are built
-lazily ("lazy evaluation"), the first time a ray falls in a hypercube, for all 6 M^2 hypercubes of
-its origin cell at once (they share the cell's neighbourhood query, and a block of 10^4 rays meets
-nearly every cell, so per-hypercube builds would repeat that query for each direction cell); all
-the cells a block of rays needs are built in one vectorised pass
-(:meth:`RayClassification._build_cells`): one KD-tree ball query per origin cell (radius H + the
-cell's half diagonal rb + the largest radius) gives the spheres near the cell; for each, the cap of
-directions that can reach it from the cell's bounding ball (centre m, radius rb) is the ray
-coherence theorem's cone, half-angle alpha = arcsin((r_j + rb) / |c_j - m|) about c_j - m (all
-directions if the balls overlap); the direction cells it may meet are those of its (u, v) ranges on
-each face (the longitude extent of a spherical cap about an axis, arcsin(sin alpha / sin theta));
-the beam test keeps a cell if its bounding cone (axis a, half-angle delta,
-:func:`direction_cube.cell_cones`) meets the cap, angle(a, c_j - m) <= alpha + delta (cosines,
-margin 1e-9).  Every test is conservative (the randomized test in
-tests/core/test_ray_classification.py checks it against brute force).
-
-Query and sound truncation.  A ray starting in the box is classified at its origin; one starting
-outside at s_0 = its entry distance minus the pad (a ray missing the box misses every sphere).  At
-its "leg" start s (a point p = o + s d of the ray, within the pad of the cell it is put in) it walks
-its hypercube's list in chunks, tests the entries with s + lb_j <= best hit, stops when the next one
-starts beyond the best hit (ties tested).  Every sphere the ray hits at t in [s, s + H] is on the
-list (its hit point is reached from p within H, so lb_j <= t - s <= H), so a best hit t* <= s + H
-is final; otherwise the ray continues with a new leg at s + H (the next origin cell along the ray,
-its tests added to N_I, ``steps`` = legs), until s passes the ray's exit from the box.  N_I per leg
-is the sequential count: the list entries with s + lb_j <= t* (the owner sphere of a surface ray
-is excluded and not counted).  Hit distances are always the kernel's (:func:`kernel.pair_hits`) from
-the ray's own origin; a float64 line-distance pre-filter with a relative margin of 1e-10 (far above
-the two computations' rounding difference) drops pairs whose line misses the sphere before the
-kernel; dropped pairs still count as tests.
-
-Memory (``memory_bytes``) grows with the built hypercubes: the lists ``pool`` (uint16 for
-n < 65536, else int32), ``row`` (origin cell -> row of ``offsets``, int32, -1: not built),
-``offsets`` (D + 1 list offsets per built origin cell, int64); plus the KD tree's points and index
-and per-axis copies of the centres (kept for the lazy builds and the query's gathers).  Arvo and
-Kirk's adaptive splitting of crowded hypercubes is not done: the hypercubes are fixed, as the
-paper's "a in [1, 2] rho^(-1/3)" implies.
-
-Cost.  Table 5's protocol tests ~100 spheres per ray (its N_I: 55.7 and 89.2 at n = 10k, 20k,
-c = 5 %; ours 120 at 20k with M = 3, H = 2a): the cell-based lower bound is weak (a cell is 1.3 to
-1.9 rho^(-1/3) wide, so every sphere near the cell has lb ~ 0) and rays continued past the
-horizon re-test the spheres near their new cell.  At n = 20,000 the whole structure is ~18e6
-entries, built in tens of seconds; the query costs ~0.1 us per (ray, entry) pair in NumPy.
-Units: lengths in the scene's unit, angles in radians.
+Invariants: every list is conservative (each sphere hit at t in [s, s + H] is on it), so answers equal
+the brute force's (hit distances from :func:`kernel.pair_hits` at the ray's own origin); N_I per leg is
+the sequential count (entries with s + lb_j <= t*), ``steps`` the legs.  Lengths in the scene's unit,
+angles in radians.  Beam test, memory and cost against Table 5: docs/algorithms/ray_classification.md.
 """
 from __future__ import annotations
 
@@ -158,7 +115,13 @@ class RayClassification(Accelerator):
 
     def _cap_cells(self, w, dist, reach):
         """(pair, direction cell) candidates: the direction cells that may hold a direction of the cap
-        {angle(d, w) <= alpha}, alpha = arcsin(reach / dist) (everything if dist <= reach)."""
+        {angle(d, w) <= alpha}, alpha = arcsin(reach / dist) (everything if dist <= reach).
+
+        ``w`` (k, 3) is the vector from the origin cell's centre to each sphere's centre, ``dist`` its length
+        and ``reach`` = r_j + rb [unit].  Per face of the direction cube the cap's (u, v) ranges are the
+        longitude extents arcsin(sin alpha / sin theta) about the two other axes (the whole face range when
+        the cap holds a pole).  Returns two int64 arrays (pair index, direction cell); the list is
+        conservative: every direction cell meeting the cap is in it (the beam test refines it)."""
         M, k = self.M, w.shape[0]
         with np.errstate(divide="ignore", invalid="ignore"):
             sa = np.where(dist > reach, reach / np.where(dist > 0, dist, 1.0), 1.0)
@@ -225,7 +188,13 @@ class RayClassification(Accelerator):
     def _build_cells(self, oc: np.ndarray) -> None:
         """Build the hypercube lists of origin cells ``oc`` (unique, none built), all their 6 M^2
         direction cells at once, in one vectorised pass, and append them (new arrays: readers keep
-        their snapshots)."""
+        their snapshots).
+
+        One KD-tree ball query per origin cell (radius H + rb + r_max) gives the nearby spheres; those with
+        lb <= H get their direction cells from :meth:`_cap_cells` and the beam test (the cell's bounding cone
+        meets the cap: angle(a, w) <= alpha + delta, margin 1e-9).  Lists are sorted by (lb key, index), the
+        lb key quantised to ``q`` = H / LB_STEPS.  Invariant: ``row`` is set last, so a concurrent reader sees
+        an origin cell as built only once its lists are in place."""
         sc, D = self.scene, self.D
         blo, bhi = self._cell_boxes(oc)
         m = (blo + bhi) / 2

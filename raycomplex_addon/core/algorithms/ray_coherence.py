@@ -1,61 +1,17 @@
 """Ray coherence (Ohta and Maekawa 1987, "Ray coherence theorem and constant time ray tracing
 algorithm"; section 4 and Tables 1, 2 and 4 of the paper).
 
-The theorem.  A ray leaving any point of a ball A (centre c_i, radius R_i) that hits a ball B
-(c_j, r_j) makes an angle of at most arcsin((R_i + r_j) / |c_j - c_i|) with c_j - c_i: moving the
-ray's start to c_i moves B by at most R_i, so the ray from c_i hits the ball (c_j, R_i + r_j).
-Overlapping balls (|c_j - c_i| <= R_i + r_j) can be hit in every direction.  The hit is at least
-lb = |c_j - c_i| - R_i - r_j away (clamped at 0).
+The theorem: a ray leaving a ball (c_i, R_i) that hits a ball (c_j, r_j) makes an angle of at most
+arcsin((R_i + r_j) / |c_j - c_i|) with c_j - c_i, and the hit is at least lb = |c_j - c_i| - R_i - r_j
+away.  Every origin object (the eye, each sphere) has a direction cube (:mod:`direction_cube`, option
+``N``) whose cells list, in order of lb, the spheres whose cone meets the cell.  The eye cube is
+stored (soundly truncated); a sphere's cube keeps its ``list_size`` nearest spheres up to a horizon,
+and rays past the horizon are finished by the uniform grid (:mod:`grid`, its tests added to N_I).
 
-Structure.  Every origin object (each sphere, radius R_i = r_i, and the eye, R = 0) has a direction
-cube (:mod:`direction_cube`, N x N cells per face, option ``N``).  A cell's list holds, in order of
-lb, the spheres whose cone meets the cell's bounding cone (:func:`direction_cube.cone_meets`).  A
-query looks up the cell of the ray's direction in its origin's cube and tests the list in order,
-stopping when the next lb exceeds the best hit (ties are tested, so the lowest-index rule of the
-brute force holds): it tests exactly the list's spheres with lb <= t*, which is N_I.
-
-What is stored (memory).  Complete per-sphere cubes cannot fit in the paper's memory.  A sphere
-j at distance D covers a cap of angular radius about (r_i + r_j) / D = 2 / D of sphere i's cube,
-about 6 N^2 / D^2 cells (a cap of 4 pi / D^2 sr, a cell of 4 pi / (6 N^2) sr); the shell [D, D + dD] holds
-4 pi rho D^2 dD spheres each on about 6 N^2 / D^2 cells, so a cube complete up to a distance H holds
-about 24 pi rho N^2 H entries, 9000 H at N = 100, c = 5 %.  A cell's list can only stop (soundly)
-at a sphere covering the whole cell, which for a cell of ~0.02 rad needs a sphere well inside the
-cell's cone, typically tens of units away (the mean free path is 26.7): H ~ 30, so ~3e5 entries per
-sphere (the eye cube, truncated so, holds 3.4e5), ~3e10 entries (100 GB) at n = 10^5, against the
-paper's 31.9 MB = ~80 four-byte entries per sphere.  And without a horizon no per-sphere list is small: from a sphere thousands of others are
-the first hit of some direction.  So:
-
-* The eye cube is stored for real (CSR: ``eye_offsets`` per cell, ``eye_lists``, and ``eye_lb``
-  the lb of every sphere from the eye), built on the first eye ray when ``lazy`` (default), else at
-  build time.  Its lists are truncated soundly: once a sphere j covers the whole cell (every ray of
-  the cell hits it, :func:`direction_cube.cone_covers`, so at most U_j = |c_j - eye| + r_j away),
-  spheres with lb > min U_j are dropped.  Eye-ray query: rounds over list positions for all
-  active rays at once (:meth:`RayCoherence._eye_rays`).
-* A sphere's cube is stored as the union of its cells' lists up to a horizon: the ``list_size``
-  spheres of smallest lb (``sphere_lists``, one row per sphere), and the horizon H_i below which the
-  row holds every sphere (``horizon``, from the KD-tree distance of the first sphere left out).  A
-  cell's list is the row filtered by the cell's cone test, evaluated when a ray uses the cell (a
-  cell is met by about one ray of 10^6 at n = 10^5, so caching cells would only cost memory).
-  A ray whose best hit is below H_i is answered exactly (every sphere left out starts at or beyond
-  H_i); the others are finished by the uniform grid (:mod:`grid`, exact, its tests added to N_I).
-  With the default 48 spheres (192 B per sphere, inside the paper's ~300 B per sphere) about 70 %
-  of surface rays at n = 10^5, c = 5 % go past the horizon, and N_I (~60) is the grid's, not Table 4's.
-
-Which protocol reproduces Table 4.  Rays from the eye at the centre of the scene's cube ('eye'
-origins): at n = 100,000, c = 5 %, N = 100 the measured N_I is 1.80 (Table 4: 1.8), with the whole
-structure (sphere rows and grid included) at 27.9 MB (Table 4: 31.9 MB).  The match is not complete:
-our eye-ray N_I rises slowly with n (1.35, 1.51, 1.62, 1.80 at n = 10k, 20k, 50k, 100k) where
-Table 4's falls (3.5, 2.3, 2.0, 1.8), and Table 4's memory, linear in n at ~300 B per sphere,
-suggests per-sphere storage, which an eye cube (independent of n) is not.  Surface rays with the
-bounded sphere cubes are exact but far from Table 4's N_I (see above): Table 4's small N_I and
-memory together are only possible for rays from one origin object, the eye.
-
-Rays must start on an origin object: a ray with ``origin_sphere`` i >= 0 must start in the ball
-of sphere i (its surface, up to a rounding tolerance), a ray with ``origin_sphere`` -1 exactly at
-the eye; any other ray is a ValueError (use the 'surface' or the 'eye' origin model).
-
-Lower bounds carry a margin of 64 eps (of the kernel's dtype) times the scene's scale, so a sphere is
-never skipped for rounding.  Units: lengths in the scene's unit, angles in radians.
+Invariants: a query tests exactly the list's spheres with lb <= t* (N_I; ties tested), so answers
+equal the brute force's; lower bounds carry a margin of 64 eps times the scene's scale; rays must
+start on an origin object (``origin_sphere`` i in ball i, -1 at the eye), else ValueError.  Lengths in
+the scene's unit, angles in radians.  Memory and the Table 4 protocol: docs/algorithms/ray_coherence.md.
 """
 from __future__ import annotations
 
@@ -172,6 +128,14 @@ class RayCoherence(Accelerator):
                 self.horizon[s:e] = np.maximum(far, 0.0) - self.tol
 
     def _build_eye_cube(self) -> None:
+        """Build the eye's direction cube: per cell, in order of lb, the spheres whose cone meets it.
+
+        For each sphere the cone about w = c_j - eye has half-angle arcsin(r_j / |w|) (every direction when
+        the eye is inside it); candidate cells come from a KD-tree of the cells' axes, the exact test is
+        :func:`direction_cube.cone_meets`.  Lists are truncated soundly: once a sphere covers the whole cell
+        (:func:`direction_cube.cone_covers`), spheres starting beyond min U_j = |c_j - eye| + r_j (+ tol) are
+        dropped.  Sets ``eye_offsets`` (6 N^2 + 1), ``eye_lists`` and ``eye_lb`` (lb of every sphere from the
+        eye [unit], less ``tol``).  Invariant: a list holds every sphere with lb <= t* for every ray of its cell."""
         sc, N = self.scene, self.N
         face, iu, iv = all_cells(N)
         axes, delta = cell_cones(face, iu, iv, N)

@@ -1,73 +1,18 @@
 """Voronoi-diagram space partitioning (Marton, "Acceleration of ray tracing via Voronoi-diagrams",
 Graphics Gems V, 1995, pp. 268-284; the paper's [Mar95a], sections 4 and 5.3, Table 6).
 
-Structure.  The cells are the Voronoi cells of the sphere centres ("sites").  Choices, and why:
+Cells are the Voronoi cells of the distinct sphere centres, from Qhull's Delaunay triangulation
+(scipy, imported when a structure is built), closed by eight sentinel sites outside the box; each
+lists the spheres meeting it (``cell_test``: ``weak``, the paper's criterion, or ``exact``, see
+:mod:`voronoi_cells`).  A ray starts in the cell of the site nearest its box entry and walks from
+cell to cell through the first bisector plane it crosses outward.
 
-- Qhull (``scipy.spatial.Delaunay``, scipy's options plus its always-on 'Qt') triangulates the
-  sites; cell i's neighbours are its Delaunay neighbours, its faces lie on the bisector planes
-  n_ik . x = w_ik, n_ik = (s_k - s_i) / |s_k - s_i|, w_ik = n_ik . (s_i + s_k) / 2 (unit normals;
-  coordinates relative to the centre of the spheres' box, to keep rounding small).  A triangulation
-  of a degenerate (cospherical) Delaunay subdivision contains every edge of the subdivision, so the
-  neighbour sets are supersets of the true face neighbours: extra planes are still bisectors, so
-  the cells are exact.  scipy is imported when a structure is built: ``import raycomplex_addon.core``
-  works without it, and building gives an ImportError saying scipy is needed.
-- Duplicate centres are merged first (a lexsort of the rows; Qhull would drop them silently): one
-  site per distinct centre, and every sphere at it is on the site's lists.
-- Unbounded cells are closed by eight *sentinel sites*, the corners of a cube of half-side
-  4 h around the box centre (h: half-diagonal of the box holding every sphere whole).  For a point x of
-  that box the nearest real site is at most 2 h away and every sentinel at least 4 sqrt(3) h - h, so
-  sentinel cells never meet the box: they hold no sphere, and every real cell is bounded.  The
-  sentinels also make every input full-dimensional: one or two spheres, coplanar or collinear
-  centres triangulate fine.  Should Qhull still fail, the structure falls back to a single cell
-  holding every sphere (the brute force; ``info()['fallback']``).
-- Lists (option ``cell_test``): ``weak`` is the paper's criterion (section 5.3, the Graphics Gems
-  code): no bisector plane of the cell separates sphere and cell, n_ik . c - w_ik <= r for every
-  plane.  ``exact``: the sphere meets the convex cell, dist(c, X_i) <= r, computed from the cell's
-  faces and edges (:mod:`voronoi_cells`).  Both grow r by ``pad`` = 2^-30 of the scene's scale, which
-  covers the rounding of the walk below.  Candidates come from a breadth-first search over the
-  Delaunay graph from the sphere's own cell (which it always meets), expanding through cells that
-  pass the weak test: the cells a sphere meets are face-connected through cells it meets (its open,
-  padded ball is connected and the cell boundaries are 2-dimensional), and every such cell passes
-  the weak test, so the search reaches all of them.  For ``weak`` the lists are therefore the weakly
-  passing cells reachable that way: the paper's test, except for a weakly passing cell cut off from
-  the sphere by cells failing it (not checked to be absent); always a superset of ``exact``.
-  The first round tests |s_k - c| <= 2 (r + pad) first: the plane between k and the sphere's own
-  site is one of k's planes and separates them otherwise.
-
-Walk, vectorised over a block of rays: per-ray state in arrays, a loop over walk steps over a window
-of ``WINDOW`` active rays, refilled from the block as rays retire (so the loop's Python overhead is
-not paid for a long tail of few rays).  Rays are clipped to the box holding every sphere
-(:mod:`slab`); a ray starts at its entry point p0, in the cell of the site nearest p0
-(``cKDTree.query``: any tied site is correct, p0 lies in all tied closed cells).  In cell i, entered
-at parameter t_in, every sphere on the list is tested (:func:`kernel.pair_hits` on the scene's own
-coordinates, answers bit-identical to the brute force; the ray's own sphere excluded).  The walk
-keeps, per directed Delaunay edge, the plane n . x = h with n = s_k - s_i and
-h = (|s_k|^2 - |s_i|^2) / 2: plane ki is bit for bit minus plane ik, so two adjacent cells compute
-the same crossing.  The exit is the first plane crossed outward (n . d > 0), at
-t_k = (h - n . o) / (n . d); a plane crossed at t_in or, by rounding, just before it gives a
-zero-length step (the origin on a bisector, rays through Voronoi edges and vertices, cospherical and
-lattice sites): never a skipped cell.  Ties go to the first neighbour in index order.  A zero-length
-step from i to k is taken only if d . s_k > d . s_i (products formed in one fixed order: the same
-bits every time), so along a run of zero-length steps d . s increases strictly and no cycle is
-possible, while positive steps increase t.  A plane whose two tests disagree (n . d > 0 but
-d . s_k <= d . s_i) is nearly parallel to the ray, which then stays within rounding of it: the pad
-covers that.  Stop rule (not the Graphics Gems code's walk to the end): stop in a cell when the best
-hit lies inside it, t_best <= t_exit, when the exit lies beyond the box exit, or at a sentinel cell
-(outside the box).  A safety cap of ``4 S + 64`` steps per ray hands any ray still walking to the
-brute force (never seen; it keeps the answers exact even then).  List tests and the build's pair
-tests run in chunks of ``CHUNK`` entries, so worst-case scenes (lists of O(n) spheres, Table 2)
-stay in bounded memory.
-
-Counters: N_I (``tests``) counts every sphere on each visited cell's list (the paper's counting),
-or, with ``mailbox`` (default), each sphere once per ray: a sorted set of (ray, sphere) keys of the
-active rays (the Voronoi path has no monotone index order to exploit as the grid's does).  A tested
-sphere's hit stays in the ray's best hit, so a hit beyond the current cell is never lost.
-``steps`` = cells visited.  Memory counts the neighbour CSR (offsets, int32 neighbours) with the
-walk planes (4 float64 per directed edge: about 15.5 per cell), the sites with the sentinels, the
-cell lists (CSR, int32) and the KD-tree's arrays: about 31.6 MB at n = 50,000 (the paper: 37.6 MB).
-
-Exactness limit: like the grid, origins more than about 10^6 scene sizes away lose the cover of
-the pad; sites closer than about 10^-6 of the scene size to each other (but distinct) too.
+Invariants: lists use a radius padded by 2^-30 of the scene's scale; adjacent cells compute the same
+crossing (plane ki is bit for bit minus plane ik) and zero-length steps cannot cycle, so no cell is
+skipped; answers bit-identical to the brute force; a ray stops in the cell holding its best hit;
+N_I counts every sphere on each visited cell's list (once per ray with ``mailbox``, the default),
+``steps`` the cells visited.  Lengths in the scene's unit, memory in bytes.  Design choices, the walk's
+tie rules and the exactness limits: docs/algorithms/voronoi.md.
 """
 from __future__ import annotations
 
@@ -128,6 +73,14 @@ class Voronoi(Accelerator):
         scipy_spatial()
 
     def _build(self) -> None:
+        """Build the Voronoi structure of the scene's distinct centres (scipy's Qhull and cKDTree).
+
+        Sites are the distinct centres plus eight sentinels (corners of a cube of half-side SENTINEL h about
+        the box centre, h the box's half-diagonal), all relative to ``ref``; sets the Delaunay neighbour CSR
+        (``nbr_off``, ``nbr``, neighbours in index order), the walk planes ``planes`` (n = s_k - s_i,
+        h = (|s_k|^2 - |s_i|^2) / 2; plane ki is bit for bit minus plane ik), the cell lists
+        (:meth:`_build_lists`) and the KD-tree of the sites.  ``pad`` = PAD times the scene's scale [unit].
+        Falls back to one cell holding every sphere when Qhull fails or a real cell has fewer than 4 planes."""
         sc = self.scene
         n = sc.n
         self.fallback = False
@@ -224,6 +177,15 @@ class Voronoi(Accelerator):
         return np.maximum.reduceat(sd, np.cumsum(cnt) - cnt) <= self.scene.radii[sph] + self.pad
 
     def _build_lists(self) -> None:
+        """Cell lists (``list_off``, ``lists``: sphere indices, int32, ascending per cell) by a
+        breadth-first search over the Delaunay graph.
+
+        From each sphere's own cell (which it always meets) the search expands, in chunks of about CHUNK
+        plane entries, through the neighbours that pass the weak test (no bisector separates the padded
+        sphere from the cell); the first round first keeps neighbours with |s_k - c| <= 2 (r + pad).  With
+        ``cell_test="exact"`` the found cells other than the own one are then checked by :meth:`_exact`.
+        Invariant: every cell the padded sphere meets is listed (the cells it meets are face-connected
+        through cells passing the weak test)."""
         sc, S, pad = self.scene, self.S, self.pad
         n = sc.n
         c_rel = sc.centres - self.ref
@@ -320,6 +282,17 @@ class Voronoi(Accelerator):
 
     # -- the walk ----------------------------------------------------------------------------------
     def _intersect(self, rays: Rays) -> Hits:
+        """First hits of ``rays`` by the Voronoi walk, over a window of ``WINDOW`` active rays.
+
+        Rays are clipped to the box holding every sphere; a ray starts in the cell of the site nearest its
+        entry point and, per step, tests its cell's list (the own sphere excluded; with ``mailbox`` each
+        sphere once per ray, by sorted (ray, sphere) keys), then leaves through the first bisector crossed
+        outward (:meth:`_exit`).  It stops when its best hit lies in the cell (t_best <= t_exit), when the exit
+        lies beyond the box exit, at a sentinel cell, or hands over to the brute force at the step cap
+        MAX_STEPS (4 S + 64).
+
+        Returns :class:`Hits`: t [unit], sphere index (-1: miss), ``tests`` = N_I, ``steps`` = cells visited.
+        Invariant: answers bit-identical to the brute force."""
         m, n = len(rays), self.scene.n
         best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
         tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)

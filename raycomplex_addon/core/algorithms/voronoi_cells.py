@@ -1,34 +1,15 @@
 """Geometry of the Voronoi cells (Marton, Graphics Gems V, 1995): the exact sphere/cell test and the
 cells' polytopes for drawing.  Used by :mod:`voronoi`; numpy and scipy only.
 
-Cells are the Voronoi cells of the (unique) sphere centres plus eight sentinel sites (see
-:mod:`voronoi`), so every real cell is a bounded convex polytope
-X_i = {x : n_ik . x <= w_ik for every Delaunay neighbour k}, where n_ik = s_k - s_i and
-w_ik = n_ik . (s_i + s_k) / 2 (the bisector plane of sites i and k).  Lengths are in the scene's
-unit, in coordinates relative to the structure's reference point.
+A real cell is the bounded convex polytope X_i = {x : n_ik . x <= w_ik for every Delaunay neighbour
+k} (bisector planes of sites i and k; the sentinels of :mod:`voronoi` bound it).  The exact test
+(``cell_test="exact"``) decides dist(c, X_i) <= r from the cell's centre, face projections and edge
+segments; edges are the segments between circumcentres of the Delaunay tetrahedra sharing a triangle.
 
-The exact test (``cell_test="exact"``) asks whether the distance from a sphere's centre c to X_i is at
-most r (+ the pad).  The nearest point of a convex polytope to an outside point lies in the relative
-interior of a face, of an edge or at a vertex, so
-
-    dist(c, X_i) <= r  iff  c is in X_i,
-                       or the projection of c on a face plane the centre violates by h <= r lies in X_i,
-                       or some edge segment of X_i comes within r of c.
-
-Each alternative is the distance to an actual point of X_i, so the test never accepts a sphere
-farther than r + pad; and the nearest point is among them, so it never rejects one nearer.  Any set
-of segments lying in X_i that contains all of its edges gives the same answer (extra segments are
-harmless), which the fallback below uses.
-
-Edges come from the Delaunay triangulation: the Voronoi edge dual to a Delaunay triangle joins the
-circumcentres of the two tetrahedra sharing it, and it is an edge of the cells of the triangle's
-three sites.  Qhull's triangulated output (scipy always adds 'Qt') may contain flat tetrahedra
-(four cospherical, coplanar sites, e.g. a face of a cubic lattice cell): their circumcentre is
-undefined.  Such a tetrahedron takes the circumcentre of a neighbour through whose circumsphere all
-four of its sites pass (the same Delaunay region; either side of a flat sliver gives segments on the
-true Voronoi edge); the cells of any still unresolved one get their edges from
-``scipy.spatial.HalfspaceIntersection`` of their planes instead (all triangle edges of the convex
-hull of the cell's vertices: a superset of its edges, inside it).
+Invariants: the test never accepts a sphere farther than r + pad nor rejects a nearer one; any set of
+segments inside X_i containing all its edges gives the same answer (flat tetrahedra and unresolved
+cells use that).  Lengths in the scene's unit, relative to the structure's reference point.
+Derivation: docs/algorithms/voronoi.md.
 """
 from __future__ import annotations
 
@@ -54,7 +35,10 @@ def circumcentres(points: np.ndarray, simplices: np.ndarray, neighbors: np.ndarr
     neighbours (module docstring), computing those on demand.
 
     Returns (centres (T, 3) with NaN where not computed, unresolved (T,) bool: flat tetrahedra of
-    ``which`` with no usable neighbour)."""
+    ``which`` with no usable neighbour).  A tetrahedron is flat when |det| <= FLAT (longest edge)^3; a flat
+    one takes the circumcentre of a neighbour whose circumsphere passes through all four of its sites
+    (propagated through chains of flat tetrahedra, 16 rounds at most), so the segments built from the
+    centres stay on true Voronoi edges.  Lengths in the unit of ``points``."""
     T = len(simplices)
     cc = np.full((T, 3), np.nan)
     flat = np.zeros(T, dtype=bool)
@@ -153,7 +137,12 @@ def hull_edges(normals: np.ndarray, offsets: np.ndarray, interior: np.ndarray):
 def exact_meets(sph, cell, centres, radii, pad, plane_off, unit, w, edge_off, edge_p, edge_q):
     """The exact criterion for pairs (sphere ``sph``, cell ``cell``): the sphere grown by ``pad``
     meets the cell (module docstring).  Planes: CSR ``plane_off`` over unit normals ``unit`` and
-    offsets ``w``; edges: CSR ``edge_off`` over segments (edge_p, edge_q)."""
+    offsets ``w``; edges: CSR ``edge_off`` over segments (edge_p, edge_q).
+
+    Returns a (pairs,) bool array: the centre lies in the cell, or its foot on a face plane it violates by
+    at most r + pad lies in the cell, or an edge segment comes within r + pad of it.  Invariant: each
+    alternative is the distance to a point of the cell, and the nearest point is among them, so the
+    answer is dist(c, X_i) <= r + pad (up to rounding).  Lengths in the scene's unit, relative to ``ref``."""
     m = sph.size
     meets = np.zeros(m, dtype=bool)
     if m == 0:

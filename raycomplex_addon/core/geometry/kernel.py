@@ -1,20 +1,16 @@
 """The ray-sphere kernel every algorithm shares, vectorised over (ray, sphere) pairs.
 
 ``pair_hits`` is the exact test, in the stable form of Haines, Guenther and Akenine-Moeller,
-"Precision Improvements for Ray/Sphere Intersection" (Ray Tracing Gems, 2019, ch. 7): with unit d,
-f = o - c, b = -f.d, the perpendicular l = f + b d, disc = r^2 - l.l, q = b + sign(b) sqrt(disc);
-the roots are q and (f.f - r^2) / q.  It avoids the cancellation of the textbook quadratic for far
-and grazing rays.  The hit distance is the smallest root t >= 0: a ray starting inside a sphere hits
-its exit point; a tangent ray (disc = 0) hits.  A ray leaving a sphere's surface excludes that sphere
-by index (``Rays.origin_sphere``), never by an epsilon.
+"Precision Improvements for Ray/Sphere Intersection" (Ray Tracing Gems, 2019, ch. 7).
+``candidate_pairs`` is a conservative dense pre-filter for it; ``nearest`` keeps, per ray, the
+smallest (t, index).
 
-Every algorithm passes the scene's own coordinates to ``pair_hits`` (never shifted copies), so the
-same pair gives the same bits whatever the algorithm: accelerated answers match the brute force
-exactly, not just within a tolerance.
-
-``candidate_pairs`` is a conservative dense pre-filter (two matrix products and a few passes) that
-keeps every pair the exact test could call a hit, with a rounding margin proven below; only the
-survivors go through ``pair_hits``.  ``nearest`` keeps, per ray, the smallest (t, index).
+Invariants: the hit distance is the smallest root t >= 0 (a ray starting inside a sphere hits its
+exit; a tangent ray hits); a ray leaving a sphere's surface excludes that sphere by index
+(``Rays.origin_sphere``), never by an epsilon; callers pass the scene's own coordinates, so the same
+pair gives the same bits in every algorithm (answers match the brute force exactly); the pre-filter
+never drops a pair ``pair_hits`` could call a hit.  Lengths in the scene's unit.  Why this form, and
+the filter's margin: docs/kernel.md.
 """
 from __future__ import annotations
 

@@ -1,26 +1,14 @@
 """Worst-case scenes for the spatial subdivisions (section 2 and Table 2).
 
-Section 2 (on Kaplan's octree claim): "it is easy to construct an object space for which the octree
-based algorithm would run in linear time; a simple example is when all objects have a common point
-or are very close to each other since this makes a cell contain O(n) number of objects".  Table 2
-lists Q(n) = O(n) for regular space partitioning and the octree.  The generators below build such
-object spaces of n spheres of radius ``r`` [scene unit]:
+Section 2's object spaces on which the octree (and the regular grid, Table 2: Q(n) = O(n)) run in
+linear time, as n spheres of radius ``r`` [scene unit]: ``common_point_scene`` (every sphere through
+one point P), ``packed_scene`` (centres in a ball of radius ``spread`` * r about P), ``line_scene``
+(centres on a segment through P) and ``embedded_cluster_scene`` (a Poisson scene with a packed cluster
+at its centre).  No resolution rule helps: N_I of a ray reaching the cluster is Theta(n).
 
-``common_point_scene``   every sphere passes through one point P (centres uniform on |c - P| = r);
-                         every cell near P meets Theta(n) of them (about half of the spheres contain
-                         any point within a small distance of P);
-``packed_scene``         centres uniform in a ball of radius ``spread`` * r around P (spread < 1:
-                         every sphere contains P, and every cell of the cluster meets all of them);
-``line_scene``           centres equally spaced on a segment of length ``length`` through P (all
-                         spheres on a line; with a length of a few r each cell still meets Theta(n));
-``embedded_cluster_scene`` a Poisson scene (section 5) with a packed cluster at its centre: the
-                         resolution rules see an ordinary n and box, one cell holds the cluster.
-
-No resolution rule helps: the cells stay finite while the spheres all overlap one region, so N_I of
-a ray reaching that region is Theta(n), against O(1) for the Poisson scene (Table 1).
-
-Each scene's ``box_lo``/``box_hi`` is the region its centres were drawn from, and ``rho`` is n over
-the volume of its ``bounds`` (the box holding the spheres whole), since these are not Poisson scenes.
+Invariants: ``box_lo``/``box_hi`` is the region the centres were drawn from; ``rho`` is n over the
+volume of ``bounds`` (the box holding the spheres whole), since these are not Poisson scenes.
+Each generator's geometry: docs/model.md.
 """
 from __future__ import annotations
 

@@ -65,6 +65,13 @@ def _ints(text: str) -> list[int]:
 
 
 def cmd_paper(argv, Parser, fail) -> int:
+    """``sweep.py paper``: parse ``argv`` and run :func:`paper.run_paper` into ``--out``.
+
+    Options: ``--tables``, ``--c`` [%], ``--n``, ``--rays``, ``--target-ci``, ``--quick``,
+    ``--max-row-seconds`` [s], ``--workers``, ``--seed``, ``--extras`` (auto: only for a full run),
+    ``--quiet``.  Prints the side-by-side text and returns 0.  Workers, occupancies and counts are
+    checked before anything runs; a ValueError, ImportError or OSError goes to ``fail`` (one line,
+    exit 2); Ctrl-C returns 130 with the finished cells kept."""
     from .execute import ProgressBar
     from .paper import run_paper
 

@@ -1,24 +1,14 @@
 """Reproduction of the paper's section 5.3: Tables 3 to 6 side by side, and what Tables 1 and 2 claim.
 
-Tables 3 to 6 (values in ``paper_tables.toml``): one row per (c, n) of the paper, including the
-rows its copy lacks (c = 2 % and 20 %, and Table 3's n = 10000 at c >= 1 %, paper values null), with
-10^6 rays per row by default (the paper: "more than one million random rays"), origins uniform in
-the centres' cube (``volume``: the protocol study below measures the others), on the paper's Poisson
-scenes with a fixed count n, r = 1.  A table whose algorithm is not registered is skipped with a line.
+Tables 3 to 6 (values in ``paper_tables.toml``): one row per (c, n) of the paper, including the rows
+its copy lacks (paper values null), 10^6 rays per row by default, ``volume`` origins, the paper's
+Poisson scenes with fixed n, r = 1; a table whose algorithm is not registered is skipped with a line.
+Extras, each a resumable sweep in its own subfolder of DIR: ``protocol/`` (which origin model and
+mailbox setting reproduces the paper best), ``ablations/`` (one effect switched at a time),
+``growth/`` (Tables 1 and 2: log-log slopes in n) and ``accuracy/`` (what accuracy costs in time).
 
-Extras (each a resumable sweep in its own subfolder of DIR):
-
-``protocol/``   origins volume / outside / surface / boundary and mailboxing on / off for a few
-                Table 3 rows (and the other tables' algorithms, where registered): which reproduces
-                the paper's numbers best (mean |log(ours / paper)|);
-``ablations/``  one effect switched at a time: the finite scene (hit rate and N_I against n at low
-                and high c, and the provocative algorithm against its Poisson-model E[N_I]), the
-                cell criterion (weak / exact), the resolution rule (pow2 / proportional), mailboxing;
-``growth/``     Tables 1 and 2: log-log slopes in n of query time per ray, N_I, build time and memory
-                for each registered algorithm, on Poisson scenes and on section 2's worst cases;
-``accuracy/``   what accuracy costs in time: the trajectory (rays, relative half-width, seconds) of
-                a target-ci run per algorithm, float32 against float64 (speed, largest t error), and
-                the theory's quadrature tolerance against its evaluation time.
+Invariant: every table and extra is run as a sweep (:func:`execute.run_sweep`) into DIR, so a re-run
+resumes.  Each extra in full: docs/sweep.md.
 """
 from __future__ import annotations
 

@@ -26,7 +26,13 @@ def _opts_of(table: int) -> tuple[str, dict] | None:
 
 
 def protocol(out, table_rows, seed, small, workers, progress) -> dict:
-    """Origin models and mailboxing against the paper's numbers for a few rows per table."""
+    """Origin models and mailboxing against the paper's numbers for a few rows per table.
+
+    Runs, into ``out``/protocol, the picked (c [%], n) rows of each table's algorithm (where registered)
+    with each origin model of ORIGINS (volume / outside / surface / boundary) it accepts and, for
+    algorithms with a ``mailbox`` option, mailbox off and on (``small``: fewer rows, 4000 rays; else
+    100,000 rays per row), and ranks the protocols by the mean |log(ours / paper)| of N_I.
+    Returns {title, text (markdown), rows, ranked}."""
     rays = 4000 if small else 100000
     picks = {3: [(0.5, 20000), (10.0, 50000), (50.0, 20000)], 4: [(5.0, 10000), (50.0, 20000)],
              5: [(10.0, 10000)], 6: [(10.0, 10000), (50.0, 10000)]}
@@ -72,6 +78,12 @@ def protocol(out, table_rows, seed, small, workers, progress) -> dict:
 
 
 def ablations(out, seed, small, workers, progress) -> dict:
+    """One effect switched at a time, all else equal, into ``out``/ablations subfolders.
+
+    The finite scene (the grid's hit rate and N_I against n at c = 0.5 and 50 %, and the provocative
+    algorithm from a free eye against its Poisson-model E[N_I] = 8/a^2 + 8/a + 4), the cell criterion
+    (weak / exact, Tables 3 and 6), the grid's resolution rule (pow2 / proportional with k = 0.35) and its
+    mailbox.  ``small``: 5000 rays and small n; else 200,000 rays.  Returns {title, text, rows}."""
     rays = 5000 if small else 200000
     text, all_rows = [], []
     grid = _opts_of(3)
@@ -138,7 +150,14 @@ MEMORY_BUDGET = 1e9  # bytes of a structure above which growth() stops increasin
 
 
 def growth(out, seed, small, workers, progress) -> dict:
-    """Fitted log-log slopes in n (Tables 1 and 2)."""
+    """Fitted log-log slopes in n (Tables 1 and 2).
+
+    For each registered algorithm, on Poisson scenes (c = 10 %) and on the packed and common-point worst
+    cases, measures query time per ray [s], N_I, build time [s] and memory [bytes] over growing n and fits
+    the exponent k of y ~ n^k.  A size is skipped, with its reason in the text, when the previous one took
+    longer than the time budget (20 s small, 60 s), when memory extrapolated like n (Poisson) or n^2
+    (worst cases) would pass MEMORY_BUDGET, or when its build runs out of memory; naive stops at n = 16000.
+    Returns {title, text, rows, fits}."""
     rays = 1000 if small else 20000
     poisson_n = [1000, 4000] if small else [2000, 8000, 32000, 128000]
     worst_n = [100, 400] if small else [200, 800, 3200]
@@ -199,7 +218,12 @@ def growth(out, seed, small, workers, progress) -> dict:
 
 
 def accuracy(out, seed, small, workers, progress) -> dict:
-    """Target-ci trajectories, float32 against float64, the theory's tolerance against time."""
+    """Target-ci trajectories, float32 against float64, the theory's tolerance against time.
+
+    Into ``out``/accuracy: per algorithm (naive excepted) a target-ci run at c = 10 % (the relative
+    95 % half-width of N_I against rays and query seconds), float32 against float64 (speed, largest
+    t error [unit]) and the Poisson-model quadrature's tolerance against its evaluation time.
+    Returns {title, text, rows}."""
     n = 5000 if small else 20000
     target, max_rays = (0.02, 40000) if small else (0.003, 1_000_000)
     rows, text = [], []

@@ -1,27 +1,15 @@
 """The sweep runner: cells measured with a structure cache, counters, and fine-grained stepping.
 
-"Simulate only the effects a scene calls for": a :class:`Runner` builds a scene once per scene
-setting and a structure once per (scene, algorithm, options) it is asked for, and keeps both in a
-bounded LRU cache; nothing else is built (no reference structure unless the ``t_error`` metric asks
-for one).  Its counters (scene builds, structure builds and shoots, per algorithm) go into every
-row, so a test can prove what was built.  A Runner kept alive between runs (the Blender UI keeps
-one) reuses its structures: changing only the ray count rebuilds nothing.
+A :class:`Runner` builds a scene once per scene setting and a structure once per (scene, algorithm,
+options), keeps both in a bounded LRU cache, and builds nothing else (no reference structure unless
+the ``t_error`` metric asks for one); its build and shoot counters go into every row.  A cell stops at
+its ray count, or below ``target_ci`` (relative 95 % half-width of N_I by batch means,
+:func:`stats.mean_ci`) or at ``max_count`` rays, or after ``max_seconds`` (``time_capped`` in its row).
+:meth:`Runner.steps` is a generator yielding a :class:`Progress` per build and shot sub-batch.
 
-Rays are drawn in the blocks of :mod:`rays` (each block from its own seed), so the rays of a cell
-depend on the seed and the ray model only, never on how they are batched; N_I and every other
-number of a row are the same whatever the batch sizes (timings aside).
-
-Stopping rule (``target_ci``): the cell shoots ``batch`` rays at a time and, after each batch,
-computes the relative 95 % half-width of N_I (half-width / mean, batch means over the rays shot
-so far, :func:`stats.mean_ci`: 30 batches of consecutive rays, honest for heavy-tailed counts);
-it stops below the target or at ``max_count`` rays.  ``max_seconds`` caps a cell's wall time
-(build included): the cell stops after the sub-batch that passes it, with ``time_capped`` true
-in its row (its ray count then depends on the machine's speed).  The trajectory (rays, relative half-width,
-seconds of query time) is recorded in every row, target or not.
-
-:meth:`Runner.steps` is a generator: it yields a :class:`Progress` after each build and each shot
-sub-batch, sized (``step_s``) so that one step takes about that long; a Blender modal operator
-steps it.  A build is one step (it cannot be split; the UI's scenes are small).
+Invariants: rays come in the blocks of :mod:`rays` (one seed per block), so every number of a row but
+the timings is the same whatever the batch sizes; the trajectory (rays, relative half-width, query
+seconds) is in every row.  Why and how: docs/sweep.md.
 """
 from __future__ import annotations
 
@@ -179,7 +167,14 @@ class Runner:
     def cell_steps(self, cell: Cell, step_s: float | None = None) -> Iterator[float]:
         """Measure ``cell``: a generator yielding the fraction of the cell done after the build and
         after each sub-batch of rays; its return value (StopIteration.value) is the row.
-        ``step_s``: target seconds per step (None: whole batches)."""
+        ``step_s``: target seconds per step (None: whole batches).
+
+        The scene and structure come from the cache; rays come in the fixed blocks of :mod:`rays` (from the
+        cell's seed), so N_I does not depend on the sub-batch sizes.  The cell stops at ``rays.count``, or,
+        with ``target_ci``, after the first batch whose relative 95 % half-width of N_I (batch means) is at
+        most the target (at ``max_count`` rays at most), or after the sub-batch passing ``max_seconds`` of
+        wall time (``time_capped``).  The row holds N_I, steps, hit rate, memory [bytes], build and query [s],
+        the trajectory (rays, relative half-width, query seconds) and the build/shoot counters before and after."""
         started = datetime.now(timezone.utc).isoformat(timespec="seconds")
         wall0 = time.perf_counter()
         before = self.counters()
@@ -272,6 +267,13 @@ class Runner:
 
     def _row(self, cell, scene, acc, opts, built, before, started, wall0, m, tests, steps, index, query_s,
              n_shoots, traj) -> dict:
+        """The result row of a measured cell: identity (cell key, algorithm, c [%], rho [1/unit^3], n,
+        seed, origins, rays), the options recorded and set, the effects, and the requested metrics.
+
+        ``tests``/``steps``/``index`` are the per-ray counters and hit indices of the ``m`` rays shot
+        (N_I and steps as batch-means means with 95 % half-widths, hit rate and N_I of hits and misses),
+        ``query_s`` the query seconds, ``built`` whether this call built the structure; memory in bytes,
+        times in seconds.  Invariant: a row depends on the cell and its rays only (timings aside)."""
         metrics = cell.metrics
         sc = cell.scene
         if self._env is None:

@@ -1,30 +1,14 @@
 """Sweep specifications: a TOML file declaring the scenes, rays, algorithms and effects of a sweep.
 
-A spec (see ``specs/default.toml`` for a commented example) has four parts:
+A spec (``specs/default.toml`` is a commented example) has four parts: ``[sweep]`` (name, seed,
+replicates, metrics: :data:`METRICS`), ``[scene]`` (the input model of section 5, or section 2's
+worst cases), ``[rays]`` (origin model, ray count or ``target_ci`` stopping rule, wall-time cap) and
+``[[algorithm]]`` (a registered algorithm with its options).  Any value given as an array is an axis:
+the sweep runs the Cartesian product of all axes.
 
-``[sweep]``        ``name``, ``seed`` (base seed), ``replicates`` (independent scenes per setting:
-                   seeds ``seed .. seed + replicates - 1``), ``metrics`` (what to compute, see
-                   :data:`METRICS`; only those are computed);
-``[scene]``        the input model of section 5: ``kind`` ("poisson" or "worst": section 2's worst
-                   cases), ``c`` [%] or ``rho`` [1/unit^3], ``n``, ``r`` or a radius mix ``radii`` with
-                   ``proportions`` (section 5.4), ``count`` ("fixed", the paper's tables, or "poisson"),
-                   ``free_eye`` (condition the scene on the eye being in free space), ``eye``,
-                   ``extent`` ("finite"; "unbounded" is rejected: no lazily generated scene is built),
-                   ``case`` (worst-case scene name, for kind = "worst");
-``[rays]``         ``origins`` (origin model, see :mod:`rays`), ``count`` (rays per cell) or
-                   ``target_ci`` (relative 95 % half-width of N_I at which a cell stops, with
-                   ``max_count`` rays at most), ``batch`` (rays between two checks of the target),
-                   ``max_seconds`` (wall-time cap of a cell; a capped row says so);
-``[[algorithm]]``  ``name`` (a registered algorithm), ``origins`` (overrides ``rays.origins`` for this
-                   algorithm) and ``[algorithm.options]``: any option of its
-                   ``OPTIONS``/``COMMON`` (cell criterion ``cell_test``, ``mailbox``, resolution rule
-                   ``resolution``, float precision ``dtype``, ...).
-
-Any value given as an array is an axis: the sweep runs the Cartesian product of all axes (a radius
-mix is an axis when ``radii`` is an array of arrays).  Unknown keys, values of the wrong type, values
-out of range, unknown algorithms and unknown options are :class:`SpecError` naming the key and the
-line of the file.  An algorithm the project plans but has not registered yet (:data:`PLANNED`) is
-not an error: its cells are skipped with a line saying so, and run as soon as the module lands.
+Invariants: unknown keys, values of the wrong type or out of range, unknown algorithms and options
+are a :class:`SpecError` naming the key and the line of the file; an algorithm in :data:`PLANNED` but
+not registered is skipped with a line, not an error.  Every key: docs/sweep.md.
 """
 from __future__ import annotations
 
@@ -213,6 +197,12 @@ AXES = {("scene", "c"), ("scene", "rho"), ("scene", "n"), ("scene", "count"), ("
 
 
 def _check_value(where: _Where, key: str, kind: str, v) -> None:
+    """Check one spec value ``v`` of key ``key`` against its ``kind`` (``str``, ``bool``,
+    ``int>=K``, ``num>0``, ``c`` (occupancy in (0, 100) per cent), ``frac`` (in (0, 1)), ``count``, ...).
+
+    Returns None; raises the :class:`SpecError` of ``where.error`` naming the key, its line in the
+    file, what the value must be and the value given ("..., got 5.0").  Invariant: a value that passes is
+    of the kind's type and in its range, so nothing downstream re-checks it."""
     bad = lambda msg: where.error(key, f"{msg}, got {v!r}")  # noqa: E731
     if kind == "str":
         if not isinstance(v, str):
@@ -328,7 +318,14 @@ def _coerce_option(where: _Where, key: str, name: str, opt, v):
 
 # --------------------------------------------------------------------------- parse
 def parse_text(text: str, path: str = "<spec>") -> Spec:
-    """Parse and validate a spec's TOML text (``path`` only names it in messages)."""
+    """Parse and validate a spec's TOML text (``path`` only names it in messages).
+
+    Checks the four parts (``[sweep]``, ``[scene]``, ``[rays]``, ``[[algorithm]]``), the scene kind's
+    keys (exactly one of c [%] and rho [1/unit^3] for Poisson scenes; a ``case`` for worst ones), r or
+    radii (with proportions, one mix per radius mix), count or target_ci, every algorithm name and
+    option; then expands every array-valued key as an axis into the Cartesian product of cells.
+    Returns the :class:`Spec` (cells in spec order, ``skipped`` lines for planned algorithms).  Raises
+    :class:`SpecError` naming the key and its line at the first bad value; nothing is run before."""
     if tomllib is None:  # pragma: no cover
         raise SpecError("reading a spec needs Python 3.11+ (tomllib)")
     where = _Where(path, text)

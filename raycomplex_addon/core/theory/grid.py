@@ -1,68 +1,15 @@
 """Poisson-model prediction of E[N_I] for the uniform grid (FTK86 3DDDA; section 5.2, Table 3).
 
-Model.  Centres Poisson(rho), radius r; cubic cells of width ``a`` [unit]; the ray starts at a point
-uniform in space (origin model ``volume``: possibly inside spheres, and then the exit of such a sphere
-is its hit, the kernel's rule) or uniform in free space (``outside``), in a uniform direction; the
-grid's phase relative to the origin is uniform.  The grid visits cells C_0, C_1, ... in ray order and
-stops in the first cell whose exit is at or beyond the best hit (the nearest hit lies in that cell, so
-it stops exactly in the cell holding the true first hit t*).  Cell k lists the spheres that meet it
-(``exact``: centre within r of the cube, the rounded cube L of volume a^3 + 6a^2 r + 3 pi a r^2 +
-4/3 pi r^3 by Steiner's formula) or whose bounding box overlaps it (``weak``: the box grown by r,
-(a + 2r)^3).  Without mailboxing N_I sums the lists of the visited cells; with it a sphere is tested
-once.
+Model: centres Poisson(rho) [1/unit^3], radius r [unit], cubic cells of width ``a`` [unit] at a
+uniform phase; the ray starts uniform in space (``volume``: an exit counts as a hit) or in free space
+(``outside``), in a uniform direction.  First hit S(t) = exp(-rho v(t)); cells visited
+1 + (3/2a) E[t*] exactly; with mailboxing E[N_I] = rho sum_k E[S(t_k) vol(New_k)] exactly (the
+step-pattern rates by Gauss-Legendre quadrature over directions); without it an exact upper bound
+and one named approximation (the depletion of a cell's list, face as a half-space).
 
-First hit.  Pr{t* > t} = S(t) = exp(-rho v(t)): ``outside``: v = pi r^2 t (see provocative.py);
-``volume``: no centre in the capsule about [0, t] minus the lens of the two end balls (a sphere holding
-both ends is not left before t): v = 2 pi r^2 t - pi t^3/12 for t <= 2r, 4/3 pi r^3 + pi r^2 t beyond
-(this is an eq. 13 with two branches that do meet at 2r).  E[t*] = int S.
-
-Cells.  Given the direction d, cell-plane crossings of axis i form a periodic sequence of rate |d_i|/a
-with a uniform phase, independent of the spheres, so E[cells visited] = 1 + (3/2a) E[t*] exactly
-(E|d_x| + E|d_y| + E|d_z| = 3/2), and a cell entered at t is visited iff t* >= t, probability S(t).
-
-Mailboxing: exact.  By the Mecke formula E[N_I] = rho sum_k E[S(t_k) vol(New_k \\ H(t_k))] where
-New_k = L_k minus the earlier cells' L and H(t) the centres hit before t.  A sphere hit before t_k has
-its hit point in an earlier cell, which lists it, so New_k & H(t_k) is empty: E[N_I] = rho sum_k
-E[S(t_k) vol(New_k)].  For a >= 2r only the last three cells can overlap L_k, and:
-  weak:  vol(New_k) = a (a + 2r)^2 for every k >= 1 (the grown boxes of a monotone staircase);
-  exact: vol(New_k) = F - E_c [steps k-1, k on different axes] - V_c [steps k-2, k-1, k all different],
-         F = a^3 + 4 a^2 r + pi a r^2 (Steiner for the 2a x a x a box minus one rounded cube),
-         E_c = (1 - pi/4) r^2 (a + 4r/3) (the corner of two edge-diagonal rounded cubes outside the
-         middle one), V_c = (pi/2 - 4/3) r^3 (the vertex analogue).
-The step-pattern rates come from the independent uniform phases: a crossing of axis i at t has its
-previous crossing on another axis, after the start, with probability 1 - prod_{j != i}(1 -
-min(P_i, t, P_j)/P_j), P_i = a/|d_i|; the three-distinct case likewise (:func:`_pattern_rates`).  They
-are averaged over directions by Gauss-Legendre quadrature on the octant and integrated against S(t).
-With an ``outside`` origin the eye's ball, inside L_0, is empty: subtract 4/3 pi r^3 from cell 0.
-
-Without mailboxing: E[N_I] = rho sum_k E[S(t_k) (vol L - vol(L_k & H(t_k)))].  The first term is
-exact, rho vol(L) E[cells], and an upper bound; the mailbox value is a lower bound.  The depletion
-vol(L_k & H(t_k)) (spheres listed in cell k but hit before the ray reached it) depends on how the ray
-enters the cell; we APPROXIMATE it by the face seen as a half-space: a ray crossing at angle th to the
-face normal has the capsule part pi r^2 min(r / cos th, b / sin th, t) + 2/3 pi r^3 within r of the
-face, b = a/2 + r the mean lateral room on the grown face (a heuristic cap for grazing rays), averaged
-over the crossing-angle distribution 2 cos th sin th dth.  This is the one approximate number here;
-:func:`grid_expected_tests` returns the exact bounds with it.
-
-Against the paper (Table 3, a in [1, 2] rho^(-1/3), r = 1; ours: weak criterion, no mailbox, volume
-origin, at a = rho^(-1/3) and 2 rho^(-1/3)):
-
-  c [%]    ours          paper's theory     paper measured
-  0.5      77 .. 239     [483.6, 1154.3]    48 .. 162
-  1        55 .. 166     [304.6, 747.7]     51 .. 136
-  5        29 .. 79      [104.2, 290.1]     37 .. 82
-  10       24 .. 61      [65.6, 202.9]      32 .. 69
-  50       18 .. 44      [22.4, 114.3]      28 .. 61
-
-(``python scripts/theory.py -- grid --c C --a A --cell-test weak --no-mailbox``.)  Our range covers the
-measurements at c >= 5 % (the sawtooth of the power-of-two resolution moves a within [1, 2)
-rho^(-1/3)), while the paper's interval lies 2 to 6 times above its own measurements at low occupancy.
-The paper blames finite scenes (rays that leave without a hit); that explains measured < model, but
-not an interval above our exact upper bound (the no-depletion value): the thesis's interval is a
-loose bound, not the mean.  At c = 50 % the paper's upper end 114 is 2.6 times ours: the weak
-criterion, which the paper offers as the reason for its measured excess, is already in our number.
-Checked against the core grid (tests/core/test_theory.py; 16 scenes of 47,000 spheres: exact-criterion
-mailbox values within 0.4 % and the approximate no-mailbox values within 1 %).
+Invariants: :func:`grid_expected_tests` returns the exact bounds with the approximate value between
+them; criteria ``exact`` (rounded cube, Steiner) and ``weak`` (box grown by r).  The derivation and the
+comparison with Table 3 (and the command behind it): docs/algorithms/grid.md.
 """
 from __future__ import annotations
 

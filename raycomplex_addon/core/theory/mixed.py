@@ -1,42 +1,14 @@
 """Mixed radii from a finite set (section 5.4): E[N_I] of the provocative algorithm, eye in free space.
 
-Model: a marked Poisson process, centres of intensity rho [1/unit^3], each sphere's radius r_i with
-probability p_i (independent marks): class i is a Poisson process of intensity rho_i = rho p_i.  The
-eye (origin) is conditioned free: no class-i centre within r_i of it.
+Model: a marked Poisson process of intensity rho [1/unit^3], radius r_i with probability p_i
+(class i: intensity rho p_i), the eye conditioned free.  The provocative count is
+N = #{spheres with |c| <= D}, D = max{|c_j| : |c_j| - r_j <= t*}; the first hit is exponential with
+rate Lam = pi rho E[r^2] and the hit class h has probability p_h r_h^2 / E[r^2].
 
-What the algorithm counts.  ``provocative.py`` sorts by centre distance |c| and stops before sphere
-k when the suffix minimum of |c_j| - r_j (j >= k) exceeds the best hit; its count is
-N = #{k : min_{j >= k} s_j <= t*} with s_j = |c_j| - r_j, i.e. N = #{spheres with |c| <= D} where
-D = max{|c_j| : |c_j| - r_j <= t*} (the farthest-centred sphere that could start before the hit).
-
-First hit.  Class i's spheres met within R have centres in the capsule of radius r_i about [0, R];
-the free eye's balls lie inside them, so Pr{t* > R} = exp(-Lam R) with Lam = pi rho E[r^2]: the first
-hit is exponential, and the hit class h has probability p_h r_h^2 / E[r^2], independent of R.  The
-hit sphere's centre is c_h = R e + (x, sqrt(r_h^2 - x^2)) in the hit's local frame with the offset x
-uniform on the disc of radius r_h, so with w = sqrt(r_h^2 - |x|^2) (density 2 w / r_h^2 on [0, r_h]),
-|c_h| = sqrt(R^2 + r_h^2 + 2 R w).
-
-Given the hit (R, class h, w), the other centres are Poisson outside the capsules.  By the Mecke
-(Slivnyak) formula a class-j centre at distance s is counted iff s <= D, which is certain for
-s <= M_j = max(|c_h|, R + r_j) and otherwise has probability 1 - exp(-mu(s)), mu(s) the mean number of
-eligible centres beyond s: mu(s) = sum_k rho_k int_s^{R + r_k} A_k(u) du, A_k(u) the area of the
-sphere of radius u outside class k's capsule.  Hence, exactly,
-
-  E[N | R, h, w] = 1 + sum_j rho_j [ 4/3 pi M_j^3 - (4/3 pi r_j^3 + pi r_j^2 R)
-                                     + int_{M_j}^{R + r_max} 4 pi s^2 (1 - e^{-mu(s)}) ds ]
-
-  A_k(u) = 2 pi u^2 (1 + cos th(u)),  cos th = sqrt(1 - r_k^2/u^2)            (r_k < u <= sqrt(R^2 + r_k^2))
-                                     cos th = (u^2 + R^2 - r_k^2) / (2 R u)   (up to R + r_k)
-  (0 below r_k: inside the eye's ball; 4 pi u^2 beyond R + r_k), the part of the sphere of radius u
-  outside the capsule being the cap about the ray's direction, cut by the cylinder or the end ball.
-
-  E[N_I] = sum_h p_h r_h^2 / E[r^2]  int_0^inf Lam e^{-Lam R}  E_w[E[N | R, h, w]] dR.
-
-For one radius, M = R + r, the last integral is empty and this is 8/alpha^2 + 8/alpha + 4.  We found
-no closed form for several radii: :func:`mixed_expected_tests` evaluates the exact integral
-numerically (Gauss-Laguerre in Lam R, Gauss-Legendre in w split at the kinks of M_j, trapezoid in s on
-a fine grid, mu in closed form).  The count exceeds the equal-radius value at the same Lam: a big
-sphere that might start before the hit makes every nearer small sphere count.
+Invariants: :func:`mixed_expected_tests` evaluates the exact integral (Mecke/Slivnyak; no closed form
+found for several radii) numerically, Gauss-Laguerre in Lam R, Gauss-Legendre in w, trapezoid in s;
+for one radius it equals 8/alpha^2 + 8/alpha + 4.  Lengths in the scene's unit.  The derivation:
+docs/algorithms/provocative.md.
 """
 from __future__ import annotations
 
@@ -92,7 +64,12 @@ def outside_volume(u, R, rk):
 
 def mixed_expected_tests(rho: float, radii, proportions=None, *, n_R: int = 32, n_w: int = 8, n_s: int = 128) -> float:
     """Exact E[N_I] of the provocative algorithm for radii ``radii`` in ``proportions`` (module doc),
-    evaluated numerically; ``n_*`` are quadrature sizes (the defaults: ~3e-5 relative, a few ms)."""
+    evaluated numerically; ``n_*`` are quadrature sizes (the defaults: ~3e-5 relative, a few ms).
+
+    ``rho`` [1/unit^3] is the intensity of all centres, ``radii`` [unit] the radius classes, ``proportions``
+    their probabilities (default equal).  Gauss-Laguerre in Lam R (``n_R``), Gauss-Legendre in w split at
+    the kinks of M_j (``n_w``), trapezoid in s on ``n_s`` points, mu in closed form.  Returns the expected
+    number of tests (dimensionless); for a single radius it equals 8/alpha^2 + 8/alpha + 4."""
     r, p = _mix(radii, proportions)
     _check(rho, float(r.max()))
     rho_k = rho * p

@@ -1,66 +1,16 @@
 """The Poisson-model analysis of the provocative algorithm (section 5.1, eqs. 8 to 19), corrected.
 
-Model: sphere centres a Poisson process of intensity ``rho`` [1/unit^3], equal radii ``r`` [unit];
-one ray from the eye (the origin) in a uniform direction.  Two dimensionless numbers carry it all:
-``alpha = rho pi r^3`` (written rho r^3 pi in eq. 18; the occupancy is c = 100 * 4/3 alpha %) and the
-rate ``lam = rho pi r^2`` [1/unit] (the inverse mean free path).
+Model: centres a Poisson process of intensity ``rho`` [1/unit^3], equal radii ``r`` [unit], one ray
+from the eye in a uniform direction; alpha = rho pi r^3 (c = 100 * 4/3 alpha %) and lam = rho pi r^2
+[1/unit].  Origin models ``free`` (eye in free space: v(R) = pi r^2 R), ``capsule`` (the paper's
+literal eq. 13) and ``volume`` (exits count as hits: capsule minus lens).
 
-Eq. 13, v(R): the volume that must hold no centre for the first hit to lie beyond R.
-  The set of centres whose sphere meets the segment [0, R] of the ray is the *capsule* (points within r
-  of the segment): a cylinder of length R and two half balls, volume 4/3 pi r^3 + pi r^2 R for EVERY
-  R >= 0.  Eq. 13's first branch is that capsule, and it holds for all R; there is no R <= 2r branch.
-  The printed branch 11 pi/6 r^2 R - 2 pi/3 r R^2 + pi/12 R^3 is 5 pi/3 r^3 at R = 2r against
-  10 pi/3 r^3 for the other branch; it is not the volume of the capsule, of the capsule minus the eye's
-  ball (pi r^2 R), of the two end balls' union, nor of the capsule minus their lens.  We could not
-  identify it with a region; :func:`v_eq13_printed` evaluates it for the record.  What does have two
-  branches meeting at R = 2r is the origin model where the eye may lie inside spheres and leaving such a
-  sphere counts as its hit (the kernel's rule): then no centre may lie in the capsule minus the lens
-  B(0, r) & B(R, r) of the spheres containing both ends, v(R) = 2 pi r^2 R - pi R^3 / 12 for R <= 2r
-  and the capsule beyond (``origin="volume"``; the grid analysis uses it).  Three origin models:
-
-  ``free``     the eye is conditioned to lie in free space (no centre within r; the analysis's tacit
-               assumption and the benchmark's ``without_spheres_containing``): v(R) = pi r^2 R, because
-               the eye's ball lies inside the capsule, and the first hit is exponential with rate lam;
-  ``capsule``  the paper's literal event, unconditioned: v(R) = capsule, so Pr{t > 0} = exp(-4 alpha/3)
-               (an atom 1 - exp(-4 alpha/3) at t = 0, the eye inside a sphere);
-  ``volume``   the eye anywhere, exits count as hits: v(R) = capsule - lens (above).
-
-Eq. 15, f_t: -d/dR exp(-rho v(R)).  Free: lam exp(-lam R) (:func:`f_t`).  The printed R > 2r branch,
-  lam exp(-rho pi (4/3 r^3 + r^2 R)), is the ``capsule`` density, whose mass on R > 0 is
-  exp(-4 alpha / 3), not 1: it omits the atom.
-
-Eqs. 9 and 10, V(R): the provocative algorithm (with the corrected stop rule, see ``provocative.py``)
-  tests the spheres whose centre distance minus radius is at most the first hit R, i.e. the centres in
-  the ball of radius R + r; none lies in the capsule except the hit one, and the capsule lies inside
-  that ball, so V(R) = 4/3 pi ((R + r)^3 - r^3) - pi r^2 R for every R (eq. 10's LOWER bound is exact;
-  its upper bound adds back the eye's ball, which the free eye keeps empty).  Eq. 9: E[N | R] =
-  1 + rho V(R) (the hit sphere plus a Poisson count), exactly.
-
-Eq. 11, the exact value.  With E[R^k] = k!/lam^k:  E[N_I] = 8/alpha^2 + 8/alpha + 4
-  (:func:`provocative_expected_tests`; :func:`provocative_expected_tests_integral` integrates eq. 11
-  numerically with ``scipy.integrate.quad`` and agrees to its tolerance).
-
-Eq. 18 and its gamma function.  With the exponential density, the (R + r)^3 part of V integrates to
-  main = 4 e^alpha Gamma(4, alpha) / (3 alpha^2) with the UPPER incomplete gamma Gamma(4, z) =
-  int_z^inf t^3 e^-t dt = 6 e^-z (1 + z + z^2/2 + z^3/6) (eq. 19 prints the lower one; with it the
-  bounds are below one test or negative, :func:`eq18_bounds_lower_gamma`), so main = 8/alpha^2 +
-  8/alpha + 4 + 4 alpha/3.  The remaining terms of 1 + rho V give 1 - 4 alpha/3 - 1 = -4 alpha/3, so the
-  exact value is main - 4 alpha/3.  Eq. 18 prints main - alpha (the 4/3 of rho 4/3 pi r^3 lost), and its
-  upper bound main + 5 alpha + 74 alpha^2 is that slip plus the first integral of eq. 16,
-  int_0^2r (rho V_upper + 1) 3 lam dR = 74 alpha^2 + 6 alpha.  Hence:
-
-      exact = eq. 18 lower - alpha / 3     (the exact value lies alpha/3 BELOW eq. 18's lower bound;
-                                            0.125 at c = 50 %, 2e-3 at c = 1 %)
-      exact < eq. 18 upper                 (by 19 alpha/3 + 74 alpha^2: 12.9 at c = 50 %)
-
-  :func:`eq18_corrected` gives the valid pair (main - 4 alpha/3, main + 14 alpha/3 + 74 alpha^2).
-
-Eqs. 16 and 17 as printed integrate with the ``capsule`` density, so their integrals differ from
-  eq. 18's by the factor exp(-4 alpha / 3), the probability that the eye is free (eq. 17 =
-  exp(-4 alpha/3) * exact; eq. 16 = 74 alpha^2 + 6 alpha + exp(-4 alpha/3) main): eq. 18 silently used
-  the conditional (free-eye) density, which is the right one (:func:`eq16_17_printed`).
-
-Units: R, r in the scene's length unit; rho in 1/unit^3; N_I dimensionless.
+Results: eq. 9 exactly E[N | R] = 1 + rho V(R) with V(R) = 4/3 pi ((R + r)^3 - r^3) - pi r^2 R;
+eq. 11 exactly E[N_I] = 8/alpha^2 + 8/alpha + 4 (:func:`provocative_expected_tests`; numerically
+:func:`provocative_expected_tests_integral`); the printed eq. 13 branch (:func:`v_eq13_printed`), eq. 18
+with eq. 19's lower gamma (:func:`eq18_bounds_lower_gamma`) and eqs. 16, 17 (:func:`eq16_17_printed`)
+are kept for the record; :func:`eq18_corrected` gives the valid bounds.  Units: R, r in the scene's
+unit, rho in 1/unit^3, N_I dimensionless.  The corrections, step by step: docs/algorithms/provocative.md.
 """
 from __future__ import annotations
 

@@ -1,28 +1,15 @@
 """The complementer plane algorithm in 3D, counted for small n (section 4.7, Figures 9 to 11).
 
-Event circles.  Spheres i, j project onto the complementer plane of direction d (unit) as discs with
-centre distance |P w| (w = c_j - c_i, P the projection along d) and radii r_i, r_j.  The projection
-diagram's topology changes where the two projected circles become tangent, |P w| = r_i + r_j
-(outer) or |r_i - r_j| (inner).  With |P w|^2 = |w|^2 - (w.d)^2 that is u.d = +-h, u = w/|w|,
-h = sqrt(1 - (k/|w|)^2): per pair, 4 circles on the direction sphere ("circles" of Figure 11; here
-real circles, coaxial about u).  Equal radii make the inner pair degenerate (points: the projected
-discs coincide only for d = +-u), which cut nothing.  M = 4 C(n, 2) circles in general.
+Event circles: for each pair of spheres the projection diagram changes where the projected circles
+become tangent, 4 circles on the direction sphere per pair (Figure 11; equal radii make the inner
+pair degenerate), M = 4 C(n, 2) in general.  The number of topologically different diagrams is the
+number of faces of their arrangement, counted exactly by Euler's formula F = E - V + 1 + C and checked
+from below by sampling directions: O(n^4), the paper's count (whole sphere of directions; the paper's
+hemisphere count is about half; slab events the paper omits are not counted, so F is its lower figure).
+The storage of one diagram (Figure 9: slabs, curves, territories, lists; O(n^3), O(n^8) in all) is
+measured at sampled, area-weighted directions.
 
-Diagrams.  The number of topologically different projection diagrams is the number of faces of the
-arrangement of the M circles on the sphere, counted exactly by Euler's formula for the arrangement
-graph, F = E - V + 1 + C (V distinct intersection points, E = sum over circles of the vertices on
-each, C connected components of the union of circles), and checked from below by sampling
-directions (distinct side-of-circle sign vectors).  O(M^2) = O(n^4) (the paper's count).  We count
-ray directions on the whole sphere; d and -d give mirrored diagrams (the paper's hemisphere count is
-about half).  The slab structure has further events the paper does not count (an intersection
-point's projection on the base line crossing an endpoint's), so F is the paper's lower figure.
-
-Storage of one diagram (Figure 9).  Base line = first axis of the plane; slabs between the sorted
-base-line coordinates of the projected discs' extreme points (2n) and of the pairwise circle
-intersections (O(n^2)); in a slab, 2 boundary curves per disc crossing it, territories between
-consecutive curves, each with the list of discs covering it.  Per diagram: slabs + curves +
-territories + list entries (O(n^2) x O(n) territories, O(n) lists: O(n^3) per diagram, O(n^8) in
-all).  Measured at sampled directions (area-weighted, so an estimate of the per-face mean).
+Directions are unit vectors; lengths in the scene unit.  Details: docs/algorithms/complementer_plane.md.
 """
 from __future__ import annotations
 
@@ -64,7 +51,13 @@ def _negative_first(A):
 
 
 def arrangement_faces(axes, heights, merge: float = 1e-9) -> dict:
-    """Faces of the arrangement of circles on the unit sphere by Euler's formula; also V, E, C."""
+    """Faces of the arrangement of circles on the unit sphere by Euler's formula; also V, E, C.
+
+    Circle i is {d : axes[i] . d = heights[i]} (unit axes (M, 3), heights in [-1, 1]).  V counts the
+    distinct pairwise intersection points (merged within ``merge``), E the arcs (the vertices on each
+    circle; a circle without one is one closed edge), C the connected components of the union of
+    circles; F = E - V + 1 + C.  Returns {circles, vertices, edges, components, faces}; with no circle
+    the sphere is one face."""
     M = axes.shape[0]
     if M == 0:
         return {"circles": 0, "vertices": 0, "edges": 0, "components": 0, "faces": 1}

@@ -1,44 +1,16 @@
 """The complementer plane algorithm in 2D flatland (section 4.7, Figures 5 to 8), queries in O(log n).
 
-Representation (Figure 5).  A ray of direction d = (cos theta, sin theta) is described by theta and by
-its origin's projection s0 = o . p onto the complementer line, the line through the origin of the
-coordinate system perpendicular to d, with unit vector p = (-sin theta, cos theta).
+A ray is (theta, s0 = o . p), p the unit normal of its direction (Figure 5).  Objects project onto
+intervals of the complementer line; the sorted breakpoints cut it into territories, each listing the
+objects covering it front to back (Figure 6).  The diagram changes only at event directions (common
+tangents and lines through endpoints, Figures 7, 8; closer than ``MERGE_RAD`` merged); between them it
+is stored once, metrically unevaluated: O(n^3) storage in the worst case.  A query is three binary
+searches (event angle, territory, list), vectorised over a batch.
 
-Projection diagram (Figure 6).  Each object projects onto an interval of that line: a disc onto
-[c.p - r, c.p + r], a segment onto [min(a.p, b.p), max(a.p, b.p)].  The breakpoints ("tokens") are
-the 2 n_discs disc sides (a point x and an offset rho: value x.p + rho) and the distinct segment
-endpoints (rho = 0).  Sorted, B tokens cut the line into B + 1 territories (territory t lies between
-sorted breakpoints t - 1 and t); each territory keeps the list of the objects whose projection
-covers it, ordered along d (front to back).  For disjoint convex objects this order is well defined
-and cannot change while the projections overlap (section 4.6).
-
-Event directions (Figures 7, 8).  The sorted order of the tokens, hence the whole diagram, changes only
-where two breakpoints coincide: (x_u - x_v) . p(theta) = rho_v - rho_u, i.e. directions parallel to
-a common tangent of two discs (4 tangents, 2 orientations: 8 directions per pair), to the tangent
-from a segment endpoint to a disc, to the line through two endpoints, or to a segment itself.
-Angles closer than ``MERGE_RAD`` are merged (one event split by rounding; the query guard below
-covers the difference).
-Between consecutive event angles (in [0, 2 pi)) the diagram is topologically constant; it is stored
-once, "metrically unevaluated": the token order and the lists, no coordinates.  O(n^2) intervals x
-O(n) territories x O(n) list = O(n^3) storage in the worst case.
-
-Query (vectorised over a batch).  (1) Binary search of theta among the event angles, O(log n);
-(2) binary search of s0 among the interval's sorted tokens, each breakpoint evaluated on the fly
-with the query's own p (the "run-time parameterisation"), O(log n); (3) the binary search of
-Figure 6 in the territory's list: test the middle object; if it lies behind the origin (far < 0)
-discard it and the first half, otherwise (hit, or origin inside) discard the second half; the first
-object not behind the origin is the answer, O(log n).  Each step is one array-wise operation over
-all the queries still searching.
-
-Robustness, and what it costs.  Answers equal :func:`flatscene.brute_force` bit for bit on every
-ray, degenerate ones included (rays along common tangents, through tangent or touching points, at
-event angles exactly, origins on boundaries).  Two guards make that hold in floating point:
-(a) the territory search locates s0 - tol and s0 + tol (tol = ``TOL`` (scale + |o|)) and searches
-every territory in between: one territory except within tol of a breakpoint; (b) after the list
-search, neighbours whose soft line depth is within tol of the answer (near-ties; ray-object tests
-decided by rounding) are tested too and folded with the brute force's tie rule (smallest t, lowest
-index).  For non-degenerate rays this adds one test; for rays grazing many objects at once (a row of
-discs sharing a tangent line) it adds one test per grazed object.  Every test counts in ``depth``.
+Invariants: answers equal :func:`flatscene.brute_force` bit for bit on every ray, degenerate ones
+included, by two guards (territories within ``TOL`` (scale + |o|) of s0, and near-tie neighbours
+tested and folded with the brute force's tie rule); every test counts in ``depth``.
+The representation and the guards' cost: docs/algorithms/complementer_plane.md.
 """
 from __future__ import annotations
 
@@ -267,7 +239,12 @@ class ComplementerPlane:
 
     def _search_list(self, q, k, terr, o, d, tol, best_t, best_i, depth):
         """Figure 6's binary search in the list of territory ``terr`` of diagram ``k``, for queries q:
-        the first object not behind the origin (far >= 0), then the near-tie guard (module docstring)."""
+        the first object not behind the origin (far >= 0), then the near-tie guard (module docstring).
+
+        ``o``, ``d`` are the queries' origins and unit directions, ``tol`` their guard width [unit]; every
+        object tested goes through ``_test`` (exact :func:`flatscene.object_hits`), is folded into
+        ``best_t``/``best_i`` with the brute force's tie rule and counted in ``depth``.  Invariant: the
+        answer equals the brute force's for the territory's objects: O(log n) tests plus one per near tie."""
         start = self.base[k] + self.offsets[k, terr].astype(np.int64)
         length = self.offsets[k, terr + 1].astype(np.int64) - self.offsets[k, terr].astype(np.int64)
         lo, hi = np.zeros(q.size, np.int64), length.copy()

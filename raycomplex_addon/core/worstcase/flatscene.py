@@ -1,30 +1,16 @@
 """Flatland (section 4.7, first part): disjoint discs and segments in the plane, 2D rays, the 2D
 ray-object kernel and the brute force every 2D structure is checked against.
 
-Objects.  ``FlatScene`` holds discs (centre, radius > 0) then segments (endpoints a != b); object
-index i < n_discs is disc i, index n_discs + j is segment j.  The complementer plane algorithm needs
-convex objects with disjoint interiors (section 4.6: "for convex and disjoint objects, the sequence
-of objects intersected by the supporting line can follow an ascending or descending order of a fixed
-series"), so the scene validates it: overlapping discs, a segment crossing a disc's interior, and
-crossing or collinearly overlapping segments are a ValueError naming the pair.  Touching is allowed
-(discs tangent to each other or to a segment, segments sharing an endpoint or ending on another
-one), up to a relative slack of ``TOUCH_RTOL`` of the scene scale.
+``FlatScene`` holds discs (radius > 0) then segments (a != b): object i < n_discs is disc i, index
+n_discs + j segment j.  Rays: origins and directions (m, 2), directions normalised; lengths in the
+scene unit.  :func:`object_hits` gives the hit distance (the smallest root t >= 0, the 3D kernel's
+semantics; disc roots in the stable form of Haines et al. 2019) and soft line depths (near, far).
 
-Rays.  Origin (m, 2) and direction (m, 2), normalised to unit length; lengths in the scene unit.
-
-Kernel semantics (those of the core's ``kernel.pair_hits`` in 3D): the hit distance is the smallest
-root t >= 0 along the ray.  A ray starting inside a disc hits its exit point; a tangent ray hits; a
-ray starting on a boundary (disc circle, or a point of a segment) hits at t = 0.  A ray collinear
-with a segment (exactly: cross product 0) hits its nearest point ahead, or t = 0 if it starts on it.
-Disc roots use the stable form of Haines et al. (Ray Tracing Gems, 2019) as the core does.  Every
-structure evaluates :func:`object_hits` on the scene's own arrays, element by element, so its
-answers are bit-identical to :func:`brute_force` (tie rule: smallest t, then lowest index).
-
-``object_hits`` also returns "soft" line depths (near, far): the parameters along the ray of the
-supporting line's entry and exit; for a line that misses (numerically) they fall back to the
-parameter of the closest approach (disc) or of the supporting-line crossing (segment).  They are
-monotone along a territory's ordered list (exactly so in exact arithmetic) and drive the binary
-search of Figure 6; ``far < 0`` always implies a miss.
+Invariants: objects are convex with disjoint interiors (section 4.6), touching allowed up to
+``TOUCH_RTOL`` of the scene scale, else a ValueError naming the pair; every structure evaluates
+:func:`object_hits` on the scene's own arrays, so its answers are bit-identical to
+:func:`brute_force` (smallest t, then lowest index); soft depths are monotone along a territory's
+list and ``far < 0`` implies a miss.  Details: docs/algorithms/complementer_plane.md.
 """
 from __future__ import annotations
 
@@ -106,7 +92,12 @@ def flat_scene(centres=None, radii=None, segments=None, *, model: dict | None = 
 
 
 def check_disjoint(scene: FlatScene, chunk: int = 512) -> None:
-    """ValueError if two objects' interiors overlap (beyond ``TOUCH_RTOL`` * scale)."""
+    """ValueError if two objects' interiors overlap (beyond ``TOUCH_RTOL`` * scale).
+
+    Checks disc-disc (|c_i - c_j| >= r_i + r_j), disc-segment (distance from the centre to the segment
+    >= r) and segment-segment pairs (no proper crossing, no collinear overlap), in chunks of ``chunk``
+    rows so the pairwise arrays stay bounded.  The message names the pair and the violated distance;
+    touching within the slack is allowed.  Lengths in the scene unit."""
     slack = TOUCH_RTOL * scene.scale
     c, r, a, b = scene.centres, scene.radii, scene.seg_a, scene.seg_b
     nd = c.shape[0]

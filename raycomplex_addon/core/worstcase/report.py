@@ -135,7 +135,14 @@ def measure_3d(ns, dirs: int, log=print) -> list[dict]:
 
 
 def complexity_report(out: str | Path, mode: str = "quick", log=print) -> dict:
-    """Measure, fit, plot and summarise into ``out``; returns the summary dict (also records.json)."""
+    """Measure, fit, plot and summarise into ``out``; returns the summary dict (also records.json).
+
+    ``mode`` is a key of MODES (``smoke``, ``quick``, ``full``): flatland structures (the complementer
+    plane against the 2D heuristics), the core's grid and provocative algorithms on Poisson and worst-case
+    scenes, the 3D complementer plane counted for small n, and the lower-bound table.  Fits exponents b of
+    y ~ A n^b (query time per ray [us], memory [bytes], build [s]; 3D diagram counts and storage items) and
+    the largest n within 8 GB; writes records.json, summary.md and the plots (:func:`_plots`); ``log`` gets
+    one line per step.  Raises ValueError for an unknown mode."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     cfg = MODES[mode]
@@ -186,6 +193,12 @@ def complexity_report(out: str | Path, mode: str = "quick", log=print) -> dict:
 
 
 def _plots(out: Path, r2, rc, r3, lb) -> list[str]:
+    """The report's figures as PNG files in ``out`` (none without matplotlib); returns their names.
+
+    ``r2``, ``rc``, ``r3`` are the 2D, core and 3D records, ``lb`` the lower-bound rows:
+    complexity_2d.png (query time per ray [us], storage [bytes] with the 8 GB line, preprocessing [s]
+    against n, log-log), complementer_3d.png (diagrams and total storage items against n, with n^4 and n^8)
+    and lower_bound.png (decision depth against log2(n + 1))."""
     try:
         import matplotlib
     except ImportError:

@@ -1,19 +1,13 @@
 """Flatland scenes: random disjoint discs (the 2D analogue of section 5's model), random segments,
 and adversarial configurations (the 2D analogues of :mod:`..model.worst_case_scenes`).
 
-``random_discs``    n discs of radius r, centres uniform in a square of side sqrt(n pi r^2 / (c/100))
-                    (occupancy c [%] of the plane), drawn one after another and redrawn while they
-                    overlap an accepted disc (a hard-core process: the complementer plane needs
-                    disjoint objects; at c <= 20 % it is close to the Poisson model);
-``random_segments`` n segments of length ``length``, uniform centres and orientations, redrawn while
-                    they cross or touch an accepted one;
-``row_scene``       n equal discs touching in a row along the x axis: every projection overlaps
-                    every other in directions near the row (lists of length n: the worst case of the
-                    lists); rays along the row's tangent lines graze all n discs;
-``cluster_scene``   random discs with a packed cluster of tiny discs at the centre (the grid puts
-                    the cluster in one cell: Theta(n) tests for the rays crossing it);
-``ring_scene``      n discs equally spaced on a circle around the eye (all at one distance from it:
-                    the provocative order says nothing).
+``random_discs`` (a hard-core process at occupancy c [%], close to Poisson at c <= 20 %),
+``random_segments`` (uniform centres and orientations, redrawn while they cross or touch),
+``row_scene`` (discs touching in a row: lists of length n), ``cluster_scene`` (a packed cluster of tiny
+discs at the centre: Theta(n) tests for a grid) and ``ring_scene`` (discs on a circle about the eye).
+
+Invariant: every scene is a :class:`flatscene.FlatScene`, which validates disjoint interiors.
+Lengths in the scene unit.  Each generator: docs/algorithms/complementer_plane.md.
 """
 from __future__ import annotations
 
