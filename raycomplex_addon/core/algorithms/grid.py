@@ -20,8 +20,13 @@ Cell criterion (option ``cell_test``): ``exact``, the sphere meets the closed ce
 Gems 1990: sum over axes of the squared distance from the centre to the cell's slab <= r^2), or
 ``weak``, no face plane of the cell separates sphere and cell (the paper's implementation, section
 5.3), which for a box cell is the overlap of the sphere's bounding box with the cell.  Both lists are
-built with a radius grown by ``pad`` (2^-30 of the grid's scale), which covers the rounding of the
-traversal below: a sphere is never missing from a cell the ray is taken to be in.
+built with a radius grown by ``pad`` (2^-30 of the grid's local scale), which covers the rounding of
+the traversal below: a sphere is never missing from a cell the ray is taken to be in.
+
+Local coordinates (:mod:`geometry.frame`): the box, the planes, the lists and the traversal all work
+on coordinates relative to ``ref``, a point of the scene's box, so the pad and N_I do not depend on
+where the scene sits (``lo``, ``hi``, ``planes`` are given back in world coordinates); the exact
+test runs on the raw coordinates.  The frame's docstring derives the rounding the pad covers.
 
 Traversal (3DDDA, Amanatides and Woo 1987), vectorised over a block of rays: the rays are clipped
 to the box (:mod:`slab`), started in the cell of the entry point, and stepped cell by cell; each
@@ -66,8 +71,8 @@ vectorised: index boxes from floors, Arvo's test separably (a table of squared d
 entries made in chunks of spheres and put in cell order by a 16-bit radix sort, so its time is
 linear in n.
 
-Exactness limit: origins more than about 10^6 grid sizes away from the grid lose the cover of the
-pad (the ray's own rounding, eps |o|, exceeds it).
+Far rays: an origin more than ``frame.FAR`` local scales from the box is beyond the pad's cover;
+such rays get the brute force (N_I = n), so every answer stays exact.
 """
 from __future__ import annotations
 
@@ -76,6 +81,7 @@ import math
 import numpy as np
 
 from ..accelerator import Accelerator, Hits, Option, register
+from ..geometry import frame
 from ..geometry.kernel import nearest, pair_hits
 from ..model.rays import Rays
 from ..geometry.slab import clip
@@ -85,7 +91,7 @@ CELL_TESTS = ("exact", "weak")
 BUILD_CHUNK = 1 << 15  # spheres per build chunk (at most)
 BUILD_ENTRIES = 1 << 20  # candidate entries per build chunk (about)
 WORKING_SET = 1 << 15  # rays stepped together (the working set, refilled from the block)
-PAD = 2.0**-30  # list padding, relative to the grid's scale (box extent plus its distance from 0)
+PAD = 2.0**-30  # list padding, relative to the grid's local scale (frame.local_scale: box extent plus its distance from ref)
 
 
 def parse_cells(text):
@@ -172,17 +178,20 @@ class Grid(Accelerator):
         if isinstance(k, bool) or not isinstance(k, (int, float, np.integer, np.floating)) or not math.isfinite(k) or k <= 0:
             raise ValueError(f"k must be a finite number > 0, got k={k!r}")
         n = sc.n
-        lo, hi = sc.bounds
+        # local coordinates (geometry.frame): a copy of the centres only when ref is not 0
+        self.ref = frame.local_origin(sc.centres)
+        self._c = sc.centres - self.ref if np.any(self.ref) else sc.centres
+        lo, hi = (b - self.ref for b in sc.bounds)
         if n:
-            lo = np.minimum(lo, (sc.centres - sc.radii[:, None]).min(axis=0))
-            hi = np.maximum(hi, (sc.centres + sc.radii[:, None]).max(axis=0))
+            lo = np.minimum(lo, (self._c - sc.radii[:, None]).min(axis=0))
+            hi = np.maximum(hi, (self._c + sc.radii[:, None]).max(axis=0))
         extent = hi - lo
-        self.scale = float(np.max(extent) + np.max(np.abs(np.concatenate([lo, hi]))))
+        self.scale = frame.local_scale(lo, hi)
         self.pad = PAD * self.scale
         # a box of positive extent on every axis (an empty scene or a zero extent gets the pad)
         hi = np.where(extent > 0, hi, lo + max(self.pad, 1e-300))
         extent = hi - lo
-        self.lo, self.hi = lo.astype(np.float64), hi.astype(np.float64)
+        self._lo, self._hi = lo.astype(np.float64), hi.astype(np.float64)
         if opt["resolution"] == "explicit":
             cells = np.array(opt["cells"], dtype=np.int64)
         elif n == 0:
@@ -194,25 +203,39 @@ class Grid(Accelerator):
         self.cells = cells
         self.width = extent / cells
         # plane coordinates per axis, one flat array (axis a: planes[poff[a] : poff[a] + N_a + 1])
-        self.planes = np.concatenate([lo[a] + np.arange(cells[a] + 1) * self.width[a] for a in range(3)])
+        self._planes = np.concatenate([lo[a] + np.arange(cells[a] + 1) * self.width[a] for a in range(3)])
         for a in range(3):  # the last plane is the box face exactly
-            self.planes[self._poff(a) + cells[a]] = hi[a]
+            self._planes[self._poff(a) + cells[a]] = hi[a]
         self._build_lists()
+
+    # world coordinates of the box and the planes (the structure keeps local ones)
+    @property
+    def lo(self) -> np.ndarray:
+        return frame.to_world(self._lo, self.ref, lower=True)
+
+    @property
+    def hi(self) -> np.ndarray:
+        return frame.to_world(self._hi, self.ref, lower=False)
+
+    @property
+    def planes(self) -> np.ndarray:
+        return np.concatenate([self._planes[self._poff(a):self._poff(a) + self.cells[a] + 1] + self.ref[a] for a in range(3)])
 
     def _poff(self, axis: int) -> int:
         return int(sum(self.cells[:axis] + 1))
 
     def _sphere_boxes(self, centres, radii):
-        """Index boxes B_s (lo, hi per axis, inclusive) of the cells the padded sphere boxes meet."""
+        """Index boxes B_s (lo, hi per axis, inclusive) of the cells the padded sphere boxes meet
+        (``centres`` in local coordinates)."""
         rp = radii + self.pad
-        lo_i = np.floor((centres - rp[:, None] - self.lo) / self.width)
-        hi_i = np.floor((centres + rp[:, None] - self.lo) / self.width)
+        lo_i = np.floor((centres - rp[:, None] - self._lo) / self.width)
+        hi_i = np.floor((centres + rp[:, None] - self._lo) / self.width)
         top = self.cells - 1
         lo_i = np.clip(lo_i, 0, top).astype(np.int64)
         hi_i = np.clip(hi_i, 0, top).astype(np.int64)
         # floor may round across a plane: widen by one cell where the padded box reaches it
         for a in range(3):
-            p = self.planes[self._poff(a):self._poff(a) + self.cells[a] + 1]
+            p = self._planes[self._poff(a):self._poff(a) + self.cells[a] + 1]
             lo_i[:, a] -= (lo_i[:, a] > 0) & (centres[:, a] - rp <= p[lo_i[:, a]])
             hi_i[:, a] += (hi_i[:, a] < top[a]) & (centres[:, a] + rp >= p[hi_i[:, a] + 1])
         return lo_i, hi_i
@@ -227,9 +250,9 @@ class Grid(Accelerator):
         dist2 = np.zeros(sphere.shape[0])
         for a, idx in enumerate((i, j, k)):
             off = self._poff(a)
-            lo_p = self.planes.take(idx + off)
-            hi_p = self.planes.take(idx + (off + 1))
-            x = self.scene.centres[sphere, a]  # (a column view would be copied whole by take)
+            lo_p = self._planes.take(idx + off)
+            hi_p = self._planes.take(idx + (off + 1))
+            x = self._c[sphere, a]  # (a column view would be copied whole by take)
             g = np.maximum(np.maximum(lo_p - x, x - hi_p), 0.0)
             dist2 += g * g
         rp = self.scene.radii.take(sphere) + self.pad
@@ -242,7 +265,7 @@ class Grid(Accelerator):
         n, ncell = sc.n, int(np.prod(self.cells))
         exact = self.options["cell_test"] == "exact"
         mailbox = self.options["mailbox"]
-        lo_i, hi_i = self._sphere_boxes(sc.centres, sc.radii) if n else (np.zeros((0, 3), np.int64),) * 2
+        lo_i, hi_i = self._sphere_boxes(self._c, sc.radii) if n else (np.zeros((0, 3), np.int64),) * 2
         # chunks of at most BUILD_CHUNK spheres and about BUILD_ENTRIES candidate entries (one big
         # sphere may exceed it alone), so the temporaries stay bounded even for the worst cases
         cand = np.cumsum((hi_i - lo_i + 1).prod(axis=1)) if n else np.zeros(0, np.int64)
@@ -293,7 +316,7 @@ class Grid(Accelerator):
         6 cell + direction of the mailbox's skipped and ambiguous entries)."""
         sc = self.scene
         ny, nz = int(self.cells[1]), int(self.cells[2])
-        c, r = sc.centres[s0:s1], sc.radii[s0:s1]
+        c, r = self._c[s0:s1], sc.radii[s0:s1]
         lo_i, hi_i = lo_all[s0:s1], hi_all[s0:s1]
         k = s1 - s0
         span = hi_i - lo_i + 1
@@ -305,7 +328,7 @@ class Grid(Accelerator):
             first = np.cumsum(span[:, a]) - span[:, a]
             s_a = np.repeat(np.arange(k), span[:, a])
             idx = np.arange(s_a.size) - first[s_a] + lo_i[s_a, a]
-            pl = self.planes[self._poff(a):self._poff(a) + self.cells[a] + 1]
+            pl = self._planes[self._poff(a):self._poff(a) + self.cells[a] + 1]
             x = c[s_a, a]
             g = np.maximum(np.maximum(pl[idx] - x, x - pl[idx + 1]), 0.0)
             G.append(g * g)
@@ -332,7 +355,7 @@ class Grid(Accelerator):
         # the filter's copy of each entry: centre relative to its cell's lower corner, r^2 (float32)
         entry = np.empty((sphere.size, 4), dtype=np.float32)
         for a in range(3):
-            entry[:, a] = c[sphere, a] - self.planes[self._poff(a) + ijk[a]]
+            entry[:, a] = c[sphere, a] - self._planes[self._poff(a) + ijk[a]]
         entry[:, 3] = r[sphere] ** 2
         # per entry and neighbour direction k = 2a (lower neighbour on axis a) or 2a + 1 (upper): the
         # neighbour lies in the sphere's index box B_s (weak: it lists the sphere); with the exact
@@ -356,7 +379,8 @@ class Grid(Accelerator):
         return cell, sphere + s0, entry, np.concatenate(skips), np.concatenate(amb)
 
     def _structure_arrays(self):
-        return [a for a in (self.offsets, self.lists, self.planes, self.entry, self.skips, self.ambiguous, self.boxes)
+        local = self._c if self._c is not self.scene.centres else None  # the local centres, when a copy
+        return [a for a in (self.offsets, self.lists, self._planes, self.entry, self.skips, self.ambiguous, self.boxes, local)
                 if a is not None]
 
     # -- statistics --------------------------------------------------------------------------------
@@ -382,12 +406,20 @@ class Grid(Accelerator):
         if self.scene.n == 0 or m == 0:
             return Hits(best_t, best_i, tests, steps)
         d_all = rays.directions + 0.0  # -0.0 -> +0.0
-        t0, _, inside = clip(rays.origins, d_all, self.lo, self.hi)
+        o_local = rays.origins - self.ref  # the traversal's coordinates (see geometry.frame)
+        # the box grown by the pad: fl(c - r) may lie an ulp inside a sphere's exact extent
+        t0, _, inside = clip(o_local, d_all, self._lo - self.pad, self._hi + self.pad)
+        far = frame.far_rays(o_local, self.scale)
+        if far.any():  # beyond the pad's cover: the brute force
+            ids = np.flatnonzero(far)
+            tests[ids] = frame.brute_force(rays.origins, d_all, rays.origin_sphere, self.scene.centres,
+                                           self.scene.radii, self.ref, self.dtype, ids, best_t, best_i)
+            inside &= ~far
         ray = np.flatnonzero(inside)
         if ray.size == 0:
             return Hits(best_t, best_i, tests, steps)
         N = [int(v) for v in self.cells]
-        planes = [self.planes[self._poff(a):self._poff(a) + N[a] + 1] for a in range(3)]
+        planes = [self._planes[self._poff(a):self._poff(a) + N[a] + 1] for a in range(3)]
         stride = (N[1] * N[2], N[2], 1)
         own_any = bool(np.any(rays.origin_sphere >= 0))
 
@@ -396,9 +428,9 @@ class Grid(Accelerator):
             S = {"ray": ray, "tin": t0[ray], "ntest": np.zeros(ray.size, np.int64), "flat": np.zeros(ray.size, np.int64),
                  "born": np.full(ray.size, it, np.int64), "kin": np.zeros(ray.size, np.int64)}
             for a in range(3):
-                o_a, d_a = rays.origins[ray, a], d_all[ray, a]
+                o_a, d_a = o_local[ray, a], d_all[ray, a]
                 x = o_a + S["tin"] * d_a
-                c_a = np.clip(np.floor((x - self.lo[a]) / self.width[a]), 0, N[a] - 1).astype(np.int64)
+                c_a = np.clip(np.floor((x - self._lo[a]) / self.width[a]), 0, N[a] - 1).astype(np.int64)
                 up = d_a > 0
                 t = np.full(ray.size, np.inf)
                 moving = np.flatnonzero(d_a != 0)
@@ -409,7 +441,7 @@ class Grid(Accelerator):
                           f"k{a}": np.where(d_a < 0, 2 * a + 1, 2 * a)})  # the mailbox direction of a step
             if own_any:  # index boxes of the rays' own spheres: is the own sphere on a cell's list
                 own = rays.origin_sphere[ray]
-                olo, ohi = self._sphere_boxes(self.scene.centres[np.maximum(own, 0)], self.scene.radii[np.maximum(own, 0)])
+                olo, ohi = self._sphere_boxes(self._c[np.maximum(own, 0)], self.scene.radii[np.maximum(own, 0)])
                 S.update({"own": own, "mine": own >= 0, "oseen": np.zeros(ray.size, bool)})
                 S.update({f"olo{a}": olo[:, a].copy() for a in range(3)})
                 S.update({f"ohi{a}": ohi[:, a].copy() for a in range(3)})
@@ -449,7 +481,7 @@ class Grid(Accelerator):
             if cum[-1]:
                 q = [(S[f"o{a}"] + S["tin"] * S[f"d{a}"] - planes[a].take(S[f"c{a}"])).astype(np.float32)
                      for a in range(3)]
-                self._cell_tests(S, q, start, cnt, cum, best_t, best_i)
+                self._cell_tests(S, q, start, cnt, cum, best_t, best_i, rays.origins)
             # the cell's exit: the nearest next plane; ties step x before y before z (then the other
             # axis at the same t on the next iteration)
             t0_, t1_, t2_ = S["t0"], S["t1"], S["t2"]
@@ -528,13 +560,14 @@ class Grid(Accelerator):
         S["ntest"] -= on & ~(S["oseen"] if mailbox else False)
         S["oseen"] |= on
 
-    def _cell_tests(self, S, q, start, cnt, cum, best_t, best_i):
+    def _cell_tests(self, S, q, start, cnt, cum, best_t, best_i, origins):
         """Test the spheres of each active ray's current cell and fold the hits into the best hits.
 
         The gathered pairs go through a float32 filter first: with f = e - q (centre and a point of
         the ray inside the cell, both relative to the cell's corner), a pair can hit only if
         r^2 - |f|^2 + (f.d)^2 >= 0; the filter keeps it when that value is >= -margin, far above
-        float32 rounding, so no hit is lost.  Kept pairs get the exact :func:`kernel.pair_hits`.
+        float32 rounding, so no hit is lost.  Kept pairs get the exact :func:`kernel.pair_hits`
+        on the raw coordinates (``origins``).
         Every pair on the list counts as a test (N_I, counted per cell in :meth:`_intersect`),
         filtered or not; a sphere the mailbox skips may be tested again here, which changes no hit
         (the same pair gives the same t, already folded into the best hit)."""
@@ -571,10 +604,9 @@ class Grid(Accelerator):
         if "own" in S:  # never the ray's own sphere
             keep = np.flatnonzero(sph != S["own"].take(loc))
             loc, sph = loc.take(keep), sph.take(keep)
-        o = np.stack([S["o0"].take(loc), S["o1"].take(loc), S["o2"].take(loc)], axis=1)
-        d = np.stack([S["d0"].take(loc), S["d1"].take(loc), S["d2"].take(loc)], axis=1)
-        t = pair_hits(o, d, self.scene.centres[sph], self.scene.radii[sph], self.dtype)
         rid = ray.take(loc)
+        d = np.stack([S["d0"].take(loc), S["d1"].take(loc), S["d2"].take(loc)], axis=1)
+        t = pair_hits(origins[rid], d, self.scene.centres[sph], self.scene.radii[sph], self.dtype)
         may = t <= best_t.take(rid)  # only these can win (ties go to nearest's index rule)
         if may.any():
             nearest(rid[may], t[may], sph[may], best_t, best_i)

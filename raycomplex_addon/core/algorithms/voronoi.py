@@ -6,7 +6,9 @@ Structure.  The cells are the Voronoi cells of the sphere centres ("sites").  Ch
 - Qhull (``scipy.spatial.Delaunay``, scipy's options plus its always-on 'Qt') triangulates the
   sites; cell i's neighbours are its Delaunay neighbours, its faces lie on the bisector planes
   n_ik . x = w_ik, n_ik = (s_k - s_i) / |s_k - s_i|, w_ik = n_ik . (s_i + s_k) / 2 (unit normals;
-  coordinates relative to the centre of the spheres' box, to keep rounding small).  A triangulation
+  every coordinate of the structure and of the walk is local, relative to ``ref``, a point of the
+  scene's box (:mod:`geometry.frame`, which derives the rounding the pad covers), so the pad, the
+  lists and N_I do not depend on where the scene sits).  A triangulation
   of a degenerate (cospherical) Delaunay subdivision contains every edge of the subdivision, so the
   neighbour sets are supersets of the true face neighbours: extra planes are still bisectors, so
   the cells are exact.  scipy is imported when a structure is built: ``import raycomplex_addon.core``
@@ -23,8 +25,8 @@ Structure.  The cells are the Voronoi cells of the sphere centres ("sites").  Ch
 - Lists (option ``cell_test``): ``weak`` is the paper's criterion (section 5.3, the Graphics Gems
   code): no bisector plane of the cell separates sphere and cell, n_ik . c - w_ik <= r for every
   plane.  ``exact``: the sphere meets the convex cell, dist(c, X_i) <= r, computed from the cell's
-  faces and edges (:mod:`voronoi_cells`).  Both grow r by ``pad`` = 2^-30 of the scene's scale, which
-  covers the rounding of the walk below.  Candidates come from a breadth-first search over the
+  faces and edges (:mod:`voronoi_cells`).  Both grow r by ``pad`` = 2^-30 of the scene's local
+  scale (box extent plus its largest local coordinate), which covers the rounding of the walk below.  Candidates come from a breadth-first search over the
   Delaunay graph from the sphere's own cell (which it always meets), expanding through cells that
   pass the weak test: the cells a sphere meets are face-connected through cells it meets (its open,
   padded ball is connected and the cell boundaries are 2-dimensional), and every such cell passes
@@ -66,8 +68,9 @@ sphere's hit stays in the ray's best hit, so a hit beyond the current cell is ne
 walk planes (4 float64 per directed edge: about 15.5 per cell), the sites with the sentinels, the
 cell lists (CSR, int32) and the KD-tree's arrays: about 31.6 MB at n = 50,000 (the paper: 37.6 MB).
 
-Exactness limit: like the grid, origins more than about 10^6 scene sizes away lose the cover of
-the pad; sites closer than about 10^-6 of the scene size to each other (but distinct) too.
+Exactness limit: sites closer than about 10^-6 of the scene size to each other (but distinct) may
+lose the cover of the pad.  Rays starting more than ``frame.FAR`` local scales from the box get the
+brute force (beyond the pad's cover).
 """
 from __future__ import annotations
 
@@ -76,12 +79,13 @@ import numpy as np
 from . import voronoi_cells as vc
 from .. import _optional
 from ..accelerator import Accelerator, Hits, Option, register
+from ..geometry import frame
 from ..geometry.kernel import candidate_pairs, nearest, pair_hits
 from ..model.rays import Rays
 from ..geometry.slab import clip
 
 CELL_TESTS = ("exact", "weak")
-PAD = 2.0**-30  # list padding, relative to the scene's scale
+PAD = 2.0**-30  # list padding, relative to the scene's local scale (frame.local_scale)
 SENTINEL = 4.0  # sentinel cube half-side in half-diagonals of the spheres' box
 CHUNK = 1 << 20  # (ray, sphere) or (pair, plane) entries processed at once: bounds the working memory
 
@@ -133,8 +137,8 @@ class Voronoi(Accelerator):
         self.fallback = False
         self.S = 0
         self.ref = np.zeros(3)
-        self.lo = self.hi = np.zeros(3)
-        self.pad = 0.0
+        self._lo = self._hi = np.zeros(3)
+        self.pad = self.scale = 0.0
         self._set_points(np.zeros((0, 3)))
         self.nbr_off, self.nbr = np.zeros(1, np.int64), np.zeros(0, np.int32)
         self.planes = np.zeros((0, 4))
@@ -145,18 +149,18 @@ class Voronoi(Accelerator):
         if n == 0:
             return
         spatial = scipy_spatial()
-        c, r = sc.centres, sc.radii
+        self.ref = frame.local_origin(sc.centres)
+        c, r = sc.centres - self.ref, sc.radii  # local coordinates
         lo, hi = (c - r[:, None]).min(axis=0), (c + r[:, None]).max(axis=0)
-        self.ref = (lo + hi) / 2.0
-        scale = float(np.max(hi - lo) + np.max(np.abs(np.concatenate([lo, hi]))))
-        self.pad = PAD * scale
-        self.lo, self.hi = lo - self.pad, hi + self.pad
+        self.scale = frame.local_scale(lo, hi)
+        self.pad = PAD * self.scale
+        self._lo, self._hi = lo - self.pad, hi + self.pad
         sites, self.site_of = unique_rows(c)
         S = self.S = sites.shape[0]
-        rel = sites - self.ref
-        h = 0.5 * float(np.sqrt(np.sum((self.hi - self.lo) ** 2)))
+        rel = sites
+        h = 0.5 * float(np.sqrt(np.sum((self._hi - self._lo) ** 2)))
         corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
-        self._set_points(np.vstack([rel, SENTINEL * h * corners]))
+        self._set_points(np.vstack([rel, (self._lo + self._hi) * 0.5 + SENTINEL * h * corners]))
         try:
             tri = spatial.Delaunay(self.points)
         except (spatial.QhullError, ValueError):
@@ -184,6 +188,15 @@ class Voronoi(Accelerator):
         self._build_lists()
         del self._tri, self._unit, self._w
         self.tree = spatial.cKDTree(rel)
+
+    # the box (the spheres' box grown by the pad) in world coordinates; the walk keeps local ones
+    @property
+    def lo(self) -> np.ndarray:
+        return frame.to_world(self._lo, self.ref, lower=True)
+
+    @property
+    def hi(self) -> np.ndarray:
+        return frame.to_world(self._hi, self.ref, lower=False)
 
     def _set_points(self, pts: np.ndarray) -> None:
         """Sites (and sentinels) relative to ``ref``: coordinates as separate arrays, |s|^2 (for the walk)."""
@@ -327,7 +340,14 @@ class Voronoi(Accelerator):
             return Hits(best_t, best_i, tests, steps)
         d_all = rays.directions + 0.0
         origins = rays.origins
-        t0, t1, inside = clip(origins, d_all, self.lo, self.hi)
+        o_local = origins - self.ref  # the walk's coordinates (geometry.frame)
+        t0, t1, inside = clip(o_local, d_all, self._lo, self._hi)
+        far = frame.far_rays(o_local, self.scale)
+        if far.any():  # beyond the pad's cover: the brute force
+            ids = np.flatnonzero(far)
+            tests[ids] = frame.brute_force(origins, d_all, rays.origin_sphere, self.scene.centres, self.scene.radii,
+                                           self.ref, self.dtype, ids, best_t, best_i)
+            inside &= ~far
         queue = np.flatnonzero(inside)
         window = int(self.WINDOW)
         mailbox = bool(self.options["mailbox"])
@@ -343,7 +363,7 @@ class Voronoi(Accelerator):
             if ray.size < window // 2 and head < queue.size:
                 new = queue[head:head + window - ray.size]
                 head += new.size
-                o_new, d_new, t_new = origins[new] - self.ref, d_all[new], t0[new]
+                o_new, d_new, t_new = o_local[new], d_all[new], t0[new]
                 if self.fallback:
                     c_new = np.zeros(new.size, np.int64)
                 else:

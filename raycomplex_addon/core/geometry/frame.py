@@ -1,0 +1,87 @@
+"""Local coordinates: every structure is built, and every ray traversed, relative to a point of the
+scene's box, so rounding scales with the box, not with where the box sits.
+
+``local_origin`` picks the reference point ``ref``: per axis the lowest centre rounded down to a
+multiple of ``unit``, the smallest power of two > the centres' extent, and 0 when that is within
+2 units of 0 (the scene already sits at the origin: local coordinates would be no smaller; the
+structures are then bit for bit what they were in world coordinates, e.g. for the paper's cube
+[0, L]).  Local coordinates are then at most 3 units (< 6 extents) in magnitude.  Translating a scene by a multiple of ``unit`` (and exactly, so every
+coordinate stays a float) translates ``ref`` by the same amount and leaves every local coordinate
+x - ref bit for bit unchanged: the structure, the traversal, N_I and steps do not depend on where
+the scene sits.  The exact hit test (:func:`kernel.pair_hits`) still runs on the scene's raw
+coordinates; o - c is translation invariant to rounding u |o - c| (u = eps / 2), so its answers
+keep their bits.
+
+The rounding the list padding must now cover (u = eps / 2 of float64; H the local scale, i.e. the
+box extent plus the box's largest local coordinate, H <= 3 x the extent):
+
+* the shift itself: fl(x - ref) = (x - ref)(1 + delta), |delta| <= u, so each coordinate moves by at
+  most u |x - ref| absolute -- u times the distance from the box, never u |x| (the 2^-30 |x| that
+  made far scenes brute force), and 0 when ref/2 <= x <= 2 ref (Sterbenz), which is the case of
+  every translated scene.  This is at most the brief's eps |offset| and usually far less;
+* the traversal inside the box (entry point o + t d, cell indices, plane crossings (p - o) / d):
+  a few (< 32) u (|o_local| + |t| + H), as before, now relative to the box;
+* the reach of the exact test beyond r: pair_hits computes the perpendicular l = f + b d with an
+  error of < 16 u |o - c|, |o - c| <= |o_local| + H.
+
+A pad of 2^-30 H = 2^23 u H covers the sum with a factor >= 4 to spare while |o_local| <= 2^16 H
+(``FAR``): rays starting farther from the box (more than 65,536 box sizes) are answered by the
+brute force instead (:func:`far_rays`), so the cover holds for every ray, not just likely ones.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+FAR = 2.0**16  # rays whose origin lies farther than this many local scales from ref: brute force
+
+
+def local_origin(centres: np.ndarray) -> np.ndarray:
+    """The reference point ``ref`` (3,) of the local coordinates of a scene with these centres."""
+    centres = np.asarray(centres, dtype=np.float64)
+    if centres.size == 0:
+        return np.zeros(3)
+    cmin, cmax = centres.min(axis=0), centres.max(axis=0)
+    extent = float(np.max(cmax - cmin))
+    unit = math.ldexp(1.0, math.frexp(extent)[1]) if extent > 0 else 1.0  # a power of two > extent
+    ref = np.floor(cmin / unit) * unit + 0.0  # exact: a power-of-two scaling and a floor
+    return np.where(np.abs(ref) <= 2.0 * unit, 0.0, ref)
+
+
+def to_world(local: np.ndarray, ref: np.ndarray, lower: bool) -> np.ndarray:
+    """A local box corner in world coordinates, rounded outward (ref + x rounds by at most
+    u (|x| + |ref|); 4 u of that is added) so the world box still holds what the local one does."""
+    world = local + ref
+    slack = np.where(ref != 0, 4.0 * np.finfo(np.float64).eps * (np.abs(local) + np.abs(ref)), 0.0)
+    return world - slack if lower else world + slack
+
+
+def local_scale(lo: np.ndarray, hi: np.ndarray) -> float:
+    """H: the local box's largest extent plus its largest |coordinate| (lo, hi relative to ref)."""
+    return float(np.max(hi - lo) + np.max(np.abs(np.concatenate([lo, hi]))))
+
+
+def far_rays(o_local: np.ndarray, scale: float) -> np.ndarray:
+    """Mask of rays whose local origin lies beyond FAR local scales (answered by the brute force)."""
+    return np.max(np.abs(o_local), axis=1, initial=0.0) > FAR * scale
+
+
+def brute_force(origins, directions, own, centres, radii, ref, dtype, ids, best_t, best_i, chunk: int = 1024) -> np.ndarray:
+    """The brute force (as the naive algorithm: conservative filter on local coordinates, exact test
+    on raw ones) for rays ``ids``; folds hits into best_t/best_i; returns their N_I (n, less 1 for a
+    ray leaving a sphere)."""
+    from .kernel import candidate_pairs, nearest, pair_hits
+
+    o, d, own_ = origins[ids], directions[ids], own[ids]
+    o_local = o - ref
+    n = centres.shape[0]
+    for s in range(0, n, chunk):
+        e = min(s + chunk, n)
+        ri, si = candidate_pairs(o_local, d, centres[s:e] - ref, radii[s:e], dtype)
+        si = si + s
+        keep = si != own_[ri]
+        ri, si = ri[keep], si[keep]
+        t = pair_hits(o[ri], d[ri], centres[si], radii[si], dtype)
+        nearest(ids[ri], t, si, best_t, best_i)
+    return np.full(ids.size, n, np.int64) - (own_ >= 0)
