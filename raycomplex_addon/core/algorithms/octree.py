@@ -11,8 +11,12 @@ Glassner's rule alone.  A sphere is on a node's list when it meets the closed ce
 Arvo's test (Graphics Gems, 1990: the squared distance from the centre to the box, summed per axis,
 is at most r^2), ``weak`` the paper's own criterion (no face plane of the cell separates sphere and
 cell, i.e. bounding boxes overlap).  The radius is widened by a rounding margin of 2^-40 times the
-root's size so that floating-point error in the traversal never loses a sphere (it only adds
-spheres lying within that margin of a cell).
+root's local size so that floating-point error in the traversal never loses a sphere (it only adds
+spheres lying within that margin of a cell).  The build and the traversal work in local
+coordinates, relative to ``ref``, a point of the scene's box (:mod:`geometry.frame`, which derives
+the rounding the margin covers; rays starting more than ``frame.FAR`` local scales away get the
+brute force), so the margin and N_I do not depend on where the scene sits; ``root_lo``, ``root_hi``
+and :meth:`plane` are world coordinates, and the exact test runs on the raw ones.
 
 Storage (``_structure_arrays``).  Nodes are numbered level by level; the 8 children of a node are
 consecutive (child index x | y << 1 | z << 2): ``first_child`` (-1: a leaf), ``parent``, ``depth``
@@ -71,6 +75,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from ..accelerator import Accelerator, Hits, Option, register
+from ..geometry import frame
 from ..geometry.kernel import nearest, pair_hits
 from ..model.rays import Rays
 from ..geometry.slab import clip
@@ -118,21 +123,24 @@ class Octree(Accelerator):
         self._check_options()
         sc = self.scene
         n = sc.n
-        lo, hi = (np.asarray(b, dtype=np.float64) for b in sc.bounds)
+        self.ref = frame.local_origin(sc.centres)
+        c_local = sc.centres - self.ref if np.any(self.ref) else sc.centres
+        lo, hi = (np.asarray(b, dtype=np.float64) - self.ref for b in sc.bounds)
         if n:
-            lo = np.minimum(lo, (sc.centres - sc.radii[:, None]).min(axis=0))
-            hi = np.maximum(hi, (sc.centres + sc.radii[:, None]).max(axis=0))
+            lo = np.minimum(lo, (c_local - sc.radii[:, None]).min(axis=0))
+            hi = np.maximum(hi, (c_local + sc.radii[:, None]).max(axis=0))
         size = float(max(np.max(hi - lo), np.max(np.abs(lo)), np.max(np.abs(hi)), 1e-300))
+        self.local_scale = frame.local_scale(lo, hi)
         self.margin = size * 2.0**-40
         # planes are cen + half * (i 2^(1 - level) - 1): the root's mid-planes pass exactly through
         # the centre of the scene's box (an eye there lies on them, and gains no degenerate cells)
-        self.cen = (np.asarray(sc.box_lo, np.float64) + np.asarray(sc.box_hi, np.float64)) * 0.5
+        self.cen = ((np.asarray(sc.box_lo, np.float64) - self.ref) + (np.asarray(sc.box_hi, np.float64) - self.ref)) * 0.5
         self.half = np.maximum(self.cen - lo, hi - self.cen) + self.margin
-        self.root_lo, self.root_hi = self.plane(np.zeros(3), 0), self.plane(np.full(3, 2), 1)
+        self._root_lo, self._root_hi = self._plane(np.zeros(3), 0), self._plane(np.full(3, 2), 1)
         self.rmax = float(sc.radii.max()) if n else 0.0
         leaf_size, max_depth = int(self.options["leaf_size"]), int(self.options["max_depth"])
         growth, exact = float(self.options["max_growth"]), self.options["cell_test"] == "exact"
-        centres, radii = sc.centres, sc.radii + self.margin
+        centres, radii = c_local, sc.radii + self.margin
 
         level_fc, level_parent, level_leaf_node, level_leaf_sph, level_leaf_lo, level_ijk = [], [], [], [], [], []
         ijk = np.zeros((1, 3), dtype=np.int64)  # integer coordinates of the level's nodes
@@ -144,12 +152,12 @@ class Octree(Accelerator):
             k = ijk.shape[0]
             cnt = np.bincount(pn, minlength=k)
             split = (cnt > leaf_size) if depth < max_depth else np.zeros(k, dtype=bool)
-            cell_lo = self.plane(ijk, depth)
+            cell_lo = self._plane(ijk, depth)
             if split.any():
                 on = split[pn]
                 cpn, cps = pn[on], ps[on]
-                cell_hi = self.plane(ijk + 1, depth)
-                mid = self.plane(2 * ijk + 1, depth + 1)
+                cell_hi = self._plane(ijk + 1, depth)
+                mid = self._plane(2 * ijk + 1, depth + 1)
                 mask = self._child_mask(cell_lo.take(cpn, axis=0), mid.take(cpn, axis=0), cell_hi.take(cpn, axis=0),
                                         centres.take(cps, axis=0), radii.take(cps), exact)
                 child_refs = np.bincount(cpn, weights=self._row_counts(mask), minlength=k)
@@ -225,8 +233,21 @@ class Octree(Accelerator):
             top[((cell[..., 0] * side + cell[..., 1]) * side + cell[..., 2]).ravel()] = np.repeat(ids[pick], sub.shape[0])
         self.top, self.top_depth = top, d0
 
+    @property
+    def root_lo(self) -> np.ndarray:
+        """The root's lower corner in world coordinates (rounded outward)."""
+        return frame.to_world(self._root_lo, self.ref, lower=True)
+
+    @property
+    def root_hi(self) -> np.ndarray:
+        return frame.to_world(self._root_hi, self.ref, lower=False)
+
     def plane(self, i, level) -> np.ndarray:
-        """Coordinates of the planes with integer index ``i`` at ``level``: cen + half (i 2^(1-level) - 1).
+        """:meth:`_plane` in world coordinates."""
+        return self._plane(i, level) + self.ref
+
+    def _plane(self, i, level) -> np.ndarray:
+        """Local coordinates of the planes with integer index ``i`` at ``level``: cen + half (i 2^(1-level) - 1).
 
         i 2^(1-level) - 1 is exact, so a plane has one float whatever level names it (the mid-plane of
         a node is its children's face); the build and the traversal both use this formula."""
@@ -313,7 +334,7 @@ class Octree(Accelerator):
     def _fresh(self, rays, new, t_in):
         """State of fresh rays, placed at the node the first descent reaches at depth <= D0."""
         Fn = np.empty((10, new.size))
-        Fn[0:3] = rays.origins[new].T
+        Fn[0:3] = (rays.origins[new] - self.ref).T  # local coordinates
         Fn[3:6] = rays.directions[new].T
         with np.errstate(divide="ignore"):
             np.divide(1.0, Fn[3:6], out=Fn[6:9])
@@ -326,13 +347,20 @@ class Octree(Accelerator):
         return Fn, In
 
     def _run(self, rays, best_t, best_i, counts) -> None:
-        t_in, _, enter = clip(rays.origins, rays.directions, self.root_lo, self.root_hi)
+        o_local = rays.origins - self.ref
+        t_in, _, enter = clip(o_local, rays.directions, self._root_lo, self._root_hi)
+        far = frame.far_rays(o_local, self.local_scale)
+        if far.any():  # beyond the margin's cover: the brute force
+            ids = np.flatnonzero(far)
+            counts[0, ids] = frame.brute_force(rays.origins, rays.directions, rays.origin_sphere, self.scene.centres,
+                                               self.scene.radii, self.ref, self.dtype, ids, best_t, best_i)
+            enter &= ~far
         queue = np.flatnonzero(enter)  # rays that meet the root, started in order as others finish
         width = int(self.options["in_flight"])
         has_own = bool((rays.origin_sphere[queue] >= 0).any())
         mailbox = bool(self.options["mailbox"])
         offs, sph_all, entry = self.offsets, self.spheres, self.entry
-        centres, radii = self.scene.centres, self.scene.radii
+        centres, radii, origins = self.scene.centres, self.scene.radii, rays.origins  # raw: the exact test
         cen, half = self.cen[:, None], self.half[:, None]
         scale, diag = self._scale, self._diag
         # per-ray state, axis-major (rows contiguous) and packed so that retiring rays is two gathers
@@ -396,7 +424,7 @@ class Octree(Accelerator):
                     if cand.size:
                         pc = np.searchsorted(cum, cand, side="right")
                         sc_ = sph.take(cand) if sph is not None else sph_all.take(pos.take(cand)).astype(np.int64)
-                        t = pair_hits(o.take(pc, axis=1).T, d.take(pc, axis=1).T, centres.take(sc_, axis=0),
+                        t = pair_hits(origins.take(I[5].take(pc), axis=0), d.take(pc, axis=1).T, centres.take(sc_, axis=0),
                                       radii.take(sc_), self.dtype)
                         nearest(I[5].take(pc), t, sc_, best_t, best_i)
                 # pop (Revelles' new_node, returning while the exit bit is set): the stack of mirrored

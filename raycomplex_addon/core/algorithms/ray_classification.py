@@ -41,6 +41,11 @@ the ray's own origin; a float64 line-distance pre-filter with a relative margin 
 the two computations' rounding difference) drops pairs whose line misses the sphere before the
 kernel; dropped pairs still count as tests.
 
+Local coordinates: the cells, the lower bounds, the KD tree and the walk work relative to ``ref``,
+a point of the scene's box (:mod:`geometry.frame`, which derives the rounding the pad covers), so
+the pad, the lower bounds' tolerance and N_I do not depend on where the scene sits; the kernel runs
+on the raw coordinates.  Rays starting more than ``frame.FAR`` local scales away get the brute force.
+
 Memory (``memory_bytes``) grows with the built hypercubes: the lists ``pool`` (uint16 for
 n < 65536, else int32), ``row`` (origin cell -> row of ``offsets``, int32, -1: not built),
 ``offsets`` (D + 1 list offsets per built origin cell, int64); plus the KD tree's points and index
@@ -67,6 +72,7 @@ from .._optional import scipy_spatial
 from ..accelerator import Accelerator, Hits, Option, register
 from ..geometry.direction_cube import all_cells, cell_cones, cell_of
 from .grid import PAD, index_dtype, pow2_cells, stable_argsort
+from ..geometry import frame
 from ..geometry.kernel import pair_hits
 from ..model.rays import Rays
 from ..geometry.slab import clip
@@ -111,16 +117,18 @@ class RayClassification(Accelerator):
         if isinstance(h, bool) or not isinstance(h, (int, float, np.integer, np.floating)) or not math.isfinite(h) or h <= 0:
             raise ValueError(f"ray_classification option horizon must be a finite number > 0, got horizon={h!r}")
         sc = self.scene
-        lo, hi = sc.bounds
+        self.ref = frame.local_origin(sc.centres)  # local coordinates (see the module docstring)
+        c_local = sc.centres - self.ref if np.any(self.ref) else sc.centres
+        lo, hi = (b - self.ref for b in sc.bounds)
         if sc.n:
-            lo = np.minimum(lo, (sc.centres - sc.radii[:, None]).min(0))
-            hi = np.maximum(hi, (sc.centres + sc.radii[:, None]).max(0))
+            lo = np.minimum(lo, (c_local - sc.radii[:, None]).min(0))
+            hi = np.maximum(hi, (c_local + sc.radii[:, None]).max(0))
         extent = hi - lo
-        scale = float(np.max(extent) + np.max(np.abs(np.concatenate([lo, hi]))))
+        self.scale = scale = frame.local_scale(lo, hi)
         self.pad = PAD * scale
         hi = np.where(extent > 0, hi, lo + max(self.pad, 1e-300))
         extent = hi - lo
-        self.lo, self.hi = lo.astype(float), hi.astype(float)
+        self.lo, self.hi = lo.astype(float), hi.astype(float)  # local coordinates (world: + ref)
         self.cells = pow2_cells(extent, sc.n / float(np.prod(extent))) if sc.n else np.ones(3, np.int64)
         self.width = extent / self.cells
         self.M = int(M)
@@ -128,7 +136,7 @@ class RayClassification(Accelerator):
         self.H = float(h) * float(self.width.max())
         self.tol = 64.0 * float(np.finfo(self.dtype).eps) * (1.0 + scale)
         self.q = self.H / LB_STEPS  # lb quantum: lists are sorted by lb rounded down to a multiple of q
-        self.cx, self.cy, self.cz = (np.ascontiguousarray(sc.centres[:, k]) for k in range(3))
+        self.cx, self.cy, self.cz = (np.ascontiguousarray(c_local[:, k]) for k in range(3))
         self.rmax = float(sc.radii.max()) if sc.n else 0.0
         self.dir_axis, self.dir_delta = cell_cones(*all_cells(self.M), self.M)
         self.dir_cos, self.dir_sin = np.cos(self.dir_delta + 1e-9), np.sin(self.dir_delta + 1e-9)
@@ -136,7 +144,7 @@ class RayClassification(Accelerator):
         self._tree = None
         if sc.n:
             cKDTree = scipy_spatial("ray classification").cKDTree
-            self._tree = cKDTree(sc.centres)
+            self._tree = cKDTree(c_local)
         # built origin cells: ``row`` per origin cell (-1: not built), per built cell the D + 1 list
         # offsets of its hypercubes into ``pool`` (the lists, sorted by (lb, index))
         self.row = np.full(int(np.prod(self.cells)), -1, np.int32)
@@ -237,7 +245,7 @@ class RayClassification(Accelerator):
         key, _ = _box_lb(self.cx[sph], self.cy[sph], self.cz[sph], sc.radii[sph], blo[k], bhi[k], self.tol, self.q)
         near = key <= LB_STEPS  # lb <= H
         k, sph, key = k[near], sph[near], (key[near] + 1).astype(np.int64)
-        w = sc.centres[sph] - m[k]
+        w = np.stack([self.cx[sph], self.cy[sph], self.cz[sph]], axis=1) - m[k]  # local
         dist = np.sqrt(np.einsum("ij,ij->i", w, w))
         reach = sc.radii[sph] + rb[k]
         pr, dc = self._cap_cells(w, dist, reach)
@@ -287,8 +295,14 @@ class RayClassification(Accelerator):
         tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
         if not sc.n:
             return Hits(best_t, best_i, tests, steps)
-        o, d = rays.origins, rays.directions
+        o, d = rays.origins - self.ref, rays.directions  # local
         t0, t1, inbox = clip(o, d, self.lo, self.hi)
+        far = frame.far_rays(o, self.scale)
+        if far.any():  # beyond the pad's cover: the brute force
+            ids = np.flatnonzero(far)
+            tests[ids] = frame.brute_force(rays.origins, d, rays.origin_sphere, sc.centres, sc.radii, self.ref,
+                                           self.dtype, ids, best_t, best_i)
+            inbox &= ~far
         idx = np.flatnonzero(inbox)
         s = np.where(t0[idx] > 0, np.maximum(t0[idx] - self.pad, 0.0), 0.0)  # leg starts
         t1 = t1[idx]
@@ -344,7 +358,8 @@ class RayClassification(Accelerator):
         bt = best_t[ray]
         go = valid & (lb <= bt[:, None]) & (sph != rays.origin_sphere[ray][:, None])
         o, d = rays.origins[ray], rays.directions[ray]
-        fx, fy, fz = o[:, 0:1] - cx, o[:, 1:2] - cy, o[:, 2:3] - cz
+        ol = o - self.ref  # the pre-filter on local coordinates (cx: local), the kernel on raw ones
+        fx, fy, fz = ol[:, 0:1] - cx, ol[:, 1:2] - cy, ol[:, 2:3] - cz
         b = fx * d[:, 0:1]
         b += fy * d[:, 1:2]
         b += fz * d[:, 2:3]
