@@ -54,8 +54,14 @@ Rays must start on an origin object: a ray with ``origin_sphere`` i >= 0 must st
 of sphere i (its surface, up to a rounding tolerance), a ray with ``origin_sphere`` -1 exactly at
 the eye; any other ray is a ValueError (use the 'surface' or the 'eye' origin model).
 
-Lower bounds carry a margin of 64 eps (of the kernel's dtype) times the scene's scale, so a sphere is
-never skipped for rounding.  Units: lengths in the scene's unit, angles in radians.
+Lower bounds carry a margin of 64 eps (of the kernel's dtype) times the scene's local scale, so a
+sphere is never skipped for rounding.  Every quantity the structure keeps is a function of
+differences (c_j - c_i, c - eye), whose rounding is relative to the differences, not to where the
+scene sits; so the scale is taken in local coordinates (relative to ``frame.local_origin``), and
+the lists, lower bounds and N_I do not depend on a translation of the scene.  The origin tolerance
+adds the rounding of a surface point c + r n in world coordinates (4 eps |c + r n|): a translated
+surface ray's origin lies that far off the sphere.  Units: lengths in the scene's unit, angles in
+radians.
 """
 from __future__ import annotations
 
@@ -68,6 +74,7 @@ from .._validate import as_finite_array
 from .._optional import scipy_spatial
 from ..accelerator import Accelerator, Hits, Option, register
 from ..geometry.direction_cube import all_cells, cell_cones, cell_of, cone_covers, cone_meets
+from ..geometry import frame
 from ..geometry.kernel import nearest, pair_hits
 from ..model.rays import Rays
 
@@ -120,11 +127,14 @@ class RayCoherence(Accelerator):
         self.eye = sc.centre.astype(float) if eye is None else as_finite_array(eye, "eye", shape=(3,))
         self.options["eye"] = self.eye.tolist()
         n = sc.n
-        scale = 1.0 + float(np.max(np.abs(self.eye)))
+        ref = frame.local_origin(sc.centres)  # the scale of the rounding is local (module docstring)
+        scale = 1.0 + float(np.max(np.abs(self.eye - ref)))
+        world = 0.0
         if n:
-            scale += float(np.max(np.abs(sc.centres))) + float(sc.radii.max())
+            scale += float(np.max(np.abs(sc.centres - ref))) + float(sc.radii.max())
+            world = float(np.max(np.abs(sc.centres))) + float(sc.radii.max())
         self.tol = 64.0 * float(np.finfo(self.dtype).eps) * scale
-        self.origin_tol = ORIGIN_TOL * scale
+        self.origin_tol = ORIGIN_TOL * scale + 4.0 * float(np.finfo(np.float64).eps) * world
         self._R = sc.radii + self.origin_tol  # origin balls of the sphere cubes
         self._lock = threading.Lock()
         self.eye_offsets = self.eye_lists = self.eye_lb = None
