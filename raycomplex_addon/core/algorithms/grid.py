@@ -407,8 +407,12 @@ class Grid(Accelerator):
             return Hits(best_t, best_i, tests, steps)
         d_all = rays.directions + 0.0  # -0.0 -> +0.0
         o_local = rays.origins - self.ref  # the traversal's coordinates (see geometry.frame)
-        # the box grown by the pad: fl(c - r) may lie an ulp inside a sphere's exact extent
-        t0, _, inside = clip(o_local, d_all, self._lo - self.pad, self._hi + self.pad)
+        t0, _, inside = clip(o_local, d_all, self._lo, self._hi)
+        # rays meeting only the box grown by the pad (fl(c - r) may lie an ulp inside a sphere's exact
+        # extent) enter there; the others keep the box's own entry point
+        t0_pad, _, inside_pad = clip(o_local, d_all, self._lo - self.pad, self._hi + self.pad)
+        t0 = np.where(inside, t0, t0_pad)
+        inside |= inside_pad
         far = frame.far_rays(o_local, self.scale)
         if far.any():  # beyond the pad's cover: the brute force
             ids = np.flatnonzero(far)

@@ -14,7 +14,7 @@ cell, i.e. bounding boxes overlap).  The radius is widened by a rounding margin 
 root's local size so that floating-point error in the traversal never loses a sphere (it only adds
 spheres lying within that margin of a cell).  The build and the traversal work in local
 coordinates, relative to ``ref``, a point of the scene's box (:mod:`geometry.frame`, which derives
-the rounding the margin covers; rays starting more than ``frame.FAR`` local scales away get the
+the rounding the margin covers; rays starting more than ``frame.FAR_OCTREE`` sizes away get the
 brute force), so the margin and N_I do not depend on where the scene sits; ``root_lo``, ``root_hi``
 and :meth:`plane` are world coordinates, and the exact test runs on the raw ones.
 
@@ -349,7 +349,7 @@ class Octree(Accelerator):
     def _run(self, rays, best_t, best_i, counts) -> None:
         o_local = rays.origins - self.ref
         t_in, _, enter = clip(o_local, rays.directions, self._root_lo, self._root_hi)
-        far = frame.far_rays(o_local, self.local_scale)
+        far = frame.far_rays(o_local, self.local_scale / 2.0, frame.FAR_OCTREE)  # local_scale <= 2 size
         if far.any():  # beyond the margin's cover: the brute force
             ids = np.flatnonzero(far)
             counts[0, ids] = frame.brute_force(rays.origins, rays.directions, rays.origin_sphere, self.scene.centres,

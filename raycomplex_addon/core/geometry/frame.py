@@ -19,14 +19,18 @@ box extent plus the box's largest local coordinate, H <= 3 x the extent):
   most u |x - ref| absolute -- u times the distance from the box, never u |x| (the 2^-30 |x| that
   made far scenes brute force), and 0 when ref/2 <= x <= 2 ref (Sterbenz), which is the case of
   every translated scene.  This is at most the brief's eps |offset| and usually far less;
-* the traversal inside the box (entry point o + t d, cell indices, plane crossings (p - o) / d):
-  a few (< 32) u (|o_local| + |t| + H), as before, now relative to the box;
-* the reach of the exact test beyond r: pair_hits computes the perpendicular l = f + b d with an
-  error of < 16 u |o - c|, |o - c| <= |o_local| + H.
+* the traversal inside the box (entry point o + t d, cell indices floor((x - lo) / w), plane
+  crossings (p - o) / d and their comparisons): each a handful of roundings, in all
+  < 10 u (|o_local| + |t| + H), as before but now relative to the box;
+* the reach of the exact test beyond r: pair_hits forms f = o - c (u |f|), b = -f.d (gamma(3) |f|)
+  and the perpendicular l = f + b d, so |l| is off by < 16 u |o - c|, |o - c| <= |o_local| + H.
 
-A pad of 2^-30 H = 2^23 u H covers the sum with a factor >= 4 to spare while |o_local| <= 2^16 H
-(``FAR``): rays starting farther from the box (more than 65,536 box sizes) are answered by the
-brute force instead (:func:`far_rays`), so the cover holds for every ray, not just likely ones.
+With |o_local| <= F H and |t| <= |o_local| + 2 H inside the box, the sum is
+< (10 (2 F + 3) + 16 (F + 1)) u H = (36 F + 46) u H.  The grid's, ray classification's and the
+Voronoi walk's pad of 2^-30 H = 2^23 u H covers it with a factor > 3 to spare for F = 2^16
+(``FAR``); the octree's margin of 2^-40 of its size (2^13 u) for F = 2^6 (``FAR_OCTREE``).  Rays
+starting farther from the box are answered by the brute force instead (:func:`far_rays`,
+:func:`brute_force`), so the cover holds for every ray, not just likely ones.
 """
 from __future__ import annotations
 
@@ -35,6 +39,7 @@ import math
 import numpy as np
 
 FAR = 2.0**16  # rays whose origin lies farther than this many local scales from ref: brute force
+FAR_OCTREE = 2.0**6  # the same for the octree's smaller margin (see the module docstring)
 
 
 def local_origin(centres: np.ndarray) -> np.ndarray:
@@ -62,9 +67,9 @@ def local_scale(lo: np.ndarray, hi: np.ndarray) -> float:
     return float(np.max(hi - lo) + np.max(np.abs(np.concatenate([lo, hi]))))
 
 
-def far_rays(o_local: np.ndarray, scale: float) -> np.ndarray:
-    """Mask of rays whose local origin lies beyond FAR local scales (answered by the brute force)."""
-    return np.max(np.abs(o_local), axis=1, initial=0.0) > FAR * scale
+def far_rays(o_local: np.ndarray, scale: float, limit: float = FAR) -> np.ndarray:
+    """Mask of rays whose local origin lies beyond ``limit`` local scales (answered by the brute force)."""
+    return np.max(np.abs(o_local), axis=1, initial=0.0) > limit * scale
 
 
 def brute_force(origins, directions, own, centres, radii, ref, dtype, ids, best_t, best_i, chunk: int = 1024) -> np.ndarray:
