@@ -26,13 +26,14 @@ Structure.  The cells are the Voronoi cells of the sphere centres ("sites").  Ch
   code): no bisector plane of the cell separates sphere and cell, n_ik . c - w_ik <= r for every
   plane.  ``exact``: the sphere meets the convex cell, dist(c, X_i) <= r, computed from the cell's
   faces and edges (:mod:`voronoi_cells`).  Both grow r by ``pad`` = 2^-30 of the scene's local
-  scale (box extent plus its largest local coordinate), which covers the rounding of the walk below.  Candidates come from a breadth-first search over the
-  Delaunay graph from the sphere's own cell (which it always meets), expanding through cells that
-  pass the weak test: the cells a sphere meets are face-connected through cells it meets (its open,
-  padded ball is connected and the cell boundaries are 2-dimensional), and every such cell passes
-  the weak test, so the search reaches all of them.  For ``weak`` the lists are therefore the weakly
-  passing cells reachable that way: the paper's test, except for a weakly passing cell cut off from
-  the sphere by cells failing it (not checked to be absent); always a superset of ``exact``.
+  scale (box extent plus its largest local coordinate), which covers the rounding of the walk
+  below.  Candidates come from a breadth-first search over the Delaunay graph from the sphere's
+  own cell (which it always meets), expanding through cells that pass the weak test: the cells a
+  sphere meets are face-connected through cells it meets (its open, padded ball is connected and
+  the cell boundaries are 2-dimensional), and every such cell passes the weak test, so the search
+  reaches all of them.  For ``weak`` the lists are therefore the weakly passing cells reachable
+  that way: the paper's test, except for a weakly passing cell cut off from the sphere by cells
+  failing it (not checked to be absent); always a superset of ``exact``.
   The first round tests |s_k - c| <= 2 (r + pad) first: the plane between k and the sphere's own
   site is one of k's planes and separates them otherwise.
 

@@ -5,12 +5,12 @@ scene's box, so rounding scales with the box, not with where the box sits.
 multiple of ``unit``, the smallest power of two > the centres' extent, and 0 when that is within
 2 units of 0 (the scene already sits at the origin: local coordinates would be no smaller; the
 structures are then bit for bit what they were in world coordinates, e.g. for the paper's cube
-[0, L]).  Local coordinates are then at most 3 units (< 6 extents) in magnitude.  Translating a scene by a multiple of ``unit`` (and exactly, so every
-coordinate stays a float) translates ``ref`` by the same amount and leaves every local coordinate
-x - ref bit for bit unchanged: the structure, the traversal, N_I and steps do not depend on where
-the scene sits.  The exact hit test (:func:`kernel.pair_hits`) still runs on the scene's raw
-coordinates; o - c is translation invariant to rounding u |o - c| (u = eps / 2), so its answers
-keep their bits.
+[0, L]).  Local coordinates are then at most 3 units (< 6 extents) in magnitude.  Translating a
+scene by a multiple of ``unit`` (and exactly, so every coordinate stays a float) translates ``ref``
+by the same amount and leaves every local coordinate x - ref bit for bit unchanged: the structure,
+the traversal, N_I and steps do not depend on where the scene sits.  The exact hit test
+(:func:`kernel.pair_hits`) still runs on the scene's raw coordinates; o - c is translation
+invariant up to its rounding u |o - c| (u = eps / 2), so its answers keep their bits.
 
 The rounding the list padding must now cover (u = eps / 2 of float64; H the local scale, i.e. the
 box extent plus the box's largest local coordinate, H <= 3 x the extent):
