@@ -10,8 +10,10 @@ and rays past the horizon are finished by the uniform grid (:mod:`grid`, its tes
 
 Invariants: a query tests exactly the list's spheres with lb <= t* (N_I; ties tested), so answers
 equal the brute force's; lower bounds carry a margin of 64 eps times the scene's scale; rays must
-start on an origin object (``origin_sphere`` i in ball i, -1 at the eye), else ValueError.  Lengths in
-the scene's unit, angles in radians.  Memory and the Table 4 protocol: docs/algorithms/ray_coherence.md.
+start on an origin object (``origin_sphere`` i in ball i within 4 eps |c + r n|, -1 at the eye), else
+ValueError; the scale is local (``frame.local_origin``), so lists and N_I do not depend on a translation
+of the scene.  Lengths in the scene's unit, angles in radians.  Memory and the Table 4 protocol:
+docs/algorithms/ray_coherence.md.
 """
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ from .._validate import as_finite_array
 from .._optional import scipy_spatial
 from ..accelerator import Accelerator, Hits, Option, register
 from ..geometry.direction_cube import all_cells, cell_cones, cell_of, cone_covers, cone_meets
+from ..geometry import frame
 from ..geometry.kernel import nearest, pair_hits
 from ..model.rays import Rays
 
@@ -76,11 +79,14 @@ class RayCoherence(Accelerator):
         self.eye = sc.centre.astype(float) if eye is None else as_finite_array(eye, "eye", shape=(3,))
         self.options["eye"] = self.eye.tolist()
         n = sc.n
-        scale = 1.0 + float(np.max(np.abs(self.eye)))
+        ref = frame.local_origin(sc.centres)  # the scale of the rounding is local (module docstring)
+        scale = 1.0 + float(np.max(np.abs(self.eye - ref)))
+        world = 0.0
         if n:
-            scale += float(np.max(np.abs(sc.centres))) + float(sc.radii.max())
+            scale += float(np.max(np.abs(sc.centres - ref))) + float(sc.radii.max())
+            world = float(np.max(np.abs(sc.centres))) + float(sc.radii.max())
         self.tol = 64.0 * float(np.finfo(self.dtype).eps) * scale
-        self.origin_tol = ORIGIN_TOL * scale
+        self.origin_tol = ORIGIN_TOL * scale + 4.0 * float(np.finfo(np.float64).eps) * world
         self._R = sc.radii + self.origin_tol  # origin balls of the sphere cubes
         self._lock = threading.Lock()
         self.eye_offsets = self.eye_lists = self.eye_lb = None
