@@ -3,6 +3,8 @@
 Commands:
   measure   build one algorithm on one Poisson scene, shoot rays, print one record (table or JSON)
   demo      the README's main job: naive against provocative, measured and against the theory
+  stability the hard-case catalogue, every algorithm scored against an exact reference (exit 1 on a mismatch):
+            stability [--algorithms LIST] [--dtype float64,float32] [--out DIR] [--reduced]
   run       run a sweep spec (TOML, or a built-in name such as "default") into an output folder:
             run SPEC --out DIR [--workers K] [--scheduler ADDRESS]
   paper     reproduce the paper's Tables 3 to 6 (and measure Tables 1 and 2's growth exponents):
@@ -166,6 +168,44 @@ def cmd_complexity(argv: list[str]) -> int:
 
 
 COMMANDS = {"measure": cmd_measure, "demo": cmd_demo, "run": cmd_run, "paper": cmd_paper, "complexity": cmd_complexity}
+
+
+def cmd_stability(argv: list[str]) -> int:
+    """The stability report (see raycomplex_addon/core/measure/stability.py): 1 when a row fails."""
+    from raycomplex_addon.core.measure import stability
+    from raycomplex_addon.core.model.hard_cases import FAMILIES
+
+    def names(known):
+        def parse(text):
+            got = [x.strip() for x in text.split(",") if x.strip()]
+            bad = [x for x in got if x not in known]
+            if bad or not got:
+                raise argparse.ArgumentTypeError(f"expected a comma-separated list of {', '.join(known)}; got {text!r}")
+            return got
+        return parse
+
+    p = Parser(prog="sweep.py stability", description="Hard cases: every algorithm against an exact reference.")
+    p.add_argument("--algorithms", type=names(list(stability.OPTION_SETS)), default=None, help="default: all")
+    p.add_argument("--dtype", type=names(list(stability.DTYPES)), default=list(stability.DTYPES))
+    p.add_argument("--families", type=names(list(FAMILIES)), default=None, help="default: all")
+    p.add_argument("--out", default=None, help="folder for report.md and results.json")
+    p.add_argument("--reduced", action="store_true", help="the small catalogue CI runs")
+    args = p.parse_args(argv)
+    if args.out and os.path.exists(args.out) and not os.path.isdir(args.out):
+        fail(f"--out must be a folder, got the file {args.out!r}")
+    summaries, rows = stability.run(args.algorithms, args.dtype, args.reduced, args.families,
+                                    log=lambda text: print(text + "\n", flush=True))
+    print(stability.summary_line(rows))
+    if args.out:
+        try:
+            stability.write(args.out, summaries, rows, "sweep.py -- stability " + " ".join(argv),
+                            dict(reduced=args.reduced, dtypes=args.dtype, algorithms=args.algorithms, families=args.families))
+        except OSError as exc:
+            fail(f"cannot write {args.out}: {exc}")
+    return 1 if stability.failed(rows) else 0
+
+
+COMMANDS["stability"] = cmd_stability
 
 
 def main(argv: list[str] | None = None) -> int:
