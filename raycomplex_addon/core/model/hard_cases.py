@@ -285,17 +285,17 @@ def one_centre(reduced: bool) -> HardCase:
                     "outside, at the centre and between shells", sc, b.rays())
 
 
-def _translated(shift: float, reduced: bool) -> HardCase:
+def _translated(shift: float, reduced: bool) -> HardCase:  # noqa: ARG001  (the same rays when reduced)
     base = poisson_scene(n=64, c=10.0, seed=3)
     offset = shift * np.array([1.0, -1.0, 0.5])
     sc = user_scene(base.centres + offset, base.radii)
     rng = np.random.default_rng(20)
     b = _Rays()
-    per = 16 if reduced else 64
+    per = 64  # also when reduced: fewer rays miss the float32 pre-filter's failures at 1e6
     eyes = [base.centre + offset, base.box_lo + offset + 0.3]
     for eye in eyes:
         b.add(eye, _random_dirs(per, rng))
-        for j in _pick(sc.n, 2 if reduced else 8, rng):
+        for j in _pick(sc.n, 8, rng):
             if np.linalg.norm(sc.centres[j] - eye) > 2 * sc.radii[j]:
                 b.add(eye, grazing(eye, sc.centres[j], float(sc.radii[j]), graze_factors(), 1, rng))
     sr = random_rays(sc, per, "surface", seed=20)
