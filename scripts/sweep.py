@@ -4,7 +4,7 @@ Commands:
   measure   build one algorithm on one Poisson scene, shoot rays, print one record (table or JSON)
   demo      the README's main job: naive against provocative, measured and against the theory
   stability the hard-case catalogue, every algorithm scored against an exact reference (exit 1 on a mismatch):
-            stability [--algorithms LIST] [--dtype float64,float32] [--out DIR] [--reduced]
+            stability [--algorithms LIST] [--dtype float64,float32] [--families LIST] [--out DIR] [--reduced]
   run       run a sweep spec (TOML, or a built-in name such as "default") into an output folder:
             run SPEC --out DIR [--workers K] [--scheduler ADDRESS]
   paper     reproduce the paper's Tables 3 to 6 (and measure Tables 1 and 2's growth exponents):
