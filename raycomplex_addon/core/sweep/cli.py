@@ -35,13 +35,15 @@ def cmd_run(argv, Parser, fail) -> int:
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores; 1: this process)")
     p.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler to submit cells to")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-wait", action="store_true",
+                   help="if another run is writing into --out, fail at once (default: wait for it, then resume)")
     args = p.parse_args(argv)
     try:
         spec = parse_file(_spec_path(args.spec))
         if args.workers is not None and args.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {args.workers}")
         rows = run_sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
-                         progress=ProgressBar(enabled=not args.quiet))
+                         progress=ProgressBar(enabled=not args.quiet), wait=not args.no_wait)
     except KeyboardInterrupt:
         return _interrupted(args.out)
     except (SpecError, ValueError, ImportError, OSError) as exc:

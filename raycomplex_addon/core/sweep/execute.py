@@ -6,7 +6,13 @@
   accelerators use one thread (``workers=1``), fed with groups of cells sharing a structure (so a
   structure is still built once);
 * ``scheduler=ADDRESS``: the same groups submitted to an existing Dask distributed scheduler
-  (``distributed.Client(ADDRESS)``); its workers must be able to import ``raycomplex_addon``.
+  (``distributed.Client(ADDRESS)``); the scheduler and its workers must be able to import
+  ``raycomplex_addon`` (an install of the project in their Python, see the README): checked first,
+  with a one-line error naming the process that cannot.
+
+Pool workers die with the sweep process, however it ends (see :func:`die_with_parent`), and the
+run holds a lock on DIR (:class:`store.DirectoryLock`): a second run into the same DIR waits for
+it, then resumes from its cells, so no cell is computed twice.
 
 Every finished cell is written at once (atomically) to ``DIR/cells``; a re-run skips them.  Ctrl-C
 (KeyboardInterrupt) stops the run: finished cells stay, the aggregates are rewritten from them, and
@@ -14,15 +20,18 @@ the interrupt is raised again for the caller to exit.
 """
 from __future__ import annotations
 
+import multiprocessing
 import os
+import signal
 import sys
+import threading
 import time
 from typing import Callable
 
 from .. import ALGORITHMS
 from .runner import Progress, Runner, environment, order_cells
 from .spec import Cell, Spec
-from .store import Store
+from .store import Store, close_inherited_locks
 
 _PROCESS_RUNNER: Runner | None = None
 
@@ -35,6 +44,49 @@ def run_group(cells: list[Cell], context: dict, workers: int | None = 1) -> list
         _PROCESS_RUNNER = Runner(workers=workers)
     _PROCESS_RUNNER.context = dict(context)
     return [_PROCESS_RUNNER.measure(c) for c in cells]
+
+
+def die_with_parent() -> None:
+    """Pool worker initializer: end this worker when the sweep process that started it ends.
+
+    A SIGKILLed sweep runs no clean-up, and a worker waiting for its next task reads a pipe whose
+    write end its forked siblings still hold, so it would wait for ever.  Two guards:
+
+    * Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``, the kernel kills this worker the moment its
+      parent dies (at once, even in a NumPy loop that holds the GIL).  It fires when the *thread*
+      that started the worker ends: :func:`_run_pool` starts and uses its pool in one thread.
+    * everywhere (macOS, Windows, a failing ``prctl``): a daemon thread polling twice a second
+      whether the parent is gone (POSIX: this process was re-parented; any platform:
+      ``multiprocessing.parent_process()`` reports it dead).
+    """
+    close_inherited_locks()
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return
+    direct = os.getppid() == parent.pid  # False under "forkserver" (or if the parent just died)
+    if direct and sys.platform.startswith("linux"):
+        _set_pdeathsig(signal.SIGKILL)
+    if direct and os.getppid() != parent.pid:  # died before prctl took effect
+        os._exit(1)
+
+    def watch():
+        while True:
+            time.sleep(0.5)
+            if (direct and os.getppid() != parent.pid) or not parent.is_alive():
+                os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
+
+
+def _set_pdeathsig(sig: int) -> bool:
+    import ctypes
+    import ctypes.util
+    PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        return libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False  # the watchdog thread still applies
 
 
 def groups_of(cells: list[Cell]) -> list[list[Cell]]:
@@ -85,12 +137,20 @@ def _hms(s: float) -> str:
 
 def run_sweep(spec: Spec, out, *, workers: int | None = None, scheduler: str | None = None,
               progress: Callable[[Progress], None] | None = None, runner: Runner | None = None,
-              report: bool = True, cells: list[Cell] | None = None, note: Callable[[str], None] | None = None) -> list[dict]:
+              report: bool = True, cells: list[Cell] | None = None, note: Callable[[str], None] | None = None,
+              wait: bool = True) -> list[dict]:
     """Run ``spec`` (or the given ``cells``) into folder ``out``; returns the rows in spec order.
 
     ``workers``: processes (None: all cores; 1: this process); ``scheduler``: a Dask scheduler
-    address (overrides ``workers``); ``progress``: called with every :class:`Progress`."""
+    address (overrides ``workers``); ``progress``: called with every :class:`Progress`;
+    ``wait``: when another run holds ``out``, wait for it (False: raise
+    :class:`store.DirectoryInUse` naming its pid)."""
     note = note or (lambda s: print(s, file=sys.stderr))
+    with Store(out).lock(wait=wait, note=note):
+        return _run_locked(spec, out, workers, scheduler, progress, runner, report, cells, note)
+
+
+def _run_locked(spec, out, workers, scheduler, progress, runner, report, cells, note) -> list[dict]:
     cells = list(spec.cells if cells is None else cells)
     store = Store(out)
     context = {"spec_path": spec.path, "spec_name": spec.name, "spec_sha256": spec.sha256}
@@ -140,7 +200,7 @@ def _run_pool(todo, context, workers, take, progress, total, done0):
 
     groups = groups_of(todo)
     t0, done = time.perf_counter(), done0
-    pool = ProcessPoolExecutor(max_workers=workers)
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent)
     try:
         futures = {pool.submit(run_group, g, context, 1): g for g in groups}
         for fut in as_completed(futures):
@@ -171,9 +231,16 @@ def _run_dask(todo, context, address, take, progress, total, done0):
     client = address if hasattr(address, "submit") else Client(address)
     futures = []
     try:
+        check_cluster_imports(client)
         futures = [client.submit(run_group, g, context, 1, pure=False) for g in groups]
         for fut in as_completed(futures):
-            for row in fut.result():
+            try:
+                result = fut.result()
+            except ModuleNotFoundError as exc:  # a worker that joined after the check
+                if (exc.name or "").split(".")[0] != PACKAGE:
+                    raise
+                raise ImportError(_cannot_import("a Dask worker", exc.name)) from None
+            for row in result:
                 take(row)
                 done += 1
                 progress(Progress(done, total, done / total, _eta(t0, done, done0, total), row, row.get("algorithm", "")))
@@ -184,3 +251,26 @@ def _run_dask(todo, context, address, take, progress, total, done0):
     finally:
         if client is not address:
             client.close()
+
+
+PACKAGE = __name__.split(".")[0]  # raycomplex_addon
+
+
+def _cannot_import(who: str, module: str | None = None) -> str:
+    return (f"{who} cannot import {module or PACKAGE!r} (No module named {module or PACKAGE!r}): start the Dask "
+            f"scheduler and workers from a Python where the project is installed, e.g. .venv/core/bin/dask "
+            f"(tools/bootstrap.sh installs it there; elsewhere: pip install -e REPO --no-deps); see README.md, "
+            f"'Sweeps on a Dask cluster'")
+
+
+def check_cluster_imports(client) -> None:
+    """Raise ImportError (one line) unless the scheduler and every current worker can import this
+    package: the scheduler unpickles the submitted tasks, which name :func:`run_group` by module.
+    The probe is ``importlib.util.find_spec``, a function every Python can unpickle."""
+    import importlib.util
+    if client.run_on_scheduler(importlib.util.find_spec, PACKAGE) is None:
+        raise ImportError(_cannot_import(f"the Dask scheduler at {client.scheduler.address}"))
+    missing = sorted(w for w, spec in client.run(importlib.util.find_spec, PACKAGE).items() if spec is None)
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise ImportError(_cannot_import(f"the Dask worker at {missing[0]}{more}"))

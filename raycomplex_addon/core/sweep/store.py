@@ -5,7 +5,13 @@ Layout of DIR: ``cells/<key>.json`` (one row per finished cell: re-running skips
 (one row per cell), ``report.md`` and ``plots/*.png`` (:mod:`report`).  Every file is written to a
 temporary file in the same folder, flushed to disk and moved over the old one with ``os.replace``
 (atomic on POSIX and Windows): a reader, or a run killed mid-write, sees the old file or the new
-one, never a truncated one.
+one, never a truncated one.  Files get the user's umask like any other file (``tempfile.mkstemp``
+would make them 0600).
+
+``DIR/sweep.lock`` is locked (``fcntl.flock``) by the run writing into DIR, for the whole run: a
+second run into the same DIR waits for it (or fails at once), so no cell is computed twice.  The
+kernel drops the lock when the process ends, however it ends, so a run killed with SIGKILL leaves
+no stale lock and a re-run resumes.
 """
 from __future__ import annotations
 
@@ -14,8 +20,15 @@ import io
 import json
 import math
 import os
-import tempfile
+import secrets
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory locks here; runs into one DIR are not serialised
+    fcntl = None
+
+LOCK_NAME = "sweep.lock"
 
 
 def clean(x):
@@ -35,7 +48,7 @@ def atomic_write_bytes(path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically (temporary file, fsync, os.replace)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _create_temp(path)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -48,6 +61,19 @@ def atomic_write_bytes(path, data: bytes) -> None:
         except OSError:
             pass
         raise
+
+
+def _create_temp(path: Path) -> tuple[int, str]:
+    """A new, exclusively created file next to ``path``, with mode 0666 less the umask (the kernel
+    applies it, as for any file; ``tempfile.mkstemp`` forces 0600)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    for _ in range(100):
+        tmp = str(path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name next to {path}")
 
 
 def atomic_write_text(path, text: str) -> None:
@@ -64,6 +90,11 @@ class Store:
     def __init__(self, out):
         self.out = Path(out)
         self.cells_dir = self.out / "cells"
+
+    def lock(self, wait: bool = True, note=None) -> "DirectoryLock":
+        """Lock DIR for this run (see the module docstring); ``note`` gets the line saying which
+        process holds it when this run has to wait."""
+        return DirectoryLock(self.out, wait=wait, note=note)
 
     def finished(self) -> dict[str, dict]:
         """Rows of the cells already finished (cell key -> row); unreadable files are ignored (and
@@ -114,3 +145,72 @@ def rows_to_csv(rows: list[dict]) -> str:
             line.append("" if v is None else (json.dumps(v) if isinstance(v, (dict, list)) else v))
         w.writerow(line)
     return buf.getvalue()
+
+
+class DirectoryInUse(OSError):
+    """DIR is locked by another run (and the caller asked not to wait)."""
+
+
+# Lock files held by this process (fd -> path): a forked pool worker closes its copies at start, so
+# a worker outliving its parent cannot keep DIR locked.
+HELD_LOCKS: dict[int, Path] = {}
+
+
+class DirectoryLock:
+    """``fcntl.flock`` on ``DIR/sweep.lock``, held while the ``with`` block runs; the file says
+    which pid holds it.  The file is never deleted (deleting a lock file races with a waiter)."""
+
+    def __init__(self, out, wait: bool = True, note=None):
+        self.path = Path(out) / LOCK_NAME
+        self.wait, self.note = wait, note
+        self.fd: int | None = None
+
+    def holder(self) -> str:
+        try:
+            return self.path.read_text(encoding="utf-8").strip() or "unknown"
+        except OSError:
+            return "unknown"
+
+    def __enter__(self) -> "DirectoryLock":
+        if fcntl is None:
+            return self
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                pid = self.holder()
+                where = self.path.parent
+                if not self.wait:
+                    raise DirectoryInUse(f"{where} is in use by another sweep (pid {pid}); "
+                                         f"wait for it to finish or choose another --out") from None
+                if self.note:
+                    self.note(f"waiting: {where} is in use by another sweep (pid {pid}); "
+                              f"this run resumes from its cells when it finishes")
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except BaseException:
+            os.close(fd)
+            raise
+        self.fd = fd
+        HELD_LOCKS[fd] = self.path
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.fd is not None:
+            HELD_LOCKS.pop(self.fd, None)
+            os.close(self.fd)  # releases the lock (the pid stays in the file; harmless)
+            self.fd = None
+
+
+def close_inherited_locks() -> None:
+    """In a forked child: close this process's copies of the parent's lock files (closing a copy
+    does not unlock the parent; only the last close of the open file does)."""
+    for fd in list(HELD_LOCKS):
+        HELD_LOCKS.pop(fd)
+        try:
+            os.close(fd)
+        except OSError:
+            pass
