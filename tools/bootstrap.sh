@@ -14,6 +14,9 @@
 #   2. .venv/core     requirements/core.txt + requirements/test.txt   (no bpy)
 #   3. .venv/blender  requirements/blender-pyXY.txt + requirements/test.txt
 #      (the bpy wheel matching the interpreter: 3.11 -> bpy 4.5 LTS, 3.13 -> bpy 5.x)
+#   4. the project itself into both venvs, editable (pip install -e . --no-deps): every process
+#      of a venv imports this checkout without PYTHONPATH, e.g. a Dask scheduler and its workers
+#      started with .venv/core/bin/dask (README, "Sweeps on a Dask cluster")
 #
 # Environment: PYTHON (default python3) picks the interpreter the venvs are made from.
 set -euo pipefail
@@ -133,12 +136,35 @@ ensure_venv() {
     log "venv $name: ready"
 }
 
+ensure_project() {
+    # ensure_project NAME DIR: this checkout installed editable into the venv DIR.  Stamped with the
+    # checkout's path and pyproject.toml (an editable install follows the sources by itself); the
+    # stamp lives in the venv, so a rebuilt venv reinstalls.  The build backend (setuptools, from
+    # pyproject.toml) is fetched by pip into an isolated build environment.
+    local name="$1" dir="$2" hash where stamp="$2/.raycomplex-project-stamp"
+    hash="$({ echo "editable-v1 $ROOT"; cat pyproject.toml; } | sha256sum | cut -d' ' -f1)"
+    if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$hash" ]; then
+        log "project in $name: up to date (editable, $ROOT)"
+        return 0
+    fi
+    log "project in $name: pip install -e $ROOT --no-deps"
+    "$dir/bin/python" -m pip install --quiet --no-input --disable-pip-version-check --no-deps -e "$ROOT" </dev/null
+    # seen as a Dask scheduler sees it: another folder, no PYTHONPATH
+    where="$(cd / && env -u PYTHONPATH PYTHONNOUSERSITE=1 "$dir/bin/python" -c \
+        'import raycomplex_addon; print(raycomplex_addon.__path__[0])')" || die "project in $name: does not import"
+    [ "$(cd "$where" && pwd -P)" = "$(cd "$ROOT/raycomplex_addon" && pwd -P)" ] || die "project in $name: imports $where, not $ROOT/raycomplex_addon"
+    printf '%s\n' "$hash" >"$stamp"
+    log "project in $name: ready"
+}
+
 setup() {
     local t0=$SECONDS
     check_python
     ensure_apt
     ensure_venv core "$CORE_VENV" requirements/core.txt requirements/test.txt
     ensure_venv blender "$BLENDER_VENV" "$BLENDER_REQ" requirements/test.txt
+    ensure_project core "$CORE_VENV"
+    ensure_project blender "$BLENDER_VENV"
     # The core venv must not see Blender: that is what its lane proves.
     if "$CORE_VENV/bin/python" -c 'import importlib.util, sys; sys.exit(importlib.util.find_spec("bpy") is None)'; then
         die "bpy is importable in $CORE_VENV; remove it (rm -rf $CORE_VENV) and run again"
