@@ -188,3 +188,45 @@ def test_results_files_follow_the_umask(tmp_path, umask):
     assert len(cell_files(tmp_path / "out")) == 2
     modes = {str(p.relative_to(tmp_path)): oct(p.stat().st_mode & 0o777) for p in files}
     assert set(modes.values()) == {oct(0o666 & ~umask)}, modes
+
+
+def _pool_owner(queue, pdeathsig):
+    """A sweep-like parent: a pool of 2 workers with the sweep's initializer, then it waits."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from raycomplex_addon.core.sweep import execute
+    if not pdeathsig:
+        execute._set_pdeathsig = lambda sig: False  # only the watchdog thread is left
+    pool = ProcessPoolExecutor(max_workers=2, initializer=execute.die_with_parent)
+    list(pool.map(_pid_after, [0.1, 0.1]))  # under fork, every worker starts at the first submit
+    queue.put(sorted(p.pid for p in multiprocessing.active_children()))
+    time.sleep(120)
+
+
+def _pid_after(seconds):
+    time.sleep(seconds)
+    return os.getpid()
+
+
+@pytest.mark.skipif(not LINUX, reason="the fork start method and /proc")
+@pytest.mark.parametrize("pdeathsig", [True, False], ids=["prctl", "watchdog-only"])
+def test_each_guard_alone_ends_the_workers_of_a_killed_parent(pdeathsig):
+    import multiprocessing
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    owner = ctx.Process(target=_pool_owner, args=(queue, pdeathsig))
+    owner.start()
+    try:
+        workers = queue.get(timeout=60)
+        assert len(workers) == 2 and all(alive(w) for w in workers)
+    finally:
+        os.kill(owner.pid, signal.SIGKILL)
+        owner.join(10)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 5 and any(alive(w) for w in workers):
+        time.sleep(0.02)
+    left = [w for w in workers if alive(w)]
+    for w in left:
+        os.kill(w, signal.SIGKILL)
+    assert not left, f"workers {left} outlived their killed parent"
