@@ -31,6 +31,33 @@ def fail(message: str) -> "NoReturn":  # noqa: F821
     raise SystemExit(2)
 
 
+def arg_type(parse, name: str = "value"):
+    """An argparse ``type`` from a parser of the option vocabulary (``core.accelerator``: Integer,
+    Number, Boolean, ...) or an Option: a bad value is one line naming the argument and the value."""
+    import argparse
+
+    from raycomplex_addon.core.accelerator import OptionError
+
+    def convert(text: str):
+        try:
+            return parse(text)
+        except OptionError as exc:  # already names the option and the value
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"must be {exc}, got {text!r}") from None
+    convert.__name__ = name
+    return convert
+
+
+def out_dir(text: str) -> str:
+    """An output folder argument: a non-empty path (an empty one would write into the current folder)."""
+    import argparse
+
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"must be a folder path, got {text!r}")
+    return text
+
+
 def to_json(obj) -> str:
     """JSON with NaN and inf written as null (strict JSON)."""
     def clean(x):

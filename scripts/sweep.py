@@ -19,9 +19,10 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # blender -P does not add it; python does
 import _cli  # noqa: F401  (puts the repository on sys.path)
-from _cli import fail, script_args, table, to_json
+from _cli import arg_type, fail, out_dir, script_args, table, to_json
 
 from raycomplex_addon.core import ALGORITHMS, ORIGIN_MODELS
+from raycomplex_addon.core.accelerator import Boolean, Integer, Number, Option
 from raycomplex_addon.core.measure.loop import RECORD_KEYS, measure_poisson
 
 
@@ -39,6 +40,16 @@ def _point(text: str) -> tuple[float, float, float]:
     return tuple(v)
 
 
+SEED = arg_type(Integer(0), "seed")
+COUNT = arg_type(Integer(0), "count")
+POSITIVE = arg_type(Number(0.0, open_lo=True), "positive number")
+
+
+def option_type(algorithm: str, key: str, opt: Option):
+    """The argparse type of an algorithm option: its declaration parses and range-checks it."""
+    return arg_type(lambda text: opt.parse(algorithm, key, text), key)
+
+
 class Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, non-zero exit
         fail(f"{self.prog}: {message}")
@@ -50,12 +61,12 @@ def measure_parser(algorithm: str | None) -> Parser:
     # --occupancy is the spelling that works under Blender too: Cycles parses the arguments after --
     # with abbreviations and takes --c for its own --cycles-* options
     p.add_argument("--c", "--occupancy", dest="c", type=float, required=True, help="occupancy [%%], in (0, 100)")
-    p.add_argument("--n", type=int, required=True, help="number of spheres (expected number for --count poisson)")
-    p.add_argument("--rays", type=int, required=True)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--n", type=COUNT, required=True, help="number of spheres (expected number for --count poisson)")
+    p.add_argument("--rays", type=COUNT, required=True)
+    p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--origins", choices=ORIGIN_MODELS, default=None,
                    help="origin model (default: volume; eye for the provocative algorithm)")
-    p.add_argument("--radius", type=float, default=1.0, help="sphere radius r")
+    p.add_argument("--radius", type=POSITIVE, default=1.0, help="sphere radius r")
     p.add_argument("--radii", type=_floats, default=None, help="radius mix, e.g. 1,2 (section 5.4)")
     p.add_argument("--proportions", type=_floats, default=None, help="proportions of the radius mix, e.g. 0.8,0.2")
     p.add_argument("--count", choices=("fixed", "poisson"), default="fixed")
@@ -69,10 +80,13 @@ def measure_parser(algorithm: str | None) -> Parser:
             if key == "eye":
                 continue  # the eye of the rays is the algorithm's eye
             flag = "--" + key.replace("_", "-")
-            if opt.type is bool:
-                group.add_argument(flag, dest=f"opt_{key}", action=argparse.BooleanOptionalAction, default=opt.default, help=opt.help)
+            kind = option_type(algorithm, key, opt)
+            text = f"{opt.help} ({opt.allowed}; default {opt.default})" if opt.allowed else opt.help
+            if isinstance(opt.type, Boolean):  # --mailbox, --mailbox false, --no-mailbox
+                group.add_argument(flag, dest=f"opt_{key}", nargs="?", const=True, type=kind, default=opt.default, help=text)
+                group.add_argument("--no-" + flag[2:], dest=f"opt_{key}", action="store_false", help=argparse.SUPPRESS)
             else:
-                group.add_argument(flag, dest=f"opt_{key}", type=opt.type, default=opt.default, choices=opt.choices, help=opt.help)
+                group.add_argument(flag, dest=f"opt_{key}", type=kind, default=opt.default, help=text)
     return p
 
 
@@ -100,10 +114,10 @@ def cmd_measure(argv: list[str]) -> int:
 def cmd_demo(argv: list[str]) -> int:
     """Naive against provocative from an eye at the centre, at a low and a high occupancy."""
     p = Parser(prog="sweep.py demo", description="Naive against provocative: a small measurement.")
-    p.add_argument("--n", type=int, default=20000)
-    p.add_argument("--rays", type=int, default=20000)
+    p.add_argument("--n", type=COUNT, default=20000)
+    p.add_argument("--rays", type=COUNT, default=20000)
     p.add_argument("--c", type=_floats, default=[5.0, 10.0, 50.0])
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=SEED, default=1)
     p.add_argument("--format", choices=("table", "json"), default="table")
     args = p.parse_args(argv)
     from raycomplex_addon.core import poisson_scene
@@ -111,14 +125,17 @@ def cmd_demo(argv: list[str]) -> int:
     from raycomplex_addon.core.theory import provocative_expected_tests
 
     rows = []
-    for c in args.c:
-        # the analysis assumes the eye in free space: an eye inside a sphere hits that sphere's exit
-        scene = poisson_scene(n=args.n, c=c, seed=args.seed)
-        scene = scene.without_spheres_containing(scene.centre)
-        for alg in ("naive", "provocative"):
-            rec = measure(alg, scene, rays=args.rays, origins="eye", seed=args.seed)
-            rec["theory"] = provocative_expected_tests(scene.rho) if alg == "provocative" else float(scene.n)
-            rows.append(rec)
+    try:
+        for c in args.c:
+            # the analysis assumes the eye in free space: an eye inside a sphere hits that sphere's exit
+            scene = poisson_scene(n=args.n, c=c, seed=args.seed)
+            scene = scene.without_spheres_containing(scene.centre)
+            for alg in ("naive", "provocative"):
+                rec = measure(alg, scene, rays=args.rays, origins="eye", seed=args.seed)
+                rec["theory"] = provocative_expected_tests(scene.rho) if alg == "provocative" else float(scene.n)
+                rows.append(rec)
+    except (ValueError, ImportError) as exc:
+        fail(f"sweep.py demo: {exc}")
     if args.format == "json":
         for rec in rows:
             print(to_json(rec))
@@ -153,7 +170,7 @@ def cmd_paper(argv: list[str]) -> int:
 def cmd_complexity(argv: list[str]) -> int:
     """The worst-case report (see raycomplex_addon/core/worstcase/report.py)."""
     p = Parser(prog="sweep.py complexity", description="Section 4: the price of logarithmic time, measured.")
-    p.add_argument("--out", required=True, help="output folder (plots, summary.md, records.json)")
+    p.add_argument("--out", type=out_dir, required=True, help="output folder (plots, summary.md, records.json)")
     p.add_argument("--full", action="store_true", help="the fuller mode (n up to 256 in 2D, 32 in 3D; many minutes)")
     p.add_argument("--smoke", action="store_true", help="tiny sizes (seconds; for tests)")
     args = p.parse_args(argv)

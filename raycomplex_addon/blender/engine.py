@@ -83,17 +83,17 @@ def scene_from_spec(spec: dict, rebuild=None):
 
 
 # --------------------------------------------------------------------------- algorithms
-# Answer bundles of coherent rays; one ray at a time takes them 0.05 to 0.4 s: shot when listed.
-BATCH_ONLY = ("ray_classification", "ray_coherence")
+# Algorithms declaring BATCH_ONLY answer bundles of coherent rays; one ray at a time takes them
+# 0.05 to 0.4 s: shot when listed.
 SHOT_CHUNK = 1 << 17  # naive's spheres per chunk for a single ray (one dense pass up to 131072 spheres)
 
 
 def algorithm_names(settings) -> list[str]:
     """The algorithms to run: the settings' comma-separated list, or every registered one except
-    the bundle algorithms of :data:`BATCH_ONLY` (name them in the list to include them)."""
+    the bundle algorithms (``BATCH_ONLY`` declared; name them in the list to include them)."""
     text = settings.algorithms.strip()
     if not text:
-        return [a for a in sorted(ALGORITHMS) if a not in BATCH_ONLY]
+        return [a for a in sorted(ALGORITHMS) if not ALGORITHMS[a].BATCH_ONLY]
     names = [x.strip() for x in text.split(",") if x.strip()]
     unknown = [x for x in names if x not in ALGORITHMS]
     if unknown:
@@ -112,7 +112,7 @@ def algorithm_options(settings, name: str, eye=None) -> dict:
             opts["k"] = float(settings.grid_k)
         if settings.grid_resolution == "explicit":
             opts["cells"] = int(settings.grid_cells)
-    if eye is not None and "eye" in ALGORITHMS[name].all_options():
+    if eye is not None and ALGORITHMS[name].NEEDS_EYE:
         opts["eye"] = tuple(float(v) for v in eye)
     return opts
 

@@ -11,6 +11,7 @@ releases the GIL in its loops and in BLAS), so every algorithm uses all cores th
 """
 from __future__ import annotations
 
+import math
 import os
 import time
 from abc import ABC, abstractmethod
@@ -20,20 +21,206 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .model.rays import Rays
+from . import memory
+from .memory import MemoryLimitError
+from .model.rays import ORIGIN_MODELS, Rays
 from .model.scene import Scene
 
 ALGORITHMS: dict[str, type["Accelerator"]] = {}
 
 
+class OptionError(ValueError):
+    """A bad option value: one line naming the algorithm, the option, the value and what is allowed
+    (``detail``: the "must be ..." part alone)."""
+
+    def __init__(self, message: str, detail: str | None = None):
+        super().__init__(message)
+        self.detail = detail or message
+
+
+# -- the option vocabulary: parsers taking a CLI string or a Python (TOML) value ----------------------
+# Each parser returns the parsed value or raises ValueError(what is allowed); Option.parse adds the
+# algorithm, the option and the value.  ``allowed`` says the range in the messages and in --help.
+class Parser:
+    allowed = "a value"
+    choices = None
+
+    def __call__(self, v):  # pragma: no cover - every parser overrides it
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"<{self.allowed}>"
+
+
+class Integer(Parser):
+    """An integer in [lo, hi] (hi None: no upper bound); CLI strings like "16"; no bool, no float."""
+
+    def __init__(self, lo: int, hi: int | None = None):
+        self.lo, self.hi = lo, hi
+        self.allowed = f"an integer >= {lo}" if hi is None else f"an integer in [{lo}, {hi}]"
+
+    def __call__(self, v):
+        if isinstance(v, str):
+            try:
+                v = int(v.strip())
+            except ValueError:
+                raise ValueError(self.allowed) from None
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+            raise ValueError(self.allowed)
+        if v < self.lo or (self.hi is not None and v > self.hi):
+            raise ValueError(f"{self.allowed} (out of range)")
+        return int(v)
+
+
+class Number(Parser):
+    """A real number in [lo, hi] (``open``: lo excluded); NaN refused, inf only with ``inf=True``."""
+
+    def __init__(self, lo: float, hi: float | None = None, *, open_lo: bool = False, inf: bool = False):
+        self.lo, self.hi, self.open_lo, self.inf = lo, hi, open_lo, inf
+        low = f"> {lo:g}" if open_lo else f">= {lo:g}"
+        self.allowed = (f"a finite number {low}" if hi is None else
+                        f"a number in {'(' if open_lo else '['}{lo:g}, {hi:g}]")
+        if inf:
+            self.allowed = self.allowed.replace("a finite number", "a number") + " (inf allowed)"
+
+    def __call__(self, v):
+        if isinstance(v, str):
+            try:
+                v = float(v.strip())
+            except ValueError:
+                raise ValueError(self.allowed) from None
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ValueError(self.allowed)
+        v = float(v)
+        if math.isnan(v) or (math.isinf(v) and not (self.inf and v > 0)):
+            raise ValueError(self.allowed)
+        if v < self.lo or (self.open_lo and v == self.lo) or (self.hi is not None and v > self.hi):
+            raise ValueError(f"{self.allowed} (out of range)")
+        return v
+
+
+class Boolean(Parser):
+    """True or false, strictly: Python/TOML booleans, CLI strings "true"/"false" (any case)."""
+
+    allowed = "true or false"
+
+    def __call__(self, v):
+        if isinstance(v, (bool, np.bool_)):
+            return bool(v)
+        if isinstance(v, str) and v.strip().lower() in ("true", "false"):
+            return v.strip().lower() == "true"
+        raise ValueError(self.allowed)
+
+
+class Choice(Parser):
+    """One of a few strings."""
+
+    def __init__(self, *values: str):
+        self.choices = tuple(values)
+        self.allowed = "one of " + ", ".join(values)
+
+    def __call__(self, v):
+        if not isinstance(v, str) or v not in self.choices:
+            raise ValueError(self.allowed)
+        return v
+
+
+class Point(Parser):
+    """A point x,y,z: a CLI string "x,y,z" or three finite numbers."""
+
+    allowed = "three finite numbers x,y,z"
+
+    def __call__(self, v):
+        if isinstance(v, str):
+            try:
+                v = [float(x) for x in v.split(",")]
+            except ValueError:
+                raise ValueError(self.allowed) from None
+        try:
+            p = tuple(float(x) for x in v)
+        except (TypeError, ValueError):
+            raise ValueError(self.allowed) from None
+        if len(p) != 3 or any(isinstance(x, (bool, np.bool_)) for x in v) or not all(map(math.isfinite, p)):
+            raise ValueError(self.allowed)
+        return p
+
+
+class Bytes(Parser):
+    """A size in bytes >= 1: an integer or a string with a binary suffix K, M, G, T ("4G", "512M")."""
+
+    allowed = "a size in bytes >= 1, e.g. 4G, 512M or 1000000"
+    UNITS = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}
+
+    def __call__(self, v):
+        if isinstance(v, str):
+            text = v.strip().upper().removesuffix("B").removesuffix("I")
+            unit = text[-1:] if text[-1:] in self.UNITS else ""
+            try:
+                num = float(text[: len(text) - len(unit)])
+            except ValueError:
+                raise ValueError(self.allowed) from None
+            v = num * self.UNITS[unit]
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ValueError(self.allowed)
+        if not math.isfinite(v) or v < 1:
+            raise ValueError(f"{self.allowed} (out of range)")
+        return int(v)
+
+
+def positive_int(hi: int | None = None) -> Integer:
+    return Integer(1, hi)
+
+
+def nonnegative_int(hi: int | None = None) -> Integer:
+    return Integer(0, hi)
+
+
+def positive_float(lo: float = 0.0, hi: float | None = None, *, inf: bool = False) -> Number:
+    """A number > lo (lo = 0: strictly positive) or >= lo (lo > 0), up to hi."""
+    return Number(lo, hi, open_lo=lo == 0.0, inf=inf)
+
+
+parse_bool = Boolean()
+parse_point = Point()
+parse_bytes = Bytes()
+choice = Choice
+
+
 @dataclass(frozen=True)
 class Option:
-    """A build option: its default, its type (a callable parsing a CLI string) and what it does."""
+    """A build option: its default, its parser (one of the vocabulary above, or any callable taking a
+    CLI string or a Python value and raising ValueError) and what it does.  A default of None means
+    "derived from the scene" (None is then accepted as a value)."""
 
     default: Any
     type: Any
     help: str
     choices: tuple | None = None
+
+    def parse(self, algorithm: str, key: str, value):
+        """``value`` parsed and range-checked, or an :class:`OptionError` naming what is allowed."""
+        if value is None and self.default is None:
+            return None
+        if self.choices is not None and not isinstance(self.type, Choice):
+            if value not in self.choices:
+                detail = f"must be one of {', '.join(map(str, self.choices))}"
+                raise OptionError(f"{algorithm} option {key}={value!r}: {detail}", detail)
+            return value
+        try:
+            return self.type(value)
+        except (TypeError, ValueError, OverflowError) as exc:
+            what = getattr(self.type, "allowed", None) or str(exc)
+            detail = str(exc) if isinstance(self.type, Parser) else what
+            raise OptionError(f"{algorithm} option {key}={value!r}: must be {detail}", f"must be {detail}") from None
+
+    @property
+    def allowed(self) -> str:
+        return getattr(self.type, "allowed", "")
+
+    @property
+    def values(self) -> tuple | None:
+        """The allowed values of a choice option (for argparse), else None."""
+        return self.choices or getattr(self.type, "choices", None)
 
 
 @dataclass(eq=False)
@@ -71,23 +258,38 @@ def build(name: str, scene: Scene, **options) -> "Accelerator":
 
 
 class Accelerator(ABC):
-    """Base class: subclasses set ``name``, ``OPTIONS``, and implement ``_build`` and ``_intersect``.
+    """Base class: subclasses set ``name``, ``OPTIONS``, their capabilities, and implement ``_build``,
+    ``_intersect`` and ``estimate_memory_bytes``.
 
     Options common to all: ``dtype`` ("float64" or "float32", the kernel's precision), ``workers``
-    (threads; 0 = all cores) and ``block`` (rays per block)."""
+    (threads; 0 = all cores), ``block`` (rays per block) and ``max_memory`` (bytes a structure may
+    take; default :func:`memory.default_limit`).  Every option is parsed and range-checked once, by
+    its declaration (:meth:`resolve_options`), before anything is built.
+
+    Capabilities (declared, never probed): ``ORIGINS`` the origin models whose rays it answers,
+    ``NEEDS_EYE`` whether it is built around a fixed eye (option ``eye``: rays of the ``eye`` model
+    must start there), ``BATCH_ONLY`` whether it answers bundles of coherent rays only (one ray at a
+    time is slow: the Blender panel leaves it out unless named)."""
 
     name: ClassVar[str] = ""
     OPTIONS: ClassVar[dict[str, Option]] = {}
     COMMON: ClassVar[dict[str, Option]] = {
-        "dtype": Option("float64", str, "precision of the ray-sphere kernel", ("float64", "float32")),
-        "workers": Option(0, int, "threads answering ray blocks (0: all cores)"),
-        "block": Option(2048, int, "rays per block"),
+        "dtype": Option("float64", choice("float64", "float32"), "precision of the ray-sphere kernel"),
+        "workers": Option(0, nonnegative_int(), "threads answering ray blocks (0: all cores)"),
+        "block": Option(2048, positive_int(), "rays per block"),
+        "max_memory": Option(None, parse_bytes, "refuse to build a structure estimated above this many bytes "
+                                                "(e.g. 4G; default: half the memory available)"),
     }
     DEFAULT_ORIGINS: ClassVar[str] = "volume"
+    ORIGINS: ClassVar[tuple[str, ...]] = ORIGIN_MODELS
+    NEEDS_EYE: ClassVar[bool] = False
+    BATCH_ONLY: ClassVar[bool] = False
+    MEMORY_OPTIONS: ClassVar[tuple[str, ...]] = ()  # the options the memory estimate grows with (named when refused)
 
     def __init__(self, scene: Scene, **options):
         self.scene = scene
-        self.options = self._resolve(options)
+        self.options = self.resolve_options(options)
+        self.check_memory(scene, self.options)
         self.dtype = np.dtype(self.options["dtype"]).type
         self._load_libraries()  # outside the build timer: a first import of scipy is not build work
         start = time.perf_counter()
@@ -98,21 +300,40 @@ class Accelerator(ABC):
     def all_options(cls) -> dict[str, Option]:
         return {**cls.COMMON, **cls.OPTIONS}
 
-    def _resolve(self, options: dict) -> dict:
-        spec = self.all_options()
+    @classmethod
+    def resolve_options(cls, options: dict) -> dict:
+        """Every option parsed by its declaration (defaults filled in), then :meth:`check_options`;
+        an :class:`OptionError` names the first bad one.  Needs no scene and builds nothing."""
+        spec = cls.all_options()
         unknown = set(options) - set(spec)
         if unknown:
-            raise ValueError(f"unknown option(s) for {self.name}: {', '.join(sorted(unknown))}; known: {', '.join(spec)}")
-        out = {}
-        for key, opt in spec.items():
-            value = options.get(key, opt.default)
-            if opt.choices is not None and value not in opt.choices:
-                raise ValueError(f"{self.name} option {key} must be one of {opt.choices}, got {value!r}")
-            out[key] = value
-        for key in ("workers", "block"):
-            if not isinstance(out[key], (int, np.integer)) or out[key] < (0 if key == "workers" else 1):
-                raise ValueError(f"option {key} must be a {'non-negative' if key == 'workers' else 'positive'} integer, got {out[key]!r}")
+            raise OptionError(f"unknown option(s) for {cls.name}: {', '.join(sorted(unknown))}; known: {', '.join(spec)}")
+        out = {key: opt.parse(cls.name, key, options[key]) if key in options else opt.default
+               for key, opt in spec.items()}
+        cls.check_options(out)
         return out
+
+    @classmethod
+    def check_options(cls, options: dict) -> None:
+        """Checks across options (e.g. one needs another); raise :class:`OptionError`."""
+
+    @classmethod
+    def estimate_memory_bytes(cls, scene: Scene, options: dict) -> int:
+        """An upper-ish estimate of :attr:`memory_bytes` from the scene and the resolved options,
+        computed without allocating the structure (tests check it against the real figure)."""
+        return 0
+
+    @classmethod
+    def check_memory(cls, scene: Scene, options: dict) -> int:
+        """The estimate, or a :class:`MemoryLimitError` if it is above the ``max_memory`` limit."""
+        est = int(cls.estimate_memory_bytes(scene, options))
+        cap = memory.limit(options.get("max_memory"))
+        if est > cap:
+            named = ", ".join(f"{k}={options[k]!r}" for k in cls.MEMORY_OPTIONS if k in options)
+            raise MemoryLimitError(f"{cls.name} on n={scene.n} spheres{' with ' + named if named else ''} would need about "
+                                   f"{memory.human(est)}, above the memory limit {memory.human(cap)} "
+                                   f"(max_memory / --max-memory); choose smaller options or raise the limit")
+        return est
 
     # -- the interface ---------------------------------------------------------------------------
     @property

@@ -43,8 +43,8 @@ def test_algorithm_options_become_flags_and_are_recorded():
 
 @pytest.mark.parametrize("args, message", [
     (("measure", "--algorithm", "naive", "--c", "150", "--n", "10", "--rays", "5"), "c must be in (0, 100)"),
-    (("measure", "--algorithm", "naive", "--c", "5", "--n", "-4", "--rays", "5"), "n must be a non-negative integer"),
-    (("measure", "--algorithm", "naive", "--c", "5", "--n", "10", "--rays", "5", "--radius", "-1"), "r must be a finite number > 0"),
+    (("measure", "--algorithm", "naive", "--c", "5", "--n", "-4", "--rays", "5"), "argument --n: must be an integer >= 0 (out of range), got '-4'"),
+    (("measure", "--algorithm", "naive", "--c", "5", "--n", "10", "--rays", "5", "--radius", "-1"), "argument --radius: must be a finite number > 0"),
     (("measure", "--algorithm", "nope", "--c", "5", "--n", "10", "--rays", "5"), "invalid choice: 'nope'"),
     (("measure", "--algorithm", "naive", "--c", "5", "--n", "10"), "required: --rays"),
     (("measure", "--algorithm", "naive", "--c", "five", "--n", "10", "--rays", "5"), "invalid float value: 'five'"),

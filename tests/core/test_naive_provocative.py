@@ -148,9 +148,9 @@ def test_bad_algorithm_and_options_are_named():
         build("magic", scene)
     with pytest.raises(ValueError, match="unknown option.*chunky"):
         build("naive", scene, chunky=3)
-    with pytest.raises(ValueError, match="dtype must be one of .*float16"):
+    with pytest.raises(ValueError, match="naive option dtype=.float16.: must be one of float64, float32"):
         build("naive", scene, dtype="float16")
-    with pytest.raises(ValueError, match="option block must be a positive integer, got 0"):
+    with pytest.raises(ValueError, match=r"naive option block=0: must be an integer >= 1 \(out of range\)"):
         build("naive", scene, block=0)
     with pytest.raises(ValueError, match="leaves sphere 10, but the scene has 10 spheres"):
         build("naive", scene).intersect(make_rays([[0, 0, 0]], [[1, 0, 0]], [10]))

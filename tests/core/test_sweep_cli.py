@@ -94,6 +94,6 @@ def test_paper_subset_has_the_stable_row_keys(tmp_path):
 
 def test_paper_rejects_bad_arguments():
     for args, message in ((("--tables", "7"), "tables are 3, 4, 5 and 6"), (("--c", "120"), "(0, 100)"),
-                          (("--rays", "0"), "--rays must be >= 1"), (("--target-ci", "2"), "(0, 1)")):
+                          (("--rays", "0"), "argument --rays: must be an integer >= 1"), (("--target-ci", "2"), "(0, 1)")):
         p = run("paper", "--out", "/nonexistent/never", *args)
         assert p.returncode == 2 and message in p.stderr, p.stderr

@@ -86,7 +86,7 @@ def edit(old, new):
     (edit("mailbox = false", "mailbox = false\nmailboks = true"), "algorithm[0].options.mailboks", 17, "unknown option for grid"),
     (edit("mailbox = false", 'mailbox = "yes"'), "algorithm[0].options.mailbox", 16, "must be true or false"),
     (edit('cell_test = ["weak", "exact"]', 'cell_test = "strong"'), "algorithm[0].options.cell_test", 15, "must be one of exact, weak"),
-    (edit("mailbox = false", "mailbox = false\nblock = 0"), "algorithm[0].options.block", 17, "rejected by grid"),
+    (edit("mailbox = false", "mailbox = false\nblock = 0"), "algorithm[0].options.block", 17, r"must be an integer >= 1 \(out of range\), got 0"),
     (edit("[rays]", "extent = \"unbounded\"\n[rays]"), "scene.extent", 9, "unbounded, lazily generated Poisson scene is not supported"),
     (edit("metrics" if "metrics" in GOOD else "replicates = 2", 'replicates = 2\nmetrics = ["N_I", "joy"]'), "sweep.metrics", 4, "unknown metric 'joy'"),
     (edit("c = [1.0, 10.0]", "c = 1.0\nrho = 0.01"), "scene", 5, "exactly one of c and rho"),

@@ -75,7 +75,8 @@ import math
 
 import numpy as np
 
-from ..accelerator import Accelerator, Hits, Option, register
+from ..accelerator import (Accelerator, Hits, Option, OptionError, Parser, choice, parse_bool, positive_float,
+                           positive_int, register)
 from ..geometry.kernel import nearest, pair_hits
 from ..model.rays import Rays
 from ..geometry.slab import clip
@@ -88,28 +89,41 @@ WORKING_SET = 1 << 15  # rays stepped together (the working set, refilled from t
 PAD = 2.0**-30  # list padding, relative to the grid's scale (box extent plus its distance from 0)
 
 
-def parse_cells(text):
-    """Explicit resolution: None, an int N (N^3 cells) or "nx,ny,nz" / a 3-sequence of ints >= 1."""
-    if text is None:
-        return None
-    if isinstance(text, str):
-        parts = [p.strip() for p in text.split(",")]
-        try:
-            vals = [int(p) for p in parts]
-        except ValueError:
-            raise ValueError(f"cells must be an integer or 'nx,ny,nz', got cells={text!r}") from None
-    elif isinstance(text, (int, np.integer)) and not isinstance(text, bool):
-        vals = [int(text)]
-    else:
-        try:
-            vals = [int(v) for v in text]
-        except (TypeError, ValueError):
-            raise ValueError(f"cells must be an integer or 'nx,ny,nz', got cells={text!r}") from None
-    if len(vals) == 1:
-        vals = vals * 3
-    if len(vals) != 3 or min(vals) < 1:
-        raise ValueError(f"cells must be one or three integers >= 1, got cells={text!r}")
-    return tuple(vals)
+class Cells(Parser):
+    """Explicit resolution: an int N (N^3 cells) or "nx,ny,nz" / a 3-sequence of ints in [1, 2^31 - 1]
+    (the product is bounded by the memory limit, not here)."""
+
+    allowed = "an integer N >= 1 or three integers nx,ny,nz >= 1 (at most 2^31 - 1 each)"
+    MAX = 2**31 - 1
+
+    def __call__(self, text):
+        if text is None:
+            return None
+        if isinstance(text, str):
+            parts = [p.strip() for p in text.split(",")]
+            try:
+                vals = [int(p) for p in parts]
+            except ValueError:
+                raise ValueError(self.allowed) from None
+        elif isinstance(text, (int, np.integer)) and not isinstance(text, (bool, np.bool_)):
+            vals = [int(text)]
+        else:
+            try:
+                vals = [v if isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) else None
+                        for v in text]
+            except TypeError:
+                raise ValueError(self.allowed) from None
+            if None in vals:
+                raise ValueError(self.allowed)
+            vals = [int(v) for v in vals]
+        if len(vals) == 1:
+            vals = vals * 3
+        if len(vals) != 3 or min(vals) < 1 or max(vals) > self.MAX:
+            raise ValueError(f"{self.allowed} (out of range)")
+        return tuple(vals)
+
+
+parse_cells = Cells()
 
 
 def index_dtype(limit: int, smallest=np.uint16):
@@ -152,25 +166,59 @@ def proportional_cells(extent: np.ndarray, n: int, k: float) -> np.ndarray:
 class Grid(Accelerator):
     name = "grid"
     OPTIONS = {
-        "resolution": Option("pow2", str, "cells per axis: pow2 (the paper), proportional (k n cells), explicit (cells)", RESOLUTIONS),
-        "k": Option(1.0, float, "cells per sphere of the proportional rule"),
+        "resolution": Option("pow2", choice(*RESOLUTIONS), "cells per axis: pow2 (the paper), proportional (k n cells), explicit (cells)"),
+        # k n cells: the memory limit bounds it from above, 1e-9 keeps k n a count of cells
+        "k": Option(1.0, positive_float(1e-9, 1e9), "cells per sphere of the proportional rule"),
         "cells": Option(None, parse_cells, "explicit resolution: N or nx,ny,nz (with --resolution explicit)"),
-        "cell_test": Option("exact", str, "sphere on a cell's list: exact (meets the cell) or weak (bounding boxes overlap)", CELL_TESTS),
-        "mailbox": Option(True, bool, "test a sphere at most once per ray"),
+        "cell_test": Option("exact", choice(*CELL_TESTS), "sphere on a cell's list: exact (meets the cell) or weak (bounding boxes overlap)"),
+        "mailbox": Option(True, parse_bool, "test a sphere at most once per ray"),
     }
-    COMMON = {**Accelerator.COMMON, "block": Option(1 << 18, int, "rays per block")}
+    COMMON = {**Accelerator.COMMON, "block": Option(1 << 18, positive_int(), "rays per block")}
+    MEMORY_OPTIONS = ("resolution", "k", "cells", "mailbox")
+
+    @classmethod
+    def check_options(cls, opt: dict) -> None:
+        if opt["resolution"] == "explicit" and opt["cells"] is None:
+            raise OptionError("grid option resolution='explicit' needs cells (N or nx,ny,nz), got cells=None")
+        if opt["resolution"] != "explicit" and opt["cells"] is not None:
+            raise OptionError(f"grid option cells={opt['cells']!r} needs resolution 'explicit', got resolution={opt['resolution']!r}")
+
+    @classmethod
+    def estimate_memory_bytes(cls, scene, opt) -> int:
+        """Cells times (offsets, mailbox counts and the build's per-cell counts: 64 bytes with the
+        mailbox, 16 without) plus entries times 240 (list index, float32 filter copy and the build's
+        per-entry temporaries), an entry per cell a sphere's box can meet, floor(2 r / w) + 2 per
+        axis (an upper bound)."""
+        n = scene.n
+        lo, hi = scene.bounds
+        if n:
+            lo = np.minimum(lo, (scene.centres - scene.radii[:, None]).min(axis=0))
+            hi = np.maximum(hi, (scene.centres + scene.radii[:, None]).max(axis=0))
+        extent = np.where(hi - lo > 0, hi - lo, 1e-300)
+        if opt["resolution"] == "explicit":
+            cells = [int(x) for x in opt["cells"]]
+        elif n == 0:
+            cells = [1, 1, 1]
+        elif opt["resolution"] == "pow2":
+            cells = [int(x) for x in pow2_cells(extent, n / float(np.prod(extent)))]
+        else:
+            a = (float(np.prod(extent)) / (opt["k"] * n)) ** (1.0 / 3.0)
+            cells = [max(1, int(min(round(e / a), 2**62))) if math.isfinite(e / a) else 2**62 for e in extent]
+        ncell = float(math.prod(cells))
+        entries = 0.0
+        if n:
+            w = extent / np.asarray(cells, float)
+            span = np.ones(n)
+            for ax in range(3):
+                span *= np.minimum(np.floor(2.0 * scene.radii / w[ax]) + 2.0, cells[ax])
+            entries = float(span.sum())
+        per_cell = 64 if opt["mailbox"] else 16
+        return int(min(ncell * per_cell + entries * 240.0 + 8.0 * sum(cells) + 6 * n, 2.0**62))
 
     # -- build -------------------------------------------------------------------------------------
     def _build(self) -> None:
         sc, opt = self.scene, self.options
-        opt["cells"] = parse_cells(opt["cells"])
-        if opt["resolution"] == "explicit" and opt["cells"] is None:
-            raise ValueError("resolution 'explicit' needs cells (N or nx,ny,nz), got cells=None")
-        if opt["resolution"] != "explicit" and opt["cells"] is not None:
-            raise ValueError(f"cells={opt['cells']!r} needs resolution 'explicit', got resolution={opt['resolution']!r}")
         k = opt["k"]
-        if isinstance(k, bool) or not isinstance(k, (int, float, np.integer, np.floating)) or not math.isfinite(k) or k <= 0:
-            raise ValueError(f"k must be a finite number > 0, got k={k!r}")
         n = sc.n
         lo, hi = sc.bounds
         if n:

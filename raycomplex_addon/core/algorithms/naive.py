@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..accelerator import Accelerator, Hits, Option, register
+from ..accelerator import Accelerator, Hits, Option, positive_int, register
 from ..geometry.kernel import candidate_pairs, nearest, pair_hits
 from ..model.rays import Rays
 
@@ -17,7 +17,11 @@ from ..model.rays import Rays
 @register
 class Naive(Accelerator):
     name = "naive"
-    OPTIONS = {"chunk": Option(1024, int, "spheres per chunk of the brute force")}
+    OPTIONS = {"chunk": Option(1024, positive_int(), "spheres per chunk of the brute force")}
+
+    @classmethod
+    def estimate_memory_bytes(cls, scene, options) -> int:
+        return 24 * scene.n  # the centres relative to the scene's centre (float64)
 
     def _build(self) -> None:
         # the filter works on coordinates relative to the scene's centre (smaller rounding margin)

@@ -70,12 +70,15 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from ..accelerator import Accelerator, Hits, Option, register
+from ..accelerator import (Accelerator, Hits, Option, choice, nonnegative_int, parse_bool, positive_float,
+                           positive_int, register)
+from ..accelerator import Integer
 from ..geometry.kernel import nearest, pair_hits
 from ..model.rays import Rays
 from ..geometry.slab import clip
 
 MAX_DEPTH_LIMIT = 40  # beyond ~50 halvings a float64 box stops shrinking
+REF_BYTES = 1000  # [bytes per sphere] the build's peak at the default max_growth (calibrated in a test)
 MAX_REFS_PER_SPHERE = 200  # a build beyond this many references per sphere is refused (memory)
 _BITS = np.array([1, 2, 4], dtype=np.uint8)
 _CHILD_BITS = ((np.arange(8)[:, None] >> np.arange(3)[None, :]) & 1).astype(bool)  # (8, 3): bit k of j
@@ -89,33 +92,27 @@ def _index_dtype(largest: int):
 class Octree(Accelerator):
     name = "octree"
     OPTIONS = {
-        "leaf_size": Option(8, int, "split a node while it holds more than this many spheres"),
-        "max_depth": Option(12, int, "never split a node at this depth (root: depth 0)"),
-        "max_growth": Option(4.0, float, "refuse a split whose children hold more than this many times the node's "
-                                         "references (inf: Glassner's rule alone)"),
-        "cell_test": Option("exact", str, "sphere/cell criterion: exact (Arvo) or weak (bounding boxes overlap)",
-                            ("exact", "weak")),
-        "mailbox": Option(False, bool, "test each sphere at most once per ray"),
-        "in_flight": Option(32768, int, "rays traversed in lock step per block (refilled as rays finish)"),
+        "leaf_size": Option(8, nonnegative_int(), "split a node while it holds more than this many spheres"),
+        "max_depth": Option(12, nonnegative_int(MAX_DEPTH_LIMIT), "never split a node at this depth (root: depth 0)"),
+        "max_growth": Option(4.0, positive_float(inf=True), "refuse a split whose children hold more than this many times the node's "
+                                                           "references (inf: Glassner's rule alone)"),
+        "cell_test": Option("exact", choice("exact", "weak"), "sphere/cell criterion: exact (Arvo) or weak (bounding boxes overlap)"),
+        "mailbox": Option(False, parse_bool, "test each sphere at most once per ray"),
+        "in_flight": Option(32768, Integer(2), "rays traversed in lock step per block (refilled as rays finish)"),
     }
-    COMMON = {**Accelerator.COMMON, "block": Option(131072, int, "rays per block")}
+    COMMON = {**Accelerator.COMMON, "block": Option(131072, positive_int(), "rays per block")}
+    MEMORY_OPTIONS = ("leaf_size", "max_depth", "max_growth")
+
+    @classmethod
+    def estimate_memory_bytes(cls, scene, opt) -> int:
+        """About REF_BYTES per sphere: the build's per-level (node, sphere) pairs and child masks
+        dominate (the finished tree keeps about a tenth of it); the references per sphere grow with
+        the occupancy (twice at c = 50 %) and the growth cap up to min(max_growth, 8) (see the calibration test)."""
+        growth = min(float(opt["max_growth"]), 8.0)
+        return int(scene.n * REF_BYTES * (1.0 + min(scene.c, 100.0) / 50.0) * max(growth, 1.0) / 4.0) + 4096
 
     # -- build -------------------------------------------------------------------------------------
-    def _check_options(self) -> None:
-        o = self.options
-        for key, low, high in (("leaf_size", 0, None), ("max_depth", 0, MAX_DEPTH_LIMIT), ("in_flight", 2, None)):
-            v = o[key]
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low or (high is not None and v > high):
-                rng = f">= {low}" if high is None else f"in [{low}, {high}]"
-                raise ValueError(f"octree option {key} must be an integer {rng}, got {v!r}")
-        g = o["max_growth"]
-        if isinstance(g, bool) or not isinstance(g, (int, float, np.integer, np.floating)) or math.isnan(g) or g <= 0:
-            raise ValueError(f"octree option max_growth must be a number > 0 (inf allowed), got {g!r}")
-        if not isinstance(o["mailbox"], (bool, np.bool_)):
-            raise ValueError(f"octree option mailbox must be a boolean, got {o['mailbox']!r}")
-
     def _build(self) -> None:
-        self._check_options()
         sc = self.scene
         n = sc.n
         lo, hi = (np.asarray(b, dtype=np.float64) for b in sc.bounds)

@@ -25,26 +25,28 @@ from __future__ import annotations
 import numpy as np
 
 from .._validate import as_finite_array
-from ..accelerator import Accelerator, Hits, Option, register
+from ..accelerator import Accelerator, Hits, Option, parse_point, positive_int, register
 from ..geometry.kernel import candidate_pairs_from_eye, eye_filter_terms, nearest, pair_hits
 from ..model.rays import Rays
-
-
-def _parse_point(text):
-    if isinstance(text, str):
-        return tuple(float(x) for x in text.split(","))
-    return text
 
 
 @register
 class Provocative(Accelerator):
     name = "provocative"
     OPTIONS = {
-        "eye": Option(None, _parse_point, "the fixed eye x,y,z (default: the centre of the scene's cube)"),
-        "first_chunk": Option(16, int, "spheres in the first chunk; chunks double after it"),
+        "eye": Option(None, parse_point, "the fixed eye x,y,z (default: the centre of the scene's cube)"),
+        "first_chunk": Option(16, positive_int(), "spheres in the first chunk; chunks double after it"),
     }
-    COMMON = {**Accelerator.COMMON, "block": Option(8192, int, "rays per block")}
+    COMMON = {**Accelerator.COMMON, "block": Option(8192, positive_int(), "rays per block")}
     DEFAULT_ORIGINS = "eye"
+    ORIGINS = ("eye",)  # rays from its eye only (section 5.1)
+    NEEDS_EYE = True
+
+    @classmethod
+    def estimate_memory_bytes(cls, scene, options) -> int:
+        # order, distances, suffix minimum, radii (8 n each), centres and their shift (24 n each),
+        # the filter's two terms (8 n each), and the build's temporaries
+        return 128 * scene.n + 8
 
     def _build(self) -> None:
         sc = self.scene

@@ -64,7 +64,7 @@ import threading
 import numpy as np
 
 from .._optional import scipy_spatial
-from ..accelerator import Accelerator, Hits, Option, register
+from ..accelerator import Accelerator, Hits, Option, positive_float, positive_int, register
 from ..geometry.direction_cube import all_cells, cell_cones, cell_of
 from .grid import PAD, index_dtype, pow2_cells, stable_argsort
 from ..geometry.kernel import pair_hits
@@ -73,6 +73,8 @@ from ..geometry.slab import clip
 
 FACE_REACH = math.acos(1.0 / math.sqrt(3.0))  # [rad] largest angle from a face's axis to its directions
 CHUNK_PAIRS = 1 << 19  # (ray, entry) pairs per query chunk
+MIN_HORIZON, MAX_HORIZON = 0.1, 64.0  # [origin-cell widths] see the ``horizon`` option
+MAX_M = 64  # 6 M^2 = 24576 direction cells per origin cell at most
 LB_STEPS = 65000  # lb keys 0 .. LB_STEPS + 1 fit 16 bits (radix sort)
 
 
@@ -95,21 +97,35 @@ def _box_lb(cx, cy, cz, r, lo, hi, tol, q):
 class RayClassification(Accelerator):
     name = "ray_classification"
     OPTIONS = {
-        "M": Option(3, int, "direction cells per face side (6 M^2 direction cells per origin cell)"),
-        "horizon": Option(2.0, float, "beam length H in origin-cell widths: lists hold the spheres with lb <= H"),
+        "M": Option(3, positive_int(MAX_M), "direction cells per face side (6 M^2 direction cells per origin cell)"),
+        # a ray crossing the box takes up to sqrt(3) N_axis / horizon legs (one vectorised round
+        # each): below MIN_HORIZON the legs, not the lists, cost the time (1e-4: 11 s, 1e-9: forever)
+        "horizon": Option(2.0, positive_float(MIN_HORIZON, MAX_HORIZON),
+                          "beam length H in origin-cell widths: lists hold the spheres with lb <= H"),
     }
-    COMMON = {**Accelerator.COMMON, "block": Option(32768, int, "rays per block")}
+    COMMON = {**Accelerator.COMMON, "block": Option(32768, positive_int(), "rays per block")}
     DEFAULT_ORIGINS = "volume"
+    BATCH_ONLY = True  # one ray at a time: 0.05 to 0.4 s (a list per hypercube built on demand)
+    MEMORY_OPTIONS = ("M", "horizon")
+
+    @classmethod
+    def estimate_memory_bytes(cls, scene, opt) -> int:
+        """The KD tree (about 40 bytes per sphere), the centres (24 n), the row of every origin cell
+        (4 each; about n cells, the paper's resolution) and, for the hypercubes built on demand, the
+        offsets of D = 6 M^2 lists per origin cell, counted for about n / 2 built cells (a volume
+        ray batch meets most cells; the lists then hold about a sphere each)."""
+        n = scene.n
+        D = 6 * int(opt["M"]) ** 2
+        cells = max(float(n), 1.0)
+        built = cells / 2.0 + 1.0
+        lists = built * D * (8 + 2 * min(n, (float(opt["horizon"]) + 2) ** 3))
+        return int(64 * n + 4 * cells + lists)
 
     def _load_libraries(self) -> None:
         scipy_spatial("ray classification")
 
     def _build(self) -> None:
         M, h = self.options["M"], self.options["horizon"]
-        if isinstance(M, bool) or not isinstance(M, (int, np.integer)) or M < 1:
-            raise ValueError(f"ray_classification option M must be a positive integer, got M={M!r}")
-        if isinstance(h, bool) or not isinstance(h, (int, float, np.integer, np.floating)) or not math.isfinite(h) or h <= 0:
-            raise ValueError(f"ray_classification option horizon must be a finite number > 0, got horizon={h!r}")
         sc = self.scene
         lo, hi = sc.bounds
         if sc.n:

@@ -66,25 +66,14 @@ import numpy as np
 
 from .._validate import as_finite_array
 from .._optional import scipy_spatial
-from ..accelerator import Accelerator, Hits, Option, register
+from ..accelerator import Accelerator, Hits, Option, parse_bool, parse_point, positive_int, register
 from ..geometry.direction_cube import all_cells, cell_cones, cell_of, cone_covers, cone_meets
 from ..geometry.kernel import nearest, pair_hits
 from ..model.rays import Rays
 
 SPHERE_BLOCK = 4096  # sphere rays answered together (their work arrays are rays x list_size)
+EYE_ENTRIES = 4  # spheres per eye-cube cell in the memory estimate (calibrated in a test)
 ORIGIN_TOL = 1e-9  # rays from sphere i may start up to this times the scene's scale outside it
-
-
-def _parse_point(text):
-    if isinstance(text, str):
-        return tuple(float(x) for x in text.split(","))
-    return text
-
-
-def _parse_bool(text):
-    if isinstance(text, str):
-        return text.strip().lower() in ("1", "true", "yes", "on")
-    return bool(text)
 
 
 def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -96,13 +85,30 @@ def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class RayCoherence(Accelerator):
     name = "ray_coherence"
     OPTIONS = {
-        "N": Option(100, int, "direction cube cells per face side (the paper's tables: 100)"),
-        "eye": Option(None, _parse_point, "the eye x,y,z (default: the centre of the scene's cube)"),
-        "list_size": Option(48, int, "spheres kept per sphere cube (its horizon: the first sphere left out)"),
-        "lazy": Option(True, _parse_bool, "build the eye cube on the first eye ray (else at build time)"),
+        "N": Option(100, positive_int(), "direction cube cells per face side (the paper's tables: 100)"),
+        "eye": Option(None, parse_point, "the eye x,y,z (default: the centre of the scene's cube)"),
+        "list_size": Option(48, positive_int(), "spheres kept per sphere cube (its horizon: the first sphere left out)"),
+        "lazy": Option(True, parse_bool, "build the eye cube on the first eye ray (else at build time)"),
     }
-    COMMON = {**Accelerator.COMMON, "block": Option(65536, int, "rays per block (sphere rays: in sub-blocks of 4096)")}
+    COMMON = {**Accelerator.COMMON, "block": Option(65536, positive_int(), "rays per block (sphere rays: in sub-blocks of 4096)")}
     DEFAULT_ORIGINS = "eye"  # the protocol closest to Table 4 (module docstring); "surface" works too
+    ORIGINS = ("surface", "eye")  # rays from an origin object only (a sphere's surface or the eye)
+    NEEDS_EYE = True
+    BATCH_ONLY = True  # one ray at a time: 0.05 to 0.4 s
+    MEMORY_OPTIONS = ("N", "list_size")
+
+    @classmethod
+    def estimate_memory_bytes(cls, scene, opt) -> int:
+        """Sphere lists (n K int32 and their horizons; the build's KD query and sort hold about 120 bytes per
+        entry) plus the eye cube, built on the first eye ray, counted now: 6 N^2 cells of offsets
+        and lists of about EYE_ENTRIES spheres (the coverage truncation), plus the fallback grid."""
+        from ..accelerator import ALGORITHMS
+        n, N = scene.n, int(opt["N"])
+        K = min(int(opt["list_size"]), max(n - 1, 0))
+        cells = 6.0 * N * N
+        eye = cells * (8 + 4 * EYE_ENTRIES) + 16.0 * n
+        fallback = ALGORITHMS["grid"].estimate_memory_bytes(scene, ALGORITHMS["grid"].resolve_options({})) if n else 0
+        return int(n * (8 + 120.0 * K) + eye + fallback)
     _truncate_eye = True  # the coverage truncation of the eye cube (tests switch it off to compare)
 
     # -- build -------------------------------------------------------------------------------------
@@ -111,10 +117,6 @@ class RayCoherence(Accelerator):
 
     def _build(self) -> None:
         sc = self.scene
-        for key in ("N", "list_size"):
-            v = self.options[key]
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"ray_coherence option {key} must be a positive integer, got {key}={v!r}")
         self.N = int(self.options["N"])
         eye = self.options["eye"]
         self.eye = sc.centre.astype(float) if eye is None else as_finite_array(eye, "eye", shape=(3,))

@@ -75,12 +75,13 @@ import numpy as np
 
 from . import voronoi_cells as vc
 from .. import _optional
-from ..accelerator import Accelerator, Hits, Option, register
+from ..accelerator import Accelerator, Hits, Option, choice, parse_bool, positive_int, register
 from ..geometry.kernel import candidate_pairs, nearest, pair_hits
 from ..model.rays import Rays
 from ..geometry.slab import clip
 
 CELL_TESTS = ("exact", "weak")
+SITE_BYTES = 9000  # [bytes per sphere] the build's peak (calibrated in a test)
 PAD = 2.0**-30  # list padding, relative to the scene's scale
 SENTINEL = 4.0  # sentinel cube half-side in half-diagonals of the spheres' box
 CHUNK = 1 << 20  # (ray, sphere) or (pair, plane) entries processed at once: bounds the working memory
@@ -116,10 +117,17 @@ def bisector_planes(points: np.ndarray, i: np.ndarray, k: np.ndarray):
 class Voronoi(Accelerator):
     name = "voronoi"
     OPTIONS = {
-        "cell_test": Option("exact", str, "sphere on a cell's list: exact (meets the cell) or weak (no bisector plane separates them)", CELL_TESTS),
-        "mailbox": Option(True, bool, "test a sphere at most once per ray"),
+        "cell_test": Option("exact", choice(*CELL_TESTS), "sphere on a cell's list: exact (meets the cell) or weak (no bisector plane separates them)"),
+        "mailbox": Option(True, parse_bool, "test a sphere at most once per ray"),
     }
-    COMMON = {**Accelerator.COMMON, "block": Option(65536, int, "rays per block")}
+    COMMON = {**Accelerator.COMMON, "block": Option(65536, positive_int(), "rays per block")}
+
+    @classmethod
+    def estimate_memory_bytes(cls, scene, opt) -> int:
+        """About SITE_BYTES per sphere (twice that at c = 50 %): the Delaunay tetrahedralisation
+        (Qhull's and SciPy's arrays, about 6.5 tetrahedra per site) held while the neighbour lists and
+        bisector planes are built; denser scenes list more spheres per cell."""
+        return int(SITE_BYTES * (1.0 + min(scene.c, 100.0) / 50.0) * scene.n) + 4096
     MAX_STEPS = (4, 64)  # cap a, b: a ray still walking after a S + b steps goes to the brute force
     WINDOW = 8192  # active rays per walk step (refilled from the block as rays retire)
 

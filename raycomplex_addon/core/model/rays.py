@@ -69,8 +69,23 @@ def make_rays(origins, directions, origin_sphere=None, *, model: str = "given") 
     if origin_sphere is None:
         idx = np.full(o.shape[0], -1, dtype=np.int64)
     else:
-        idx = np.broadcast_to(np.asarray(origin_sphere, dtype=np.int64), (o.shape[0],)).copy()
+        idx = np.broadcast_to(_sphere_indices(origin_sphere), (o.shape[0],)).copy()
     return Rays(np.ascontiguousarray(o + 0.0), np.ascontiguousarray(d + 0.0), idx, model)
+
+
+def _sphere_indices(x) -> np.ndarray:
+    """``origin_sphere`` as int64: integers >= -1 (-1: no sphere), a bad entry named with its index."""
+    a = np.asarray(x)
+    if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+        raise ValueError(f"origin_sphere must be integers >= -1 (-1: none), got {x!r}")
+    flat = a.ravel()
+    bad = (flat < -1) | (flat != np.floor(flat)) if np.issubdtype(a.dtype, np.floating) else flat < -1
+    if np.issubdtype(a.dtype, np.floating):
+        bad |= ~np.isfinite(flat)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"origin_sphere must be integers >= -1 (-1: none), got {flat[i].item()!r} at index {i}")
+    return a.astype(np.int64)
 
 
 def unit_vectors(u: np.ndarray) -> np.ndarray:

@@ -17,13 +17,23 @@ from typing import Sequence
 
 import numpy as np
 
+from .. import memory
 from .._validate import as_finite_array, check_positive
 
 SCENE_STREAM = 0  # spawn key of the scene's random stream (rays use 1, see rays.py)
+RADIUS_RANGE = (1e-100, 1e100)  # r^3 and n / rho stay normal float64 numbers (1e-300 underflows r^3)
+BYTES_PER_SPHERE = 64  # centres and radii (32 bytes) and the uniforms they are drawn from
+
+
+def check_seed(seed, name: str = "seed") -> None:
+    """A seed: an integer >= 0 (NumPy's SeedSequence takes no negative one)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"{name} must be an integer >= 0, got {name}={seed!r}")
 
 
 def scene_rng(seed: int) -> np.random.Generator:
     """The scene's own generator: depends on the seed only, never on the algorithm or the rays."""
+    check_seed(seed)
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(SCENE_STREAM,))))
 
 
@@ -121,6 +131,7 @@ def poisson_scene(
     count: str = "fixed",
     seed: int = 0,
     origin: Sequence[float] = (0.0, 0.0, 0.0),
+    max_memory: int | None = None,
 ) -> Scene:
     """Spheres with Poisson centres in the cube [origin, origin + side]^3 (section 5).
 
@@ -130,7 +141,9 @@ def poisson_scene(
     ``Poisson(n)`` of them in the same cube.  The same seed gives the same scene on every platform
     (PCG64 uniforms scaled and shifted: IEEE arithmetic only).  Scenes of different ``n`` (or ``c``)
     drawn from one seed share their uniforms, so they are rescaled copies of each other: use one
-    seed per scene where a sweep needs independent scenes.
+    seed per scene where a sweep needs independent scenes.  Radii lie in :data:`RADIUS_RANGE`; a
+    scene whose n would take more than ``max_memory`` bytes (default :func:`memory.default_limit`)
+    is a :class:`memory.MemoryLimitError`, before anything is drawn.
     """
     if (c is None) == (rho is None):
         raise ValueError(f"give exactly one of c and rho, got c={c!r}, rho={rho!r}")
@@ -138,10 +151,17 @@ def poisson_scene(
         raise ValueError(f"n must be a non-negative integer, got n={n!r}")
     if count not in ("fixed", "poisson"):
         raise ValueError(f"count must be 'fixed' or 'poisson', got count={count!r}")
+    check_seed(seed)
+    need = BYTES_PER_SPHERE * (n + 10 * math.sqrt(n) if count == "poisson" else n)
+    cap = memory.limit(max_memory)
+    if need > cap:
+        raise memory.MemoryLimitError(f"a Poisson scene of n={n} spheres would need about {memory.human(need)}, above the "
+                                      f"memory limit {memory.human(cap)} (--max-memory); choose a smaller n")
     if radii is None:
         if proportions is not None:
             raise ValueError(f"proportions need radii, got proportions={proportions!r} without radii")
         check_positive(r, "r")
+        check_radii([r], "r")
         mix = np.array([float(r)])
         p = np.array([1.0])
     else:
@@ -150,6 +170,7 @@ def poisson_scene(
             raise ValueError(f"radii must not be empty, got radii={list(radii)!r}")
         if np.any(mix <= 0):
             raise ValueError(f"radii must be > 0, got radii={mix.tolist()!r}")
+        check_radii(mix, "radii")
         if proportions is None:
             p = np.full(mix.size, 1.0 / mix.size)
         else:
@@ -200,6 +221,15 @@ def user_scene(centres, radii, *, box=None) -> Scene:
     vol = float(np.prod(hi - lo))
     rho = cen.shape[0] / vol if vol > 0 else 0.0
     return Scene(cen + 0.0, rad.astype(float), lo.astype(float), hi.astype(float), rho, dict(kind="user", n=int(cen.shape[0])))
+
+
+def check_radii(radii, name: str) -> None:
+    """Radii of a Poisson scene inside :data:`RADIUS_RANGE`."""
+    lo, hi = RADIUS_RANGE
+    for x in radii:
+        if not lo <= float(x) <= hi:
+            raise ValueError(f"{name} must be in [{lo:g}, {hi:g}] (scene sizes beyond it leave floating point), "
+                             f"got {name}={float(x)!r}")
 
 
 def check_finite_scalar(x, name: str) -> None:

@@ -6,6 +6,7 @@ finished cells are kept in DIR, a re-run resumes).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -16,6 +17,35 @@ def _spec_path(text: str) -> Path:
     if p.suffix == ".toml" or p.exists():
         return p
     return builtin_spec(text)
+
+
+def _out_dir(text: str) -> str:
+    if not text.strip():  # "" would write the results into the current folder
+        raise argparse.ArgumentTypeError(f"must be a folder path, got {text!r}")
+    return text
+
+
+def _int_at_least(low: int):
+    def convert(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}")
+        return v
+    convert.__name__ = f"integer >= {low}"
+    return convert
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds >= 0 (0: no cap), got {text!r}")
+    return v
 
 
 def _interrupted(out) -> int:
@@ -31,15 +61,13 @@ def cmd_run(argv, Parser, fail) -> int:
 
     p = Parser(prog="sweep.py run", description="Run a sweep spec into an output folder (resumable).")
     p.add_argument("spec", help="a spec file (TOML) or the name of a built-in spec (default)")
-    p.add_argument("--out", required=True, help="output folder (results.csv/json, report.md, plots/, cells/)")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores; 1: this process)")
+    p.add_argument("--out", type=_out_dir, required=True, help="output folder (results.csv/json, report.md, plots/, cells/)")
+    p.add_argument("--workers", type=_int_at_least(1), default=None, help="processes (default: all cores; 1: this process)")
     p.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler to submit cells to")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     try:
         spec = parse_file(_spec_path(args.spec))
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
         rows = run_sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
                          progress=ProgressBar(enabled=not args.quiet))
     except KeyboardInterrupt:
@@ -69,18 +97,18 @@ def cmd_paper(argv, Parser, fail) -> int:
     from .paper import run_paper
 
     p = Parser(prog="sweep.py paper", description="Reproduce the paper's Tables 3 to 6 side by side with its values.")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", type=_out_dir, required=True)
     p.add_argument("--tables", type=_ints, default=[3, 4, 5, 6], help="tables to run, e.g. 3,6")
     p.add_argument("--c", type=_floats, default=None, help="occupancies [%%] (default: the paper's)")
     p.add_argument("--n", type=_ints, default=None, help="sphere counts (default: each table's)")
-    p.add_argument("--rays", type=int, default=None, help="rays per row (default 10^6; --quick: 10000)")
+    p.add_argument("--rays", type=_int_at_least(1), default=None, help="rays per row (default 10^6; --quick: 10000)")
     p.add_argument("--target-ci", type=float, default=None,
                    help="stop each row when the relative 95 %% half-width of N_I is below this (max: --rays)")
     p.add_argument("--quick", action="store_true", help="a reduced run of about a minute")
-    p.add_argument("--max-row-seconds", type=float, default=None,
+    p.add_argument("--max-row-seconds", type=_seconds, default=None,
                    help="wall-time cap per row (default 180, --quick 10; 0: none); capped rows are marked")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--workers", type=_int_at_least(1), default=None, help="processes (default: all cores)")
+    p.add_argument("--seed", type=_int_at_least(0), default=1)
     p.add_argument("--extras", choices=("auto", "yes", "no"), default="auto",
                    help="ablations, Tables 1 and 2, accuracy against time (auto: not with --c/--n/--tables)")
     p.add_argument("--quiet", action="store_true")
@@ -89,12 +117,8 @@ def cmd_paper(argv, Parser, fail) -> int:
         for t in args.tables:
             if t not in (3, 4, 5, 6):
                 raise ValueError(f"--tables: the paper's simulation tables are 3, 4, 5 and 6, got {t}")
-        if args.rays is not None and args.rays < 1:
-            raise ValueError(f"--rays must be >= 1, got {args.rays}")
-        if args.target_ci is not None and not 0 < args.target_ci < 1:
+        if args.target_ci is not None and not 0 < args.target_ci < 1:  # NaN fails it too
             raise ValueError(f"--target-ci must be in (0, 1), got {args.target_ci}")
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
         for c in args.c or []:
             if not 0 < c < 100:
                 raise ValueError(f"--c: occupancy must be in (0, 100) per cent, got {c}")

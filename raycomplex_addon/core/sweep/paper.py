@@ -65,18 +65,8 @@ def table_origins(algorithm: str) -> str:
 
 
 def accepts(algorithm: str, origins: str) -> bool:
-    """Whether ``algorithm`` answers rays of origin model ``origins`` (probed on a tiny scene)."""
-    from ..model.rays import random_rays
-    from ..model.scene import poisson_scene
-
-    tiny = poisson_scene(n=8, c=5.0, seed=0)
-    rays = random_rays(tiny, 4, origins, seed=0)
-    opts = {"eye": tuple(rays.eye.tolist())} if origins == "eye" and "eye" in ALGORITHMS[algorithm].all_options() else {}
-    try:
-        ALGORITHMS[algorithm](tiny, **opts).intersect(rays)
-    except ValueError:
-        return False
-    return True
+    """Whether ``algorithm`` answers rays of origin model ``origins`` (its declared ``ORIGINS``)."""
+    return origins in ALGORITHMS[algorithm].ORIGINS
 
 
 def adapt_options(algorithm: str, options: dict) -> tuple[dict, list[str]]:

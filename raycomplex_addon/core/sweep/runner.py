@@ -36,7 +36,7 @@ from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
-from ..accelerator import ALGORITHMS
+from ..accelerator import ALGORITHMS, MemoryLimitError
 from ..model.rays import BLOCK, Rays, ray_block
 from ..model.scene import Scene, poisson_scene
 from ..measure.stats import mean_ci
@@ -147,7 +147,7 @@ class Runner:
         if self.workers is not None and "workers" not in opts:
             opts["workers"] = self.workers
         cls = ALGORITHMS[cell.algorithm]
-        if cell.rays["origins"] == "eye" and "eye" in cls.all_options() and opts.get("eye") is None:
+        if cell.rays["origins"] == "eye" and cls.NEEDS_EYE and opts.get("eye") is None:
             opts["eye"] = [float(x) for x in (scene.centre if cell.scene.get("eye") is None else cell.scene["eye"])]
         return opts
 
@@ -183,9 +183,12 @@ class Runner:
         started = datetime.now(timezone.utc).isoformat(timespec="seconds")
         wall0 = time.perf_counter()
         before = self.counters()
-        scene = self.scene(cell.scene)
-        opts = self.resolved_options(cell, scene)
-        acc, built = self.structure(cell.algorithm, cell.scene, scene, opts)
+        try:
+            scene = self.scene(cell.scene)
+            opts = self.resolved_options(cell, scene)
+            acc, built = self.structure(cell.algorithm, cell.scene, scene, opts)
+        except MemoryLimitError as exc:  # refused before allocating: a failed row, the sweep goes on
+            return failed_row(cell, str(exc), started, self.context)
         yield 0.0
         ry, metrics = cell.rays, cell.metrics
         target = ry.get("target_ci")
@@ -374,6 +377,18 @@ class Runner:
                 on_row(row)
             f = w_done / all_w
             yield Progress(done, total, f, _eta(t_start, f), row, cell.label())
+
+
+def failed_row(cell: Cell, reason: str, started: str, context: dict | None = None) -> dict:
+    """The row of a cell that could not be measured (e.g. a structure above the memory limit):
+    ``failed`` true and its one-line ``error``; no counters, so aggregates and plots skip it."""
+    return {"cell": cell.key, **dict(cell.meta), "algorithm": cell.algorithm, "c": cell.scene.get("c"),
+            "rho": cell.scene.get("rho"), "n": int(cell.scene["n"]), "seed": int(cell.scene["seed"]),
+            "origins": cell.rays["origins"], "rays": 0, "target_ci": cell.rays.get("target_ci"),
+            "options": dict(cell.options), "set_options": dict(cell.options), "failed": True, "error": reason,
+            "time_capped": False, "trajectory": [],
+            "provenance": {**{k: v for k, v in (context or {}).items() if k != "text"}, "scene": cell.scene,
+                           "rays": cell.rays, "started": started}}
 
 
 def _cost(cell: Cell) -> float:

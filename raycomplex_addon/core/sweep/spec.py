@@ -42,14 +42,14 @@ try:
 except ImportError:  # pragma: no cover - Python 3.11+ ships tomllib
     tomllib = None
 
-from ..accelerator import ALGORITHMS
+from ..accelerator import ALGORITHMS, OptionError
 from ..model.rays import ORIGIN_MODELS
 from ..model.worst_case_scenes import WORST_CASES
 
 PLANNED = ("octree", "voronoi", "ray_coherence", "ray_classification")
 METRICS = ("N_I", "steps", "hit_rate", "memory", "time", "t_error", "theory")
 DEFAULT_METRICS = ("N_I", "steps", "hit_rate", "memory", "time")
-EXECUTION_OPTIONS = ("workers", "block")  # options that change how, never what, an algorithm answers
+EXECUTION_OPTIONS = ("workers", "block", "max_memory")  # options that change how, never what, an algorithm answers
 
 
 class SpecError(ValueError):
@@ -300,30 +300,13 @@ def _check_table(where: _Where, data: dict, section: str) -> dict:
 
 
 def _coerce_option(where: _Where, key: str, name: str, opt, v):
-    """A TOML value for algorithm option ``opt``: type-checked, parsed, checked against choices."""
-    bad = lambda msg: where.error(key, f"{msg}, got {v!r}")  # noqa: E731
-    if opt.type is bool or isinstance(opt.default, bool):
-        if not isinstance(v, bool):
-            raise bad("must be true or false")
-    elif opt.type is int:
-        if not _is_int(v):
-            raise bad("must be an integer")
-    elif opt.type is float:
-        if not (_is_num(v) or (isinstance(v, float) and math.isinf(v))):
-            raise bad("must be a number")
-        v = float(v)
-    elif opt.type is str:
-        if not isinstance(v, str):
-            raise bad("must be a string")
-    else:
-        try:
-            parsed = opt.type(v)
-        except (TypeError, ValueError) as exc:
-            raise where.error(key, f"bad value {v!r}: {exc}") from None
-        v = list(parsed) if isinstance(parsed, tuple) else parsed
-    if opt.choices is not None and v not in opt.choices:
-        raise bad(f"must be one of {', '.join(map(str, opt.choices))}")
-    return v
+    """A TOML value for algorithm option ``opt``, parsed and range-checked by its declaration
+    (:meth:`accelerator.Option.parse`): a bad value is a SpecError naming the key and the line."""
+    try:
+        parsed = opt.parse(name, key.rsplit(".", 1)[-1], v)
+    except OptionError as exc:
+        raise where.error(key, f"{exc.detail}, got {v!r}") from None
+    return list(parsed) if isinstance(parsed, tuple) else parsed
 
 
 # --------------------------------------------------------------------------- parse
@@ -414,9 +397,19 @@ def parse_text(text: str, path: str = "<spec>") -> Spec:
                 raise where.error(full, "an axis must not be empty")
             axes[key] = [_coerce_option(where, full, name, spec_opts[key], x) for x in values]
         origins = _axis(entry["origins"]) if "origins" in entry else None
+        cls = ALGORITHMS[name]
+        for o in origins or _axis(rays.get("origins", "volume")):
+            if o not in cls.ORIGINS:
+                key = f"{base}.origins" if origins else "rays.origins"
+                raise where.error(key, f"{name} answers rays of origin model(s) {', '.join(cls.ORIGINS)} only, "
+                                       f"got {o!r} (set origins in its [[algorithm]] table)")
         for combo in itertools.product(*axes.values()):
             opts = dict(zip(axes, combo))
-            _dry_build(where, base, name, opts)
+            try:  # checks across options (no scene, nothing built: the memory check is the cell's)
+                cls.resolve_options({k: tuple(v) if isinstance(v, list) else v for k, v in opts.items()})
+            except OptionError as exc:
+                bad = next((k for k in opts if k in str(exc)), None)
+                raise where.error(f"{base}.options.{bad}" if bad else f"{base}.options", str(exc)) from None
             alg_axes.append((name, opts, origins))
 
     cells = []
@@ -451,19 +444,6 @@ def _mix_axis(v) -> list:
     return [[float(y) for y in v]]
 
 
-def _dry_build(where: _Where, base: str, name: str, opts: dict) -> None:
-    """Build the algorithm on a tiny scene so that out-of-range option values (which only the
-    algorithm knows) are spec errors naming the option's key and line."""
-    from ..model.scene import poisson_scene
-
-    tiny = poisson_scene(n=8, c=5.0, seed=0)
-    try:
-        ALGORITHMS[name](tiny, **opts)
-    except (ValueError, TypeError) as exc:
-        bad = next((k for k in opts if k in str(exc)), None)
-        raise where.error(f"{base}.options.{bad}" if bad else f"{base}.options", f"rejected by {name}: {exc}") from None
-
-
 def parse_file(path) -> Spec:
     """Read, parse and validate the spec file ``path``."""
     p = Path(path)
@@ -471,6 +451,9 @@ def parse_file(path) -> Spec:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise SpecError(f"cannot read spec {str(p)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"{p}: not UTF-8 text (byte {exc.start}: {exc.object[exc.start:exc.start + 1]!r}); "
+                        f"a spec is a UTF-8 TOML file") from None
     return parse_text(text, str(p))
 
 
