@@ -20,5 +20,14 @@ if settings is not None:
         print_blob=True,
         suppress_health_check=[HealthCheck.too_slow],
     )
+    # "soak": the option fuzz's long run, HYPOTHESIS_PROFILE=soak (about 10^4 examples over its
+    # tests: tests/core/test_fuzz_options.py sizes itself from this profile's max_examples).
+    settings.register_profile(
+        "soak",
+        deadline=None,
+        max_examples=10_000,
+        print_blob=True,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.data_too_large],
+    )
     default = "ci" if os.environ.get("CI", "").lower() in ("1", "true", "yes") else "dev"
     settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", default))

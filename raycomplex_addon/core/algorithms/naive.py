@@ -21,7 +21,7 @@ class Naive(Accelerator):
 
     @classmethod
     def estimate_memory_bytes(cls, scene, options) -> int:
-        return 24 * scene.n  # the centres relative to the scene's centre (float64)
+        return 64 * scene.n  # the centres relative to the scene's centre (24 n) and their temporaries
 
     def _build(self) -> None:
         # the filter works on coordinates relative to the scene's centre (smaller rounding margin)

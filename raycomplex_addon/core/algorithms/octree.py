@@ -78,7 +78,7 @@ from ..model.rays import Rays
 from ..geometry.slab import clip
 
 MAX_DEPTH_LIMIT = 40  # beyond ~50 halvings a float64 box stops shrinking
-REF_BYTES = 1000  # [bytes per sphere] the build's peak at the default max_growth (calibrated in a test)
+REF_BYTES = 1500  # [bytes per sphere] the build's peak at the default max_growth (calibrated in a test)
 MAX_REFS_PER_SPHERE = 200  # a build beyond this many references per sphere is refused (memory)
 _BITS = np.array([1, 2, 4], dtype=np.uint8)
 _CHILD_BITS = ((np.arange(8)[:, None] >> np.arange(3)[None, :]) & 1).astype(bool)  # (8, 3): bit k of j

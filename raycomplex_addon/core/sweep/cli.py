@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 
@@ -38,6 +39,14 @@ def _int_at_least(low: int):
     return convert
 
 
+def _bytes(text: str) -> int:
+    from ..accelerator import parse_bytes
+    try:
+        return parse_bytes(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"must be {exc}, got {text!r}") from None
+
+
 def _seconds(text: str) -> float:
     try:
         v = float(text)
@@ -64,10 +73,16 @@ def cmd_run(argv, Parser, fail) -> int:
     p.add_argument("--out", type=_out_dir, required=True, help="output folder (results.csv/json, report.md, plots/, cells/)")
     p.add_argument("--workers", type=_int_at_least(1), default=None, help="processes (default: all cores; 1: this process)")
     p.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler to submit cells to")
+    p.add_argument("--max-memory", type=_bytes, default=None,
+                   help="memory limit of every structure, e.g. 4G (default: half the memory available); "
+                        "a cell above it is recorded as failed")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     try:
         spec = parse_file(_spec_path(args.spec))
+        if args.max_memory is not None:  # an execution option: the cells' keys do not change
+            spec.cells = [c if "max_memory" in c.options else replace(c, options={**c.options, "max_memory": args.max_memory})
+                          for c in spec.cells]
         rows = run_sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
                          progress=ProgressBar(enabled=not args.quiet))
     except KeyboardInterrupt:

@@ -100,7 +100,8 @@ def run_sweep(spec: Spec, out, *, workers: int | None = None, scheduler: str | N
                           "algorithms": sorted(ALGORITHMS), "skipped": spec.skipped, "cells": len(cells)})
     finished = store.finished()
     keys = [c.key for c in cells]
-    rows = {k: finished[k] for k in keys if k in finished and not finished[k].get("time_capped")}  # capped: redo
+    # capped and failed (e.g. refused by the memory limit) cells are redone
+    rows = {k: finished[k] for k in keys if k in finished and not finished[k].get("time_capped") and not finished[k].get("failed")}
     if rows:
         note(f"resuming: {len(rows)} of {len(cells)} cells already finished in {out}")
     progress = progress or (lambda p: None)
