@@ -244,6 +244,32 @@ class Hits:
         return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("t", "index", "tests", "steps")))
 
 
+@dataclass(eq=False)
+class Trace:
+    """What one ray's query did, as the structure reports it (what the Blender visuals draw).
+
+    ``kind`` names the regions: ``"cells"`` (grid: flat cell ids), ``"nodes"`` (octree: node ids),
+    ``"sites"`` (Voronoi: the cells walked, by site), ``"order"`` (provocative: one step per sphere
+    tested, in test order), ``"lists"`` (ray coherence / classification: the lists used, one per leg).
+    ``regions[k]`` is the k-th region visited and ``tested[k]`` the spheres tested there, counted as
+    N_I; ``boxes`` (k, 2, 3) the regions' [lo, hi] corners in world coordinates where regions are
+    boxes (grid, octree), else None.  Invariants, tested per algorithm: ``tests`` and ``steps`` equal
+    the ray's :class:`Hits` counters, and ``index``/``t`` its answer."""
+
+    kind: str
+    regions: list
+    tested: list
+    index: int
+    t: float
+    steps: int
+    boxes: np.ndarray | None = None
+
+    @property
+    def tests(self) -> int:
+        """N_I: the spheres tested over all regions."""
+        return int(sum(len(x) for x in self.tested))
+
+
 def register(cls):
     """Class decorator adding an algorithm to :data:`ALGORITHMS` under ``cls.name``."""
     ALGORITHMS[cls.name] = cls
@@ -353,6 +379,11 @@ class Accelerator(ABC):
             return Hits.concat([self._intersect(rays[s]) for s in spans])
         with ThreadPoolExecutor(max_workers=min(workers, len(spans))) as pool:
             return Hits.concat(list(pool.map(lambda s: self._intersect(rays[s]), spans)))
+
+    def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
+        """The path of one ray through the structure (see :class:`Trace`), from the same traversal
+        that answers batches; algorithms that report their path override this."""
+        raise NotImplementedError(f"{self.name} does not report its path (trace)")
 
     def info(self) -> dict:
         return {"algorithm": self.name, "options": dict(self.options), "memory_bytes": self.memory_bytes, "build_s": self.build_s}
