@@ -73,22 +73,26 @@ from ..geometry.slab import clip
 
 FACE_REACH = math.acos(1.0 / math.sqrt(3.0))  # [rad] largest angle from a face's axis to its directions
 CHUNK_PAIRS = 1 << 19  # (ray, entry) pairs per query chunk
-LB_STEPS = 65000  # lb keys 0 .. LB_STEPS + 1 fit 16 bits (radix sort)
+LB_STEPS = 65000  # lb quantum q = H / LB_STEPS
+KEY_MAX = 0xFFFF  # sort keys 0 .. KEY_MAX: one 16-bit radix pass
 
 
 def _box_lb(cx, cy, cz, r, lo, hi, tol, q):
     """Lower bound of the hit distance from a box [lo, hi] (arrays (..., 3) broadcasting against the
-    centre coordinates cx, cy, cz) to spheres of radius r: dist(c, box) - r - tol, rounded down to a
-    multiple of q.  Returns (key, lb) with lb = key * q, key an integer (float) >= -1.  The same
-    arithmetic at build and query, so the stored order is the query's order."""
+    centre coordinates cx, cy, cz) to spheres of radius r.  Returns (key, lb): the sort key
+    key = floor(max(dist(c, box) - r, 0) / q), clamped to 0 .. KEY_MAX (an integer float), and
+    lb = key q - tol <= dist - r - tol.  The key is taken before the rounding margin tol is
+    subtracted, so it never goes negative whatever tol / q is (float32, tiny radii: tol can be many
+    quanta), and clamping it only lowers lb; lb is increasing in key, so the list order by key is
+    the order by lb.  The same arithmetic at build and query, so the stored order is the query's."""
     g = np.maximum(np.maximum(lo[..., 0] - cx, cx - hi[..., 0]), 0.0)
     d2 = g * g
     g = np.maximum(np.maximum(lo[..., 1] - cy, cy - hi[..., 1]), 0.0)
     d2 += g * g
     g = np.maximum(np.maximum(lo[..., 2] - cz, cz - hi[..., 2]), 0.0)
     d2 += g * g
-    key = np.floor((np.maximum(np.sqrt(d2) - r, 0.0) - tol) / q)
-    return key, key * q
+    key = np.minimum(np.floor(np.maximum(np.sqrt(d2) - r, 0.0) / q), KEY_MAX)
+    return key, key * q - tol
 
 
 @register
@@ -235,8 +239,8 @@ class RayClassification(Accelerator):
         k = np.repeat(np.arange(oc.size), counts)
         sph = np.fromiter(itertools.chain.from_iterable(found), np.int64, count=int(counts.sum()))
         key, _ = _box_lb(self.cx[sph], self.cy[sph], self.cz[sph], sc.radii[sph], blo[k], bhi[k], self.tol, self.q)
-        near = key <= LB_STEPS  # lb <= H
-        k, sph, key = k[near], sph[near], (key[near] + 1).astype(np.int64)
+        near = key * self.q - self.tol <= self.H  # lb <= H
+        k, sph, key = k[near], sph[near], key[near].astype(np.int64)
         w = sc.centres[sph] - m[k]
         dist = np.sqrt(np.einsum("ij,ij->i", w, w))
         reach = sc.radii[sph] + rb[k]
@@ -251,7 +255,7 @@ class RayClassification(Accelerator):
         beam = (dist[pr] <= reach[pr]) | (cosb >= dist[pr] * (thr - 1e-9))
         pr, dc = pr[beam], dc[beam]
         hc = k[pr] * D + dc  # local hypercube id: row of the new cell, direction cell
-        order = stable_argsort(key[pr], LB_STEPS + 2)
+        order = stable_argsort(key[pr], KEY_MAX + 1)
         order = order[stable_argsort(hc[order], oc.size * D)]
         entries, hc = sph[pr][order], hc[order]
         offsets = np.zeros((oc.size, D + 1), np.int64)
