@@ -73,11 +73,12 @@ def test_origin_inside_hits_the_exit_point():
 
 
 def test_origin_on_the_surface_going_in_and_out():
-    # going in: enters at t = 0 and leaves at 2 r; the hit is the entry at 0
-    assert one([-1, 0, 0], [1, 0, 0], [0, 0, 0], 1.0) == 0.0
-    # going out: both roots <= 0: it touches at t = 0 only (the sphere a secondary ray leaves is
-    # excluded by index, see test_naive_provocative)
-    assert one([1, 0, 0], [1, 0, 0], [0, 0, 0], 1.0) == 0.0
+    # the t > 0 rule: going in, the roots are 0 and 2 r; the touch at the origin is not a hit, the
+    # exit at 2 r is
+    assert one([-1, 0, 0], [1, 0, 0], [0, 0, 0], 1.0) == 2.0
+    # going out: both roots <= 0: it touches at t = 0 only, which is no hit (the sphere a secondary
+    # ray leaves is also excluded by index, see test_naive_provocative)
+    assert np.isinf(one([1, 0, 0], [1, 0, 0], [0, 0, 0], 1.0))
     assert np.isinf(one([1 + 1e-15 * 4, 0, 0], [1, 0, 0], [0, 0, 0], 1.0))
 
 

@@ -1,4 +1,8 @@
 """Naive and provocative: hard cases, agreement, the stop rule and its N_I."""
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
@@ -6,6 +10,8 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from agreement import assert_same_hits, axis_rays, brute_force, lattice_scene
 from raycomplex_addon.core import build, make_rays, poisson_scene, random_rays, user_scene
 from raycomplex_addon.core.geometry.kernel import pair_hits
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def dense_reference(scene, rays):
@@ -46,14 +52,19 @@ def test_naive_matches_the_dense_reference(model):
 
 def test_surface_rays_exclude_their_own_sphere_by_index():
     scene = user_scene([[0, 0, 0], [3, 0, 0]], 1.0)
-    # leaving sphere 0 outward at (1, 0, 0) towards sphere 1: hits it at x = 2, not sphere 0 at t = 0
+    # leaving sphere 0 outward at (1, 0, 0) towards sphere 1: hits it at x = 2; excluding nothing,
+    # the touch of sphere 0 at t = 0 is no hit either (the t > 0 rule)
     rays = make_rays([[1, 0, 0], [1, 0, 0]], [[1, 0, 0], [1, 0, 0]], [0, -1])
     h = build("naive", scene).intersect(rays)
-    assert h.index.tolist() == [1, 0] and h.t.tolist() == [1.0, 0.0]
-    # a secondary ray into a touching neighbour: its own sphere excluded, the neighbour hit at t = 0
+    assert h.index.tolist() == [1, 1] and h.t.tolist() == [1.0, 1.0]
+    # going back into sphere 0, excluding nothing: its exit point at t = 2 r
+    h = build("naive", scene).intersect(make_rays([[1, 0, 0]], [[-1, 0, 0]]))
+    assert h.index.tolist() == [0] and h.t.tolist() == [2.0]
+    # a secondary ray into a touching neighbour: its own sphere excluded, the neighbour's touch at
+    # t = 0 is not a hit, its exit at t = 2 is
     touching = user_scene([[0, 0, 0], [2, 0, 0]], 1.0)
     h = build("naive", touching).intersect(make_rays([[1, 0, 0]], [[1, 0, 0]], [0]))
-    assert h.index.tolist() == [1] and h.t.tolist() == [0.0]
+    assert h.index.tolist() == [1] and h.t.tolist() == [2.0]
 
 
 def test_duplicate_concentric_and_coincident_spheres():
@@ -186,3 +197,17 @@ def test_property_adversarial_user_scenes(spheres, eye, dirs):
     assert_same_hits(scene, rays, "provocative", eye=eye, first_chunk=1)
     t, idx = dense_reference(scene, rays)
     assert np.array_equal(build("naive", scene, chunk=3).intersect(rays).index, idx)
+
+
+@pytest.mark.parametrize("chunk", [-1, 0])
+def test_naive_refuses_a_chunk_below_one(chunk):
+    """A chunk < 1 made the sphere loop empty: every ray a miss, exit 0 (issue 11)."""
+    scene = poisson_scene(n=50, c=5.0, seed=1)
+    with pytest.raises(ValueError, match=f"chunk must be an integer >= 1, got chunk={chunk}"):
+        build("naive", scene, chunk=chunk)
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "sweep.py"), "--", "measure", "--algorithm", "naive",
+                        "--chunk", str(chunk), "--n", "50", "--c", "5", "--rays", "20"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and p.stdout == ""
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "chunk" in lines[0] and str(chunk) in lines[0], p.stderr

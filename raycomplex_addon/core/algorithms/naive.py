@@ -20,6 +20,10 @@ class Naive(Accelerator):
     OPTIONS = {"chunk": Option(1024, int, "spheres per chunk of the brute force")}
 
     def _build(self) -> None:
+        chunk = self.options["chunk"]
+        # a chunk < 1 would make the sphere loop empty and answer every ray as a miss
+        if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+            raise ValueError(f"naive option chunk must be an integer >= 1, got chunk={chunk!r}")
         # the filter works on coordinates relative to the scene's centre (smaller rounding margin)
         self._ref = self.scene.centre if self.scene.n else np.zeros(3)
         self._shifted = self.scene.centres - self._ref

@@ -4,9 +4,12 @@
 "Precision Improvements for Ray/Sphere Intersection" (Ray Tracing Gems, 2019, ch. 7): with unit d,
 f = o - c, b = -f.d, the perpendicular l = f + b d, disc = r^2 - l.l, q = b + sign(b) sqrt(disc);
 the roots are q and (f.f - r^2) / q.  It avoids the cancellation of the textbook quadratic for far
-and grazing rays.  The hit distance is the smallest root t >= 0: a ray starting inside a sphere hits
-its exit point; a tangent ray (disc = 0) hits.  A ray leaving a sphere's surface excludes that sphere
-by index (``Rays.origin_sphere``), never by an epsilon.
+and grazing rays.  The hit distance is the smallest root t > 0 (strictly: a touch at the ray's
+origin, t = 0, is not a hit): a ray starting inside a sphere, or on its surface going inwards, hits
+its exit point (or a nearer sphere); a ray on a surface going outwards, or tangent at its origin,
+does not hit that sphere; a tangent ray (disc = 0) at t > 0 hits.  A ray leaving a sphere's surface
+excludes that sphere by index (``Rays.origin_sphere``), never by an epsilon; the t > 0 rule is what
+the kernel decides for a ray that excludes nothing.
 
 Every algorithm passes the scene's own coordinates to ``pair_hits`` (never shifted copies), so the
 same pair gives the same bits whatever the algorithm: accelerated answers match the brute force
@@ -39,8 +42,8 @@ def pair_hits(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: np.ndarray, dtype=
     safe = q != 0  # q = 0 only when b = 0 and disc = 0: the ray grazes the sphere at its origin
     other = np.divide(cterm, q, out=np.zeros_like(q), where=safe)
     near, far = np.minimum(q, other), np.maximum(q, other)
-    t = np.where(near >= 0, near, far)
-    return np.where((disc >= 0) & (t >= 0), t, np.inf).astype(np.float64)
+    t = np.where(near > 0, near, far)  # t > 0: a root at the origin itself is not a hit
+    return np.where((disc >= 0) & (t > 0), t, np.inf).astype(np.float64)
 
 
 def candidate_pairs(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: np.ndarray, dtype=np.float64):
@@ -50,8 +53,9 @@ def candidate_pairs(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: np.ndarray, 
     disc ~ r^2 - (|o|^2 - 2 o.c + |c|^2) + b^2 and b = d.c - d.o.  Each 3-term product and the sums
     carry a rounding error of at most ~17 eps (|o| + |c| + r)^2 in disc and ~5 eps (|o| + |c|) in b
     (standard dot-product bounds, any summation order; the products below have 4 and 5 terms, which
-    stays within the same bound); the filter keeps pairs within twice that of the hit conditions
-    disc >= 0 and b >= -r (the far root b + sqrt(disc) is >= 0 only then)."""
+    stays within the same bound); the filter keeps pairs within twice that of the conditions
+    disc >= 0 and b >= -r (the far root b + sqrt(disc) is >= 0 only then), which every hit (t > 0)
+    meets."""
     eps = np.finfo(dtype).eps
     oo, cc = np.einsum("ij,ij->i", o, o), np.einsum("ij,ij->i", c, c)
     big = float(np.sqrt(np.max(oo, initial=0.0))) + float(np.sqrt(np.max(cc, initial=0.0))) + float(np.max(r, initial=0.0))
