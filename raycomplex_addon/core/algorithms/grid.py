@@ -86,6 +86,7 @@ BUILD_CHUNK = 1 << 15  # spheres per build chunk (at most)
 BUILD_ENTRIES = 1 << 20  # candidate entries per build chunk (about)
 WORKING_SET = 1 << 15  # rays stepped together (the working set, refilled from the block)
 PAD = 2.0**-30  # list padding, relative to the grid's scale (box extent plus its distance from 0)
+F32_PAD = 2.0**-19  # in float32: 16 eps32, above the float32 rounding of the kernel's inputs
 
 
 def parse_cells(text):
@@ -179,6 +180,8 @@ class Grid(Accelerator):
         extent = hi - lo
         self.scale = float(np.max(extent) + np.max(np.abs(np.concatenate([lo, hi]))))
         self.pad = PAD * self.scale
+        if self.dtype == np.float32:  # the float32 kernel sees every coordinate rounded (eps32 |x|)
+            self.pad = max(self.pad, F32_PAD * self.scale)
         # a box of positive extent on every axis (an empty scene or a zero extent gets the pad)
         hi = np.where(extent > 0, hi, lo + max(self.pad, 1e-300))
         extent = hi - lo
@@ -382,7 +385,8 @@ class Grid(Accelerator):
         if self.scene.n == 0 or m == 0:
             return Hits(best_t, best_i, tests, steps)
         d_all = rays.directions + 0.0  # -0.0 -> +0.0
-        t0, _, inside = clip(rays.origins, d_all, self.lo, self.hi)
+        # the box grown by the pad: a ray within the pad of a face may hit a sphere through rounding
+        t0, _, inside = clip(rays.origins, d_all, self.lo - self.pad, self.hi + self.pad)
         ray = np.flatnonzero(inside)
         if ray.size == 0:
             return Hits(best_t, best_i, tests, steps)

@@ -66,7 +66,7 @@ import numpy as np
 from .._optional import scipy_spatial
 from ..accelerator import Accelerator, Hits, Option, register
 from ..geometry.direction_cube import all_cells, cell_cones, cell_of
-from .grid import PAD, index_dtype, pow2_cells, stable_argsort
+from .grid import F32_PAD, PAD, index_dtype, pow2_cells, stable_argsort
 from ..geometry.kernel import pair_hits
 from ..model.rays import Rays
 from ..geometry.slab import clip
@@ -122,6 +122,8 @@ class RayClassification(Accelerator):
         extent = hi - lo
         scale = float(np.max(extent) + np.max(np.abs(np.concatenate([lo, hi]))))
         self.pad = PAD * scale
+        if self.dtype == np.float32:  # the float32 kernel sees every coordinate rounded (eps32 |x|)
+            self.pad = max(self.pad, F32_PAD * scale)
         hi = np.where(extent > 0, hi, lo + max(self.pad, 1e-300))
         extent = hi - lo
         self.lo, self.hi = lo.astype(float), hi.astype(float)
@@ -243,7 +245,7 @@ class RayClassification(Accelerator):
         k, sph, key = k[near], sph[near], key[near].astype(np.int64)
         w = sc.centres[sph] - m[k]
         dist = np.sqrt(np.einsum("ij,ij->i", w, w))
-        reach = sc.radii[sph] + rb[k]
+        reach = sc.radii[sph] + rb[k] + self.tol  # tol: the kernel's rounding may grow a sphere
         pr, dc = self._cap_cells(w, dist, reach)
         # the beam test: the direction cell's bounding cone (axis a, half-angle delta) meets the cap
         # (axis w, half-angle alpha): angle(a, w) <= alpha + delta, with cos(alpha + delta) expanded
@@ -292,7 +294,7 @@ class RayClassification(Accelerator):
         if not sc.n:
             return Hits(best_t, best_i, tests, steps)
         o, d = rays.origins, rays.directions
-        t0, t1, inbox = clip(o, d, self.lo, self.hi)
+        t0, t1, inbox = clip(o, d, self.lo - self.pad, self.hi + self.pad)  # see the grid: rounding
         idx = np.flatnonzero(inbox)
         s = np.where(t0[idx] > 0, np.maximum(t0[idx] - self.pad, 0.0), 0.0)  # leg starts
         t1 = t1[idx]
@@ -357,8 +359,10 @@ class RayClassification(Accelerator):
         ff += fz * fz
         rr = r * r
         # line pre-filter: the kernel's disc = r^2 - |f + b d|^2 ~ r^2 - ff + b^2 (b here is -kernel's b),
-        # and a hit needs the far root -b + sqrt(disc) >= 0, so b <= r; margins 1e-10 relative
-        hit = go & (rr - ff + b * b >= -1e-10 * (ff + rr)) & (b <= r + 1e-10 * (np.sqrt(ff) + r))
+        # and a hit needs the far root -b + sqrt(disc) > 0, so b < r; margins 1e-10 relative plus tol
+        # (the kernel's dtype: in float32 its rounding grows a sphere by ~eps32 |f|)
+        nf = np.sqrt(ff) + r
+        hit = go & (rr - ff + b * b >= -(1e-10 * (ff + rr) + 2.0 * self.tol * nf)) & (b <= r + 1e-10 * nf + self.tol)
         rows, cols = np.nonzero(hit)
         T = np.full(sph.shape, np.inf)
         if rows.size:

@@ -200,7 +200,9 @@ class RayCoherence(Accelerator):
             cel = np.concatenate(cel) if cel else np.zeros(0, np.int64)
             meet = cone_meets(axes[cel], delta[cel], w[sph], dist[sph], sc.radii[sph])
             sph, cel = sph[meet], cel[meet]
-            covers = cone_covers(axes[cel], delta[cel], w[sph], dist[sph], 0.0, sc.radii[sph])
+            # radii shrunk by tol: an eye on (or within rounding of) a surface is not "inside" the
+            # sphere (an outward ray does not hit it, t > 0), and rounding never breaks a cover
+            covers = cone_covers(axes[cel], delta[cel], w[sph], dist[sph], 0.0, sc.radii[sph] - self.tol)
             # sound truncation: drop spheres starting beyond min U_j of the cell's covering spheres
             bound = np.full(cells, np.inf)
             np.minimum.at(bound, cel[covers], dist[sph[covers]] + sc.radii[sph[covers]] + self.tol)
