@@ -385,8 +385,9 @@ class Grid(Accelerator):
         if self.scene.n == 0 or m == 0:
             return Hits(best_t, best_i, tests, steps)
         d_all = rays.directions + 0.0  # -0.0 -> +0.0
-        # the box grown by the pad: a ray within the pad of a face may hit a sphere through rounding
-        t0, _, inside = clip(rays.origins, d_all, self.lo - self.pad, self.hi + self.pad)
+        # float32: the box grown by the pad (a ray within rounding of a face may hit a sphere there)
+        grow = self.pad if self.dtype == np.float32 else 0.0
+        t0, _, inside = clip(rays.origins, d_all, self.lo - grow, self.hi + grow)
         ray = np.flatnonzero(inside)
         if ray.size == 0:
             return Hits(best_t, best_i, tests, steps)

@@ -294,7 +294,8 @@ class RayClassification(Accelerator):
         if not sc.n:
             return Hits(best_t, best_i, tests, steps)
         o, d = rays.origins, rays.directions
-        t0, t1, inbox = clip(o, d, self.lo - self.pad, self.hi + self.pad)  # see the grid: rounding
+        grow = self.pad if self.dtype == np.float32 else 0.0  # float32: the padded box (see the grid)
+        t0, t1, inbox = clip(o, d, self.lo - grow, self.hi + grow)
         idx = np.flatnonzero(inbox)
         s = np.where(t0[idx] > 0, np.maximum(t0[idx] - self.pad, 0.0), 0.0)  # leg starts
         t1 = t1[idx]
