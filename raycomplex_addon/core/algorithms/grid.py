@@ -21,7 +21,9 @@ Gems 1990: sum over axes of the squared distance from the centre to the cell's s
 ``weak``, no face plane of the cell separates sphere and cell (the paper's implementation, section
 5.3), which for a box cell is the overlap of the sphere's bounding box with the cell.  Both lists are
 built with a radius grown by ``pad`` (2^-30 of the grid's scale), which covers the rounding of the
-traversal below: a sphere is never missing from a cell the ray is taken to be in.
+traversal below: a sphere is never missing from a cell the ray is taken to be in.  In float32 the
+pad is 2^-19 (16 eps32) of the scale and rays are clipped to the box grown by it: the float32
+kernel sees coordinates rounded to float32, which moves a sphere or a ray by up to eps32 |x|.
 
 Traversal (3DDDA, Amanatides and Woo 1987), vectorised over a block of rays: the rays are clipped
 to the box (:mod:`slab`), started in the cell of the entry point, and stepped cell by cell; each

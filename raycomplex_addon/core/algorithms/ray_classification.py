@@ -10,8 +10,10 @@ rays of a hypercube sweep a beam {b + t d : b in the origin cell, d in the direc
 
 Candidate lists.  A hypercube's list holds the spheres that can meet its beam within the horizon
 H = ``horizon`` x a: lb_j <= H, lb_j = dist(c_j, origin cell) - r_j (Arvo's box distance, clamped at
-0, minus a rounding margin, rounded down to a multiple of q = H / 65000), a lower bound of the hit
-distance of every ray of the hypercube; sorted by lb (a 16-bit key: radix sort).  Lists are built
+0, rounded down to a multiple of q = H / 65000, minus a rounding margin tol), a lower bound of the
+hit distance of every ray of the hypercube; sorted by lb (a 16-bit key, the multiple of q, taken
+before tol is subtracted so it is never negative, even where tol spans many q: float32, tiny
+radii; radix sort).  Lists are built
 lazily ("lazy evaluation"), the first time a ray falls in a hypercube, for all 6 M^2 hypercubes of
 its origin cell at once (they share the cell's neighbourhood query, and a block of 10^4 rays meets
 nearly every cell, so per-hypercube builds would repeat that query for each direction cell); all
@@ -37,9 +39,10 @@ is final; otherwise the ray continues with a new leg at s + H (the next origin c
 its tests added to N_I, ``steps`` = legs), until s passes the ray's exit from the box.  N_I per leg
 is the sequential count: the list entries with s + lb_j <= t* (the owner sphere of a surface ray
 is excluded and not counted).  Hit distances are always the kernel's (:func:`kernel.pair_hits`) from
-the ray's own origin; a float64 line-distance pre-filter with a relative margin of 1e-10 (far above
-the two computations' rounding difference) drops pairs whose line misses the sphere before the
-kernel; dropped pairs still count as tests.
+the ray's own origin; a float64 line-distance pre-filter with a relative margin of 1e-10 plus tol
+(above the two computations' rounding difference, float32 included) drops pairs whose line misses
+the sphere before the kernel; dropped pairs still count as tests.  In float32 the pad is 16 eps32
+of the scale and rays are clipped to the box grown by it (as in :mod:`grid`).
 
 Memory (``memory_bytes``) grows with the built hypercubes: the lists ``pool`` (uint16 for
 n < 65536, else int32), ``row`` (origin cell -> row of ``offsets``, int32, -1: not built),
