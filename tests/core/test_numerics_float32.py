@@ -98,3 +98,18 @@ def test_float32_matches_the_float32_brute_force_on_hypothesis_scenes(n, c, seed
     algorithm, options, model = OPTION_SETS[pick]
     for alg, opt, mod in ((algorithm, options, model), ("ray_classification", {}, "volume")):
         _same(scene, random_rays(scene, 400, mod, seed=seed), alg, opt)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_near_ties_that_float32_rounds_to_ties(dtype):
+    """Two spheres along the ray 1e-7 apart: exact distances differ, float32 rounds both centres to
+    one value and the tie goes to the lower index (sphere 0, the farther one).  Stop rules based on
+    exact distances (provocative's suffix minimum) must leave room for the kernel's rounding."""
+    from raycomplex_addon.core import make_rays, user_scene
+    scene = user_scene([[11 + 1e-7, 0, 0], [11.0, 0, 0], [30, 30, 30], [-20, 5, 0]], 1.0)
+    rays = make_rays(np.zeros((3, 3)), [[1.0, 0, 0], [1.0, 1e-9, 0], [1.0, 0, 1e-8]])
+    ref = brute_force(scene, rays, dtype)
+    for algorithm, options in [(a, o) for a, o, m in OPTION_SETS if m == "volume"] + [
+            ("provocative", {"eye": (0, 0, 0), "first_chunk": 1}), ("ray_coherence", {"eye": (0, 0, 0)})]:
+        got = build(algorithm, scene, dtype=dtype, **options).intersect(rays)
+        assert np.array_equal(got.index, ref.index) and np.array_equal(got.t, ref.t), (algorithm, options, got.index, ref.index)

@@ -61,6 +61,10 @@ class Provocative(Accelerator):
         self._radii = sc.radii[self.order]
         self._shifted = self._centres - self.eye
         self._terms = eye_filter_terms(self._shifted, self._radii, self.dtype)
+        # the kernel's t may fall below the exact |c - eye| - r by its rounding (float32: eps32 of
+        # the scene's scale): rays go on while the next start is within this margin of their best hit
+        scale = float(np.max(dist, initial=0.0) + np.max(sc.radii, initial=0.0) + np.max(np.abs(self.eye)))
+        self._stop_margin = 64.0 * float(np.finfo(self.dtype).eps) * (1.0 + scale)
 
     def _structure_arrays(self):
         return [self.order, self.dist, self.suffix_min, self._centres, self._radii, self._shifted, *self._terms[:2]]
@@ -91,7 +95,7 @@ class Provocative(Accelerator):
                 ray, k, sphere = ray[~own], k[~own], sphere[~own]
             t = pair_hits(rays.origins[ray], rays.directions[ray], self._centres[k], self._radii[k], self.dtype)
             nearest(ray, t, sphere, best_t, best_i)
-            active = active[best_t[active] >= self.suffix_min[e]]
+            active = active[best_t[active] >= self.suffix_min[e] - self._stop_margin]
             s, size = e, 2 * size
         tests = np.searchsorted(self.suffix_min[:n], best_t, side="right").astype(np.int64)
         return Hits(best_t, best_i, tests, np.zeros(m, np.int64))
