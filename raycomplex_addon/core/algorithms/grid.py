@@ -14,6 +14,8 @@ visited.  Lengths in the scene's unit, memory in bytes.  Design, mailbox proof, 
 limits: docs/algorithms/grid.md.
 Coordinates: box, planes, lists and traversal are local to ``ref`` (:mod:`geometry.frame`), so the pad and
 N_I do not depend on where the scene sits; origins beyond ``frame.FAR`` scales get the brute force.
+In float32 the pad is 2^-19 (16 eps32) of the scale and rays are clipped to the box grown by it (the
+float32 kernel sees inputs rounded by up to eps32 |x|).
 """
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ BUILD_CHUNK = 1 << 15  # spheres per build chunk (at most)
 BUILD_ENTRIES = 1 << 20  # candidate entries per build chunk (about)
 WORKING_SET = 1 << 15  # rays stepped together (the working set, refilled from the block)
 PAD = 2.0**-30  # list padding, relative to the grid's local scale (frame.local_scale: box extent plus its distance from ref)
+F32_PAD = 2.0**-19  # in float32: 16 eps32, above the float32 rounding of the kernel's inputs
 
 
 class Cells(Parser):
@@ -177,6 +180,8 @@ class Grid(Accelerator):
         extent = hi - lo
         self.scale = frame.local_scale(lo, hi)
         self.pad = PAD * self.scale
+        if self.dtype == np.float32:  # the float32 kernel sees every coordinate rounded (eps32 |x|)
+            self.pad = max(self.pad, F32_PAD * self.scale)
         # a box of positive extent on every axis (an empty scene or a zero extent gets the pad)
         hi = np.where(extent > 0, hi, lo + max(self.pad, 1e-300))
         extent = hi - lo

@@ -13,6 +13,9 @@ the sequential count (entries with s + lb_j <= t*), ``steps`` the legs.  Lengths
 angles in radians.  Beam test, memory and cost against Table 5: docs/algorithms/ray_classification.md.
 Coordinates: cells, beams and lists are local to ``ref`` (:mod:`geometry.frame`), so N_I does not depend on
 where the scene sits; the exact test runs on the raw coordinates.
+Sort keys are the multiple of q = H / 65000 taken before the rounding margin is subtracted, so they
+never go negative (float32, tiny radii).  In float32 the pad is 2^-19 (16 eps32) of the scale and rays are clipped to the box grown by it (the
+float32 kernel sees inputs rounded by up to eps32 |x|).
 """
 from __future__ import annotations
 
@@ -25,7 +28,7 @@ import numpy as np
 from .._optional import scipy_spatial
 from ..accelerator import Accelerator, Hits, Option, positive_float, positive_int, register
 from ..geometry.direction_cube import all_cells, cell_cones, cell_of
-from .grid import PAD, index_dtype, pow2_cells, stable_argsort
+from .grid import F32_PAD, PAD, index_dtype, pow2_cells, stable_argsort
 from ..geometry import frame
 from ..geometry.kernel import pair_hits
 from ..model.rays import Rays
@@ -35,22 +38,26 @@ FACE_REACH = math.acos(1.0 / math.sqrt(3.0))  # [rad] largest angle from a face'
 CHUNK_PAIRS = 1 << 19  # (ray, entry) pairs per query chunk
 MIN_HORIZON, MAX_HORIZON = 0.1, 64.0  # [origin-cell widths] see the ``horizon`` option
 MAX_M = 64  # 6 M^2 = 24576 direction cells per origin cell at most
-LB_STEPS = 65000  # lb keys 0 .. LB_STEPS + 1 fit 16 bits (radix sort)
+LB_STEPS = 65000  # lb quantum q = H / LB_STEPS
+KEY_MAX = 0xFFFF  # sort keys 0 .. KEY_MAX: one 16-bit radix pass
 
 
 def _box_lb(cx, cy, cz, r, lo, hi, tol, q):
     """Lower bound of the hit distance from a box [lo, hi] (arrays (..., 3) broadcasting against the
-    centre coordinates cx, cy, cz) to spheres of radius r: dist(c, box) - r - tol, rounded down to a
-    multiple of q.  Returns (key, lb) with lb = key * q, key an integer (float) >= -1.  The same
-    arithmetic at build and query, so the stored order is the query's order."""
+    centre coordinates cx, cy, cz) to spheres of radius r.  Returns (key, lb): the sort key
+    key = floor(max(dist(c, box) - r, 0) / q), clamped to 0 .. KEY_MAX (an integer float), and
+    lb = key q - tol <= dist - r - tol.  The key is taken before the rounding margin tol is
+    subtracted, so it never goes negative whatever tol / q is (float32, tiny radii: tol can be many
+    quanta), and clamping it only lowers lb; lb is increasing in key, so the list order by key is
+    the order by lb.  The same arithmetic at build and query, so the stored order is the query's."""
     g = np.maximum(np.maximum(lo[..., 0] - cx, cx - hi[..., 0]), 0.0)
     d2 = g * g
     g = np.maximum(np.maximum(lo[..., 1] - cy, cy - hi[..., 1]), 0.0)
     d2 += g * g
     g = np.maximum(np.maximum(lo[..., 2] - cz, cz - hi[..., 2]), 0.0)
     d2 += g * g
-    key = np.floor((np.maximum(np.sqrt(d2) - r, 0.0) - tol) / q)
-    return key, key * q
+    key = np.minimum(np.floor(np.maximum(np.sqrt(d2) - r, 0.0) / q), KEY_MAX)
+    return key, key * q - tol
 
 
 @register
@@ -96,6 +103,8 @@ class RayClassification(Accelerator):
         extent = hi - lo
         self.scale = scale = frame.local_scale(lo, hi)
         self.pad = PAD * scale
+        if self.dtype == np.float32:  # the float32 kernel sees every coordinate rounded (eps32 |x|)
+            self.pad = max(self.pad, F32_PAD * scale)
         hi = np.where(extent > 0, hi, lo + max(self.pad, 1e-300))
         extent = hi - lo
         self.lo, self.hi = lo.astype(float), hi.astype(float)  # local coordinates (world: + ref)
@@ -225,11 +234,11 @@ class RayClassification(Accelerator):
         k = np.repeat(np.arange(oc.size), counts)
         sph = np.fromiter(itertools.chain.from_iterable(found), np.int64, count=int(counts.sum()))
         key, _ = _box_lb(self.cx[sph], self.cy[sph], self.cz[sph], sc.radii[sph], blo[k], bhi[k], self.tol, self.q)
-        near = key <= LB_STEPS  # lb <= H
-        k, sph, key = k[near], sph[near], (key[near] + 1).astype(np.int64)
+        near = key * self.q - self.tol <= self.H  # lb <= H
+        k, sph, key = k[near], sph[near], key[near].astype(np.int64)
         w = np.stack([self.cx[sph], self.cy[sph], self.cz[sph]], axis=1) - m[k]  # local
         dist = np.sqrt(np.einsum("ij,ij->i", w, w))
-        reach = sc.radii[sph] + rb[k]
+        reach = sc.radii[sph] + rb[k] + self.tol  # tol: the kernel's rounding may grow a sphere
         pr, dc = self._cap_cells(w, dist, reach)
         # the beam test: the direction cell's bounding cone (axis a, half-angle delta) meets the cap
         # (axis w, half-angle alpha): angle(a, w) <= alpha + delta, with cos(alpha + delta) expanded
@@ -241,7 +250,7 @@ class RayClassification(Accelerator):
         beam = (dist[pr] <= reach[pr]) | (cosb >= dist[pr] * (thr - 1e-9))
         pr, dc = pr[beam], dc[beam]
         hc = k[pr] * D + dc  # local hypercube id: row of the new cell, direction cell
-        order = stable_argsort(key[pr], LB_STEPS + 2)
+        order = stable_argsort(key[pr], KEY_MAX + 1)
         order = order[stable_argsort(hc[order], oc.size * D)]
         entries, hc = sph[pr][order], hc[order]
         offsets = np.zeros((oc.size, D + 1), np.int64)
@@ -278,7 +287,8 @@ class RayClassification(Accelerator):
         if not sc.n:
             return Hits(best_t, best_i, tests, steps)
         o, d = rays.origins - self.ref, rays.directions  # local
-        t0, t1, inbox = clip(o, d, self.lo, self.hi)
+        grow = self.pad if self.dtype == np.float32 else 0.0  # float32: the padded box (see the grid)
+        t0, t1, inbox = clip(o, d, self.lo - grow, self.hi + grow)
         far = frame.far_rays(o, self.scale)
         if far.any():  # beyond the pad's cover: the brute force
             ids = np.flatnonzero(far)
@@ -350,8 +360,10 @@ class RayClassification(Accelerator):
         ff += fz * fz
         rr = r * r
         # line pre-filter: the kernel's disc = r^2 - |f + b d|^2 ~ r^2 - ff + b^2 (b here is -kernel's b),
-        # and a hit needs the far root -b + sqrt(disc) >= 0, so b <= r; margins 1e-10 relative
-        hit = go & (rr - ff + b * b >= -1e-10 * (ff + rr)) & (b <= r + 1e-10 * (np.sqrt(ff) + r))
+        # and a hit needs the far root -b + sqrt(disc) > 0, so b < r; margins 1e-10 relative plus tol
+        # (the kernel's dtype: in float32 its rounding grows a sphere by ~eps32 |f|)
+        nf = np.sqrt(ff) + r
+        hit = go & (rr - ff + b * b >= -(1e-10 * (ff + rr) + 2.0 * self.tol * nf)) & (b <= r + 1e-10 * nf + self.tol)
         rows, cols = np.nonzero(hit)
         T = np.full(sph.shape, np.inf)
         if rows.size:
