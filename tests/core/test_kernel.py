@@ -108,3 +108,36 @@ def test_the_prefilter_never_drops_a_hit():
         kept[ri, si] = True
         assert np.all(kept[np.isfinite(t)])
         assert kept.mean() < 0.9  # and it does filter
+
+
+@pytest.mark.parametrize("offset", [0.0, 1e6])  # float32 resolves r >= 0.3 there (eps32 1e6 ~ 0.06)
+@pytest.mark.parametrize("algorithm, options", [("naive", {}), ("provocative", {}), ("grid", {}), ("octree", {}),
+                                                ("voronoi", {}), ("ray_classification", {})])
+def test_float32_prefilter_keeps_every_float32_hit_far_from_zero(offset, algorithm, options):
+    """The float32 kernel rounds its raw inputs (by eps32 |x|, ~0.06 at 1e6): the pre-filter must
+    work on those rounded inputs, or it drops pairs the float32 kernel hits (issue 11's hard-case
+    suite: 5 of 432 rays at 1e6).  Reference: float32 pair_hits on every pair, no filter."""
+    rng = np.random.default_rng(7)
+    n, m = 60, 3000
+    centres = rng.uniform(-6, 6, (n, 3)) + offset
+    radii = rng.uniform(0.3, 1.5, n)
+    scene = user_scene(centres, radii)
+    eye = centres.mean(axis=0)
+    # grazing rays: aimed at a point 1 r (+- float32 rounding) off a sphere's centre, perpendicular
+    k = rng.integers(0, n, m)
+    d = rng.normal(size=(m, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    side = np.cross(d, rng.normal(size=(m, 3)))
+    side /= np.linalg.norm(side, axis=1)[:, None]
+    target = centres[k] + side * (radii[k] * (1 + rng.uniform(-3e-7, 3e-7, m)))[:, None]
+    origins = np.broadcast_to(eye, (m, 3)) if algorithm == "provocative" else target - 20 * d
+    rays = make_rays(origins, target - origins if algorithm == "provocative" else d)
+    if algorithm == "provocative":
+        options = {"eye": tuple(eye)}
+    ri, si = np.repeat(np.arange(m), n), np.tile(np.arange(n), m)
+    t = pair_hits(rays.origins[ri], rays.directions[ri], centres[si], radii[si], np.float32).reshape(m, n)
+    ref_t = t.min(axis=1)
+    ref_i = np.where(np.isfinite(ref_t), np.argmin(t, axis=1), -1)
+    hits = build(algorithm, scene, dtype="float32", **options).intersect(rays)
+    assert np.array_equal(hits.index, ref_i)
+    assert np.array_equal(hits.t, ref_t)

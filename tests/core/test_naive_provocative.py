@@ -203,7 +203,7 @@ def test_property_adversarial_user_scenes(spheres, eye, dirs):
 def test_naive_refuses_a_chunk_below_one(chunk):
     """A chunk < 1 made the sphere loop empty: every ray a miss, exit 0 (issue 11)."""
     scene = poisson_scene(n=50, c=5.0, seed=1)
-    with pytest.raises(ValueError, match=f"chunk must be an integer >= 1, got chunk={chunk}"):
+    with pytest.raises(ValueError, match=f"chunk={chunk}: must be an integer >= 1"):
         build("naive", scene, chunk=chunk)
     p = subprocess.run([sys.executable, str(ROOT / "scripts" / "sweep.py"), "--", "measure", "--algorithm", "naive",
                         "--chunk", str(chunk), "--n", "50", "--c", "5", "--rays", "20"],

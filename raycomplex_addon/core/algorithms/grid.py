@@ -36,7 +36,6 @@ BUILD_CHUNK = 1 << 15  # spheres per build chunk (at most)
 BUILD_ENTRIES = 1 << 20  # candidate entries per build chunk (about)
 WORKING_SET = 1 << 15  # rays stepped together (the working set, refilled from the block)
 PAD = 2.0**-30  # list padding, relative to the grid's local scale (frame.local_scale: box extent plus its distance from ref)
-F32_PAD = 2.0**-19  # in float32: 16 eps32, above the float32 rounding of the kernel's inputs
 
 
 class Cells(Parser):
@@ -181,7 +180,7 @@ class Grid(Accelerator):
         self.scale = frame.local_scale(lo, hi)
         self.pad = PAD * self.scale
         if self.dtype == np.float32:  # the float32 kernel sees every coordinate rounded (eps32 |x|)
-            self.pad = max(self.pad, F32_PAD * self.scale)
+            self.pad = max(self.pad, frame.float32_pad(self.scale, self.ref))
         # a box of positive extent on every axis (an empty scene or a zero extent gets the pad)
         hi = np.where(extent > 0, hi, lo + max(self.pad, 1e-300))
         extent = hi - lo
@@ -306,6 +305,9 @@ class Grid(Accelerator):
         # (cell diagonal plus the largest radius, both sides), a few hundred float32 roundings
         size = float(np.sqrt(np.sum(self.width**2))) + 2.0 * (float(sc.radii.max()) if n else 0.0)
         self.margin = 1e-5 * size * size
+        if self.dtype == np.float32:  # r^2 - |l|^2 moves by < 2 (size + shift) shift when inputs shift
+            shift = frame.float32_shift(self.scale, self.ref)
+            self.margin += 4.0 * (size + shift) * shift
         self.boxes = None
         if exact and mailbox:  # the ambiguous entries and the walk back of the exact mailbox need B_s
             bdt = index_dtype(int(self.cells.max()), np.uint8)
@@ -431,7 +433,7 @@ class Grid(Accelerator):
         t0_pad, _, inside_pad = clip(o_local, d_all, self._lo - self.pad, self._hi + self.pad)
         t0 = np.where(inside, t0, t0_pad)
         inside |= inside_pad
-        far = frame.far_rays(o_local, self.scale)
+        far = frame.far_rays(o_local, self.scale, ref=self.ref, dtype=self.dtype)
         if far.any():  # beyond the pad's cover: the brute force
             ids = np.flatnonzero(far)
             tests[ids] = frame.brute_force(rays.origins, d_all, rays.origin_sphere, self.scene.centres,

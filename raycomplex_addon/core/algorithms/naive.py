@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..accelerator import Accelerator, Hits, Option, positive_int, register
-from ..geometry.kernel import candidate_pairs, nearest, pair_hits
+from ..geometry.kernel import candidate_pairs, filter_coordinates, nearest, pair_hits
 from ..model.rays import Rays
 
 
@@ -24,13 +24,9 @@ class Naive(Accelerator):
         return 64 * scene.n  # the centres relative to the scene's centre (24 n) and their temporaries
 
     def _build(self) -> None:
-        chunk = self.options["chunk"]
-        # a chunk < 1 would make the sphere loop empty and answer every ray as a miss
-        if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
-            raise ValueError(f"naive option chunk must be an integer >= 1, got chunk={chunk!r}")
         # the filter works on coordinates relative to the scene's centre (smaller rounding margin)
         self._ref = self.scene.centre if self.scene.n else np.zeros(3)
-        self._shifted = self.scene.centres - self._ref
+        self._shifted = filter_coordinates(self.scene.centres, self._ref, self.dtype)
 
     def _structure_arrays(self):
         return [self._shifted]
@@ -38,7 +34,7 @@ class Naive(Accelerator):
     def _intersect(self, rays: Rays) -> Hits:
         m, n = len(rays), self.scene.n
         best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
-        o_shift = rays.origins - self._ref
+        o_shift = filter_coordinates(rays.origins, self._ref, self.dtype)
         chunk = int(self.options["chunk"])
         sc, sr = self.scene.centres, self.scene.radii
         for s in range(0, n, chunk):

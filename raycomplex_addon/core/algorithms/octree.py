@@ -87,6 +87,8 @@ class Octree(Accelerator):
         size = float(max(np.max(hi - lo), np.max(np.abs(lo)), np.max(np.abs(hi)), 1e-300))
         self.local_scale = frame.local_scale(lo, hi)
         self.margin = size * 2.0**-40
+        if self.dtype == np.float32:  # the float32 kernel sees every coordinate rounded (eps32 |x|)
+            self.margin = max(self.margin, frame.float32_pad(self.local_scale, self.ref))
         # planes are cen + half * (i 2^(1 - level) - 1): the root's mid-planes pass exactly through
         # the centre of the scene's box (an eye there lies on them, and gains no degenerate cells)
         self.cen = ((np.asarray(sc.box_lo, np.float64) - self.ref) + (np.asarray(sc.box_hi, np.float64) - self.ref)) * 0.5
@@ -316,7 +318,7 @@ class Octree(Accelerator):
         (t_best <= t_exit) or it leaves the root; with ``mailbox`` a sphere is tested at most once per ray."""
         o_local = rays.origins - self.ref
         t_in, _, enter = clip(o_local, rays.directions, self._root_lo, self._root_hi)
-        far = frame.far_rays(o_local, self.local_scale / 2.0, frame.FAR_OCTREE)  # local_scale <= 2 size
+        far = frame.far_rays(o_local, self.local_scale / 2.0, frame.FAR_OCTREE, ref=self.ref, dtype=self.dtype)  # local_scale <= 2 size
         if far.any():  # beyond the margin's cover: the brute force
             ids = np.flatnonzero(far)
             counts[0, ids] = frame.brute_force(rays.origins, rays.directions, rays.origin_sphere, self.scene.centres,
@@ -523,6 +525,9 @@ class Octree(Accelerator):
         reach = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]) + diag + 2.0 * self.rmax
         big = np.abs(o).sum(axis=0) + np.abs(tcur) + np.abs(leaf_lo).sum(axis=0) + reach
         margin = (64.0 * eps32) * reach * reach + (64.0 * eps64) * big * big
+        if self.dtype == np.float32:  # r^2 - |l|^2 moves by < 2 (reach + shift) shift when inputs shift
+            shift = frame.float32_shift(self.local_scale, self.ref)
+            margin = margin + 4.0 * (reach + shift) * shift
         q32, d32 = q.astype(np.float32), d.astype(np.float32)
         fx = entry[0].take(pos) - np.repeat(q32[0], cnt)
         fy = entry[1].take(pos) - np.repeat(q32[1], cnt)

@@ -17,7 +17,7 @@ import numpy as np
 
 from .._validate import as_finite_array
 from ..accelerator import Accelerator, Hits, Option, parse_point, positive_int, register
-from ..geometry.kernel import candidate_pairs_from_eye, eye_filter_terms, nearest, pair_hits
+from ..geometry.kernel import candidate_pairs_from_eye, eye_filter_terms, filter_coordinates, nearest, pair_hits
 from ..model.rays import Rays
 
 
@@ -52,7 +52,7 @@ class Provocative(Accelerator):
         self.suffix_min = np.append(np.minimum.accumulate(start[::-1])[::-1], np.inf)
         self._centres = sc.centres[self.order]
         self._radii = sc.radii[self.order]
-        self._shifted = self._centres - self.eye
+        self._shifted = filter_coordinates(self._centres, self.eye, self.dtype)  # as the kernel sees them
         self._terms = eye_filter_terms(self._shifted, self._radii, self.dtype)
         # the kernel's t may fall below the exact |c - eye| - r by its rounding (float32: eps32 of
         # the scene's scale): rays go on while the next start is within this margin of their best hit

@@ -28,7 +28,7 @@ import numpy as np
 from .._optional import scipy_spatial
 from ..accelerator import Accelerator, Hits, Option, positive_float, positive_int, register
 from ..geometry.direction_cube import all_cells, cell_cones, cell_of
-from .grid import F32_PAD, PAD, index_dtype, pow2_cells, stable_argsort
+from .grid import PAD, index_dtype, pow2_cells, stable_argsort
 from ..geometry import frame
 from ..geometry.kernel import pair_hits
 from ..model.rays import Rays
@@ -104,7 +104,7 @@ class RayClassification(Accelerator):
         self.scale = scale = frame.local_scale(lo, hi)
         self.pad = PAD * scale
         if self.dtype == np.float32:  # the float32 kernel sees every coordinate rounded (eps32 |x|)
-            self.pad = max(self.pad, F32_PAD * scale)
+            self.pad = max(self.pad, frame.float32_pad(scale, self.ref))
         hi = np.where(extent > 0, hi, lo + max(self.pad, 1e-300))
         extent = hi - lo
         self.lo, self.hi = lo.astype(float), hi.astype(float)  # local coordinates (world: + ref)
@@ -114,6 +114,8 @@ class RayClassification(Accelerator):
         self.D = 6 * self.M * self.M
         self.H = float(h) * float(self.width.max())
         self.tol = 64.0 * float(np.finfo(self.dtype).eps) * (1.0 + scale)
+        if self.dtype == np.float32:  # the float32 kernel sees spheres and rays moved by this much
+            self.tol += 2.0 * frame.float32_shift(scale, self.ref)
         self.q = self.H / LB_STEPS  # lb quantum: lists are sorted by lb rounded down to a multiple of q
         self.cx, self.cy, self.cz = (np.ascontiguousarray(c_local[:, k]) for k in range(3))
         self.rmax = float(sc.radii.max()) if sc.n else 0.0
@@ -289,7 +291,7 @@ class RayClassification(Accelerator):
         o, d = rays.origins - self.ref, rays.directions  # local
         grow = self.pad if self.dtype == np.float32 else 0.0  # float32: the padded box (see the grid)
         t0, t1, inbox = clip(o, d, self.lo - grow, self.hi + grow)
-        far = frame.far_rays(o, self.scale)
+        far = frame.far_rays(o, self.scale, ref=self.ref, dtype=self.dtype)
         if far.any():  # beyond the pad's cover: the brute force
             ids = np.flatnonzero(far)
             tests[ids] = frame.brute_force(rays.origins, d, rays.origin_sphere, sc.centres, sc.radii, self.ref,

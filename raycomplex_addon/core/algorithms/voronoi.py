@@ -24,7 +24,7 @@ from . import voronoi_cells as vc
 from .. import _optional
 from ..accelerator import Accelerator, Hits, Option, choice, parse_bool, positive_int, register
 from ..geometry import frame
-from ..geometry.kernel import candidate_pairs, nearest, pair_hits
+from ..geometry.kernel import candidate_pairs, filter_coordinates, nearest, pair_hits
 from ..model.rays import Rays
 from ..geometry.slab import clip
 
@@ -114,6 +114,8 @@ class Voronoi(Accelerator):
         lo, hi = (c - r[:, None]).min(axis=0), (c + r[:, None]).max(axis=0)
         self.scale = frame.local_scale(lo, hi)
         self.pad = PAD * self.scale
+        if self.dtype == np.float32:  # the float32 kernel sees every coordinate rounded (eps32 |x|)
+            self.pad = max(self.pad, frame.float32_pad(self.scale, self.ref))
         self._lo, self._hi = lo - self.pad, hi + self.pad
         sites, self.site_of = unique_rows(c)
         S = self.S = sites.shape[0]
@@ -322,7 +324,7 @@ class Voronoi(Accelerator):
         origins = rays.origins
         o_local = origins - self.ref  # the walk's coordinates (geometry.frame)
         t0, t1, inside = clip(o_local, d_all, self._lo, self._hi)
-        far = frame.far_rays(o_local, self.scale)
+        far = frame.far_rays(o_local, self.scale, ref=self.ref, dtype=self.dtype)
         if far.any():  # beyond the pad's cover: the brute force
             ids = np.flatnonzero(far)
             tests[ids] = frame.brute_force(origins, d_all, rays.origin_sphere, self.scene.centres, self.scene.radii,
@@ -443,7 +445,8 @@ class Voronoi(Accelerator):
         """The brute force for rays still walking at the step cap."""
         sc = self.scene
         o, d = rays.origins[ray], rays.directions[ray]
-        ri, si = candidate_pairs(o - self.ref, d, sc.centres - self.ref, sc.radii, self.dtype)
+        ri, si = candidate_pairs(filter_coordinates(o, self.ref, self.dtype), d,
+                                 filter_coordinates(sc.centres, self.ref, self.dtype), sc.radii, self.dtype)
         keep = si != rays.origin_sphere[ray][ri]
         ri, si = ri[keep], si[keep]
         t = pair_hits(o[ri], d[ri], sc.centres[si], sc.radii[si], self.dtype)

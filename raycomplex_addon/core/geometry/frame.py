@@ -40,6 +40,21 @@ import numpy as np
 
 FAR = 2.0**16  # rays whose origin lies farther than this many local scales from ref: brute force
 FAR_OCTREE = 2.0**6  # the same for the octree's smaller margin (see the module docstring)
+F32_PAD = 2.0**-19  # float32 pad per local scale: 16 eps32, the float32 kernel's arithmetic on o - c
+EPS32 = float(np.finfo(np.float32).eps)
+
+
+def float32_shift(scale: float, ref: np.ndarray) -> float:
+    """How far a float32 kernel may see a sphere or a ray moved: its inputs are the raw coordinates
+    rounded to float32, each by up to eps32 / 2 |x|, with |x| <= 2 (|ref| + H) for the rays
+    :func:`far_rays` lets through in float32 (with a factor 4 to spare: 8 eps32 of that magnitude)."""
+    return 8.0 * EPS32 * 2.0 * (float(np.max(np.abs(ref))) + scale)
+
+
+def float32_pad(scale: float, ref: np.ndarray) -> float:
+    """The list pad a float32 kernel needs: :func:`float32_shift` plus its arithmetic on o - c
+    (``F32_PAD`` H).  Pre-filters in float32 widen their margins by the same shift."""
+    return F32_PAD * scale + float32_shift(scale, ref)
 
 
 def local_origin(centres: np.ndarray) -> np.ndarray:
@@ -67,23 +82,28 @@ def local_scale(lo: np.ndarray, hi: np.ndarray) -> float:
     return float(np.max(hi - lo) + np.max(np.abs(np.concatenate([lo, hi]))))
 
 
-def far_rays(o_local: np.ndarray, scale: float, limit: float = FAR) -> np.ndarray:
-    """Mask of rays whose local origin lies beyond ``limit`` local scales (answered by the brute force)."""
-    return np.max(np.abs(o_local), axis=1, initial=0.0) > limit * scale
+def far_rays(o_local: np.ndarray, scale: float, limit: float = FAR, ref=None, dtype=np.float64) -> np.ndarray:
+    """Mask of rays whose local origin lies beyond ``limit`` local scales (answered by the brute force);
+    in float32 (``ref`` given) also those whose world origin is beyond :func:`float32_pad`'s cover."""
+    far = np.max(np.abs(o_local), axis=1, initial=0.0) > limit * scale
+    if ref is not None and np.dtype(dtype) == np.float32:
+        world = np.max(np.abs(o_local + ref), axis=1, initial=0.0)
+        far |= world > 2.0 * (float(np.max(np.abs(ref))) + scale)
+    return far
 
 
 def brute_force(origins, directions, own, centres, radii, ref, dtype, ids, best_t, best_i, chunk: int = 1024) -> np.ndarray:
     """The brute force (as the naive algorithm: conservative filter on local coordinates, exact test
     on raw ones) for rays ``ids``; folds hits into best_t/best_i; returns their N_I (n, less 1 for a
     ray leaving a sphere)."""
-    from .kernel import candidate_pairs, nearest, pair_hits
+    from .kernel import candidate_pairs, filter_coordinates, nearest, pair_hits
 
     o, d, own_ = origins[ids], directions[ids], own[ids]
-    o_local = o - ref
+    o_local = filter_coordinates(o, ref, dtype)
     n = centres.shape[0]
     for s in range(0, n, chunk):
         e = min(s + chunk, n)
-        ri, si = candidate_pairs(o_local, d, centres[s:e] - ref, radii[s:e], dtype)
+        ri, si = candidate_pairs(o_local, d, filter_coordinates(centres[s:e], ref, dtype), radii[s:e], dtype)
         si = si + s
         keep = si != own_[ri]
         ri, si = ri[keep], si[keep]

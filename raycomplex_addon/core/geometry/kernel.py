@@ -40,10 +40,24 @@ def pair_hits(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: np.ndarray, dtype=
     return np.where((disc >= 0) & (t > 0), t, np.inf).astype(np.float64)
 
 
+def filter_coordinates(x: np.ndarray, ref, dtype=np.float64) -> np.ndarray:
+    """``x - ref`` [float64] for :func:`candidate_pairs`, from ``x`` as :func:`pair_hits` sees it:
+    rounded to ``dtype`` first.  In float32 the kernel's inputs move by up to eps32 |x|, which for a
+    scene far from 0 (|x| ~ 1e6) is far above the filter's margin on the shifted coordinates; shifting
+    the rounded inputs leaves only the kernel's arithmetic on differences for the margin to cover.
+    In float64 this is plain ``x - ref``."""
+    x = np.asarray(x, dtype=np.float64)
+    if np.dtype(dtype) != np.float64:
+        x = x.astype(dtype).astype(np.float64)
+        ref = np.asarray(ref, dtype=np.float64).astype(dtype).astype(np.float64)
+    return x - ref
+
+
 def candidate_pairs(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: np.ndarray, dtype=np.float64):
     """(ray, sphere) index pairs, within the block, that may hit; every pair that hits is among them.
 
-    Inputs may be shifted by any common point (it improves the margin).  With o, c expanded,
+    Inputs may be shifted by any common point (it improves the margin); in float32 shift the
+    float32-rounded inputs (:func:`filter_coordinates`).  With o, c expanded,
     disc ~ r^2 - (|o|^2 - 2 o.c + |c|^2) + b^2 and b = d.c - d.o.  Each 3-term product and the sums
     carry a rounding error of at most ~17 eps (|o| + |c| + r)^2 in disc and ~5 eps (|o| + |c|) in b
     (standard dot-product bounds, any summation order; the products below have 4 and 5 terms, which
