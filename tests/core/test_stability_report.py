@@ -32,22 +32,7 @@ def report(tmp_path_factory):
     return code, json.loads((out / "results.json").read_text()), (out / "report.md").read_text(), out
 
 
-RC32 = ("ray classification in float32 misses grazing spheres the float32 kernel hits (its lists are decided in "
-        "float64 without a float32 margin) and returns another sphere than the float32 brute force")
-# families x dtypes that fail on main today; strict, so each turns red once its fix is merged
-KNOWN = {
-    ("surface_exact", "float64"): "kernel: a touch at t = 0 counts as a hit (origin on a surface going out, or along "
-                                  "its tangent plane, hits its own sphere at t = 0; going in returns t = 0, not the exit)",
-    ("tangent", "float32"): RC32,
-    ("lattice_planes", "float32"): RC32,
-    ("translated_1e6", "float32"): RC32 + "; and naive's float32 pre-filter (kernel.candidate_pairs, shared by the grid) "
-                                   "drops pairs the float32 kernel hits at 1e6 (its margin is taken relative to the "
-                                   "shifted coordinates, the kernel rounds the unshifted ones)",
-    ("surface_ulp", "float32"): "kernel: a touch at t = 0 counts as a hit; float32 rounds an origin one ulp off "
-                                "a sphere onto its surface, naive hits it at t = -0.0, algorithms that skip it do not",
-}
-CASES = [pytest.param(f, dt, marks=pytest.mark.xfail(strict=True, reason=KNOWN[f, dt]) if (f, dt) in KNOWN else ())
-         for f in FAMILIES for dt in stability.DTYPES]
+CASES = [(f, dt) for f in FAMILIES for dt in stability.DTYPES]
 
 
 @pytest.mark.parametrize("family,dtype", CASES)
