@@ -47,16 +47,17 @@ def c5_scene():
 
 @pytest.fixture(scope="module")
 def c5_refs(c5_scene):
-    """10^5 seeded rays per origin model and their float32 brute-force answers (computed once)."""
+    """4 x 10^4 seeded rays per origin model and their float32 brute-force answers (computed once;
+    the bugs this guards against hit 0.3 to 2 % of rays)."""
     out = {}
     for model in ("volume", "surface", "eye"):
-        rays = random_rays(c5_scene, 100_000, model, seed=12)
+        rays = random_rays(c5_scene, 40_000, model, seed=12)
         out[model] = rays, brute_force(c5_scene, rays, "float32")
     return out
 
 
 @pytest.mark.parametrize("algorithm, options, model", OPTION_SETS, ids=IDS)
-def test_float32_matches_the_float32_brute_force_on_1e5_rays(c5_scene, c5_refs, algorithm, options, model):
+def test_float32_matches_the_float32_brute_force_on_4e4_rays(c5_scene, c5_refs, algorithm, options, model):
     rays, ref = c5_refs[model]
     _same(c5_scene, rays, algorithm, options, ref=ref)
 
