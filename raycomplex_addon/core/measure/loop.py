@@ -1,16 +1,25 @@
-"""One measurement: build an algorithm on a scene, shoot rays, and summarise the counters.
+"""The measure loop: shoot rays at a built structure in blocks and summarise the counters.
 
-The record is the stable interface of ``scripts/sweep.py -- measure --format json``: the keys in
-:data:`RECORD_KEYS` are always present.  Means come with 95 % half-widths from :mod:`stats`.
+:func:`measure_steps` is the one loop (the CLI, the sweep runner, the Blender layer, the peers
+benchmark and the worst-case report step it): rays come in the prefix-stable blocks of
+:mod:`..model.rays`, N_I, steps, hits and t accumulate per ray, and after every ``batch`` rays the
+relative 95 % half-width of N_I (batch means, :func:`.stats.mean_ci`) is checked against
+``target_ci``; a time cap and a cancel flag stop it between sub-batches.  It yields a :class:`Step`
+after every sub-batch and returns a :class:`Tally`.  :func:`measure` runs it to the end and returns
+the record, the stable interface of ``scripts/sweep.py -- measure --format json``
+(:data:`RECORD_KEYS` always present).  Invariant: every number but the timings depends on the
+scene, the structure, the origin model and the seed only, never on the block or sub-batch sizes.
 """
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
 
 import numpy as np
 
-from ..accelerator import build
-from ..model.rays import random_rays
+from ..accelerator import ALGORITHMS, Accelerator, build
+from ..model.rays import BLOCK, Rays, random_rays, ray_block
 from ..model.scene import Scene, poisson_scene
 from .stats import mean_ci
 
@@ -18,45 +27,196 @@ RECORD_KEYS = ("algorithm", "options", "origins", "c", "rho", "r", "n", "rays", 
                "steps_mean", "hit_rate", "memory_bytes", "build_s", "query_s", "rays_per_s")
 
 
+@dataclass
+class Step:
+    """Where a measurement stands: ``done`` of at most ``total`` rays, ``query_s`` [s] so far, and the
+    relative half-width of N_I at the last check (None before the first)."""
+
+    done: int
+    total: int
+    query_s: float
+    rel_hw: float | None
+
+    @property
+    def fraction(self) -> float:
+        return self.done / self.total if self.total else 1.0
+
+
+@dataclass
+class Tally:
+    """What a measurement shot: per-ray ``tests`` (N_I), ``steps``, ``index`` (-1: miss) and ``t`` of the
+    ``rays`` rays shot, ``query_s`` [s], ``shoots`` (intersect calls), the ``trajectory`` [rays,
+    relative half-width, query s] at each check, and why it stopped early (``time_capped``, ``cancelled``)."""
+
+    tests: np.ndarray
+    steps: np.ndarray
+    index: np.ndarray
+    t: np.ndarray
+    query_s: float = 0.0
+    shoots: int = 0
+    trajectory: list = field(default_factory=list)
+    time_capped: bool = False
+    cancelled: bool = False
+
+    @property
+    def rays(self) -> int:
+        return int(self.tests.size)
+
+
+def ray_span(scene: Scene, model: str, seed: int, a: int, b: int, eye=None, blocks: dict | None = None,
+             limit: int | None = None) -> Rays:
+    """Rays ``a`` to ``b`` of :func:`..model.rays.random_rays` (the same rays), drawn block by block;
+    ``blocks`` keeps the last block drawn (rays are consumed in order); no block is drawn beyond ray
+    ``limit`` (blocks are prefix-stable, so this changes no ray)."""
+    blocks = {} if blocks is None else blocks
+    parts = []
+    for blk in range(a // BLOCK, (b - 1) // BLOCK + 1):
+        if blk not in blocks:
+            blocks.clear()
+            size = BLOCK if limit is None else min(BLOCK, max(limit, b) - blk * BLOCK)
+            blocks[blk] = ray_block(scene, model, seed, blk, eye, size)
+        lo, hi = max(a - blk * BLOCK, 0), min(b - blk * BLOCK, BLOCK)
+        parts.append(blocks[blk][lo:hi])
+    if len(parts) == 1:
+        return parts[0]
+    return Rays(np.concatenate([p.origins for p in parts]), np.concatenate([p.directions for p in parts]),
+                np.concatenate([p.origin_sphere for p in parts]), model, parts[0].eye)
+
+
+def measure_steps(acc: Accelerator, scene: Scene, *, origins: str, seed: int, count: int, target_ci: float | None = None,
+                  max_count: int | None = None, batch: int | None = BLOCK, max_seconds: float | None = None,
+                  step_s: float | None = None, eye=None, cancel: Callable[[], bool] | None = None,
+                  started: float | None = None, source: Callable[[int, int], Rays] | None = None
+                  ) -> Iterator[Step]:
+    """Shoot rays of model ``origins`` (seed ``seed``; ``source(a, b)`` instead gives rays a to b)
+    at ``acc``: ``count`` rays, or with ``target_ci`` up to ``max_count`` rays, stopping after the
+    first check (every ``batch`` rays) whose relative half-width of N_I is at most ``target_ci``;
+    or after the sub-batch passing ``max_seconds`` of wall time since ``started`` (``time_capped``);
+    or when ``cancel()`` is true before a sub-batch.  Sub-batches: whole batches, or sized to take
+    about ``step_s`` seconds (or a twentieth of the cap).  Yields a :class:`Step` per sub-batch
+    (none after the one meeting the target); returns the :class:`Tally` (StopIteration.value)."""
+    wall0 = time.perf_counter() if started is None else started
+    total = int(max_count if target_ci else count)
+    batch = int(batch or BLOCK)
+    blocks: dict[int, Rays] = {}
+    shoot = source or (lambda a, b: ray_span(scene, origins, seed, a, b, eye, blocks, total))
+    tests, steps, index, t = (np.zeros(total, np.int64), np.zeros(total, np.int64), np.zeros(total, np.int64),
+                              np.zeros(total))
+    tally = Tally(tests, steps, index, t)
+    done, rel = 0, None
+    sub = batch if step_s is None and max_seconds is None else min(batch, 1024 if step_s else 64)
+    next_check = min(batch, total)
+
+    def check():
+        mean, hw = mean_ci(tests[:done])
+        r = hw / mean if mean > 0 else float("inf")
+        tally.trajectory.append([done, r, tally.query_s])
+        return r
+
+    while done < total:
+        if cancel is not None and cancel():
+            tally.cancelled = True
+            break
+        k = min(sub, next_check - done)
+        rays = shoot(done, done + k)
+        t0 = time.perf_counter()
+        hits = acc.intersect(rays)
+        dt = time.perf_counter() - t0
+        tally.query_s += dt
+        tally.shoots += 1
+        sl = slice(done, done + k)
+        tests[sl], steps[sl], index[sl], t[sl] = hits.tests, hits.steps, hits.index, hits.t
+        done += k
+        if step_s is not None and dt > 0:
+            sub = int(min(batch, max(256, k * step_s / dt)))
+        elif max_seconds is not None and dt > 0:
+            sub = int(min(batch, max(256, k * (max_seconds / 20) / dt)))
+        if max_seconds is not None and time.perf_counter() - wall0 >= max_seconds and done < total:
+            tally.time_capped = True
+            if not tally.trajectory or tally.trajectory[-1][0] != done:
+                rel = check()
+            yield Step(done, total, tally.query_s, rel)
+            break
+        if done == next_check:
+            rel = check()
+            if target_ci and rel <= target_ci:
+                break
+            next_check = min(next_check + batch, total)
+        yield Step(done, total, tally.query_s, rel)
+    tally.tests, tally.steps, tally.index, tally.t = tests[:done], steps[:done], index[:done], t[:done]
+    return tally
+
+
+def run(steps: Iterator[Step]) -> Tally:
+    """Step a :func:`measure_steps` generator to its end; its :class:`Tally`."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as stop:
+            return stop.value
+
+
+def eye_options(algorithm: str, scene: Scene, origins: str | None, eye, options: dict) -> tuple[str, object, dict]:
+    """The origin model (the algorithm's default when None), the eye of the rays (validated; the
+    cube's centre by default) and the options with an eye-built algorithm's ``eye`` set to it."""
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(sorted(ALGORITHMS))}")
+    model = origins or ALGORITHMS[algorithm].DEFAULT_ORIGINS
+    eye_pt = random_rays(scene, 0, model, eye=eye).eye  # validates the model and the eye, draws nothing
+    options = dict(options)
+    if model == "eye" and "eye" in ALGORITHMS[algorithm].all_options() and options.get("eye") is None:
+        options["eye"] = tuple(eye_pt.tolist())
+    return model, eye_pt, options
+
+
 def measure(algorithm: str, scene: Scene, *, rays: int, origins: str | None = None, seed: int = 0, eye=None,
             **options) -> dict:
     """Build ``algorithm`` on ``scene``, shoot ``rays`` rays of origin model ``origins`` (the
     algorithm's default when None) and return the record (see :data:`RECORD_KEYS`)."""
-    from ..accelerator import ALGORITHMS
-
-    if algorithm not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(sorted(ALGORITHMS))}")
-    model = origins or ALGORITHMS[algorithm].DEFAULT_ORIGINS
-    batch = random_rays(scene, rays, model, seed=seed, eye=eye)
-    if model == "eye" and "eye" in ALGORITHMS[algorithm].all_options() and options.get("eye") is None:
-        options["eye"] = tuple(batch.eye.tolist())
+    model, eye_pt, options = eye_options(algorithm, scene, origins, eye, options)
+    _check_count(rays)
     acc = build(algorithm, scene, **options)
-    start = time.perf_counter()
-    hits = acc.intersect(batch)
-    query_s = time.perf_counter() - start
-    ni_mean, ni_ci = mean_ci(hits.tests)
+    return measure_structure(acc, scene, rays=rays, origins=model, seed=seed, eye=eye_pt)
+
+
+def measure_structure(acc: Accelerator, scene: Scene, *, rays: int, origins: str, seed: int = 0, eye=None) -> dict:
+    """The record of ``rays`` rays shot at a built (e.g. cached) structure, in one block."""
+    tally = run(measure_steps(acc, scene, origins=origins, seed=seed, count=rays, batch=max(rays, 1), eye=eye))
+    return record(acc, scene, origins, seed, tally)
+
+
+def record(acc: Accelerator, scene: Scene, origins: str, seed: int, tally: Tally) -> dict:
+    """The record (:data:`RECORD_KEYS`) of a measurement: means with 95 % half-widths (batch means)."""
+    m = tally.rays
+    ni_mean, ni_ci = mean_ci(tally.tests)
     radii = scene.model.get("radii", sorted(set(scene.radii.tolist()))[:8])
+    q = tally.query_s
     return {
-        "algorithm": algorithm,
+        "algorithm": acc.name,
         "options": dict(acc.options),
-        "origins": model,
+        "origins": origins,
         "c": scene.c if scene.model.get("kind") != "poisson" else scene.model["c"],
         "rho": scene.rho,
         "r": radii[0] if len(radii) == 1 else radii,
         "proportions": scene.model.get("proportions"),
         "count": scene.model.get("count"),
         "n": scene.n,
-        "rays": len(batch),
+        "rays": m,
         "seed": seed,
         "N_I_mean": ni_mean,
         "N_I_ci95": ni_ci,
-        "steps_mean": float(hits.steps.mean()) if len(batch) else float("nan"),
-        "hit_rate": float(np.mean(hits.index >= 0)) if len(batch) else float("nan"),
+        "steps_mean": float(tally.steps.mean()) if m else float("nan"),
+        "hit_rate": float(np.mean(tally.index >= 0)) if m else float("nan"),
         "memory_bytes": acc.memory_bytes,
         "build_s": acc.build_s,
-        "query_s": query_s,
-        "rays_per_s": len(batch) / query_s if query_s > 0 else float("inf"),
+        "query_s": q,
+        "rays_per_s": m / q if q > 0 else (float("inf") if m else 0.0),
     }
+
+
+def _check_count(m) -> None:
+    if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
+        raise ValueError(f"ray count must be a non-negative integer, got {m!r}")
 
 
 def measure_poisson(algorithm: str, *, c: float, n: int, rays: int, seed: int = 0, r: float = 1.0, radii=None,
