@@ -17,7 +17,7 @@ import os
 import platform
 import sys
 import time
-from collections import Counter, OrderedDict
+from collections import Counter
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Callable, Iterable, Iterator
@@ -25,8 +25,10 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from ..accelerator import ALGORITHMS, MemoryLimitError
-from ..model.rays import BLOCK, Rays, ray_block
+from ..model.rays import ray_block
 from ..model.scene import Scene, poisson_scene
+from ..measure.cache import Cache
+from ..measure.loop import measure_steps, run
 from ..measure.stats import mean_ci
 from ..model.worst_case_scenes import worst_case_scene
 from .spec import EXECUTION_OPTIONS, Cell, canonical, scene_key
@@ -96,8 +98,8 @@ def _commit() -> str | None:
 
 
 class Runner:
-    """Measures cells, keeping scenes and structures in an LRU cache (``max_structures`` entries,
-    ``cache_bytes`` of structure memory at most).  ``workers`` overrides the accelerators'
+    """Measures cells, keeping scenes and structures in an LRU :class:`..measure.cache.Cache`
+    (``max_structures`` entries, ``cache_bytes`` of structure memory at most).  ``workers`` overrides the accelerators'
     ``workers`` option unless a cell sets it (1 inside a process pool)."""
 
     def __init__(self, *, max_structures: int = 6, cache_bytes: int = 1 << 30, max_scenes: int = 3,
@@ -105,30 +107,26 @@ class Runner:
         self.max_structures, self.cache_bytes, self.max_scenes = max_structures, cache_bytes, max_scenes
         self.workers = workers
         self.context = dict(context or {})  # provenance of the spec: path, name, sha256, text
-        self._scenes: OrderedDict[str, Scene] = OrderedDict()
-        self._structures: OrderedDict[str, object] = OrderedDict()
-        self.scene_builds = 0
-        self.structure_builds: Counter = Counter()
+        self.cache = Cache({"scene": max_scenes, "structure": max_structures}, max_bytes={"structure": cache_bytes})
         self.shoots: Counter = Counter()
         self.rays_shot: Counter = Counter()
         self._env = None
 
     # -- caches ----------------------------------------------------------------------------------
+    @property
+    def scene_builds(self) -> int:
+        return self.cache.counters["scene"]
+
+    @property
+    def structure_builds(self) -> Counter:
+        return Counter({k[6:]: v for k, v in self.cache.counters.items() if k.startswith("build:")})
+
     def counters(self) -> dict:
         return {"scene_builds": self.scene_builds, "structure_builds": dict(self.structure_builds),
                 "shoots": dict(self.shoots), "rays_shot": dict(self.rays_shot)}
 
     def scene(self, sc: dict) -> Scene:
-        key = scene_key(sc)
-        if key in self._scenes:
-            self._scenes.move_to_end(key)
-            return self._scenes[key]
-        scene = make_scene(sc)
-        self.scene_builds += 1
-        self._scenes[key] = scene
-        while len(self._scenes) > self.max_scenes:
-            self._scenes.popitem(last=False)
-        return scene
+        return self.cache.scene(scene_key(sc), lambda: make_scene(sc))
 
     def resolved_options(self, cell: Cell, scene: Scene) -> dict:
         opts = dict(cell.options)
@@ -142,26 +140,10 @@ class Runner:
     def structure(self, algorithm: str, sc: dict, scene: Scene, opts: dict):
         """The structure of ``algorithm`` with ``opts`` on scene ``sc``: cached, else built (and
         counted).  Returns (structure, built_now)."""
-        key = canonical({"scene": scene_key(sc), "algorithm": algorithm,
-                         "options": {k: v for k, v in opts.items() if k != "workers"}})
-        if key in self._structures:
-            self._structures.move_to_end(key)
-            acc = self._structures[key]
-            if "workers" in opts:
-                acc.options["workers"] = opts["workers"]
-            return acc, False
-        build_opts = {k: (tuple(v) if isinstance(v, list) else v) for k, v in opts.items()}
-        acc = ALGORITHMS[algorithm](scene, **build_opts)
-        self.structure_builds[algorithm] += 1
-        self._structures[key] = acc
-        while len(self._structures) > 1 and (len(self._structures) > self.max_structures or
-                                              sum(a.memory_bytes for a in self._structures.values()) > self.cache_bytes):
-            self._structures.popitem(last=False)
-        return acc, True
+        return self.cache.structure(scene_key(sc), algorithm, scene, opts)
 
     def clear(self) -> None:
-        self._scenes.clear()
-        self._structures.clear()
+        self.cache.clear()
 
     # -- one cell --------------------------------------------------------------------------------
     def cell_steps(self, cell: Cell, step_s: float | None = None) -> Iterator[float]:
@@ -169,8 +151,9 @@ class Runner:
         after each sub-batch of rays; its return value (StopIteration.value) is the row.
         ``step_s``: target seconds per step (None: whole batches).
 
-        The scene and structure come from the cache; rays come in the fixed blocks of :mod:`rays` (from the
-        cell's seed), so N_I does not depend on the sub-batch sizes.  The cell stops at ``rays.count``, or,
+        The scene and structure come from the cache (:mod:`..measure.cache`), the rays and counters from
+        :func:`..measure.loop.measure_steps` (blocks of :mod:`rays` from the cell's seed, so N_I does not
+        depend on the sub-batch sizes).  The cell stops at ``rays.count``, or,
         with ``target_ci``, after the first batch whose relative 95 % half-width of N_I (batch means) is at
         most the target (at ``max_count`` rays at most), or after the sub-batch passing ``max_seconds`` of
         wall time (``time_capped``).  The row holds N_I, steps, hit rate, memory [bytes], build and query [s],
@@ -186,61 +169,26 @@ class Runner:
             return failed_row(cell, str(exc), started, self.context)
         yield 0.0
         ry, metrics = cell.rays, cell.metrics
-        target = ry.get("target_ci")
-        total = int(ry["max_count"] if target else ry["count"])
-        batch = int(ry.get("batch") or BLOCK)
         seed = int(cell.scene["seed"])
         eye = opts.get("eye") if ry["origins"] == "eye" else None
-        tests = np.zeros(total, np.int64)
-        steps = np.zeros(total, np.int64) if "steps" in metrics else None
-        index = np.zeros(total, np.int64)
-        t_all = np.zeros(total) if "t_error" in metrics else None
-        blocks: dict[int, Rays] = {}
-        done, query_s, n_shoots, traj, capped = 0, 0.0, 0, [], False
-        cap = ry.get("max_seconds")
-        sub = batch if step_s is None and cap is None else min(batch, 1024 if step_s else 64)
-        next_check = min(batch, total)
-        while done < total:
-            k = min(sub, next_check - done)
-            rays = self._rays(scene, ry["origins"], seed, done, done + k, eye, blocks)
-            t0 = time.perf_counter()
-            hits = acc.intersect(rays)
-            dt = time.perf_counter() - t0
-            query_s += dt
-            n_shoots += 1
-            sl = slice(done, done + k)
-            tests[sl], index[sl] = hits.tests, hits.index
-            if steps is not None:
-                steps[sl] = hits.steps
-            if t_all is not None:
-                t_all[sl] = hits.t
-            done += k
-            if step_s is not None and dt > 0:
-                sub = int(min(batch, max(256, k * step_s / dt)))
-            elif cap is not None and dt > 0:
-                sub = int(min(batch, max(256, k * (cap / 20) / dt)))
-            if cap is not None and time.perf_counter() - wall0 >= cap and done < total:
-                capped = True
-                if not traj or traj[-1][0] != done:
-                    mean, hw = mean_ci(tests[:done])
-                    traj.append([done, hw / mean if mean > 0 else float("inf"), query_s])
-                yield done / total
+        target = ry.get("target_ci")
+        steps_gen = measure_steps(acc, scene, origins=ry["origins"], seed=seed, count=ry.get("count"),
+                                  target_ci=target, max_count=ry.get("max_count"), batch=ry.get("batch"),
+                                  max_seconds=ry.get("max_seconds"), step_s=step_s, eye=eye, started=wall0)
+        while True:
+            try:
+                yield next(steps_gen).fraction
+            except StopIteration as stop:
+                tally = stop.value
                 break
-            if done == next_check:
-                mean, hw = mean_ci(tests[:done])
-                rel = hw / mean if mean > 0 else float("inf")
-                traj.append([done, rel, query_s])
-                if target and rel <= target:
-                    break
-                next_check = min(next_check + batch, total)
-            yield done / total
+        done, query_s, n_shoots = tally.rays, tally.query_s, tally.shoots
         self.shoots[cell.algorithm] += n_shoots
         self.rays_shot[cell.algorithm] += done
-        row = self._row(cell, scene, acc, opts, built, before, started, wall0, done, tests[:done],
-                        None if steps is None else steps[:done], index[:done], query_s, n_shoots, traj)
-        row["time_capped"] = capped
+        row = self._row(cell, scene, acc, opts, built, before, started, wall0, done, tally.tests,
+                        tally.steps if "steps" in metrics else None, tally.index, query_s, n_shoots, tally.trajectory)
+        row["time_capped"] = tally.time_capped
         if "t_error" in metrics:
-            row.update(self._t_error(cell, scene, acc, opts, seed, eye, done, t_all[:done], index[:done], query_s))
+            row.update(self._t_error(cell, scene, acc, opts, seed, eye, done, tally.t, tally.index, query_s))
         if "theory" in metrics:
             row.update(_theory(scene, cell))
         row["counters"]["after"] = self.counters()
@@ -254,19 +202,6 @@ class Runner:
                 next(gen)
             except StopIteration as stop:
                 return stop.value
-
-    def _rays(self, scene, model, seed, a, b, eye, blocks) -> Rays:
-        parts = []
-        for blk in range(a // BLOCK, (b - 1) // BLOCK + 1):
-            if blk not in blocks:
-                blocks.clear()  # rays are consumed in order: keep one block
-                blocks[blk] = ray_block(scene, model, seed, blk, eye)
-            lo, hi = max(a - blk * BLOCK, 0), min(b - blk * BLOCK, BLOCK)
-            parts.append(blocks[blk][lo:hi])
-        if len(parts) == 1:
-            return parts[0]
-        return Rays(np.concatenate([p.origins for p in parts]), np.concatenate([p.directions for p in parts]),
-                    np.concatenate([p.origin_sphere for p in parts]), model, parts[0].eye)
 
     def _row(self, cell, scene, acc, opts, built, before, started, wall0, m, tests, steps, index, query_s,
              n_shoots, traj) -> dict:
@@ -329,14 +264,11 @@ class Runner:
             return {"t_error_max": 0.0, "t_error_rel_max": 0.0, "index_mismatches": 0, "reference_rays_per_s": None}
         ref_opts = dict(opts, dtype="float64")
         ref, _ = self.structure(cell.algorithm, cell.scene, scene, ref_opts)
-        blocks: dict[int, Rays] = {}
-        t0 = time.perf_counter()
-        parts = [ref.intersect(self._rays(scene, cell.rays["origins"], seed, a, min(a + BLOCK, m), eye, blocks))
-                 for a in range(0, m, BLOCK)]
-        ref_s = time.perf_counter() - t0
-        self.shoots[cell.algorithm] += len(parts)
-        rt = np.concatenate([p.t for p in parts]) if parts else np.zeros(0)
-        ri = np.concatenate([p.index for p in parts]) if parts else np.zeros(0, np.int64)
+        # the same rays, in whole blocks (the reference's timing is its own)
+        tally = run(measure_steps(ref, scene, origins=cell.rays["origins"], seed=seed, count=m, eye=eye))
+        ref_s = tally.query_s
+        self.shoots[cell.algorithm] += tally.shoots
+        rt, ri = tally.t, tally.index
         same = (ri == index) & np.isfinite(rt) & np.isfinite(t)
         err = np.abs(t[same] - rt[same])
         return {"t_error_max": float(err.max()) if err.size else 0.0,
