@@ -357,6 +357,7 @@ def exact_stage(context, rays: int, seed: int = 0) -> dict:
     from mathutils.bvhtree import BVHTree
 
     from ..core import random_rays
+    from ..core.measure.loop import measure_steps, run
 
     scene = context.scene
     spec, sc = core_scene(scene)
@@ -365,7 +366,8 @@ def exact_stage(context, rays: int, seed: int = 0) -> dict:
     names = json.loads(sb.spheres_of_scene(scene)["objects"])
     batch = random_rays(sc, rays, "volume", seed=seed)
     acc = engine.structure(spec, "naive", {}, rebuild_user(scene, spec))
-    hits = acc.intersect(batch)
+    hits = run(measure_steps(acc, sc, origins="volume", seed=seed, count=rays, batch=max(rays, 1),
+                             source=lambda a, b: batch[a:b]))
     depsgraph = context.evaluated_depsgraph_get()
     trees = {}
     real = 0
@@ -387,24 +389,22 @@ def exact_stage(context, rays: int, seed: int = 0) -> dict:
             real += loc is not None
     k = int(sphere_hits.size)
     return {"rays": rays, "sphere_hits": k, "real_hits": int(real), "fraction": (real / k) if k else float("nan"),
-            "N_I_mean": float(hits.tests.mean())}
+            "N_I_mean": float(hits.tests.mean()) if rays else float("nan")}
 
 
 # --------------------------------------------------------------------------- measurements
-def measure(context, rays: int, seed: int = 0, label: str = "") -> list[dict]:
-    """Each selected algorithm on the current scene with ``rays`` rays of its default origin model:
-    the same record as ``scripts/sweep.py -- measure`` (:func:`..core.measure.loop.measure`)."""
-    from ..core.measure.loop import measure as core_measure
-
+def measure(context, rays: int, seed: int = 0, label: str = "", names=None, origins: str | None = None) -> list[dict]:
+    """Each algorithm (``names``, default the selected ones) on the current scene with ``rays`` rays
+    of ``origins`` (default: each algorithm's own model), one results row each: the record of
+    ``scripts/sweep.py -- measure`` (:func:`.engine.measure`, structures from the cache); a
+    ``label`` is put in the rows' records too."""
     scene = context.scene
     s = scene.raycomplex
-    spec, sc = core_scene(scene)
-    out = []
-    for name in engine.algorithm_names(s):
-        rec = core_measure(name, sc, rays=rays, seed=seed, **engine.algorithm_options(s, name))
-        add_row(s, rec, label or spec.get("kind", ""))
-        out.append(rec)
-    return out
+    spec = current_spec(scene)
+    recs = engine.measure(spec, s, rays, seed, names, origins, rebuild_user(scene, spec))
+    for rec in recs:
+        add_row(s, dict(rec, label=label) if label else rec, label or spec.get("kind", ""))
+    return recs
 
 
 def add_row(settings, rec: dict, label: str = "") -> None:

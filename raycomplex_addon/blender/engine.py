@@ -15,7 +15,9 @@ import time
 
 import numpy as np
 
-from ..core import ALGORITHMS, build, make_rays, poisson_scene, random_rays, user_scene
+from ..core import ALGORITHMS, make_rays, poisson_scene, random_rays, user_scene
+from ..core.measure import loop
+from ..core.measure.loop import check_count, eye_options
 from ..core.model.worst_case_scenes import worst_case_scene
 from .cache import CACHE, key
 
@@ -120,8 +122,41 @@ def algorithm_options(settings, name: str, eye=None) -> dict:
 def structure(spec: dict, name: str, options: dict, rebuild=None):
     """The built algorithm (cached by scene spec, algorithm and options)."""
     scene = scene_from_spec(spec, rebuild)
-    k = key({"scene": spec, "algorithm": name, "options": options})
-    return CACHE.get("structure", k, lambda: build(name, scene, **options), f"build:{name}")
+    return CACHE.structure(key(spec), name, scene, options)[0]
+
+
+# --------------------------------------------------------------------------- measurements
+def measure_steps(spec: dict, settings, rays: int, seed: int = 0, names=None, origins: str | None = None,
+                  rebuild=None):
+    """Each algorithm (``names``, default the settings' selection) on the spec's scene with ``rays``
+    rays of ``origins`` (each algorithm's default when None), the structure from the cache: a
+    generator yielding (algorithm, :class:`..core.measure.loop.Step`) per sub-batch, returning the
+    records of ``scripts/sweep.py -- measure`` (same numbers)."""
+    scene = scene_from_spec(spec, rebuild)
+    check_count(rays)
+    out = []
+    for name in (algorithm_names(settings) if names is None else names):
+        model, eye, options = eye_options(name, scene, origins, None, algorithm_options(settings, name))
+        acc = structure(spec, name, options, rebuild)
+        gen = loop.measure_steps(acc, scene, origins=model, seed=seed, count=rays, batch=max(rays, 1), eye=eye)
+        while True:
+            try:
+                yield name, next(gen)
+            except StopIteration as stop:
+                out.append(loop.record(acc, scene, model, seed, stop.value))
+                break
+    return out
+
+
+def measure(spec: dict, settings, rays: int, seed: int = 0, names=None, origins: str | None = None,
+            rebuild=None) -> list[dict]:
+    """:func:`measure_steps` run to its end: one record per algorithm."""
+    gen = measure_steps(spec, settings, rays, seed, names, origins, rebuild)
+    while True:
+        try:
+            next(gen)
+        except StopIteration as stop:
+            return stop.value
 
 
 # --------------------------------------------------------------------------- rays and shots

@@ -47,16 +47,7 @@ def _poisson(s, n, c, seed=1):
 
 
 def _measure(context, names, rays, label, seed=1, origins=None):
-    from ..core.measure.loop import measure
-
-    s = context.scene.raycomplex
-    _, sc = actions.core_scene(context.scene)
-    out = []
-    for name in names:
-        rec = measure(name, sc, rays=rays, seed=seed, origins=origins, **engine.algorithm_options(s, name))
-        actions.add_row(s, dict(rec, label=label), label)
-        out.append(rec)
-    return out
+    return actions.measure(context, rays, seed, label, names=names, origins=origins)
 
 
 def _given_ray(s, origin, direction):

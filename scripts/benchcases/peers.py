@@ -45,6 +45,7 @@ import numpy as np
 
 from raycomplex_addon.core import ALGORITHMS, build, poisson_scene, random_rays
 from raycomplex_addon.core.geometry.tessellate import sphere_of, tessellate, triangles_per_sphere
+from raycomplex_addon.core.measure.loop import measure_steps, run
 
 ROOT = Path(__file__).resolve().parents[2]
 NAIVE_PAIRS = 5e8          # default naive reference budget: rays x spheres
@@ -145,9 +146,21 @@ def skipped(name: str, reason: str, base: dict) -> dict:
 
 
 # --------------------------------------------------------------------------- contestants
+def shoot_best_of(acc, rays, repeat: int):
+    """The measure loop over the given rays in one block, ``repeat`` times: the tally (counters and
+    answers, the same each time) with the best query seconds."""
+    best = None
+    for _ in range(max(1, repeat)):
+        tally = run(measure_steps(acc, acc.scene, origins=rays.model, seed=0, count=len(rays), batch=max(len(rays), 1),
+                                  source=lambda a, b: rays[a:b]))
+        if best is None or tally.query_s < best.query_s:
+            best = tally
+    return best, best.query_s
+
+
 def run_project(name: str, scene, rays, repeat: int) -> dict:
     acc = build(name, scene)
-    hits, sec = best_of(repeat, lambda: acc.intersect(rays))
+    hits, sec = shoot_best_of(acc, rays, repeat)
     m = len(rays)
     return {"algorithm": name, "origins": rays.model, "rays": m, "rays_per_s": m / sec, "query_s": sec,
             "tests_per_s": float(hits.tests.sum()) / sec, "N_I_mean": float(hits.tests.mean()) if m else None,
@@ -264,7 +277,7 @@ def one_run(args, n: int, c: float, m: int) -> list[dict]:
         if model not in refs:
             rays = batch(model)[:k]
             acc = build("naive", scene)
-            hits, sec = best_of(1, lambda: acc.intersect(rays))
+            hits, sec = shoot_best_of(acc, rays, 1)
             refs[model] = (hits.index, {"algorithm": "naive", "origins": model, "rays": k, "rays_per_s": k / sec,
                                         "query_s": sec, "tests_per_s": float(hits.tests.sum()) / sec,
                                         "N_I_mean": float(hits.tests.mean()), "hit_rate": float(np.mean(hits.index >= 0)),

@@ -174,13 +174,14 @@ def measure(algorithm: str, scene: Scene, *, rays: int, origins: str | None = No
     """Build ``algorithm`` on ``scene``, shoot ``rays`` rays of origin model ``origins`` (the
     algorithm's default when None) and return the record (see :data:`RECORD_KEYS`)."""
     model, eye_pt, options = eye_options(algorithm, scene, origins, eye, options)
-    _check_count(rays)
+    check_count(rays)
     acc = build(algorithm, scene, **options)
     return measure_structure(acc, scene, rays=rays, origins=model, seed=seed, eye=eye_pt)
 
 
 def measure_structure(acc: Accelerator, scene: Scene, *, rays: int, origins: str, seed: int = 0, eye=None) -> dict:
     """The record of ``rays`` rays shot at a built (e.g. cached) structure, in one block."""
+    check_count(rays)
     tally = run(measure_steps(acc, scene, origins=origins, seed=seed, count=rays, batch=max(rays, 1), eye=eye))
     return record(acc, scene, origins, seed, tally)
 
@@ -214,7 +215,8 @@ def record(acc: Accelerator, scene: Scene, origins: str, seed: int, tally: Tally
     }
 
 
-def _check_count(m) -> None:
+def check_count(m) -> None:
+    """A ray count is a non-negative integer (the message of :func:`..model.rays.random_rays`)."""
     if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
         raise ValueError(f"ray count must be a non-negative integer, got {m!r}")
 

@@ -97,7 +97,8 @@ def measure_2d(ns, rays: int, log=print) -> list[dict]:
 
 def measure_core(ns, ns_worst, rays: int, log=print) -> list[dict]:
     """The core's 3D grid and provocative algorithms on Poisson and worst-case sphere scenes."""
-    from .. import build, poisson_scene, random_rays
+    from .. import build, poisson_scene
+    from ..measure.loop import eye_options, measure_steps, run
     from ..model.worst_case_scenes import packed_scene
 
     recs = []
@@ -106,12 +107,11 @@ def measure_core(ns, ns_worst, rays: int, log=print) -> list[dict]:
         for n in sizes:
             scene = make(n)
             for alg, model in (("grid", "volume"), ("provocative", "eye")):
-                rr = random_rays(scene, rays, model, seed=1)
-                opts = {"eye": tuple(rr.eye.tolist())} if model == "eye" else {}
+                model, eye, opts = eye_options(alg, scene, model, None, {})
                 acc = build(alg, scene, **opts)
-                hits, sec = _timed(lambda: acc.intersect(rr))
+                hits = run(measure_steps(acc, scene, origins=model, seed=1, count=rays, batch=max(rays, 1), eye=eye))
                 rec = {"dim": 3, "scene": scene_name, "algorithm": f"{alg} 3D (core)", "n": n, "rays": rays,
-                       "query_us": 1e6 * sec / rays, "memory_bytes": acc.memory_bytes, "build_s": acc.build_s,
+                       "query_us": 1e6 * hits.query_s / rays, "memory_bytes": acc.memory_bytes, "build_s": acc.build_s,
                        "N_I_mean": float(hits.tests.mean())}
                 recs.append(rec)
                 log(f"  3D {scene_name:15s} {alg:18s} n={n:6d} query {rec['query_us']:8.2f} us  memory "
