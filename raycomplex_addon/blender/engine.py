@@ -151,12 +151,7 @@ def measure_steps(spec: dict, settings, rays: int, seed: int = 0, names=None, or
 def measure(spec: dict, settings, rays: int, seed: int = 0, names=None, origins: str | None = None,
             rebuild=None) -> list[dict]:
     """:func:`measure_steps` run to its end: one record per algorithm."""
-    gen = measure_steps(spec, settings, rays, seed, names, origins, rebuild)
-    while True:
-        try:
-            next(gen)
-        except StopIteration as stop:
-            return stop.value
+    return loop.run(measure_steps(spec, settings, rays, seed, names, origins, rebuild))
 
 
 # --------------------------------------------------------------------------- rays and shots

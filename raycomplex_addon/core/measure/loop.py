@@ -147,8 +147,9 @@ def measure_steps(acc: Accelerator, scene: Scene, *, origins: str, seed: int, co
     return tally
 
 
-def run(steps: Iterator[Step]) -> Tally:
-    """Step a :func:`measure_steps` generator to its end; its :class:`Tally`."""
+def run(steps: Iterator):
+    """Step a generator to its end and return its return value (a :func:`measure_steps` generator:
+    its :class:`Tally`)."""
     while True:
         try:
             next(steps)

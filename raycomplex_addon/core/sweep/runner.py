@@ -196,12 +196,7 @@ class Runner:
 
     def measure(self, cell: Cell) -> dict:
         """Run ``cell`` to the end (no stepping) and return its row."""
-        gen = self.cell_steps(cell)
-        while True:
-            try:
-                next(gen)
-            except StopIteration as stop:
-                return stop.value
+        return run(self.cell_steps(cell))
 
     def _row(self, cell, scene, acc, opts, built, before, started, wall0, m, tests, steps, index, query_s,
              n_shoots, traj) -> dict:
