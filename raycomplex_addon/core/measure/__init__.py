@@ -1,1 +1,1 @@
-"""Measuring an algorithm: the measure loop (:mod:`.loop`) and its statistics (:mod:`.stats`)."""
+"""Measuring an algorithm: the measure loop (:mod:`.loop`), the structure cache (:mod:`.cache`) and the statistics (:mod:`.stats`)."""
