@@ -23,7 +23,7 @@ import numpy as np
 
 from . import memory
 from .memory import MemoryLimitError
-from .model.rays import ORIGIN_MODELS, Rays
+from .model.rays import ORIGIN_MODELS, Rays, make_rays
 from .model.scene import Scene
 
 ALGORITHMS: dict[str, type["Accelerator"]] = {}
@@ -250,11 +250,13 @@ class Trace:
 
     ``kind`` names the regions: ``"cells"`` (grid: flat cell ids), ``"nodes"`` (octree: node ids),
     ``"sites"`` (Voronoi: the cells walked, by site), ``"order"`` (provocative: one step per sphere
-    tested, in test order), ``"lists"`` (ray coherence / classification: the lists used, one per leg).
+    tested, in test order), ``"lists"`` (ray coherence / classification: the lists used, one per leg),
+    ``"scene"`` (naive: one region, every sphere).
     ``regions[k]`` is the k-th region visited and ``tested[k]`` the spheres tested there, counted as
     N_I; ``boxes`` (k, 2, 3) the regions' [lo, hi] corners in world coordinates where regions are
-    boxes (grid, octree), else None.  Invariants, tested per algorithm: ``tests`` and ``steps`` equal
-    the ray's :class:`Hits` counters, and ``index``/``t`` its answer."""
+    boxes (grid, octree), else None; ``hit_t`` where reported (provocative), parallel to ``tested``,
+    the hit distance of each tested sphere (inf: missed).  Invariants, tested per algorithm: ``tests``
+    and ``steps`` equal the ray's :class:`Hits` counters, and ``index``/``t`` its answer."""
 
     kind: str
     regions: list
@@ -263,6 +265,7 @@ class Trace:
     t: float
     steps: int
     boxes: np.ndarray | None = None
+    hit_t: list | None = None
 
     @property
     def tests(self) -> int:
@@ -384,6 +387,13 @@ class Accelerator(ABC):
         """The path of one ray through the structure (see :class:`Trace`), from the same traversal
         that answers batches; algorithms that report their path override this."""
         raise NotImplementedError(f"{self.name} does not report its path (trace)")
+
+    def _trace_ray(self, origin, direction, origin_sphere: int = -1) -> Rays:
+        """The one-ray block a trace answers: validated and normalised as :func:`make_rays` does for a
+        batch (so the trace of (o, d) and the batch answer for (o, d) see the same bits), then checked."""
+        rays = make_rays(np.asarray(origin, float)[None], np.asarray(direction, float)[None], [origin_sphere])
+        self._check_rays(rays)
+        return rays
 
     def info(self) -> dict:
         return {"algorithm": self.name, "options": dict(self.options), "memory_bytes": self.memory_bytes, "build_s": self.build_s}

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..accelerator import Accelerator, Hits, Option, positive_int, register
+from ..accelerator import Accelerator, Hits, Option, Trace, positive_int, register
 from ..geometry.kernel import candidate_pairs, nearest, pair_hits
 from ..model.rays import Rays
 
@@ -48,3 +48,11 @@ class Naive(Accelerator):
             nearest(ri, t, si, best_t, best_i)
         tests = np.full(m, n, np.int64) - (rays.origin_sphere >= 0)
         return Hits(best_t, best_i, tests, np.zeros(m, np.int64))
+
+    def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
+        """One region, the whole scene: every sphere tested in index order (the origin sphere left
+        out), the answer from :meth:`_intersect` on the one-ray block."""
+        rays = self._trace_ray(origin, direction, origin_sphere)
+        h = self._intersect(rays)
+        tested = np.delete(np.arange(self.scene.n), origin_sphere) if origin_sphere >= 0 else np.arange(self.scene.n)
+        return Trace("scene", ["scene"], [tested], int(h.index[0]), float(h.t[0]), int(h.steps[0]))

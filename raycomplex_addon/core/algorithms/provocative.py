@@ -6,8 +6,9 @@ min_{j >= k} (|c_j - eye| - r_j) > t_best: the rule eqs. 9 and 10 count (the pap
 first intersection found" taken literally returns non-nearest spheres).
 
 Invariants: answers equal the brute force's (ties tested: lowest index wins); N_I is the count of the
-one-ray-at-a-time algorithm, K* = searchsorted(s, t*, "right") over the suffix minima s, although the
-spheres are tested in doubling chunks (extra kernel calls are not counted).  Only rays from the eye
+one-ray-at-a-time algorithm, K* = searchsorted(s, t*, "right") over the suffix minima s, or p + 1 for
+the hit at order position p if more (rounding can put t* a hair below s_p: a ray aimed at a centre),
+although the spheres are tested in doubling chunks (extra kernel calls are not counted).  Only rays from the eye
 are accepted.  Lengths in the scene's unit.  Why the rule, and the proof of the vectorised count:
 docs/algorithms/provocative.md.
 """
@@ -16,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._validate import as_finite_array
-from ..accelerator import Accelerator, Hits, Option, parse_point, positive_int, register
+from ..accelerator import Accelerator, Hits, Option, Trace, parse_point, positive_int, register
 from ..geometry.kernel import candidate_pairs_from_eye, eye_filter_terms, nearest, pair_hits
 from ..model.rays import Rays
 
@@ -66,9 +67,12 @@ class Provocative(Accelerator):
             raise ValueError(f"the provocative algorithm answers rays from its eye {self.eye.tolist()} only; "
                              f"ray {i} starts at {rays.origins[i].tolist()} (use the 'eye' origin model)")
 
-    def _intersect(self, rays: Rays) -> Hits:
+    def _intersect(self, rays: Rays, record: list | None = None) -> Hits:
+        """``record`` (a one-ray block, :meth:`trace`): the loop appends each kernel call's (order
+        positions, hit distances) to it."""
         m, n = len(rays), self.scene.n
         best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+        best_k = np.full(m, -1, np.int64)  # order position of the best hit
         active = np.arange(m)
         s, size = 0, int(self.options["first_chunk"])
         while s < n and active.size:
@@ -83,8 +87,29 @@ class Provocative(Accelerator):
             if own.any():
                 ray, k, sphere = ray[~own], k[~own], sphere[~own]
             t = pair_hits(rays.origins[ray], rays.directions[ray], self._centres[k], self._radii[k], self.dtype)
+            if record is not None:
+                record.append((k, t))
             nearest(ray, t, sphere, best_t, best_i)
+            won = (best_i[ray] == sphere) & (best_t[ray] == t)
+            best_k[ray[won]] = k[won]
             active = active[best_t[active] >= self.suffix_min[e]]
             s, size = e, 2 * size
-        tests = np.searchsorted(self.suffix_min[:n], best_t, side="right").astype(np.int64)
+        tests = np.maximum(np.searchsorted(self.suffix_min[:n], best_t, side="right"), best_k + 1).astype(np.int64)
         return Hits(best_t, best_i, tests, np.zeros(m, np.int64))
+
+    def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
+        """The test order: region k is the k-th sphere tested (``order[k]``, k < N_I), with its hit
+        distance as the kernel computed it in :meth:`_intersect` on the one-ray block (inf: the
+        conservative filter or the kernel found no hit; the origin sphere, counted by N_I, is never
+        put to the kernel)."""
+        rays = self._trace_ray(origin, direction, origin_sphere)
+        calls: list = []
+        h = self._intersect(rays, record=calls)
+        K = int(h.tests[0])
+        dist = np.full(K, np.inf)
+        for k, t in calls:  # every position < K was in a chunk the ray took part in (rule above)
+            first = k < K
+            dist[k[first]] = t[first]
+        spheres = self.order[:K].tolist()
+        return Trace("order", spheres, [[j] for j in spheres], int(h.index[0]), float(h.t[0]), int(h.steps[0]),
+                     hit_t=[[float(x)] for x in dist])

@@ -23,7 +23,7 @@ import threading
 import numpy as np
 
 from .._optional import scipy_spatial
-from ..accelerator import Accelerator, Hits, Option, positive_float, positive_int, register
+from ..accelerator import Accelerator, Hits, Option, Trace, positive_float, positive_int, register
 from ..geometry.direction_cube import all_cells, cell_cones, cell_of
 from .grid import PAD, index_dtype, pow2_cells, stable_argsort
 from ..geometry import frame
@@ -271,7 +271,10 @@ class RayClassification(Accelerator):
         return out
 
     # -- query -----------------------------------------------------------------------------------
-    def _intersect(self, rays: Rays) -> Hits:
+    def _intersect(self, rays: Rays, record: list | None = None) -> Hits:
+        """``record`` (a one-ray block, :meth:`trace`): the query appends one (region, spheres counted
+        in N_I) per leg, region (origin cell, direction cell), or ("scene", every sphere) for a ray
+        beyond the pad's cover (the brute force)."""
         m, sc = len(rays), self.scene
         best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
         tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
@@ -285,6 +288,9 @@ class RayClassification(Accelerator):
             tests[ids] = frame.brute_force(rays.origins, d, rays.origin_sphere, sc.centres, sc.radii, self.ref,
                                            self.dtype, ids, best_t, best_i)
             inbox &= ~far
+            if record is not None:
+                record.append(("scene", np.delete(np.arange(sc.n), rays.origin_sphere[0]) if rays.origin_sphere[0] >= 0
+                               else np.arange(sc.n)))
         idx = np.flatnonzero(inbox)
         s = np.where(t0[idx] > 0, np.maximum(t0[idx] - self.pad, 0.0), 0.0)  # leg starts
         t1 = t1[idx]
@@ -301,14 +307,18 @@ class RayClassification(Accelerator):
             r = row[oc]
             first, end = offsets[r, dc], offsets[r, dc + 1]
             steps[idx] += 1
-            self._scan(rays, idx, s, oc, first, end, pool, best_t, best_i, tests)
+            leg = None
+            if record is not None:
+                leg = []
+                record.append(((int(oc[0]), int(dc[0])), leg))
+            self._scan(rays, idx, s, oc, first, end, pool, best_t, best_i, tests, leg)
             # every sphere hit at t <= s + H is found: continue the others from s + H (inside the box)
             s_next = s + self.H * (1.0 - 1e-9)
             go = (best_t[idx] > s + self.H * (1.0 - 1e-9)) & (s_next <= t1)
             idx, s, t1, dc = idx[go], s_next[go], t1[go], dc[go]
         return Hits(best_t, best_i, tests, steps)
 
-    def _scan(self, rays, idx, s, oc, first, end, pool, best_t, best_i, tests) -> None:
+    def _scan(self, rays, idx, s, oc, first, end, pool, best_t, best_i, tests, leg=None) -> None:
         """Rays idx walk their lists [first, end) in chunks of doubling size: entries with
         s + lb <= best hit are tested, a ray retires once its chunk's last lb exceeds its best hit."""
         sc, cen, rad = self.scene, self.scene.centres, self.scene.radii
@@ -320,14 +330,14 @@ class RayClassification(Accelerator):
             for part in range(0, act.size, max(1, CHUNK_PAIRS // C)):
                 sub = act[part:part + max(1, CHUNK_PAIRS // C)]
                 keep = self._chunk(rays, idx[sub], off[sub], oc[sub], pos[part:part + sub.size], end[sub], C, pool,
-                                   best_t, best_i, tests)
+                                   best_t, best_i, tests, leg)
                 act[part:part + sub.size] = np.where(keep, sub, -1)
             pos = pos + C
             live = act >= 0
             act, pos = act[live], pos[live]
             C = min(2 * C, 256)
 
-    def _chunk(self, rays, ray, off, oc, pos, end, C, pool, best_t, best_i, tests):
+    def _chunk(self, rays, ray, off, oc, pos, end, C, pool, best_t, best_i, tests, leg=None):
         """One chunk of C list entries for each ray ``ray``: (rays, C) arrays, one axis at a time."""
         sc = self.scene
         ent = pos[:, None] + np.arange(C)[None, :]
@@ -363,5 +373,17 @@ class RayClassification(Accelerator):
         better = np.isfinite(tmin) & ((tmin < bt) | ((tmin == bt) & (imin < bi)))
         bt = np.where(better, tmin, bt)
         best_t[ray], best_i[ray] = bt, np.where(better, imin, bi)
-        tests[ray] += np.count_nonzero(go & (lb <= bt[:, None]), axis=1)
+        counted = go & (lb <= bt[:, None])
+        tests[ray] += np.count_nonzero(counted, axis=1)
+        if leg is not None:  # a one-ray block: the row's counted spheres, in list order
+            leg.extend(sph[counted].tolist())
         return (pos + C < end) & (lb[:, -1] <= bt)
+
+    def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
+        """One region per leg, the hypercube (origin cell, direction cell) whose list the leg walked,
+        with the spheres of it counted in N_I, as :meth:`_intersect` records them on the one-ray block."""
+        rays = self._trace_ray(origin, direction, origin_sphere)
+        legs: list = []
+        h = self._intersect(rays, record=legs)
+        return Trace("lists", [region for region, _ in legs], [list(map(int, x)) for _, x in legs],
+                     int(h.index[0]), float(h.t[0]), int(h.steps[0]))

@@ -24,7 +24,7 @@ import numpy as np
 
 from .._validate import as_finite_array
 from .._optional import scipy_spatial
-from ..accelerator import Accelerator, Hits, Option, parse_bool, parse_point, positive_int, register
+from ..accelerator import Accelerator, Hits, Option, Trace, parse_bool, parse_point, positive_int, register
 from ..geometry.direction_cube import all_cells, cell_cones, cell_of, cone_covers, cone_meets
 from ..geometry import frame
 from ..geometry.kernel import nearest, pair_hits
@@ -220,7 +220,9 @@ class RayCoherence(Accelerator):
             raise ValueError(f"ray_coherence answers rays that start on an origin object only: ray {k} starts at "
                              f"{rays.origins[k].tolist()} and {where}; use the 'surface' or the 'eye' origin model")
 
-    def _intersect(self, rays: Rays) -> Hits:
+    def _intersect(self, rays: Rays, record: list | None = None) -> Hits:
+        """``record`` (a one-ray block, :meth:`trace`): the query appends the list it used, (region,
+        spheres counted in N_I), and ("fallback", None) when the grid finishes the ray."""
         m = len(rays)
         best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
         tests, steps = np.zeros(m, np.int64), np.ones(m, np.int64)
@@ -231,10 +233,12 @@ class RayCoherence(Accelerator):
                 with self._lock:
                     if self.eye_lists is None:
                         self._build_eye_cube()
-            self._eye_rays(rays, from_eye, best_t, best_i, tests)
+            self._eye_rays(rays, from_eye, best_t, best_i, tests, record)
         for s in range(0, from_sphere.size, SPHERE_BLOCK):  # sphere rays: (rays, list_size) arrays
-            late = self._sphere_rays(rays, from_sphere[s:s + SPHERE_BLOCK], best_t, best_i, tests)
+            late = self._sphere_rays(rays, from_sphere[s:s + SPHERE_BLOCK], best_t, best_i, tests, record)
             if late.size:
+                if record is not None:
+                    record.append(("fallback", None))
                 sub = Rays(rays.origins[late], rays.directions[late], rays.origin_sphere[late], rays.model)
                 h = self.fallback._intersect(sub)
                 best_t[late], best_i[late] = h.t, h.index
@@ -242,7 +246,7 @@ class RayCoherence(Accelerator):
                 steps[late] += h.steps
         return Hits(best_t, best_i, tests, steps)
 
-    def _eye_rays(self, rays, sel, best_t, best_i, tests) -> None:
+    def _eye_rays(self, rays, sel, best_t, best_i, tests, record=None) -> None:
         """Eye cube, in rounds over list positions: round k tests entry k of every active ray's
         cell list (one gather by CSR offset, one kernel call for all of them), then retires the
         rays whose list ends or whose next entry's lb exceeds their best hit.  So a ray tests
@@ -277,8 +281,10 @@ class RayCoherence(Accelerator):
                 idx, pos, stop, sph, bt, bi = idx[go], pos[go], stop[go], sph[go], bt[go], bi[go]
         best_t[sel], best_i[sel] = out_t, out_i
         tests[sel] += out_pos - first
+        if record is not None:
+            record.append((("eye", int(cell[0])), lists[first[0]:out_pos[0]].astype(np.int64)))
 
-    def _sphere_rays(self, rays, sel, best_t, best_i, tests) -> np.ndarray:
+    def _sphere_rays(self, rays, sel, best_t, best_i, tests, record=None) -> np.ndarray:
         """Sphere cubes: the origin's row filtered by the cell's cone test is the cell's list; test
         it in lb order in chunks.  Returns the rays left for the fallback (best hit >= horizon)."""
         sc = self.scene
@@ -286,7 +292,7 @@ class RayCoherence(Accelerator):
         K = self.sphere_lists.shape[1]
         if K == 0:
             return sel
-        _, face, iu, iv = cell_of(rays.directions[sel], self.N)
+        cell, face, iu, iv = cell_of(rays.directions[sel], self.N)
         a, delta = cell_cones(face, iu, iv, self.N)
         J = self.sphere_lists[i].astype(np.int64)  # (m, K)
         valid = J >= 0
@@ -311,6 +317,28 @@ class RayCoherence(Accelerator):
             pos, size = e, size * 2
             if pos < K:
                 active = active[rest[active, pos] <= best_t[sel[active]]]
-        tests[sel] += np.sum(lb_m <= best_t[sel][:, None], axis=1)
+        counted = lb_m <= best_t[sel][:, None]
+        tests[sel] += np.sum(counted, axis=1)
+        if record is not None:
+            record.append((("sphere", int(i[0]), int(cell[0])), J[0][counted[0]]))
         h = self.horizon[i]
         return sel[(best_t[sel] >= h) & np.isfinite(h)]  # an infinite horizon: the row is complete
+
+    def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
+        """The lists used: the eye cube's cell list or the origin sphere's row (filtered by the cell's
+        cone), region ("eye", cell) or ("sphere", i, cell), with the spheres of it counted in N_I, as
+        :meth:`_intersect` records them on the one-ray block; then, for a ray past the row's horizon,
+        the grid's legs (("grid", cell), from the fallback grid's own trace of the same ray)."""
+        rays = self._trace_ray(origin, direction, origin_sphere)
+        used: list = []
+        h = self._intersect(rays, record=used)
+        regions, tested = [], []
+        for region, spheres in used:
+            if region == "fallback":
+                legs = self.fallback.trace(origin, direction, origin_sphere)  # the same input: the same bits
+                regions += [("grid", c) for c in legs.regions]
+                tested += [list(x) for x in legs.tested]
+            else:
+                regions.append(region)
+                tested.append(spheres.tolist())
+        return Trace("lists", regions, tested, int(h.index[0]), float(h.t[0]), int(h.steps[0]))
