@@ -163,40 +163,46 @@ def _need_ray(scene):
     return spec, sc, o, d, own
 
 
-def _visual_ray(scene, name: str, visual: str):
-    """What a visual of algorithm ``name`` for the stored ray depends on: the ray (o, d), the
-    structure, its answer for the ray, and the cache key (visual, scene, options, ray)."""
+def _visual_trace(scene, name: str, visual: str, compute):
+    """A visual of algorithm ``name`` for the stored ray, drawn from the structure's own report of
+    its path: ``compute(acc, trace)`` of the built structure and its :class:`~..core.Trace` of the
+    ray, cached by (visual, scene, options, ray).  Returns (core scene, structure, computed)."""
     s = scene.raycomplex
     spec, sc, o, d, own = _need_ray(scene)
-    opts = engine.algorithm_options(s, name)
+    opts = engine.algorithm_options(s, name, eye=o.tolist())
     acc = engine.structure(spec, name, opts, rebuild_user(scene, spec))
-    res = engine.shoot(spec, _Only(s, name), o, d, own, rebuild_user(scene, spec))[0]
-    k = key({"visual": visual, "scene": spec, "options": opts, "ray": [o.tolist(), d.tolist()]})
-    return o, d, acc, res, k
+
+    def run():
+        try:
+            trace = acc.trace(o, d, own)
+        except NotImplementedError as exc:  # an algorithm that does not report its path (yet)
+            raise UserError(str(exc)) from None
+        return compute(acc, trace)
+
+    k = key({"visual": visual, "scene": spec, "options": opts, "ray": [o.tolist(), d.tolist(), own]})
+    return sc, acc, CACHE.get("visual", k, run, f"visual:{visual}")
 
 
 # --------------------------------------------------------------------------- visualisations
 def show_grid_cells(context) -> dict:
-    """The grid cells the current ray visits (wireframe boxes) and their sphere counts (heat boxes)."""
+    """The grid cells the current ray visits (wireframe boxes, from the grid's trace: its cells in
+    order and their boxes) and the spheres listed in each (heat boxes)."""
     scene = context.scene
-    o, d, grid, res, k = _visual_ray(scene, "grid", "grid_cells")
 
-    def compute():
-        dn = d / np.linalg.norm(d)
-        cells = geometry.cells_along_ray(grid, o, dn, limit=res["steps"])
-        counts = grid.cell_counts()
-        n = grid.cells
-        flat = (cells[:, 0] * n[1] + cells[:, 1]) * n[2] + cells[:, 2]
-        lo, hi = geometry.cell_boxes(grid, cells)
-        return cells, counts[flat], lo, hi
+    def compute(grid, trace):
+        cells = np.asarray(trace.regions, np.int64)
+        boxes = np.asarray(trace.boxes if trace.boxes is not None else np.zeros((0, 2, 3)), float).reshape(-1, 2, 3)
+        counts = grid.cell_counts()[cells] if cells.size else np.zeros(0, np.int64)
+        tested = np.array([len(x) for x in trace.tested], np.int64)
+        return cells, counts, tested, boxes[:, 0], boxes[:, 1], trace.steps, trace.tests
 
-    cells, counts, lo, hi = CACHE.get("visual", k, compute, "visual:grid_cells")
+    _, grid, (cells, counts, tested, lo, hi, steps, tests) = _visual_trace(scene, "grid", "grid_cells", compute)
     for role in VISUAL_ROLES["grid_cells"]:
         sb.replace_role(scene, role)
     verts, faces = geometry.box_mesh(lo, hi)
     wire = sb.new_object(scene, "RayComplex Grid Cells", sb.faces_mesh("RayComplex Grid Cells", verts, faces), "grid_cells")
     mod = wire.modifiers.new("Wireframe", "WIREFRAME")
-    mod.thickness = float(0.03 * grid.width.min())
+    mod.thickness = float(0.03 * (hi - lo).min()) if len(lo) else 0.01
     mod.use_replace = True
     wire.data.materials.append(sb.emission_material("RayComplex Grid Cells", geometry.COLOURS["cells"], strength=1.5))
     shrink = 0.02 * (hi - lo)
@@ -204,48 +210,31 @@ def show_grid_cells(context) -> dict:
     heat_mesh = sb.faces_mesh("RayComplex Grid Heat", hverts, hfaces)
     sb.set_attribute(heat_mesh, "rc_color", np.repeat(geometry.heat(counts), 6, axis=0), domain="FACE")
     sb.set_attribute(heat_mesh, "spheres_per_cell", np.repeat(counts.astype(np.int32), 6), domain="FACE")
+    sb.set_attribute(heat_mesh, "tested_per_cell", np.repeat(tested.astype(np.int32), 6), domain="FACE")
     heat_obj = sb.new_object(scene, "RayComplex Grid Heat", heat_mesh, "grid_heat")
     heat_mesh.materials.append(sb.emission_material("RayComplex Heat", (1, 1, 1), alpha=0.35, attribute="rc_color",
                                                     attribute_type="GEOMETRY"))
     wire["cells"] = len(cells)
+    wire["steps"] = int(steps)
     heat_obj["counts"] = counts.tolist()[:10000]
-    return {"cells": cells, "counts": counts, "steps": res["steps"], "tests": res["tests"]}
-
-
-class _Only:
-    """The settings with one algorithm selected (for the visualisation of that algorithm)."""
-
-    def __init__(self, settings, name):
-        self._s, self.algorithms = settings, name
-
-    def __getattr__(self, attr):
-        return getattr(self._s, attr)
+    return {"cells": cells, "counts": counts, "tested": tested, "steps": steps, "tests": tests}
 
 
 def show_test_order(context) -> dict:
-    """The provocative algorithm's tests for the current ray: the spheres it tests, in order
-    (section 5.1: sorted by centre distance from the eye, the ray's origin), coloured by order, the
-    ones the ray passes through and its first hit distinguished; one test revealed per frame."""
-    from ..core.geometry.kernel import pair_hits
-
+    """The provocative algorithm's tests for the current ray, from its trace: the spheres it tests,
+    in order (section 5.1: sorted by centre distance from the eye, the ray's origin), coloured by
+    order, the ones the ray passes through (finite hit distance) and its first hit distinguished;
+    one test revealed per frame."""
     scene = context.scene
-    s = scene.raycomplex
-    spec, sc, o, d, own = _need_ray(scene)
-    res = engine.shoot(spec, _Only(s, "provocative"), o, d, own, rebuild_user(scene, spec))[0]
-    prov = engine.structure(spec, "provocative", engine.algorithm_options(s, "provocative", eye=o.tolist()),
-                            rebuild_user(scene, spec))
-    k = key({"visual": "test_order", "scene": spec, "ray": [o.tolist(), d.tolist()]})
 
-    def compute():
-        tested = prov.order[:res["tests"]]
-        tested = tested[tested != own]
-        dn = np.broadcast_to(d / np.linalg.norm(d), (tested.size, 3))
-        t = pair_hits(np.broadcast_to(o, (tested.size, 3)), dn, sc.centres[tested], sc.radii[tested], np.float64)
-        return tested, np.isfinite(t)
+    def compute(prov, trace):
+        tested = np.asarray(trace.regions, np.int64)
+        passes = np.isfinite(np.array([x[0] for x in trace.hit_t], float))
+        return tested, passes, trace.index, trace.tests
 
-    tested, passes = CACHE.get("visual", k, compute, "visual:test_order")
+    sc, _, (tested, passes, hit, tests) = _visual_trace(scene, "provocative", "test_order", compute)
     sb.replace_role(scene, "test_order")
-    rank = np.flatnonzero(tested == res["hit"])
+    rank = np.flatnonzero(tested == hit)
     hit_rank = int(rank[0]) if rank.size else -1
     order = np.arange(tested.size)
     colours = geometry.order_colours(order, passes, hit_rank)
@@ -266,23 +255,20 @@ def show_test_order(context) -> dict:
         sb.set_attribute(spheres.data, "test_order", full)
     scene.frame_start, scene.frame_end = 0, max(int(tested.size) - 1, 0)
     scene.frame_current = scene.frame_end
-    return {"tested": tested, "passes": passes, "hit_rank": hit_rank, "tests": res["tests"]}
+    return {"tested": tested, "passes": passes, "hit_rank": hit_rank, "tests": tests}
 
 
 def show_voronoi_regions(context) -> dict:
-    """The Voronoi cells the current ray walks through (convex, translucent), from the Voronoi
-    structure's own cell geometry, clipped to the scene's bounds."""
+    """The Voronoi cells the current ray walks through (convex, translucent): the cells of the
+    walk's trace, drawn from the structure's own cell geometry, clipped to the scene's bounds."""
     from ..core import ALGORITHMS
 
     if "voronoi" not in ALGORITHMS:
         raise UserError("the Voronoi algorithm is not available in this build of the core")
     scene = context.scene
-    o, d, vor, res, k = _visual_ray(scene, "voronoi", "voronoi")
 
-    def compute():
-        dn = d / np.linalg.norm(d)
-        t_end = res["t"] if math.isfinite(res["t"]) else math.inf
-        cells = geometry.voronoi_cells_along_ray(vor, o, dn, t_end, res["steps"])
+    def compute(vor, trace):
+        cells = np.asarray(trace.regions, np.int64)
         parts = vor.cell_geometry(cells) if cells.size else []
         verts, tris, base = [], [], 0
         for v, f in parts:
@@ -291,16 +277,16 @@ def show_voronoi_regions(context) -> dict:
             base += len(v)
         verts = np.concatenate(verts) if verts else np.zeros((0, 3))
         tris = np.concatenate(tris) if tris else np.zeros((0, 3), np.int64)
-        return cells, verts, tris
+        return cells, verts, tris, trace.steps, trace.tests
 
-    cells, verts, tris = CACHE.get("visual", k, compute, "visual:voronoi")
+    _, _, (cells, verts, tris, steps, tests) = _visual_trace(scene, "voronoi", "voronoi", compute)
     sb.replace_role(scene, "voronoi_cells")
     mesh = sb.faces_mesh("RayComplex Voronoi Cells", verts, tris)
     obj = sb.new_object(scene, "RayComplex Voronoi Cells", mesh, "voronoi_cells")
     mesh.materials.append(sb.emission_material("RayComplex Voronoi", geometry.COLOURS["voronoi"], alpha=0.3))
     obj["cells"] = len(cells)
-    obj["steps"] = res["steps"]
-    return {"cells": cells, "steps": res["steps"], "tests": res["tests"]}
+    obj["steps"] = int(steps)
+    return {"cells": cells, "steps": steps, "tests": tests}
 
 
 VISUALS = {"grid_cells": show_grid_cells, "voronoi": show_voronoi_regions, "test_order": show_test_order}

@@ -1,14 +1,13 @@
-"""NumPy geometry for the visualisations: cell paths, box meshes, colours, bounding spheres, plots.
+"""NumPy geometry for the visualisations: box meshes, colours, bounding spheres, plots.
 
-Pure NumPy (no bpy), so it is tested without Blender and fast. Nothing here answers a ray query:
-the algorithms' answers and counters come from the core; this turns them into drawable arrays.
+Pure NumPy (no bpy), so it is tested without Blender and fast. Nothing here answers a ray query or
+walks a structure: the paths, answers and counters come from the core (``Accelerator.trace``);
+this turns them into drawable arrays.
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-from ..core.geometry.slab import clip
 
 # Colours (linear RGB) the rendered check looks for: keep them saturated and far apart.
 COLOURS = {
@@ -20,53 +19,6 @@ COLOURS = {
     "miss": (0.1, 0.2, 1.0),
     "pass": (1.0, 0.45, 0.0),
 }
-
-
-def grid_planes(grid) -> list[np.ndarray]:
-    """The plane coordinates of a built grid per axis (cells[a] + 1 of them), from its public arrays."""
-    out, start = [], 0
-    for a in range(3):
-        m = int(grid.cells[a]) + 1
-        out.append(np.asarray(grid.planes[start:start + m], float))
-        start += m
-    return out
-
-
-def cells_along_ray(grid, origin, direction, limit: int | None = None) -> np.ndarray:
-    """(k, 3) integer cells of a built grid crossed by the ray, in the order the ray meets them,
-    the first ``limit`` of them (the grid's ``steps`` for the ray: the cells its traversal visited).
-
-    The ray is clipped to the grid's box; the cells are those holding the midpoints between
-    consecutive plane crossings (intervals of zero length, at edges and corners, are skipped)."""
-    o = np.asarray(origin, float)
-    d = np.asarray(direction, float) + 0.0
-    t0, t1, inside = clip(o[None], d[None], grid.lo, grid.hi)
-    if not bool(inside[0]):
-        return np.zeros((0, 3), np.int64)
-    t0, t1 = float(t0[0]), float(t1[0])
-    ts = [np.array([t0, t1])]
-    for a, planes in enumerate(grid_planes(grid)):
-        if d[a] != 0:
-            t = (planes - o[a]) / d[a]
-            ts.append(t[(t > t0) & (t < t1)])
-    t = np.unique(np.concatenate(ts))
-    mid = (t[:-1] + t[1:]) / 2.0
-    mid = mid[t[1:] > t[:-1]]
-    pts = o + mid[:, None] * d
-    cells = np.floor((pts - grid.lo) / grid.width).astype(np.int64)
-    cells = np.clip(cells, 0, np.asarray(grid.cells) - 1)
-    if len(cells) > 1:  # the clip may repeat a cell at the box's faces
-        keep = np.concatenate([[True], np.any(cells[1:] != cells[:-1], axis=1)])
-        cells = cells[keep]
-    return cells[:limit] if limit is not None else cells
-
-
-def cell_boxes(grid, cells: np.ndarray):
-    """Lower and upper corners (k, 3) of grid cells (k, 3)."""
-    planes = grid_planes(grid)
-    lo = np.stack([planes[a][cells[:, a]] for a in range(3)], axis=1)
-    hi = np.stack([planes[a][cells[:, a] + 1] for a in range(3)], axis=1)
-    return lo, hi
 
 
 _CUBE_V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
@@ -149,27 +101,3 @@ def plot_rgba(series: dict, width: int = 320, height: int = 200) -> np.ndarray:
 
 PLOT_COLOURS = ((0.85, 0.1, 0.1), (0.1, 0.4, 0.9), (0.1, 0.65, 0.2), (0.9, 0.55, 0.0), (0.6, 0.2, 0.8),
                 (0.0, 0.7, 0.7), (0.5, 0.5, 0.5))
-
-
-def voronoi_cells_along_ray(vor, origin, direction, t_end: float, steps: int, max_samples: int = 1 << 16) -> np.ndarray:
-    """Voronoi cells (site indices) the ray crosses between its entry into the structure's box and
-    ``t_end`` (its hit, or the box exit), in order: the cells of the nearest sites of points sampled
-    along the segment (``vor.tree``, relative to ``vor.ref``), sampling refined until as many cells
-    as the walk's ``steps`` are found (or ``max_samples``). For drawing only: a cell the ray only
-    grazes between two samples may be missing when the walk's count is not reached."""
-    o = np.asarray(origin, float)
-    d = np.asarray(direction, float) + 0.0
-    t0, t1, inside = clip(o[None], d[None], vor.lo, vor.hi)
-    if not bool(inside[0]) or getattr(vor, "tree", None) is None:
-        return np.zeros(0, np.int64)
-    a, b = float(t0[0]), min(float(t1[0]), float(t_end))
-    samples = 256
-    while True:
-        t = np.linspace(a, max(a, b), samples)
-        _, cell = vor.tree.query(o - vor.ref + t[:, None] * d, k=1)
-        cell = np.asarray(cell, np.int64)
-        keep = np.concatenate([[True], cell[1:] != cell[:-1]])
-        path = cell[keep]
-        if len(path) >= steps or samples >= max_samples:
-            return path[:steps] if steps else path
-        samples *= 4

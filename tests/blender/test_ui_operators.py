@@ -198,6 +198,49 @@ def test_random_ray_is_the_cores_first_ray(bl):
 
 
 # --------------------------------------------------------------------------- visualisations
+def needs_trace(addon, name):
+    """Skip while algorithm ``name`` does not report its path (grid and Voronoi: the traversal branch)."""
+    if addon.core.ALGORITHMS[name].trace is addon.core.Accelerator.trace:
+        pytest.skip(f"{name} has no trace yet")
+
+
+class FakeStructure:
+    """A built structure whose ``trace`` returns a given Trace (and records its calls); everything
+    else is the real structure's.  The visuals must draw what the trace says and nothing else."""
+
+    def __init__(self, real, trace):
+        self._real, self._trace, self.calls = real, trace, []
+
+    def trace(self, origin, direction, origin_sphere=-1):
+        self.calls.append((np.asarray(origin, float).tolist(), np.asarray(direction, float).tolist(), origin_sphere))
+        if isinstance(self._trace, Exception):
+            raise self._trace
+        return self._trace
+
+    def intersect(self, rays):
+        raise AssertionError("a visual must not answer rays itself: it draws the trace")
+
+    def __getattr__(self, attr):
+        return getattr(self._real, attr)
+
+
+def fake_structures(monkeypatch, addon, fakes: dict):
+    """Make ``engine.structure`` hand out ``fakes[name](real)`` for the algorithms in ``fakes``."""
+    engine = addon.blender.engine
+    real_structure = engine.structure
+    made = {}
+
+    def structure(spec, name, options, rebuild=None):
+        real = real_structure(spec, name, options, rebuild)
+        if name not in fakes:
+            return real
+        made.setdefault(name, FakeStructure(real, fakes[name](real)))
+        return made[name]
+
+    monkeypatch.setattr(engine, "structure", structure)
+    return made
+
+
 def _shot(bpy, s, addon, direction=(0.45, 0.6, 0.66)):
     bpy.ops.raycomplex.scatter()
     sc = core_scene(addon, s)
@@ -208,6 +251,7 @@ def _shot(bpy, s, addon, direction=(0.45, 0.6, 0.66)):
 
 def test_grid_cells_are_the_cells_the_grid_visits(bl):
     bpy, s, addon = bl
+    needs_trace(addon, "grid")
     sc, o, d = _shot(bpy, s, addon)
     assert bpy.ops.raycomplex.show_grid_cells() == {"FINISHED"}
     grid = addon.core.build("grid", sc)
@@ -265,21 +309,97 @@ def test_voronoi_regions(bl):
     bpy, s, addon = bl
     if "voronoi" not in addon.core.ALGORITHMS:
         pytest.skip("the core has no voronoi algorithm registered")
+    needs_trace(addon, "voronoi")
     sc, o, d = _shot(bpy, s, addon)
     assert bpy.ops.raycomplex.show_voronoi_regions() == {"FINISHED"}
     vor = addon.core.build("voronoi", sc)
     h = vor.intersect(addon.core.make_rays(o[None], d[None]))
     obj = role(bpy, "voronoi_cells")[0]
     assert obj["steps"] == int(h.steps[0])
-    assert 1 <= obj["cells"] <= int(h.steps[0])
+    assert obj["cells"] == len(vor.trace(o, d).regions) >= 1
     assert len(obj.data.polygons) > 4 * obj["cells"]
     lo, hi = sc.bounds
     co = np.array([v.co for v in obj.data.vertices])
     assert np.all(co >= lo - 1e-3) and np.all(co <= hi + 1e-3)
 
 
+def test_grid_cells_are_drawn_from_the_trace(bl, monkeypatch):
+    """The grid visual draws the trace's cells (its boxes, in order) and nothing of its own: a fake
+    trace with made-up cells and boxes comes out as exactly those boxes."""
+    bpy, s, addon = bl
+    Trace = addon.core.Trace
+    cells = [5, 6, 10, 14]
+    lo = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 2, 0]], float)
+    boxes = np.stack([lo, lo + [1.0, 1.0, 0.5]], axis=1)
+    sc, o, d = _shot(bpy, s, addon)
+    made = fake_structures(monkeypatch, addon, {"grid": lambda real: Trace(
+        "cells", cells, [[1, 2], [], [3], [4, 1]], -1, math.inf, 4, boxes=boxes)})
+    assert bpy.ops.raycomplex.show_grid_cells() == {"FINISHED"}
+    grid = made["grid"]
+    assert grid.calls == [(o.tolist(), d.tolist(), -1)]
+    wire, heat = role(bpy, "grid_cells")[0], role(bpy, "grid_heat")[0]
+    assert wire["cells"] == 4 and wire["steps"] == 4
+    co = np.array([v.co for v in wire.data.vertices]).reshape(-1, 8, 3)
+    np.testing.assert_allclose(co.min(axis=1), boxes[:, 0], atol=1e-6)
+    np.testing.assert_allclose(co.max(axis=1), boxes[:, 1], atol=1e-6)
+    np.testing.assert_array_equal(attr(heat, "spheres_per_cell")[::6], grid.cell_counts()[cells])
+    np.testing.assert_array_equal(attr(heat, "tested_per_cell")[::6], [2, 0, 1, 2])
+    assert wire.modifiers["Wireframe"].thickness == pytest.approx(0.03 * 0.5)
+
+
+def test_test_order_is_drawn_from_the_trace(bl, monkeypatch):
+    """The test-order visual draws the trace's order and, from its hit distances, which tested
+    spheres the ray passes through; it computes no distance of its own."""
+    bpy, s, addon = bl
+    Trace = addon.core.Trace
+    order, dist = [7, 3, 11, 2], [math.inf, 2.5, 1.25, math.inf]
+    _shot(bpy, s, addon)
+    fake_structures(monkeypatch, addon, {"provocative": lambda real: Trace(
+        "order", order, [[j] for j in order], 11, 1.25, 0, hit_t=[[x] for x in dist])})
+    assert bpy.ops.raycomplex.show_test_order() == {"FINISHED"}
+    obj = role(bpy, "test_order")[0]
+    np.testing.assert_array_equal(attr(obj, "index"), order)
+    np.testing.assert_array_equal(attr(obj, "passes"), [0, 1, 1, 0])
+    assert obj["hit_rank"] == 2 and obj["tests"] == 4
+    colours = attr(obj, "rc_color", "color")
+    geometry = addon.blender.geometry
+    np.testing.assert_allclose(colours[2, :3], geometry.COLOURS["hit_sphere"])
+    np.testing.assert_allclose(colours[1, :3], geometry.COLOURS["pass"])
+    assert (bpy.context.scene.frame_start, bpy.context.scene.frame_end) == (0, 3)
+
+
+def test_voronoi_regions_are_drawn_from_the_trace(bl, monkeypatch):
+    """The Voronoi visual draws the cells of the walk's trace (a grazed cell included), with the
+    structure's own cell geometry."""
+    bpy, s, addon = bl
+    if "voronoi" not in addon.core.ALGORITHMS:
+        pytest.skip("the core has no voronoi algorithm registered")
+    Trace = addon.core.Trace
+    sites = [0, 9, 4]
+    _shot(bpy, s, addon)
+    made = fake_structures(monkeypatch, addon, {"voronoi": lambda real: Trace(
+        "sites", sites, [[0], [], [4, 9]], 4, 3.0, 3)})
+    assert bpy.ops.raycomplex.show_voronoi_regions() == {"FINISHED"}
+    obj = role(bpy, "voronoi_cells")[0]
+    assert obj["cells"] == 3 and obj["steps"] == 3
+    parts = made["voronoi"].cell_geometry(sites)
+    want = np.concatenate([v for v, _ in parts])
+    co = np.array([v.co for v in obj.data.vertices])
+    np.testing.assert_allclose(co, want, rtol=1e-6, atol=1e-5)
+    assert len(obj.data.polygons) == sum(len(f) for _, f in parts)
+
+
+def test_a_structure_without_a_trace_is_named(bl, monkeypatch):
+    bpy, s, addon = bl
+    _shot(bpy, s, addon)
+    fake_structures(monkeypatch, addon, {"grid": lambda real: NotImplementedError("grid does not report its path (trace)")})
+    with pytest.raises(RuntimeError, match="grid does not report its path"):
+        bpy.ops.raycomplex.show_grid_cells()
+
+
 def test_visuals_need_a_ray_and_clear_removes_them_all(bl):
     bpy, s, addon = bl
+    needs_trace(addon, "grid")
     bpy.ops.raycomplex.scatter()
     with pytest.raises(RuntimeError, match="shoot a ray first"):
         bpy.ops.raycomplex.show_grid_cells()
@@ -295,6 +415,7 @@ def test_visuals_need_a_ray_and_clear_removes_them_all(bl):
 
 def test_reshoot_refreshes_shown_visuals(bl):
     bpy, s, addon = bl
+    needs_trace(addon, "grid")
     _shot(bpy, s, addon)
     bpy.ops.raycomplex.show_grid_cells()
     first = role(bpy, "grid_cells")[0]["cells"]
@@ -329,9 +450,9 @@ def test_cache_recomputes_only_what_changed(bl):
     c3 = cache.counters()
     assert c3["build:grid"] == 2 and c3["build:naive"] == 1 and c3["build:octree"] == 1
     assert c3["shoot:naive"] == c2["shoot:naive"] and c3["shoot:grid"] == c2["shoot:grid"] + 1
-    bpy.ops.raycomplex.show_grid_cells()
-    bpy.ops.raycomplex.show_grid_cells()
-    assert cache.counters()["visual:grid_cells"] == 1
+    bpy.ops.raycomplex.show_test_order()
+    bpy.ops.raycomplex.show_test_order()
+    assert cache.counters()["visual:test_order"] == 1
 
 
 # --------------------------------------------------------------------------- measurements vs CLI
@@ -481,6 +602,8 @@ def test_export_without_results_fails(bl, tmp_path):
 @pytest.mark.parametrize("preset", ["AVERAGE_VS_WORST", "FINITE_SCENE", "SAWTOOTH", "PROVOCATIVE_CAMERA"])
 def test_presets(bl, preset):
     bpy, s, addon = bl
+    if preset != "PROVOCATIVE_CAMERA":
+        needs_trace(addon, "grid")  # the preset ends by showing the grid cells
     assert bpy.ops.raycomplex.preset(preset=preset) == {"FINISHED"}
     assert s.explanation and s.preset == preset
     assert len(s.rows) >= 2 and s.has_ray

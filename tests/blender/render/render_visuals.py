@@ -92,11 +92,17 @@ def main():
     render("scatter", ["spheres"])
     bpy.ops.raycomplex.shoot_ray()
     render("shoot", ["spheres", "ray", "hit_sphere"])
-    bpy.ops.raycomplex.show_grid_cells()
-    render("grid_cells", ["spheres", "ray", "hit_sphere", "cells"])
-    bpy.ops.raycomplex.clear_visuals()
-    bpy.ops.raycomplex.shoot_ray()
-    if "voronoi" in raycomplex_addon.core.ALGORITHMS:
+    core = raycomplex_addon.core
+
+    def traces(name):  # the visuals draw the structures' traces (grid, Voronoi: the traversal branch)
+        return name in core.ALGORITHMS and core.ALGORITHMS[name].trace is not core.Accelerator.trace
+
+    if traces("grid"):
+        bpy.ops.raycomplex.show_grid_cells()
+        render("grid_cells", ["spheres", "ray", "hit_sphere", "cells"])
+        bpy.ops.raycomplex.clear_visuals()
+        bpy.ops.raycomplex.shoot_ray()
+    if traces("voronoi"):
         bpy.ops.raycomplex.show_voronoi_regions()
         render("voronoi", ["spheres", "ray", "hit_sphere", "voronoi"])
         bpy.ops.raycomplex.clear_visuals()
@@ -105,7 +111,7 @@ def main():
     spheres = actions.sb.spheres_of_scene(scene)
     spheres.hide_render = True  # the tested spheres alone, coloured by order
     render("test_order", ["test_order", "ray", "hit_sphere", "miss"])
-    info = {"colours": geometry.COLOURS, "images": shots, "n": sc.n,
+    info = {"colours": geometry.COLOURS, "images": shots, "n": sc.n, "traced": [a for a in core.ALGORITHMS if traces(a)],
             "hit": int(s.results[0].hit), "tests_provocative": int(next(r.n_i for r in s.results if r.algorithm == "provocative"))}
     (a.out / "render.json").write_text(json.dumps(info, indent=1))
     print(json.dumps({k: v["seconds"] for k, v in shots.items()}))
