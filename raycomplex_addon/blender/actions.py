@@ -192,8 +192,9 @@ def show_grid_cells(context) -> dict:
     def compute(grid, trace):
         cells = np.asarray(trace.regions, np.int64)
         boxes = np.asarray(trace.boxes if trace.boxes is not None else np.zeros((0, 2, 3)), float).reshape(-1, 2, 3)
-        counts = grid.cell_counts()[cells] if cells.size else np.zeros(0, np.int64)
         tested = np.array([len(x) for x in trace.tested], np.int64)
+        # spheres listed per cell; region -1 (a far origin: the brute force over the grid's box) lists all tested
+        counts = np.where(cells >= 0, grid.cell_counts()[np.maximum(cells, 0)], tested) if cells.size else tested
         return cells, counts, tested, boxes[:, 0], boxes[:, 1], trace.steps, trace.tests
 
     _, grid, (cells, counts, tested, lo, hi, steps, tests) = _visual_trace(scene, "grid", "grid_cells", compute)

@@ -337,7 +337,7 @@ class RayCoherence(Accelerator):
             if region == "fallback":
                 legs = self.fallback.trace(origin, direction, origin_sphere)  # the same input: the same bits
                 regions += [("grid", c) for c in legs.regions]
-                tested += [list(x) for x in legs.tested]
+                tested += [[int(j) for j in x] for x in legs.tested]
             else:
                 regions.append(region)
                 tested.append(spheres.tolist())
