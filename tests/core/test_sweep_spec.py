@@ -38,7 +38,7 @@ def test_axes_make_the_cartesian_product():
     grid = [c for c in spec.cells if c.algorithm == "grid"]
     assert {c.options["cell_test"] for c in grid} == {"weak", "exact"}
     assert all(c.options["mailbox"] is False for c in grid)
-    assert {c.scene["seed"] for c in spec.cells} == {3, 4}
+    assert {c.scene.seed for c in spec.cells} == {3, 4}
     assert {c.rays["count"] for c in spec.cells} == {100, 200}
     assert len({c.key for c in spec.cells}) == len(spec.cells)
 

@@ -2,7 +2,7 @@
 one-effect ablations, growth exponents (Tables 1 and 2), and what accuracy costs in time.
 
 Each function runs its cells as a resumable sweep in its own folder and returns a section:
-``{"title", "text" (Markdown), "rows"}``.
+``{"title", "text" (Markdown), "rows"}``; ``max_seconds`` caps each cell's wall time (None: no cap).
 """
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import math
 import time
 
 from ..accelerator import ALGORITHMS
-from ..model.worst_case_scenes import WORST_CASES
-from .paper import PROTOCOL, _cell, _run, accepts, adapt_options, log_slope, paper_tables
-from .report import fmt, md_table
+from ..model.spec import SceneSpec
+from .paper_cells import PROTOCOL, accepts, adapt_options, log_slope, paper_cell, paper_tables, run_cells
+from .report import md_table
 
 ORIGINS = ("volume", "outside", "surface", "boundary")
 
@@ -25,7 +25,7 @@ def _opts_of(table: int) -> tuple[str, dict] | None:
     return t["algorithm"], opts
 
 
-def protocol(out, table_rows, seed, small, workers, progress) -> dict:
+def protocol(out, table_rows, seed, small, workers, progress, max_seconds=None) -> dict:
     """Origin models and mailboxing against the paper's numbers for a few rows per table.
 
     Runs, into ``out``/protocol, the picked (c [%], n) rows of each table's algorithm (where registered)
@@ -52,8 +52,9 @@ def protocol(out, table_rows, seed, small, workers, progress) -> dict:
             paper = tables[k]["rows"].get((c, n))
             for o in [o for o in ORIGINS if accepts(alg, o)]:
                 for v in variants:
-                    cells.append(_cell(alg, v, c, n, seed, o, rays, meta={"table": k, "paper_N_I": paper[0] if paper else None}))
-    rows = _run(out, "protocol", cells, workers, progress)
+                    cells.append(paper_cell(alg, v, c, n, seed, o, rays, meta={"table": k, "paper_N_I": paper[0] if paper else None},
+                                            max_seconds=max_seconds))
+    rows = run_cells(out, "protocol", cells, workers, progress)
     score: dict[tuple, list] = {}
     for r in rows:
         if r.get("paper_N_I"):
@@ -77,7 +78,7 @@ def protocol(out, table_rows, seed, small, workers, progress) -> dict:
     return {"title": "Which protocol reproduces the paper", "text": "\n".join(text), "rows": rows, "ranked": ranked}
 
 
-def ablations(out, seed, small, workers, progress) -> dict:
+def ablations(out, seed, small, workers, progress, max_seconds=None) -> dict:
     """One effect switched at a time, all else equal, into ``out``/ablations subfolders.
 
     The finite scene (the grid's hit rate and N_I against n at c = 0.5 and 50 %, and the provocative
@@ -91,8 +92,9 @@ def ablations(out, seed, small, workers, progress) -> dict:
     if grid:
         alg, opts = grid
         ns = [2000, 20000] if small else [10000, 100000, 1000000]
-        cells = [_cell(alg, opts, c, n, seed, "volume", rays, meta={"ablation": "finite"}) for c in (0.5, 50.0) for n in ns]
-        rows = _run(out, "finite", cells, workers, progress)
+        cells = [paper_cell(alg, opts, c, n, seed, "volume", rays, meta={"ablation": "finite"}, max_seconds=max_seconds)
+                 for c in (0.5, 50.0) for n in ns]
+        rows = run_cells(out, "finite", cells, workers, progress)
         all_rows += rows
         text += ["### Finite scene (first deviation: low occupancy)", "",
                  "The grid of Table 3 at fixed c, n growing (the side grows as n^(1/3)): the hit rate and N_I rise "
@@ -101,12 +103,12 @@ def ablations(out, seed, small, workers, progress) -> dict:
                  md_table(rows, [("c", "c [%]", ".3g"), ("n", "n", "d"), ("hit_rate", "hit rate", ".3f"),
                                  ("N_I_mean", "N_I", ".4g"), ("N_I_ci95", "+-", ".2g"),
                                  ("N_I_hit_mean", "N_I (hits)", ".4g"), ("N_I_miss_mean", "N_I (misses)", ".4g")]), ""]
-    cells = [_cell("provocative", {}, c, 20000 if not small else 5000, seed, "eye", rays // 4, meta={"ablation": "provocative"},
-                   metrics=("N_I", "hit_rate", "memory", "time", "theory"),
-                   scene={"kind": "poisson", "c": c, "rho": None, "n": 20000 if not small else 5000, "count": "fixed",
-                          "free_eye": True, "radii": [1.0], "proportions": None, "eye": None, "case": None, "seed": seed})
+    n_eye = 20000 if not small else 5000
+    cells = [paper_cell("provocative", {}, c, n_eye, seed, "eye", rays // 4, meta={"ablation": "provocative"},
+                        metrics=("N_I", "hit_rate", "memory", "time", "theory"), max_seconds=max_seconds,
+                        scene=SceneSpec(kind="poisson", c=c, n=n_eye, free_eye=True, seed=seed))
              for c in (0.5, 5.0, 50.0)]
-    rows = _run(out, "provocative", cells, workers, progress)
+    rows = run_cells(out, "provocative", cells, workers, progress)
     all_rows += rows
     text += ["The same effect, measured against an exact prediction: the provocative algorithm from an eye in free "
              "space, whose Poisson-model E[N_I] = 8/a^2 + 8/a + 4 (a = rho pi r^3, core/theory). At low c the finite "
@@ -129,9 +131,10 @@ def ablations(out, seed, small, workers, progress) -> dict:
         switches.append(("mailbox", grid, [(False,), (True,)], [(50.0, 50000 if not small else 10000)]))
     for key, (alg, opts), values, pts in switches:
         extra = {"k": 0.35} if key == "resolution" else {}
-        cells = [_cell(alg, {**opts, **extra, key: v[0]}, c, n, seed, "volume", rays, meta={"ablation": key})
+        cells = [paper_cell(alg, {**opts, **extra, key: v[0]}, c, n, seed, "volume", rays, meta={"ablation": key},
+                            max_seconds=max_seconds)
                  for c, n in pts for v in values]
-        rows = _run(out, f"{alg}-{key}", cells, workers, progress)
+        rows = run_cells(out, f"{alg}-{key}", cells, workers, progress)
         all_rows += rows
         text += [f"### {alg}: {key} switched ({', '.join(str(v[0]) for v in values)}), all else equal", ""]
         if key == "resolution":
@@ -149,7 +152,7 @@ def ablations(out, seed, small, workers, progress) -> dict:
 MEMORY_BUDGET = 1e9  # bytes of a structure above which growth() stops increasing n (24 GB machines)
 
 
-def growth(out, seed, small, workers, progress) -> dict:
+def growth(out, seed, small, workers, progress, max_seconds=None) -> dict:
     """Fitted log-log slopes in n (Tables 1 and 2).
 
     For each registered algorithm, on Poisson scenes (c = 10 %) and on the packed and common-point worst
@@ -186,13 +189,12 @@ def growth(out, seed, small, workers, progress) -> dict:
                                        f"{prev[-1]['memory_bytes'] / 1e6:.0f} MB at n={prev[-1]['n']} would pass "
                                        f"{MEMORY_BUDGET / 1e9:.0f} GB)")
                         continue
-                    sc = {"kind": kind, "c": 10.0 if kind == "poisson" else None, "rho": None, "n": n, "count": "fixed",
-                          "free_eye": origins == "eye" and kind == "poisson", "radii": [1.0], "proportions": None,
-                          "eye": None, "case": case,
-                          "seed": seed}
-                    cell = _cell(alg, {}, 10.0, n, seed, origins, rays, meta={"growth": kind}, scene=sc)
+                    sc = SceneSpec(kind=kind, c=10.0 if kind == "poisson" else None, n=n, case=case, seed=seed,
+                                   free_eye=origins == "eye" and kind == "poisson")
+                    cell = paper_cell(alg, {}, 10.0, n, seed, origins, rays, meta={"growth": kind}, scene=sc,
+                                      max_seconds=max_seconds)
                     try:
-                        rows += _run(out, f"growth-{alg}", [cell], workers, progress)
+                        rows += run_cells(out, f"growth-{alg}", [cell], workers, progress)
                     except MemoryError as exc:  # a worst-case build can ask for more than the machine has
                         skipped.append(f"{alg} {kind} {case or ''} n={n}: skipped ({type(exc).__name__}: {exc})")
     fits = []
@@ -217,7 +219,7 @@ def growth(out, seed, small, workers, progress) -> dict:
     return {"title": "Tables 1 and 2: growth exponents in n", "text": "\n".join(text), "rows": rows, "fits": fits}
 
 
-def accuracy(out, seed, small, workers, progress) -> dict:
+def accuracy(out, seed, small, workers, progress, max_seconds=None) -> dict:
     """Target-ci trajectories, float32 against float64, the theory's tolerance against time.
 
     Into ``out``/accuracy: per algorithm (naive excepted) a target-ci run at c = 10 % (the relative
@@ -232,12 +234,12 @@ def accuracy(out, seed, small, workers, progress) -> dict:
         if alg == "naive":
             continue  # N_I = n for every ray: no variance to estimate
         origins = ALGORITHMS[alg].DEFAULT_ORIGINS
-        sc = {"kind": "poisson", "c": 10.0, "rho": None, "n": n, "count": "fixed", "free_eye": origins == "eye",
-              "radii": [1.0], "proportions": None, "eye": None, "case": None, "seed": seed}
-        cell = _cell(alg, {}, 10.0, n, seed, origins, max_rays, target_ci=target, meta={"accuracy": "target"}, scene=sc)
+        sc = SceneSpec(kind="poisson", c=10.0, n=n, free_eye=origins == "eye", seed=seed)
+        cell = paper_cell(alg, {}, 10.0, n, seed, origins, max_rays, target_ci=target, meta={"accuracy": "target"},
+                          scene=sc, max_seconds=max_seconds)
         cell.rays["batch"] = 8192 if small else 32768
         cells.append(cell)
-    traj = _run(out, "target", cells, workers, progress)
+    traj = run_cells(out, "target", cells, workers, progress)
     rows += traj
     from .report import accuracy_table
     text += [f"### Relative half-width against time (c = 10 %, n = {n}, target {target}, at most {max_rays} rays)", "",
@@ -249,11 +251,11 @@ def accuracy(out, seed, small, workers, progress) -> dict:
     cells = []
     for alg in sorted(ALGORITHMS):
         origins = ALGORITHMS[alg].DEFAULT_ORIGINS
-        sc = {"kind": "poisson", "c": 10.0, "rho": None, "n": n, "count": "fixed", "free_eye": origins == "eye",
-              "radii": [1.0], "proportions": None, "eye": None, "case": None, "seed": seed}
-        cells.append(_cell(alg, {"dtype": "float32"}, 10.0, n, seed, origins, m if alg != "naive" else m // 20,
-                           meta={"accuracy": "dtype"}, metrics=("N_I", "hit_rate", "memory", "time", "t_error"), scene=sc))
-    f32 = _run(out, "dtype", cells, workers, progress)
+        sc = SceneSpec(kind="poisson", c=10.0, n=n, free_eye=origins == "eye", seed=seed)
+        cells.append(paper_cell(alg, {"dtype": "float32"}, 10.0, n, seed, origins, m if alg != "naive" else m // 20,
+                                meta={"accuracy": "dtype"}, metrics=("N_I", "hit_rate", "memory", "time", "t_error"),
+                                scene=sc, max_seconds=max_seconds))
+    f32 = run_cells(out, "dtype", cells, workers, progress)
     rows += f32
     text += ["### float32 against float64", "",
              "The same structure built with the kernel in float32 and in float64 (the reference, built only for this "
@@ -298,4 +300,4 @@ def theory_tolerance() -> str:
                                      ("err", "rel. error", ".2e"), ("ms", "ms / call", ".3f")])])
 
 
-__all__ = ["ablations", "accuracy", "growth", "protocol", "theory_tolerance", "fmt", "WORST_CASES"]
+__all__ = ["ablations", "accuracy", "growth", "protocol", "theory_tolerance"]

@@ -26,10 +26,10 @@ import numpy as np
 
 from ..accelerator import ALGORITHMS, MemoryLimitError
 from ..model.rays import BLOCK, Rays, ray_block
-from ..model.scene import Scene, poisson_scene
+from ..model.scene import Scene
+from ..model.spec import SceneSpec, canonical, make_scene
 from ..measure.stats import mean_ci
-from ..model.worst_case_scenes import worst_case_scene
-from .spec import EXECUTION_OPTIONS, Cell, canonical, scene_key
+from .spec import EXECUTION_OPTIONS, Cell
 
 MIB = 2.0**20  # memory is reported in MB = 2^20 bytes
 
@@ -46,19 +46,6 @@ class Progress:
     eta: float | None
     row: dict | None
     label: str = ""
-
-
-def make_scene(sc: dict) -> Scene:
-    """The scene of a cell's scene settings (see :class:`spec.Cell`)."""
-    if sc["kind"] == "worst":
-        kwargs = {"c": sc["c"]} if sc["case"] == "embedded_cluster" and sc.get("c") else {}
-        scene = worst_case_scene(sc["case"], sc["n"], seed=sc["seed"], **kwargs)
-    else:
-        scene = poisson_scene(n=sc["n"], c=sc.get("c"), rho=sc.get("rho"), radii=sc["radii"],
-                              proportions=sc.get("proportions"), count=sc.get("count", "fixed"), seed=sc["seed"])
-    if sc.get("free_eye"):
-        scene = scene.without_spheres_containing(scene.centre if sc.get("eye") is None else sc["eye"])
-    return scene
 
 
 def environment() -> dict:
@@ -118,8 +105,8 @@ class Runner:
         return {"scene_builds": self.scene_builds, "structure_builds": dict(self.structure_builds),
                 "shoots": dict(self.shoots), "rays_shot": dict(self.rays_shot)}
 
-    def scene(self, sc: dict) -> Scene:
-        key = scene_key(sc)
+    def scene(self, sc: SceneSpec) -> Scene:
+        key = sc.key()
         if key in self._scenes:
             self._scenes.move_to_end(key)
             return self._scenes[key]
@@ -136,13 +123,13 @@ class Runner:
             opts["workers"] = self.workers
         cls = ALGORITHMS[cell.algorithm]
         if cell.rays["origins"] == "eye" and cls.NEEDS_EYE and opts.get("eye") is None:
-            opts["eye"] = [float(x) for x in (scene.centre if cell.scene.get("eye") is None else cell.scene["eye"])]
+            opts["eye"] = [float(x) for x in (scene.centre if cell.scene.eye is None else cell.scene.eye)]
         return opts
 
-    def structure(self, algorithm: str, sc: dict, scene: Scene, opts: dict):
+    def structure(self, algorithm: str, sc: SceneSpec, scene: Scene, opts: dict):
         """The structure of ``algorithm`` with ``opts`` on scene ``sc``: cached, else built (and
         counted).  Returns (structure, built_now)."""
-        key = canonical({"scene": scene_key(sc), "algorithm": algorithm,
+        key = canonical({"scene": sc.key(), "algorithm": algorithm,
                          "options": {k: v for k, v in opts.items() if k != "workers"}})
         if key in self._structures:
             self._structures.move_to_end(key)
@@ -189,7 +176,7 @@ class Runner:
         target = ry.get("target_ci")
         total = int(ry["max_count"] if target else ry["count"])
         batch = int(ry.get("batch") or BLOCK)
-        seed = int(cell.scene["seed"])
+        seed = cell.scene.seed
         eye = opts.get("eye") if ry["origins"] == "eye" else None
         tests = np.zeros(total, np.int64)
         steps = np.zeros(total, np.int64) if "steps" in metrics else None
@@ -283,15 +270,15 @@ class Runner:
             self._env = environment()
         recorded = {k: v for k, v in acc.options.items()}
         recorded = {k: (list(v) if isinstance(v, tuple) else v) for k, v in recorded.items()}
-        effects = {"origins": cell.rays["origins"], "radii": sc["radii"], "proportions": sc.get("proportions"),
-                   "count": sc.get("count"), "free_eye": bool(sc.get("free_eye")), "extent": "finite",
-                   "scene_kind": sc["kind"], "case": sc.get("case")}
+        effects = {"origins": cell.rays["origins"], "radii": list(sc.radii),
+                   "proportions": None if sc.proportions is None else list(sc.proportions), "count": sc.count,
+                   "free_eye": sc.free_eye, "extent": sc.extent, "scene_kind": sc.kind, "case": sc.case}
         for key in ("cell_test", "mailbox", "resolution", "dtype"):
             if key in recorded:
                 effects[key] = recorded[key]
         row = {"cell": cell.key, **{k: v for k, v in cell.meta.items()}, "algorithm": cell.algorithm,
-               "c": float(scene.c if sc["kind"] == "worst" else scene.model["c"]), "rho": float(scene.rho),
-               "n": int(sc["n"]), "spheres": scene.n, "seed": int(sc["seed"]), "origins": cell.rays["origins"],
+               "c": float(scene.c if sc.kind == "worst" else scene.model["c"]), "rho": float(scene.rho),
+               "n": sc.n, "spheres": scene.n, "seed": sc.seed, "origins": cell.rays["origins"],
                "rays": int(m), "target_ci": cell.rays.get("target_ci"), "options": recorded,
                "set_options": dict(cell.options), "effects": effects}
         if "N_I" in metrics:
@@ -314,8 +301,8 @@ class Runner:
         row["counters"] = {"structure_built": bool(built), "shoots": n_shoots,
                            "structure_builds": after["structure_builds"], "scene_builds": after["scene_builds"],
                            "before": before}
-        row["provenance"] = {**{k: v for k, v in self.context.items() if k != "text"}, "seed": int(sc["seed"]),
-                             "scene": sc, "rays": cell.rays, "options": recorded, "effects": effects,
+        row["provenance"] = {**{k: v for k, v in self.context.items() if k != "text"}, "seed": sc.seed,
+                             "scene": sc.to_dict(), "rays": cell.rays, "options": recorded, "effects": effects,
                              "metrics": list(metrics), "environment": self._env,
                              "timings": {"build_s": float(acc.build_s), "built_in_this_cell": bool(built),
                                          "query_s": query_s, "wall_s": time.perf_counter() - wall0,
@@ -384,18 +371,18 @@ class Runner:
 def failed_row(cell: Cell, reason: str, started: str, context: dict | None = None) -> dict:
     """The row of a cell that could not be measured (e.g. a structure above the memory limit):
     ``failed`` true and its one-line ``error``; no counters, so aggregates and plots skip it."""
-    return {"cell": cell.key, **dict(cell.meta), "algorithm": cell.algorithm, "c": cell.scene.get("c"),
-            "rho": cell.scene.get("rho"), "n": int(cell.scene["n"]), "seed": int(cell.scene["seed"]),
+    return {"cell": cell.key, **dict(cell.meta), "algorithm": cell.algorithm, "c": cell.scene.c,
+            "rho": cell.scene.rho, "n": cell.scene.n, "seed": cell.scene.seed,
             "origins": cell.rays["origins"], "rays": 0, "target_ci": cell.rays.get("target_ci"),
             "options": dict(cell.options), "set_options": dict(cell.options), "failed": True, "error": reason,
             "time_capped": False, "trajectory": [],
-            "provenance": {**{k: v for k, v in (context or {}).items() if k != "text"}, "scene": cell.scene,
+            "provenance": {**{k: v for k, v in (context or {}).items() if k != "text"}, "scene": cell.scene.to_dict(),
                            "rays": cell.rays, "started": started}}
 
 
 def _cost(cell: Cell) -> float:
     m = cell.rays["max_count"] if cell.rays.get("target_ci") else cell.rays["count"]
-    return float(m) * (1.0 + np.log1p(cell.scene["n"]) / 10.0)
+    return float(m) * (1.0 + np.log1p(cell.scene.n) / 10.0)
 
 
 def _eta(t_start: float, fraction: float) -> float | None:
@@ -416,11 +403,11 @@ def order_cells(cells: list[Cell]) -> list[Cell]:
 
 def _theory(scene: Scene, cell: Cell) -> dict:
     """The provocative algorithm's Poisson-model E[N_I] (eye in free space), for equal radii."""
-    radii = cell.scene["radii"]
-    if len(radii) != 1 or cell.scene["kind"] != "poisson":
+    radii = cell.scene.radii
+    if len(radii) != 1 or cell.scene.kind != "poisson":
         return {"theory_provocative_N_I": None}
     from ..theory import provocative_expected_tests
     return {"theory_provocative_N_I": float(provocative_expected_tests(scene.rho, radii[0]))}
 
 
-__all__ = ["Progress", "Runner", "environment", "make_scene", "order_cells", "ray_block", "EXECUTION_OPTIONS"]
+__all__ = ["Progress", "Runner", "environment", "order_cells", "ray_block", "EXECUTION_OPTIONS"]

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import hashlib
 import itertools
-import json
 import math
 import re
 from dataclasses import dataclass, field
@@ -28,6 +27,7 @@ except ImportError:  # pragma: no cover - Python 3.11+ ships tomllib
 
 from ..accelerator import ALGORITHMS, OptionError
 from ..model.rays import ORIGIN_MODELS
+from ..model.spec import SceneSpec, SceneSpecError, canonical
 from ..model.worst_case_scenes import WORST_CASES
 
 PLANNED = ("octree", "voronoi", "ray_coherence", "ray_classification")
@@ -44,11 +44,11 @@ class SpecError(ValueError):
 class Cell:
     """One measurement: a scene, a ray model, an algorithm with its options.
 
-    ``scene``: kind, c or rho, n, radii, proportions, count, seed, free_eye, eye, case;
+    ``scene``: the :class:`~..model.spec.SceneSpec`;
     ``rays``: origins, count, target_ci, max_count, batch; ``metrics``: what to compute;
     ``meta``: labels carried into the row (e.g. the paper's table and values), not part of the key."""
 
-    scene: dict
+    scene: SceneSpec
     rays: dict
     algorithm: str
     options: dict
@@ -61,7 +61,7 @@ class Cell:
         options ``workers`` and ``block`` and the wall-time cap ``max_seconds`` excluded)."""
         opts = {k: v for k, v in self.options.items() if k not in EXECUTION_OPTIONS}
         rays = {k: v for k, v in self.rays.items() if k != "max_seconds"}  # a cap limits, never changes, a row
-        body = canonical({"scene": self.scene, "rays": rays, "algorithm": self.algorithm,
+        body = canonical({"scene": self.scene.to_dict(), "rays": rays, "algorithm": self.algorithm,
                           "options": opts, "metrics": list(self.metrics), "table": self.meta.get("table")})
         return hashlib.sha256(body.encode()).hexdigest()[:20]
 
@@ -69,29 +69,13 @@ class Cell:
     def structure_key(self) -> str:
         """What a built structure depends on: the scene and the algorithm's options."""
         opts = {k: v for k, v in self.options.items() if k != "workers"}
-        return canonical({"scene": scene_key(self.scene), "algorithm": self.algorithm, "options": opts})
+        return canonical({"scene": self.scene.key(), "algorithm": self.algorithm, "options": opts})
 
     def label(self) -> str:
         s = self.scene
-        dens = f"c={s['c']:g}" if s.get("c") is not None else (f"rho={s['rho']:g}" if s.get("rho") is not None else s.get("case", ""))
+        dens = f"c={s.c:g}" if s.c is not None else (f"rho={s.rho:g}" if s.rho is not None else (s.case or ""))
         opts = ",".join(f"{k}={v}" for k, v in self.options.items() if k not in EXECUTION_OPTIONS)
-        return f"{self.algorithm}[{opts}] {dens} n={s['n']} {self.rays['origins']} seed={s['seed']}"
-
-
-def scene_key(scene: dict) -> str:
-    return canonical(scene)
-
-
-def canonical(obj) -> str:
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=_jsonable)
-
-
-def _jsonable(x):
-    if isinstance(x, tuple):
-        return list(x)
-    if hasattr(x, "item"):
-        return x.item()
-    raise TypeError(f"not JSON-serialisable: {x!r}")
+        return f"{self.algorithm}[{opts}] {dens} n={s.n} {self.rays['origins']} seed={s.seed}"
 
 
 @dataclass
@@ -417,11 +401,9 @@ def parse_text(text: str, path: str = "<spec>") -> Spec:
     )
     ray_axes = dict(origins=_axis(rays.get("origins", "volume")), count=_axis(rays.get("count")))
     for d, n, count, free_eye, case, (rr, pp), s in itertools.product(*scene_axes.values()):
-        sc = {"kind": kind, "c": None, "rho": None, d[0]: d[1], "n": n, "count": count, "free_eye": free_eye,
-              "radii": rr if rr is not None else [float(scene.get("r", 1.0))], "proportions": pp,
-              "eye": scene.get("eye"), "case": case, "seed": s}
-        if kind == "worst" and sc["c"] is None:
-            sc["c"] = 5.0 if case == "embedded_cluster" else None
+        sc = _scene_spec(where, kind=kind, **{d[0]: d[1]}, n=n, count=count, free_eye=free_eye,
+                         radii=rr if rr is not None else [float(scene.get("r", 1.0))], proportions=pp,
+                         eye=scene.get("eye"), case=case, seed=s, extent=scene.get("extent", "finite"))
         for name, opts, own_origins in alg_axes:
             for origins, m in itertools.product(own_origins or ray_axes["origins"], ray_axes["count"]):
                 ry = {"origins": origins, "count": m, "target_ci": rays.get("target_ci"),
@@ -431,6 +413,14 @@ def parse_text(text: str, path: str = "<spec>") -> Spec:
                     ry["max_seconds"] = float(rays["max_seconds"])
                 cells.append(Cell(sc, ry, name, opts, metrics))
     return Spec(data, path, text, cells, skipped)
+
+
+def _scene_spec(where: _Where, **fields) -> SceneSpec:
+    """The cell's :class:`SceneSpec`; what it refuses is a SpecError naming ``scene.<field>`` and its line."""
+    try:
+        return SceneSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
+    except SceneSpecError as exc:
+        raise where.error(f"scene.{exc.field}", str(exc)) from None
 
 
 def _mix_axis(v) -> list:

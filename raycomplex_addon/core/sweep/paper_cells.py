@@ -1,0 +1,96 @@
+"""The paper's tables and protocol as sweep cells: what :mod:`paper` and :mod:`paper_extras` share.
+
+``paper_tables.toml`` holds Tables 3 to 6 (section 5.3); :data:`PROTOCOL` the origin model and options
+the tables are run with; :func:`paper_cell` one row of them as a :class:`~.spec.Cell` on a
+:class:`~..model.spec.SceneSpec` (by default the tables' scene: Poisson, fixed n, r = 1);
+:func:`run_cells` runs cells as a resumable sweep into a folder.  Nothing here imports its users.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+try:
+    import tomllib
+except ImportError:  # pragma: no cover
+    tomllib = None
+
+import numpy as np
+
+from ..accelerator import ALGORITHMS
+from ..model.spec import SceneSpec, canonical
+from .execute import run_sweep
+from .spec import DEFAULT_METRICS, Cell, Spec
+
+TABLES_FILE = Path(__file__).with_name("paper_tables.toml")
+PROTOCOL = {"origins": "volume", "grid": {"mailbox": False}}  # see the protocol study in the report
+
+
+def paper_tables() -> dict[int, dict]:
+    """Tables 3 to 6: title, algorithm, options, c, n, theory {c: [lo, hi]}, rows {(c, n): (N_I, M)}."""
+    data = tomllib.loads(TABLES_FILE.read_text(encoding="utf-8"))
+    out = {}
+    for key, t in data.items():
+        k = int(key.replace("table", ""))
+        out[k] = {"title": t["title"], "algorithm": t["algorithm"], "options": dict(t["options"]),
+                  "c": [float(c) for c in t["c"]], "n": [int(n) for n in t["n"]],
+                  "theory": {float(c): tuple(v) for c, v in t["theory"].items()},
+                  "rows": {(float(c), int(n)): (float(ni), float(m)) for c, n, ni, m in t["rows"]}}
+    return out
+
+
+def accepts(algorithm: str, origins: str) -> bool:
+    """Whether ``algorithm`` answers rays of origin model ``origins`` (its declared ``ORIGINS``)."""
+    return origins in ALGORITHMS[algorithm].ORIGINS
+
+
+def table_origins(algorithm: str) -> str:
+    """The origin model of the tables: uniform in the cube (``volume``) where the algorithm answers
+    such rays, else its own default (ray coherence: rays from the eye, the protocol closest to Table 4;
+    it answers rays leaving sphere surfaces too)."""
+    return PROTOCOL["origins"] if accepts(algorithm, PROTOCOL["origins"]) else ALGORITHMS[algorithm].DEFAULT_ORIGINS
+
+
+def adapt_options(algorithm: str, options: dict) -> tuple[dict, list[str]]:
+    """The options of the paper's protocol that ``algorithm`` has; a note for each it lacks."""
+    known = ALGORITHMS[algorithm].all_options()
+    kept = {k: v for k, v in options.items() if k in known}
+    notes = [f"{algorithm} has no option {k!r} (the paper's {k} = {v}); ran with its default (known: {', '.join(known)})"
+             for k, v in options.items() if k not in known]
+    return kept, notes
+
+
+def paper_cell(alg, opts, c, n, seed, origins, rays, target_ci=None, meta=None, metrics=DEFAULT_METRICS,
+               scene: SceneSpec | None = None, max_seconds: float | None = None) -> Cell:
+    """One measurement: ``alg`` with ``opts`` on ``scene`` (default: the tables' Poisson scene of
+    occupancy c [%] and n spheres), ``rays`` rays of ``origins`` (or up to ``rays`` with
+    ``target_ci``), each cell capped at ``max_seconds`` of wall time (None: no cap)."""
+    sc = scene or SceneSpec(kind="poisson", c=float(c), n=int(n), seed=int(seed))
+    ry = {"origins": origins, "count": None if target_ci else int(rays), "target_ci": target_ci,
+          "max_count": int(rays) if target_ci else None, "batch": 65536 if rays > 65536 else max(1, int(rays) // 4)}
+    if max_seconds:
+        ry["max_seconds"] = float(max_seconds)
+    return Cell(sc, ry, alg, dict(opts), tuple(metrics), dict(meta or {}))
+
+
+def paper_spec(name: str, cells: list[Cell], skipped: list[str]) -> Spec:
+    """The sweep :class:`Spec` of a list of cells (its text: their keys)."""
+    text = canonical({"paper": name, "cells": [c.key for c in cells]})
+    return Spec({"sweep": {"name": name}}, f"paper:{name}", text, cells, skipped)
+
+
+def run_cells(out, name, cells, workers, progress, notes=None) -> list[dict]:
+    """Run ``cells`` as the resumable sweep ``name`` into ``out``; returns their rows."""
+    if not cells:
+        return []
+    return run_sweep(paper_spec(name, cells, []), out, workers=workers, progress=progress, report=False,
+                     note=(notes.append if notes is not None else (lambda s: None)))
+
+
+def log_slope(x, y) -> float | None:
+    """Least-squares slope of log y against log x (None with fewer than two positive points)."""
+    pts = [(a, b) for a, b in zip(x, y) if a and b and a > 0 and b > 0 and math.isfinite(b)]
+    if len(pts) < 2:
+        return None
+    lx, ly = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+    return float(np.polyfit(lx, ly, 1)[0])
