@@ -25,7 +25,8 @@ from _cli import arg_type, fail, out_dir, script_args, table, to_json
 
 from raycomplex_addon.core import ALGORITHMS, ORIGIN_MODELS
 from raycomplex_addon.core.accelerator import Boolean, Integer, Number, Option
-from raycomplex_addon.core.measure.loop import RECORD_KEYS, measure_poisson
+from raycomplex_addon.core.measure.loop import RECORD_KEYS, measure
+from raycomplex_addon.core.model.spec import SceneSpec, make_scene
 
 
 def _floats(text: str) -> list[float]:
@@ -98,10 +99,17 @@ def cmd_measure(argv: list[str]) -> int:
     known, _ = pre.parse_known_args(argv)
     args = measure_parser(known.algorithm).parse_args(argv)
     options = {k[4:]: v for k, v in vars(args).items() if k.startswith("opt_")}
+    if args.proportions is not None and args.radii is None:
+        fail(f"proportions need radii, got proportions={args.proportions!r} without radii")
     try:
-        rec = measure_poisson(args.algorithm, c=args.c, n=args.n, rays=args.rays, seed=args.seed, r=args.radius,
-                              radii=args.radii, proportions=args.proportions, count=args.count,
-                              origins=args.origins, eye=args.eye, free_eye=args.free_eye, **options)
+        spec = SceneSpec(kind="poisson", c=args.c, n=args.n, seed=args.seed, count=args.count,
+                         radii=tuple(args.radii) if args.radii is not None else (args.radius,),
+                         proportions=None if args.proportions is None else tuple(args.proportions),
+                         free_eye=args.free_eye, eye=args.eye)
+        # scene and rays from one seed, independent of the algorithm: records of two algorithms pair ray for ray
+        rec = measure(args.algorithm, make_scene(spec), rays=args.rays, origins=args.origins, seed=args.seed,
+                      eye=args.eye, **options)
+        rec["free_eye"] = spec.free_eye
     except (ValueError, ImportError) as exc:
         fail(str(exc))
     if args.format == "json":
@@ -122,16 +130,13 @@ def cmd_demo(argv: list[str]) -> int:
     p.add_argument("--seed", type=SEED, default=1)
     p.add_argument("--format", choices=("table", "json"), default="table")
     args = p.parse_args(argv)
-    from raycomplex_addon.core import poisson_scene
-    from raycomplex_addon.core.measure.loop import measure
     from raycomplex_addon.core.theory import provocative_expected_tests
 
     rows = []
     try:
         for c in args.c:
             # the analysis assumes the eye in free space: an eye inside a sphere hits that sphere's exit
-            scene = poisson_scene(n=args.n, c=c, seed=args.seed)
-            scene = scene.without_spheres_containing(scene.centre)
+            scene = make_scene(SceneSpec(kind="poisson", n=args.n, c=c, seed=args.seed, free_eye=True))
             for alg in ("naive", "provocative"):
                 rec = measure(alg, scene, rays=args.rays, origins="eye", seed=args.seed)
                 rec["theory"] = provocative_expected_tests(scene.rho) if alg == "provocative" else float(scene.n)

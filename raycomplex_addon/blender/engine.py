@@ -1,22 +1,21 @@
 """The bridge from the scene settings to the core: scene specs, algorithm options, rays and shots.
 
-No algorithm lives here: scenes come from :func:`..core.poisson_scene` / :mod:`..core.model.worst_case_scenes`
-/ :func:`..core.user_scene`, answers from each algorithm's ``intersect`` (so the numbers are the
-core's and the command line's), and every result goes through :mod:`.cache`, keyed by what it
-depends on. This module does not import bpy: ``settings`` is any object with the attributes of
-:class:`.props.RAYCOMPLEX_PG_settings`, which keeps it testable and fast to import.
+No algorithm lives here: scenes come from :func:`..core.model.spec.make_scene` of a scene spec,
+answers from each algorithm's ``intersect`` (so the numbers are the core's and the command line's),
+and every result goes through :mod:`.cache`, keyed by what it depends on. This module does not
+import bpy: ``settings`` is any object with the attributes of :class:`.props.RAYCOMPLEX_PG_settings`,
+which keeps it testable and fast to import.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 import time
 
 import numpy as np
 
-from ..core import ALGORITHMS, build, make_rays, poisson_scene, random_rays, user_scene
-from ..core.model.worst_case_scenes import worst_case_scene
+from ..core import ALGORITHMS, build, make_rays, random_rays
+from ..core.model.spec import SceneSpec, make_scene
 from .cache import CACHE, key
 
 
@@ -31,53 +30,44 @@ def _numbers(text: str, name: str) -> list[float]:
 
 
 # --------------------------------------------------------------------------- scenes
+# A scene spec here is the plain data of a :class:`..core.model.spec.SceneSpec` (its ``to_dict()``):
+# JSON on the spheres object, and the key of the scene cache.
 def poisson_spec(settings) -> dict:
-    """The scene spec of the Poisson settings: the arguments of :func:`..core.poisson_scene`."""
-    spec = {"kind": "poisson", "n": int(settings.n), "count": settings.count.lower(), "seed": int(settings.seed),
-            "origin": [float(v) for v in settings.origin]}
-    if settings.density == "OCCUPANCY":
-        spec["c"] = float(settings.c)
-    else:
-        spec["rho"] = float(settings.rho)
+    """The scene spec of the panel's Poisson settings."""
+    density = {"c": float(settings.c)} if settings.density == "OCCUPANCY" else {"rho": float(settings.rho)}
     if settings.radius_mode == "MIX":
-        spec["radii"] = _numbers(settings.radii, "radii")
-        spec["proportions"] = _numbers(settings.proportions, "proportions")
+        radii = {"radii": tuple(_numbers(settings.radii, "radii")),
+                 "proportions": tuple(_numbers(settings.proportions, "proportions"))}
     else:
-        spec["r"] = float(settings.radius)
-    return spec
+        radii = {"radii": (float(settings.radius),)}
+    return SceneSpec(kind="poisson", n=int(settings.n), count=settings.count.lower(), seed=int(settings.seed),
+                     origin=tuple(float(v) for v in settings.origin), **density, **radii).to_dict()
 
 
-def worst_spec(case: str, n: int, seed: int = 0, **kwargs) -> dict:
-    return {"kind": "worst", "case": case, "n": int(n), "seed": int(seed), **kwargs}
+def worst_spec(case: str, n: int, seed: int = 0) -> dict:
+    """The scene spec of section 2's worst case ``case`` with n spheres."""
+    return SceneSpec(kind="worst", case=case, n=int(n), seed=int(seed)).to_dict()
 
 
 def user_spec(centres: np.ndarray, radii: np.ndarray, name: str) -> dict:
     """A user's scene spec: the collection's name and a digest of its bounding spheres; the scene
     itself is put in the cache (it is not recomputable from the spec alone)."""
-    centres = np.ascontiguousarray(centres, dtype=np.float64)
-    radii = np.ascontiguousarray(radii, dtype=np.float64)
-    digest = hashlib.sha256(centres.tobytes() + radii.tobytes()).hexdigest()[:16]
-    spec = {"kind": "user", "collection": name, "digest": digest, "n": int(radii.size)}
-    CACHE.get("scene", key(spec), lambda: user_scene(centres, radii), "scene")
-    return spec
+    spec = SceneSpec.user(centres, radii, collection=name)
+    data = spec.to_dict()
+    CACHE.get("scene", key(data), lambda: make_scene(spec), "scene")
+    return data
 
 
 def scene_from_spec(spec: dict, rebuild=None):
     """The core scene of a spec (cached). ``rebuild()`` recomputes a user's scene after eviction."""
     def compute():
-        kind = spec["kind"]
-        if kind == "poisson":
-            args = {k: v for k, v in spec.items() if k != "kind"}
-            return poisson_scene(**args)
-        if kind == "worst":
-            args = {k: v for k, v in spec.items() if k not in ("kind", "case")}
-            return worst_case_scene(spec["case"], **args)
-        if kind == "user":
+        typed = SceneSpec.from_dict(spec)
+        if typed.kind == "user":
             if rebuild is None:
-                raise ValueError(f"the user scene of collection {spec.get('collection')!r} is no longer cached; "
+                raise ValueError(f"the user scene of collection {typed.collection!r} is no longer cached; "
                                  "run 'Use my scene' again")
             return rebuild()
-        raise ValueError(f"unknown scene kind {kind!r}")
+        return make_scene(typed)
 
     return CACHE.get("scene", key(spec), compute, "scene")
 

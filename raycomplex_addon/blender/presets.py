@@ -7,6 +7,7 @@ import numpy as np
 
 from . import actions, engine, plots, scene_build as sb
 from ..core import ALGORITHMS
+from ..core.model.spec import SceneSpec
 
 EXPLANATIONS = {
     "AVERAGE_VS_WORST": (
@@ -32,18 +33,12 @@ EXPLANATIONS = {
 }
 
 
-def _settings_from(s, spec):
-    s.n = spec["n"]
-    s.seed = spec.get("seed", 0)
-    if "c" in spec:
-        s.density, s.c = "OCCUPANCY", spec["c"]
-
-
-def _poisson(s, n, c, seed=1):
-    spec = {"kind": "poisson", "n": n, "c": c, "r": 1.0, "count": "fixed", "seed": seed, "origin": [0.0, 0.0, 0.0]}
-    _settings_from(s, spec)
+def _poisson(s, n, c, seed=1) -> dict:
+    """The spec of a preset's Poisson scene (r = 1, fixed count, at the origin), written into the settings."""
+    spec = SceneSpec(kind="poisson", n=n, c=c, seed=seed)
+    s.n, s.seed, s.density, s.c = spec.n, spec.seed, "OCCUPANCY", spec.c
     s.source, s.radius_mode, s.radius = "POISSON", "SINGLE", 1.0
-    return spec
+    return spec.to_dict()
 
 
 def _measure(context, names, rays, label, seed=1, origins=None):

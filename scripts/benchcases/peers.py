@@ -43,7 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from raycomplex_addon.core import ALGORITHMS, build, poisson_scene, random_rays
+from raycomplex_addon.core import ALGORITHMS, build, random_rays
+from raycomplex_addon.core.model.spec import SceneSpec, make_scene
 from raycomplex_addon.core.geometry.tessellate import sphere_of, tessellate, triangles_per_sphere
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -248,7 +249,7 @@ def one_run(args, n: int, c: float, m: int) -> list[dict]:
     for key, value in (("n", n), ("rays", m), ("repeat", repeat)):
         if value < 1:
             raise ValueError(f"peers: --{key} must be >= 1, got {value}")
-    scene = poisson_scene(n=n, c=c, seed=seed)
+    scene = make_scene(SceneSpec(kind="poisson", n=n, c=c, seed=seed))
     base = {"n": scene.n, "c": c, "seed": seed}
     k = int(args.naive_rays) if args.naive_rays else int(min(m, max(1000, NAIVE_PAIRS // max(n, 1))))
     k = min(k, m)

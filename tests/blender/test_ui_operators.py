@@ -437,7 +437,7 @@ def test_run_sweep_in_background_matches_the_runner(bl, tmp_path):
     assert len(s.rows) == 2
     spec = addon.core.sweep.parse_text(SPEC)
     runner = addon.core.sweep.Runner()
-    want = {c.scene["c"]: runner.measure(c)["N_I_mean"] for c in spec.cells}
+    want = {c.scene.c: runner.measure(c)["N_I_mean"] for c in spec.cells}
     got = {round(r.c, 6): r.n_i for r in s.rows}
     for c, ni in want.items():
         assert got[c] == pytest.approx(ni, rel=1e-6)

@@ -76,7 +76,7 @@ def test_headless_sweep_matches_the_host_runner(out):
     assert (out / "run.rc").read_text().strip() == "0", (out / "run.log").read_text()[-2000:]
     rows = load(out, "run_results.json")
     spec = parse_file(HERE / "spec.toml")
-    want = {c.scene["c"]: Runner().measure(c) for c in spec.cells}
+    want = {c.scene.c: Runner().measure(c) for c in spec.cells}
     assert len(rows) == len(want) == 2
     for row in rows:
         assert row["N_I_mean"] == want[row["c"]]["N_I_mean"]
