@@ -31,6 +31,9 @@ def same_scene(a, b):
     (dict(n=10, rho=-0.5), "rho", "rho must be a finite number > 0, got rho=-0.5"),
     (dict(n=10, c=5.0, radii=(1.0, -2.0)), "radii", "radii must be > 0, got radii=[1.0, -2.0]"),
     (dict(n=10, c=5.0, radii=()), "radii", "radii must not be empty"),
+    (dict(n=10, c=5.0, radii=(1e-300,)), "radii", "r must be in [1e-100, 1e+100] (scene sizes beyond it leave "
+                                                  "floating point), got r=1e-300"),  # one radius: r, as poisson_scene says
+    (dict(n=10, c=5.0, radii=(0.0,)), "radii", "r must be a finite number > 0, got r=0.0"),
     (dict(n=10, c=5.0, radii=(1.0, 2.0), proportions=(1.0,)), "proportions",
      "proportions must have one entry per radius (2), got proportions=[1.0]"),
     (dict(n=10, c=5.0, radii=(1.0, 2.0), proportions=(-1.0, 2.0)), "proportions", "proportions must be >= 0"),
@@ -78,6 +81,8 @@ def test_a_sweep_spec_refuses_through_the_scene_spec_with_key_and_line():
     # the TOML schema passes it (finite, > 0); the scene spec refuses it at parse time, not mid-run
     with pytest.raises(SpecError, match=r"^s.toml:4: scene.radii: radii must be in \[1e-100, 1e\+100\] .*got radii=1e\+200$"):
         parse_text(text, "s.toml")
+    with pytest.raises(SpecError, match=r"^s.toml:4: scene.r: r must be in \[1e-100, 1e\+100\] .*got r=1e-200$"):
+        parse_text(text.replace("radii = [1.0, 1e200]", "r = 1e-200"), "s.toml")
 
 
 # --------------------------------------------------------------------------- keys

@@ -236,9 +236,13 @@ def _check_c(c) -> None:
 
 
 def _radii(radii) -> tuple[float, ...]:
+    """The radius mix as floats; one radius is named ``r`` in messages (as the CLI, TOML and panel spell it)."""
     mix = as_finite_array(radii, "radii").ravel()
     if mix.size == 0:
         raise ValueError(f"radii must not be empty, got radii={radii!r}")
+    if mix.size == 1:
+        check_positive(float(mix[0]), "r")
+        check_radii(mix, "r")
     if np.any(mix <= 0):
         raise ValueError(f"radii must be > 0, got radii={mix.tolist()!r}")
     check_radii(mix, "radii")

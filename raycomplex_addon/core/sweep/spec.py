@@ -401,7 +401,7 @@ def parse_text(text: str, path: str = "<spec>") -> Spec:
     )
     ray_axes = dict(origins=_axis(rays.get("origins", "volume")), count=_axis(rays.get("count")))
     for d, n, count, free_eye, case, (rr, pp), s in itertools.product(*scene_axes.values()):
-        sc = _scene_spec(where, kind=kind, **{d[0]: d[1]}, n=n, count=count, free_eye=free_eye,
+        sc = _scene_spec(where, "r" in scene, kind=kind, **{d[0]: d[1]}, n=n, count=count, free_eye=free_eye,
                          radii=rr if rr is not None else [float(scene.get("r", 1.0))], proportions=pp,
                          eye=scene.get("eye"), case=case, seed=s, extent=scene.get("extent", "finite"))
         for name, opts, own_origins in alg_axes:
@@ -415,12 +415,14 @@ def parse_text(text: str, path: str = "<spec>") -> Spec:
     return Spec(data, path, text, cells, skipped)
 
 
-def _scene_spec(where: _Where, **fields) -> SceneSpec:
-    """The cell's :class:`SceneSpec`; what it refuses is a SpecError naming ``scene.<field>`` and its line."""
+def _scene_spec(where: _Where, spelled_r: bool, **fields) -> SceneSpec:
+    """The cell's :class:`SceneSpec`; what it refuses is a SpecError naming ``scene.<field>`` (``scene.r``
+    where the file spells the radius so) and its line."""
     try:
         return SceneSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
     except SceneSpecError as exc:
-        raise where.error(f"scene.{exc.field}", str(exc)) from None
+        key = "r" if exc.field == "radii" and spelled_r else exc.field
+        raise where.error(f"scene.{key}", str(exc)) from None
 
 
 def _mix_axis(v) -> list:
