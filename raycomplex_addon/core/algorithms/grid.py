@@ -20,15 +20,17 @@ float32 kernel sees inputs rounded by up to eps32 |x|).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..accelerator import (Accelerator, Hits, Option, OptionError, Parser, choice, parse_bool, positive_float,
+from ..accelerator import (Accelerator, Hits, Option, OptionError, Parser, Trace, choice, parse_bool, positive_float,
                            positive_int, register)
 from ..geometry import frame
 from ..geometry.kernel import nearest, pair_hits
-from ..model.rays import Rays
 from ..geometry.slab import clip
+from ..model.rays import Rays, make_rays
+from ..traversal import RayState, WorkingSet
 
 RESOLUTIONS = ("pow2", "proportional", "explicit")
 CELL_TESTS = ("exact", "weak")
@@ -73,6 +75,37 @@ class Cells(Parser):
 
 
 parse_cells = Cells()
+
+
+@dataclass(eq=False)
+class GridRays(RayState):
+    """The 3DDDA state of the active rays (one column per ray; (3, k) arrays are per axis x, y, z).
+
+    ``ray`` block ids (ascending), ``o``/``d`` origin and direction (local coordinates), ``d32`` d in
+    float32 (the filter), ``t_cur`` the entry parameter of the current cell, ``ijk``/``cell`` its index
+    per axis and flat (x-major), ``t_next`` per axis the parameter of the next plane, ``step`` +-1 (0:
+    parallel), ``back`` the mailbox direction of a step per axis (2a: from the lower neighbour, 2a + 1:
+    the upper), ``came_from`` that of the last step, ``born`` the iteration the ray entered, ``tests``
+    N_I so far; rays leaving a sphere also ``own`` (its index), ``own_seen`` (it was on a visited list)
+    and ``own_lo``/``own_hi`` (its index box B_s)."""
+
+    ray: np.ndarray
+    o: np.ndarray
+    d: np.ndarray
+    d32: np.ndarray
+    t_cur: np.ndarray
+    ijk: np.ndarray
+    cell: np.ndarray
+    t_next: np.ndarray
+    step: np.ndarray
+    back: np.ndarray
+    came_from: np.ndarray
+    born: np.ndarray
+    tests: np.ndarray
+    own: np.ndarray | None = None
+    own_seen: np.ndarray | None = None
+    own_lo: np.ndarray | None = None
+    own_hi: np.ndarray | None = None
 
 
 def index_dtype(limit: int, smallest=np.uint16):
@@ -407,15 +440,49 @@ class Grid(Accelerator):
                 "objects_per_cell_max": int(counts.max(initial=0)), "empty_cells": int(np.sum(counts == 0))}
 
     # -- traversal ---------------------------------------------------------------------------------
-    def _intersect(self, rays: Rays) -> Hits:
+    def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
+        """The cells one ray visits (kind ``"cells"``), from the traversal that answers batches.
+
+        ``regions`` are flat cell ids (x-major) in visiting order, ``boxes`` their [lo, hi] in world
+        coordinates, ``tested[k]`` the spheres counted as N_I in cell k: its list less the ray's own
+        sphere and, with ``mailbox``, less the spheres on an earlier visited cell's list (the mailbox
+        counts these exactly, :meth:`_resolve_ambiguous`).  A ray beyond the pad's cover gets the
+        brute force: one region -1 (the grid's box) testing every sphere but its own, no step."""
+        rays = make_rays(origin, direction, origin_sphere)
+        self._check_rays(rays)
+        path = []
+        hits = self._intersect(rays, path)
+        own = int(rays.origin_sphere[0])
+        regions, tested, seen = [], [], set()
+        for cell in path:
+            on = self.lists[self.offsets[cell]:self.offsets[cell + 1]].astype(np.int64)
+            on = on[on != own]
+            if self.options["mailbox"]:
+                on = np.array([s for s in on.tolist() if s not in seen], np.int64)
+                seen.update(on.tolist())
+            regions.append(int(cell)), tested.append(on)
+        boxes = np.zeros((len(path), 2, 3))
+        if path:
+            ijk = np.stack(np.unravel_index(np.asarray(path), tuple(int(v) for v in self.cells)), axis=1)
+            for a in range(3):
+                boxes[:, 0, a] = self._planes[self._poff(a) + ijk[:, a]]
+                boxes[:, 1, a] = self._planes[self._poff(a) + ijk[:, a] + 1]
+            boxes[:, 0] = frame.to_world(boxes[:, 0], self.ref, lower=True)
+            boxes[:, 1] = frame.to_world(boxes[:, 1], self.ref, lower=False)
+        if hits.tests[0] and not path:  # the brute force (far origin)
+            regions, tested = [-1], [np.setdiff1d(np.arange(self.scene.n), [own])]
+            boxes = np.stack([self.lo, self.hi])[None]
+        return Trace("cells", regions, tested, int(hits.index[0]), float(hits.t[0]), int(hits.steps[0]), boxes)
+
+    def _intersect(self, rays: Rays, path: list | None = None) -> Hits:
         """First hits of ``rays`` by the 3DDDA (Amanatides and Woo 1987), vectorised over a working set.
 
-        Rays are clipped to the grid's box and started in the cell of their entry point; each iteration steps
-        every ray of the set by one cell (the nearest next plane, ties x before y before z, recomputed from the
-        stored planes), tests the cell's list (:meth:`_cell_tests`) and retires the rays whose best hit lies
-        in the cell (t_best <= t_exit) or that leave the grid; the set (``WORKING_SET`` rays) is refilled when
-        it has shrunk to half.  Per-ray state is a dict of arrays keyed by name (origin, direction, cell
-        index and next-plane t per axis, entry t, N_I so far, ...).
+        Rays are clipped to the grid's box and started in the cell of their entry point (:meth:`_enter`); each
+        iteration steps every ray of the set by one cell (the nearest next plane, ties x before y before z,
+        recomputed from the stored planes), tests the cell's list (:meth:`_cell_tests`) and retires the rays
+        whose best hit lies in the cell (t_best <= t_exit) or that leave the grid; the set
+        (:class:`traversal.WorkingSet` of ``WORKING_SET`` rays, state :class:`GridRays`) is refilled when it
+        has shrunk to half.  ``path`` (one-ray blocks, :meth:`trace`): the flat cells visited are appended.
 
         Returns :class:`Hits`: t [unit] and sphere index (inf, -1: a miss), ``tests`` = N_I (each list entry
         of every visited cell, less the mailbox's skips and the ray's own sphere) and ``steps`` = cells
@@ -439,108 +506,99 @@ class Grid(Accelerator):
             tests[ids] = frame.brute_force(rays.origins, d_all, rays.origin_sphere, self.scene.centres,
                                            self.scene.radii, self.ref, self.dtype, ids, best_t, best_i)
             inside &= ~far
-        ray = np.flatnonzero(inside)
-        if ray.size == 0:
+        if not inside.any():
             return Hits(best_t, best_i, tests, steps)
         N = [int(v) for v in self.cells]
         planes = [self._planes[self._poff(a):self._poff(a) + N[a] + 1] for a in range(3)]
         stride = (N[1] * N[2], N[2], 1)
         own_any = bool(np.any(rays.origin_sphere >= 0))
-
-        def enter(ray, it):
-            """The state of rays ``ray`` (sorted ids) in their first cell, one array per quantity."""
-            S = {"ray": ray, "tin": t0[ray], "ntest": np.zeros(ray.size, np.int64), "flat": np.zeros(ray.size, np.int64),
-                 "born": np.full(ray.size, it, np.int64), "kin": np.zeros(ray.size, np.int64)}
-            for a in range(3):
-                o_a, d_a = o_local[ray, a], d_all[ray, a]
-                x = o_a + S["tin"] * d_a
-                c_a = np.clip(np.floor((x - self._lo[a]) / self.width[a]), 0, N[a] - 1).astype(np.int64)
-                up = d_a > 0
-                t = np.full(ray.size, np.inf)
-                moving = np.flatnonzero(d_a != 0)
-                t[moving] = (planes[a].take(c_a[moving] + up[moving]) - o_a[moving]) / d_a[moving]
-                S["flat"] += c_a * stride[a]
-                S.update({f"o{a}": o_a, f"d{a}": d_a, f"f{a}": d_a.astype(np.float32), f"c{a}": c_a,
-                          f"s{a}": up.astype(np.int64) - (d_a < 0), f"t{a}": t,
-                          f"k{a}": np.where(d_a < 0, 2 * a + 1, 2 * a)})  # the mailbox direction of a step
-            if own_any:  # index boxes of the rays' own spheres: is the own sphere on a cell's list
-                own = rays.origin_sphere[ray]
-                olo, ohi = self._sphere_boxes(self._c[np.maximum(own, 0)], self.scene.radii[np.maximum(own, 0)])
-                S.update({"own": own, "mine": own >= 0, "oseen": np.zeros(ray.size, bool)})
-                S.update({f"olo{a}": olo[:, a].copy() for a in range(3)})
-                S.update({f"ohi{a}": ohi[:, a].copy() for a in range(3)})
-            return S
-
-        # a working set of rays, refilled from the pending ones when it has shrunk to half, so every
-        # loop iteration (one DDA step of each ray in the set) works on large arrays
-        pending = np.flatnonzero(inside)
-        work = WORKING_SET
-        S = enter(pending[:work], 0)
-        pending = pending[work:]
+        work = WorkingSet(np.flatnonzero(inside), WORKING_SET,
+                          lambda ids, it: self._enter(ids, it, o_local, d_all, t0, rays.origin_sphere, own_any, planes))
         mailbox = self.options["mailbox"]
         history = [] if self.ambiguous is not None else None
         it = 0
-        while S["ray"].size:
-            if pending.size and S["ray"].size <= work // 2:
-                add = enter(pending[:work - S["ray"].size], it)  # ids above every active one: still sorted
-                pending = pending[add["ray"].size:]
-                S = {key: np.concatenate([v, add[key]]) for key, v in S.items()}
-            ray, flat = S["ray"], S["flat"]
+        while work.refill(it):
+            S = work.state
+            ray, flat = S.ray, S.cell
             start = self.offsets.take(flat).astype(np.int64)
             cnt = self.offsets.take(flat + 1).astype(np.int64) - start
             # N_I of the cell: its list, less the spheres tested in earlier cells (mailbox), less the
             # ray's own sphere
-            S["ntest"] += cnt
+            S.tests += cnt
             if mailbox and it > 0:
-                later = S["born"] < it  # not the ray's first cell
-                key = flat * 6 + S["kin"]
-                S["ntest"] -= self.skips.take(key) * later
+                later = S.born < it  # not the ray's first cell
+                key = flat * 6 + S.came_from
+                S.tests -= self.skips.take(key) * later
                 if self.ambiguous is not None:
                     self._resolve_ambiguous(S, key, later, start, cnt, history, it)
             if own_any:
                 self._own_on_list(S, mailbox)
             if history is not None:
                 history.append((ray, flat))
+            if path is not None:
+                path.append(int(flat[0]))
             cum = np.cumsum(cnt)
             if cum[-1]:
-                q = [(S[f"o{a}"] + S["tin"] * S[f"d{a}"] - planes[a].take(S[f"c{a}"])).astype(np.float32)
-                     for a in range(3)]
+                q = [(S.o[a] + S.t_cur * S.d[a] - planes[a].take(S.ijk[a])).astype(np.float32) for a in range(3)]
                 self._cell_tests(S, q, start, cnt, cum, best_t, best_i, rays.origins)
             # the cell's exit: the nearest next plane; ties step x before y before z (then the other
             # axis at the same t on the next iteration)
-            t0_, t1_, t2_ = S["t0"], S["t1"], S["t2"]
+            t0_, t1_, t2_ = S.t_next
             on0 = (t0_ <= t1_) & (t0_ <= t2_)
             on1 = ~on0 & (t1_ <= t2_)
             on2 = ~(on0 | on1)
             t_exit = np.minimum(np.minimum(t0_, t1_), t2_)
             go = best_t.take(ray) > t_exit
-            S["tin"] = t_exit
-            S["flat"] = flat = flat.copy()  # (the history keeps the old one)
+            S.t_cur = t_exit
+            S.cell = flat = flat.copy()  # (the history keeps the old one)
             if mailbox:  # the previous cell: the lower (step +) or upper (step -) neighbour
-                S["kin"] = np.where(on0, S["k0"], np.where(on1, S["k1"], S["k2"]))
+                S.came_from = np.where(on0, S.back[0], np.where(on1, S.back[1], S.back[2]))
             # step the exit axis; its next plane is recomputed from the stored planes (no drift)
             for a, on in enumerate((on0, on1, on2)):
                 idx = np.flatnonzero(on)
                 if idx.size == 0:
                     continue
-                s_a = S[f"s{a}"].take(idx)
-                c_new = S[f"c{a}"].take(idx) + s_a
+                s_a = S.step[a].take(idx)
+                c_new = S.ijk[a].take(idx) + s_a
                 out = (c_new < 0) | (c_new >= N[a])
                 if out.any():
                     go[idx[out]] = False
-                S[f"c{a}"][idx] = c_new
+                S.ijk[a][idx] = c_new
                 flat[idx] += s_a * stride[a]
                 plane = planes[a].take(c_new + (s_a > 0), mode="clip")
-                S[f"t{a}"][idx] = (plane - S[f"o{a}"].take(idx)) / S[f"d{a}"].take(idx)
+                S.t_next[a][idx] = (plane - S.o[a].take(idx)) / S.d[a].take(idx)
             if not go.all():
                 done = np.flatnonzero(~go)
                 rid = ray.take(done)
-                tests[rid] = S["ntest"].take(done)
-                steps[rid] = it + 1 - S["born"].take(done)  # one cell per iteration
-                keep = np.flatnonzero(go)
-                S = {key: v.take(keep) for key, v in S.items()}
+                tests[rid] = S.tests.take(done)
+                steps[rid] = it + 1 - S.born.take(done)  # one cell per iteration
+                work.keep(go)
             it += 1
         return Hits(best_t, best_i, tests, steps)
+
+    def _enter(self, ray, it, o_local, d_all, t0, origin_sphere, own_any, planes) -> "GridRays":
+        """The state of rays ``ray`` (sorted ids) in their first cell, entered at iteration ``it``."""
+        k = ray.size
+        N = self.cells
+        tin = t0[ray]
+        o, d = np.ascontiguousarray(o_local[ray].T), np.ascontiguousarray(d_all[ray].T)
+        ijk, t_next = np.empty((3, k), np.int64), np.full((3, k), np.inf)
+        for a in range(3):
+            x = o[a] + tin * d[a]
+            ijk[a] = np.clip(np.floor((x - self._lo[a]) / self.width[a]), 0, N[a] - 1)
+            up = d[a] > 0
+            moving = np.flatnonzero(d[a] != 0)
+            t_next[a, moving] = (planes[a].take(ijk[a, moving] + up[moving]) - o[a, moving]) / d[a, moving]
+        flat = (ijk[0] * int(N[1]) + ijk[1]) * int(N[2]) + ijk[2]
+        S = GridRays(ray=ray, o=o, d=d, d32=d.astype(np.float32), t_cur=tin, ijk=ijk, cell=flat, t_next=t_next,
+                     step=(d > 0).astype(np.int64) - (d < 0), back=np.where(d < 0, 1, 0) + 2 * np.arange(3)[:, None],
+                     came_from=np.zeros(k, np.int64), born=np.full(k, it, np.int64), tests=np.zeros(k, np.int64))
+        if own_any:  # index boxes of the rays' own spheres: is the own sphere on a cell's list
+            own = origin_sphere[ray]
+            olo, ohi = self._sphere_boxes(self._c[np.maximum(own, 0)], self.scene.radii[np.maximum(own, 0)])
+            S.own, S.own_seen = own, np.zeros(k, bool)
+            S.own_lo, S.own_hi = np.ascontiguousarray(olo.T), np.ascontiguousarray(ohi.T)
+        return S
 
     def _resolve_ambiguous(self, S, key, later, start, cnt, history, it):
         """Exact-criterion mailbox for the entries of the current cell whose index box B_s holds the
@@ -555,11 +613,11 @@ class Grid(Accelerator):
         pos += np.arange(local.size)
         sph = self.lists.take(pos).astype(np.int64)
         # the previous cell of each pair's ray: one step back along the axis of the last step
-        k = S["kin"].take(sel)
+        k = S.came_from.take(sel)
         inb = np.ones(local.size, bool)
         prev = []
         for a in range(3):
-            c = S[f"c{a}"].take(sel)
+            c = S.ijk[a].take(sel)
             c -= k == 2 * a
             c += k == 2 * a + 1
             c = c.take(local)
@@ -568,21 +626,21 @@ class Grid(Accelerator):
         amb = np.flatnonzero(inb)
         amb = amb[~self._meets(sph.take(amb), *(c.take(amb) for c in prev))]
         rows = sel.take(local.take(amb))
-        seen = self._seen_before(S["ray"].take(rows), S["born"].take(rows), sph.take(amb), history, it)
-        S["ntest"][sel] -= np.bincount(local.take(amb[seen]), minlength=sel.size)
+        seen = self._seen_before(S.ray.take(rows), S.born.take(rows), sph.take(amb), history, it)
+        S.tests[sel] -= np.bincount(local.take(amb[seen]), minlength=sel.size)
 
     def _own_on_list(self, S, mailbox):
         """A ray leaving its own sphere never tests it: take it off N_I where it is on the current
         cell's list (its index box holds the cell and, exact criterion, the sphere meets the cell),
         unless the mailbox already did (it was on an earlier cell's list)."""
-        on = S["mine"].copy()
+        on = S.own >= 0
         for a in range(3):
-            on &= (S[f"c{a}"] >= S[f"olo{a}"]) & (S[f"c{a}"] <= S[f"ohi{a}"])
+            on &= (S.ijk[a] >= S.own_lo[a]) & (S.ijk[a] <= S.own_hi[a])
         if self.options["cell_test"] == "exact":
             idx = np.flatnonzero(on)
-            on[idx] = self._meets(S["own"].take(idx), *(S[f"c{a}"].take(idx) for a in range(3)))
-        S["ntest"] -= on & ~(S["oseen"] if mailbox else False)
-        S["oseen"] |= on
+            on[idx] = self._meets(S.own.take(idx), *(S.ijk[a].take(idx) for a in range(3)))
+        S.tests -= on & ~(S.own_seen if mailbox else False)
+        S.own_seen |= on
 
     def _cell_tests(self, S, q, start, cnt, cum, best_t, best_i, origins):
         """Test the spheres of each active ray's current cell and fold the hits into the best hits.
@@ -595,7 +653,7 @@ class Grid(Accelerator):
         Every pair on the list counts as a test (N_I, counted per cell in :meth:`_intersect`),
         filtered or not; a sphere the mailbox skips may be tested again here, which changes no hit
         (the same pair gives the same t, already folded into the best hit)."""
-        ray = S["ray"]
+        ray = S.ray
         seg = cum - cnt
         local = np.repeat(np.arange(cnt.size), cnt)  # the pair's ray (position in the active set)
         pos = (start - seg).take(local)
@@ -607,10 +665,10 @@ class Grid(Accelerator):
         fy -= q[1].take(local)
         fz = e[2].take(pos)
         fz -= q[2].take(local)
-        b = fx * S["f0"].take(local)
-        tmp = fy * S["f1"].take(local)
+        b = fx * S.d32[0].take(local)
+        tmp = fy * S.d32[1].take(local)
         b += tmp
-        np.multiply(fz, S["f2"].take(local), out=tmp)
+        np.multiply(fz, S.d32[2].take(local), out=tmp)
         b += tmp
         b *= b
         b += e[3].take(pos)
@@ -625,11 +683,11 @@ class Grid(Accelerator):
             return
         loc = local.take(idx)
         sph = self.lists.take(pos.take(idx)).astype(np.int64)
-        if "own" in S:  # never the ray's own sphere
-            keep = np.flatnonzero(sph != S["own"].take(loc))
+        if S.own is not None:  # never the ray's own sphere
+            keep = np.flatnonzero(sph != S.own.take(loc))
             loc, sph = loc.take(keep), sph.take(keep)
         rid = ray.take(loc)
-        d = np.stack([S["d0"].take(loc), S["d1"].take(loc), S["d2"].take(loc)], axis=1)
+        d = np.stack([S.d[0].take(loc), S.d[1].take(loc), S.d[2].take(loc)], axis=1)
         t = pair_hits(origins[rid], d, self.scene.centres[sph], self.scene.radii[sph], self.dtype)
         may = t <= best_t.take(rid)  # only these can win (ties go to nearest's index rule)
         if may.any():
