@@ -19,17 +19,19 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from ..accelerator import (Accelerator, Hits, Option, choice, nonnegative_int, parse_bool, positive_float,
+from ..accelerator import (Accelerator, Hits, Option, Trace, choice, nonnegative_int, parse_bool, positive_float,
                            positive_int, register)
 from ..accelerator import Integer
 from ..geometry import frame
 from ..geometry.kernel import nearest, pair_hits
-from ..model.rays import Rays
 from ..geometry.slab import clip
+from ..model.rays import Rays, make_rays
+from ..traversal import RayState, WorkingSet
 
 MAX_DEPTH_LIMIT = 40  # beyond ~50 halvings a float64 box stops shrinking
 REF_BYTES = 1500  # [bytes per sphere] the build's peak at the default max_growth (calibrated in a test)
@@ -40,6 +42,41 @@ _CHILD_BITS = ((np.arange(8)[:, None] >> np.arange(3)[None, :]) & 1).astype(bool
 
 def _index_dtype(largest: int):
     return np.int32 if largest < 2**31 - 1 else np.int64
+
+
+@dataclass(eq=False)
+class OctreeRays(RayState):
+    """Revelles' traversal state of the active rays (one column per ray; (3, k) arrays per axis).
+
+    ``ray`` block ids (ascending), ``o``/``d``/``inv_d`` origin (local coordinates), direction and 1/d,
+    ``t_cur`` the parameter where the ray enters its current node, ``ijk`` the node's integer
+    coordinates at ``level``, ``node`` its id, ``own`` the sphere the ray leaves (-1: none), and the
+    counters ``tests`` (N_I), ``leaves`` and ``internal`` (nodes entered); with ``mailbox`` the spheres
+    tested so far, ``hist`` (k, width) padded with -1, and their number ``hcount``."""
+
+    RAY_AXIS = {"hist": 0}
+
+    ray: np.ndarray
+    o: np.ndarray
+    d: np.ndarray
+    inv_d: np.ndarray
+    t_cur: np.ndarray
+    ijk: np.ndarray
+    level: np.ndarray
+    node: np.ndarray
+    own: np.ndarray
+    tests: np.ndarray
+    leaves: np.ndarray
+    internal: np.ndarray
+    hist: np.ndarray | None = None
+    hcount: np.ndarray | None = None
+
+    def concat(self, other: "OctreeRays") -> "OctreeRays":
+        if self.hist is not None:  # the histories padded to one width
+            w = max(self.hist.shape[1], other.hist.shape[1])
+            pad = lambda h: h if h.shape[1] == w else np.pad(h, ((0, 0), (0, w - h.shape[1])), constant_values=-1)
+            self.hist, other.hist = pad(self.hist), pad(other.hist)
+        return super().concat(other)
 
 
 @register
@@ -257,7 +294,32 @@ class Octree(Accelerator):
 
     # -- queries ----------------------------------------------------------------------------------
     def _intersect(self, rays: Rays) -> Hits:
-        return self._trace(rays)[0]
+        return self._answer(rays)[0]
+
+    def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
+        """The leaves one ray enters (kind ``"nodes"``), from the traversal that answers batches.
+
+        ``regions`` are the leaves' node ids in entering order, ``boxes`` their [lo, hi] in world
+        coordinates, ``tested[k]`` the spheres tested in leaf k (its list less the own sphere and, with
+        ``mailbox``, less the spheres tested before).  ``steps`` is ``Hits.steps``: the leaves plus the
+        internal nodes entered on the way down to them, so ``steps - len(regions)`` internal nodes (see
+        :meth:`intersect_stats`).  A ray beyond the margin's cover gets the brute force: one region -1
+        (the root's box) testing every sphere but its own."""
+        rays = make_rays(origin, direction, origin_sphere)
+        self._check_rays(rays)
+        path = []
+        hits = self._answer(rays, path)[0]
+        regions = [p[0] for p in path]
+        tested = [p[1] for p in path]
+        boxes = np.zeros((len(path), 2, 3))
+        for j, (node, _, ijk, level) in enumerate(path):
+            boxes[j, 0] = frame.to_world(self._plane(ijk, level), self.ref, lower=True)
+            boxes[j, 1] = frame.to_world(self._plane(ijk + 1, level), self.ref, lower=False)
+        if hits.tests[0] and not path:  # the brute force (far origin)
+            own = int(rays.origin_sphere[0])
+            regions, tested = [-1], [np.setdiff1d(np.arange(self.scene.n), [own])]
+            boxes = np.stack([self.root_lo, self.root_hi])[None]
+        return Trace("nodes", regions, tested, int(hits.index[0]), float(hits.t[0]), int(hits.steps[0]), boxes)
 
     def intersect_stats(self, rays: Rays) -> tuple[Hits, dict]:
         """Like ``intersect``, plus per-ray counters: ``leaf_steps`` (leaves visited) and
@@ -267,51 +329,49 @@ class Octree(Accelerator):
         spans = [slice(s, min(s + block, m)) for s in range(0, m, block)]
         workers = int(self.options["workers"]) or (os.cpu_count() or 1)
         if workers == 1 or len(spans) <= 1:
-            parts = [self._trace(rays[s]) for s in spans]
+            parts = [self._answer(rays[s]) for s in spans]
         else:
             with ThreadPoolExecutor(max_workers=min(workers, len(spans))) as pool:
-                parts = list(pool.map(lambda s: self._trace(rays[s]), spans))
+                parts = list(pool.map(lambda s: self._answer(rays[s]), spans))
         hits = Hits.concat([p[0] for p in parts])
         cat = (lambda i: np.concatenate([p[i] for p in parts])) if parts else (lambda i: np.zeros(0, np.int64))
         return hits, {"leaf_steps": cat(1), "internal_steps": cat(2)}
 
-    def _trace(self, rays: Rays):
-        """Answer one block: (Hits, leaf steps, internal steps) per ray (see the module docstring)."""
+    def _answer(self, rays: Rays, path: list | None = None):
+        """Answer one block: (Hits, leaf steps, internal steps) per ray (see the module docstring);
+        ``path`` (a one-ray block, :meth:`trace`) gets (leaf, spheres tested, ijk, level) per leaf."""
         m = len(rays)
         best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
         counts = np.zeros((3, m), np.int64)  # N_I, leaf steps, internal steps
         if m and self.scene.n:
-            self._run(rays, best_t, best_i, counts)
+            self._run(rays, best_t, best_i, counts, path)
         tests, leaf_steps, internal_steps = counts
         return Hits(best_t, best_i, tests, leaf_steps + internal_steps), leaf_steps, internal_steps
 
-    # rows of the integer ray state I (the float state F: origin 0:3, direction 3:6, 1/d 6:9, t_cur 9)
-    _IJK, _LEVEL, _NODE, _RAY, _OWN, _COUNT = slice(0, 3), 3, 4, 5, 6, slice(7, 10)
-
-    def _fresh(self, rays, new, t_in):
+    def _fresh(self, rays, new, t_in, mailbox) -> "OctreeRays":
         """State of fresh rays, placed at the node the first descent reaches at depth <= D0."""
-        Fn = np.empty((10, new.size))
-        Fn[0:3] = (rays.origins[new] - self.ref).T  # local coordinates
-        Fn[3:6] = rays.directions[new].T
+        k = new.size
+        o = np.ascontiguousarray((rays.origins[new] - self.ref).T)  # local coordinates
+        d = np.ascontiguousarray(rays.directions[new].T)
         with np.errstate(divide="ignore"):
-            np.divide(1.0, Fn[3:6], out=Fn[6:9])
-        Fn[9] = t_in[new]
-        In = np.zeros((10, new.size), dtype=np.int64)
-        In[self._RAY] = new
-        In[self._OWN] = rays.origin_sphere[new]
-        self._start(Fn, In)
-        In[9] = In[self._LEVEL]  # the ancestors entered on the way down
-        return Fn, In
+            inv = 1.0 / d
+        S = OctreeRays(ray=new, o=o, d=d, inv_d=inv, t_cur=t_in[new], ijk=np.zeros((3, k), np.int64),
+                       level=np.zeros(k, np.int64), node=np.zeros(k, np.int64), own=rays.origin_sphere[new],
+                       tests=np.zeros(k, np.int64), leaves=np.zeros(k, np.int64), internal=np.zeros(k, np.int64))
+        if mailbox:
+            S.hist, S.hcount = np.full((k, 16), -1, dtype=self.spheres.dtype), np.zeros(k, np.int64)
+        self._start(S)
+        S.internal = S.level.copy()  # the ancestors entered on the way down
+        return S
 
-    def _run(self, rays, best_t, best_i, counts) -> None:
+    def _run(self, rays, best_t, best_i, counts, path=None) -> None:
         """Revelles' parametric traversal of the rays ``rays`` in lock step, one leaf per iteration.
 
-        A working set of ``in_flight`` rays is refilled from the rays meeting the root as others finish; each
-        iteration descends every ray to the leaf holding it at t_cur (:meth:`_descend`), tests the leaf's list
-        (float32 :meth:`_filter`, then :func:`kernel.pair_hits`, folded by :func:`kernel.nearest`), and pops to
-        the next node through the leaf's mirrored far face (new_node).  State: F (10, k) float64 rows o, d,
-        1/d, t_cur; I (10, k) int64 rows node coordinates, level, node, ray, own sphere, tests, leaves,
-        internal nodes.
+        A :class:`traversal.WorkingSet` of ``in_flight`` rays (state :class:`OctreeRays`) is refilled from
+        the rays meeting the root as others finish; each iteration descends every ray to the leaf holding it
+        at t_cur (:meth:`_descend`), tests the leaf's list (float32 :meth:`_filter`, then
+        :func:`kernel.pair_hits`, folded by :func:`kernel.nearest`), and pops to the next node through the
+        leaf's mirrored far face (new_node).  ``path``: see :meth:`_answer`.
 
         Writes into ``best_t`` [unit], ``best_i`` (-1: miss) and ``counts`` (3, m: N_I, leaves, internal
         nodes entered) in place.  Invariant: a ray stops only when its best hit lies in the current leaf
@@ -325,38 +385,24 @@ class Octree(Accelerator):
                                                self.scene.radii, self.ref, self.dtype, ids, best_t, best_i)
             enter &= ~far
         queue = np.flatnonzero(enter)  # rays that meet the root, started in order as others finish
-        width = int(self.options["in_flight"])
         has_own = bool((rays.origin_sphere[queue] >= 0).any())
         mailbox = bool(self.options["mailbox"])
         offs, sph_all, entry = self.offsets, self.spheres, self.entry
         centres, radii, origins = self.scene.centres, self.scene.radii, rays.origins  # raw: the exact test
         cen, half = self.cen[:, None], self.half[:, None]
         scale, diag = self._scale, self._diag
-        # per-ray state, axis-major (rows contiguous) and packed so that retiring rays is two gathers
-        F, I = np.empty((10, 0)), np.empty((10, 0), dtype=np.int64)
-        hist, hcount = np.full((0, 16), -1, dtype=self.spheres.dtype), np.zeros(0, dtype=np.int64)
-        has_zero, taken, k = False, 0, 0
+        work = WorkingSet(queue, int(self.options["in_flight"]), lambda new: self._fresh(rays, new, t_in, mailbox))
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            while True:
-                if k < width // 2 and taken < queue.size:  # refill the working set from the queue
-                    new = queue[taken:taken + width - k]
-                    taken += new.size
-                    Fn, In = self._fresh(rays, new, t_in)
-                    # a zero (or subnormal) component: the ray is parallel to that axis's planes
-                    has_zero = has_zero or not bool(np.isfinite(Fn[6:9]).all())
-                    F, I = np.concatenate([F, Fn], axis=1), np.concatenate([I, In], axis=1)
-                    if mailbox:
-                        hist = np.concatenate([hist, np.full((new.size, hist.shape[1]), -1, hist.dtype)])
-                        hcount = np.concatenate([hcount, np.zeros(new.size, np.int64)])
-                    k = F.shape[1]
-                if k == 0:
-                    break
-                o, d, inv, tcur = F[0:3], F[3:6], F[6:9], F[9]
-                ijk, level, node = I[0:3], I[3], I[4]
+            # a zero (or subnormal) component: the ray is parallel to that axis's planes
+            has_zero = not bool(np.isfinite(1.0 / rays.directions[queue]).all())
+            while work.refill():
+                S = work.state
+                k = len(S)
                 # descend to the leaf holding the ray at t_cur (Revelles' first_node)
-                inner = np.flatnonzero(self.first_child.take(node) >= 0)
+                inner = np.flatnonzero(self.first_child.take(S.node) >= 0)
                 if inner.size:
-                    self._descend(F, I, inner, has_zero)
+                    self._descend(S, inner, has_zero)
+                o, d, inv, tcur, ijk, level, node = S.o, S.d, S.inv_d, S.t_cur, S.ijk, S.level, S.node
                 # the leaf: its box, and its exit through the mirrored far face (Revelles' new_node:
                 # the smallest exit parameter); -0.0 is not negative, a zero component never mirrored
                 neg = d < 0
@@ -372,30 +418,34 @@ class Octree(Accelerator):
                 start = offs.take(node)
                 cnt = (offs.take(node + 1) - start).astype(np.int64)
                 total = int(cnt.sum())
-                I[8] += 1
+                S.leaves += 1
+                tested = np.zeros(0, np.int64)
                 if total:
                     cum = np.cumsum(cnt)
                     pos = np.arange(total) + np.repeat(start - (cum - cnt), cnt)
                     passed = self._filter(o, d, tcur, leaf_lo, diag.take(level), cnt, entry, pos)
                     ntest, sph = cnt, None
-                    if has_own or mailbox:  # the ray's own sphere is excluded, mailboxed ones skipped
+                    if has_own or mailbox or path is not None:  # the own sphere is excluded, mailboxed ones skipped
                         pr = np.repeat(rows, cnt)
                         sph = sph_all.take(pos).astype(np.int64)
-                        keep = sph != I[6].take(pr) if has_own else np.ones(total, dtype=bool)
+                        keep = sph != S.own.take(pr) if has_own else np.ones(total, dtype=bool)
                         if mailbox:
-                            keep &= ~self._seen(hist, hcount, pr, sph)
-                            hist = self._remember(hist, hcount, pr[keep], sph[keep], k)
+                            keep &= ~self._seen(S.hist, S.hcount, pr, sph)
+                            S.hist = self._remember(S.hist, S.hcount, pr[keep], sph[keep], k)
                         if not keep.all():
                             ntest = np.bincount(pr[keep], minlength=k)
                             passed &= keep
-                    I[7] += ntest
+                        tested = sph[keep]
+                    S.tests += ntest
                     cand = np.flatnonzero(passed)
                     if cand.size:
                         pc = np.searchsorted(cum, cand, side="right")
                         sc_ = sph.take(cand) if sph is not None else sph_all.take(pos.take(cand)).astype(np.int64)
-                        t = pair_hits(origins.take(I[5].take(pc), axis=0), d.take(pc, axis=1).T, centres.take(sc_, axis=0),
+                        t = pair_hits(origins.take(S.ray.take(pc), axis=0), d.take(pc, axis=1).T, centres.take(sc_, axis=0),
                                       radii.take(sc_), self.dtype)
-                        nearest(I[5].take(pc), t, sc_, best_t, best_i)
+                        nearest(S.ray.take(pc), t, sc_, best_t, best_i)
+                if path is not None:
+                    path.append((int(node[0]), tested, ijk[:, 0].copy(), int(level[0])))
                 # pop (Revelles' new_node, returning while the exit bit is set): the stack of mirrored
                 # child indices is the binary expansion of the coordinate XOR a, so the levels to pop
                 # are the trailing ones of the mirrored coordinate on the exit axis
@@ -404,41 +454,39 @@ class Octree(Accelerator):
                 step = 1 - 2 * neg.reshape(-1).take(flat).astype(np.int64)
                 nxt = i_ax + step
                 # stop: the best hit lies in this leaf (t_best <= t_exit), or the ray leaves the root
-                go = (best_t.take(I[5]) > t_exit) & (nxt >= 0) & (nxt < (np.int64(1) << level))
+                go = (best_t.take(S.ray) > t_exit) & (nxt >= 0) & (nxt < (np.int64(1) << level))
                 if not go.all():
                     done = np.flatnonzero(~go)
-                    out = I[5].take(done)
-                    for r in range(3):
-                        counts[r, out] = I[7 + r].take(done)
+                    out = S.ray.take(done)
+                    for r, v in enumerate((S.tests, S.leaves, S.internal)):
+                        counts[r, out] = v.take(done)
                     keep_i = np.flatnonzero(go)
-                    F, I = F.take(keep_i, axis=1), I.take(keep_i, axis=1)
+                    S = work.keep(go)
                     i_ax, nxt, step, axis, t_exit = (v.take(keep_i) for v in (i_ax, nxt, step, axis, t_exit))
-                    if mailbox:
-                        hist, hcount = hist.take(keep_i, axis=0), hcount.take(keep_i)
                     k = keep_i.size
                     rows = np.arange(k)
                 up = np.frexp((i_ax ^ nxt).astype(np.float64))[1] - 1  # levels above the leaf
-                node = I[4].copy()
+                node = S.node.copy()
                 for s_ in range(int(up.max(initial=0))):
                     sel = np.flatnonzero(up > s_)
                     node[sel] = self.parent.take(node.take(sel))
-                I[0:3] >>= up
-                I[0:3].reshape(-1)[axis * k + rows] = nxt >> up
-                I[3] -= up
-                I[4] = node + (step << axis)
-                F[9] = t_exit
+                S.ijk >>= up
+                S.ijk.reshape(-1)[axis * k + rows] = nxt >> up
+                S.level -= up
+                S.node = node + (step << axis)
+                S.t_cur = t_exit
 
-    def _descend(self, F, I, inner, has_zero) -> None:
+    def _descend(self, S, inner, has_zero) -> None:
         """Take the rays ``inner`` (at internal nodes) down to the leaf holding them at t_cur, one
         level per pass (Revelles' first_node): bit k of the mirrored child index is set iff the
         mid-plane parameter t_mk <= t_cur, i.e. the actual child bit is (t_mk <= t_cur) XOR (d_k < 0);
         a zero component takes the side of the origin (on the plane: the lower child)."""
         fc_all, cen, half, scale = self.first_child, self.cen[:, None], self.half[:, None], self._scale
-        o, d, inv = (np.take(F[r:r + 3], inner, axis=1) for r in (0, 3, 6))
-        tc = F[9].take(inner)
+        o, d, inv = (np.take(v, inner, axis=1) for v in (S.o, S.d, S.inv_d))
+        tc = S.t_cur.take(inner)
         neg = d < 0
         zero = ~np.isfinite(inv) if has_zero else None
-        ijk, lev, node = np.take(I[0:3], inner, axis=1), I[3].take(inner), I[4].take(inner)
+        ijk, lev, node = np.take(S.ijk, inner, axis=1), S.level.take(inner), S.node.take(inner)
         lev0, idx = lev, inner
         fcn = fc_all.take(node)
         while True:
@@ -457,10 +505,10 @@ class Octree(Accelerator):
             out = np.flatnonzero(~more)
             at = idx.take(out)
             for r in range(3):
-                I[r, at] = ijk[r].take(out)
-            I[3, at] = lev.take(out)
-            I[4, at] = node.take(out)
-            I[9, at] += (lev - lev0).take(out)  # internal nodes entered
+                S.ijk[r, at] = ijk[r].take(out)
+            S.level[at] = lev.take(out)
+            S.node[at] = node.take(out)
+            S.internal[at] += (lev - lev0).take(out)  # internal nodes entered
             if out.size == more.size:
                 return
             keep = np.flatnonzero(more)
@@ -469,8 +517,8 @@ class Octree(Accelerator):
                 zero = np.take(zero, keep, axis=1)
             tc, lev, lev0, node, idx, fcn = (v.take(keep) for v in (tc, lev, lev0, node, idx, fcn))
 
-    def _start(self, F, I) -> None:
-        """Place fresh rays (state F, I at the root) at the node Revelles' first descent reaches at
+    def _start(self, S) -> None:
+        """Place fresh rays (state S at the root) at the node Revelles' first descent reaches at
         their entry parameter t_cur, stopping at depth D0 (the dense top): per axis the descent is a
         binary search, child bit = the ray is past the mid-plane, (t_m <= t_cur) XOR (d < 0), or the
         origin is above it for a zero component.  That predicate is monotone over the 2^D0 - 1 planes
@@ -483,9 +531,9 @@ class Octree(Accelerator):
             return
         side = np.int64(1) << d0
         sc = self._scale[d0]
-        cell = np.zeros(F.shape[1], dtype=np.int64)
+        cell = np.zeros(len(S), dtype=np.int64)
         for a in range(3):
-            o, d, inv, tcur = F[a], F[3 + a], F[6 + a], F[9]
+            o, d, inv, tcur = S.o[a], S.d[a], S.inv_d[a], S.t_cur
             neg, zero = d < 0, ~np.isfinite(inv)
             c, h = self.cen[a], self.half[a]
             est = np.floor((o + tcur * d - (c - h)) / (2.0 * h) * side)
@@ -503,13 +551,13 @@ class Octree(Accelerator):
                 up = (ii + 1 <= side - 1) & past(np.minimum(ii + 1, side - 1))
                 i[todo] = ii - down + up
                 todo = todo[down | up]
-            I[a] = i
+            S.ijk[a] = i
             cell = cell * side + i
         node = self.top[cell].astype(np.int64)
         lev = self.depth[node].astype(np.int64)
-        I[0:3] >>= d0 - lev
-        I[3] = lev
-        I[4] = node
+        S.ijk >>= d0 - lev
+        S.level = lev
+        S.node = node
 
     def _filter(self, o, d, tcur, leaf_lo, diag, cnt, entry, pos) -> np.ndarray:
         """Which pairs the exact kernel may call a hit, by a float32 filter (one flag per pair).
