@@ -18,15 +18,18 @@ N_I do not depend on where the scene sits; origins beyond ``frame.FAR`` scales g
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from . import voronoi_cells as vc
 from .. import _optional
-from ..accelerator import Accelerator, Hits, Option, choice, parse_bool, positive_int, register
+from ..accelerator import Accelerator, Hits, Option, Trace, choice, parse_bool, positive_int, register
 from ..geometry import frame
 from ..geometry.kernel import candidate_pairs, filter_coordinates, nearest, pair_hits
-from ..model.rays import Rays
 from ..geometry.slab import clip
+from ..model.rays import Rays, make_rays
+from ..traversal import RayState, WorkingSet
 
 CELL_TESTS = ("exact", "weak")
 SITE_BYTES = 9000  # [bytes per sphere] the build's peak (calibrated in a test)
@@ -61,6 +64,23 @@ def bisector_planes(points: np.ndarray, i: np.ndarray, k: np.ndarray):
     return unit, np.einsum("ij,ij->i", unit, (si + sk) * 0.5)
 
 
+@dataclass(eq=False)
+class VoronoiRays(RayState):
+    """The walk's state of the active rays (one row per ray): ``ray`` block ids (ascending), ``o``/``d``
+    (k, 3) origin (local coordinates) and direction, ``t_cur`` where the ray enters its cell, ``t_out``
+    its box exit, ``own`` the sphere it leaves (-1: none), ``cell`` its current cell (site id)."""
+
+    RAY_AXIS = {"o": 0, "d": 0}
+
+    ray: np.ndarray
+    o: np.ndarray
+    d: np.ndarray
+    t_cur: np.ndarray
+    t_out: np.ndarray
+    own: np.ndarray
+    cell: np.ndarray
+
+
 @register
 class Voronoi(Accelerator):
     name = "voronoi"
@@ -77,7 +97,7 @@ class Voronoi(Accelerator):
         bisector planes are built; denser scenes list more spheres per cell."""
         return int(SITE_BYTES * (1.0 + min(scene.c, 100.0) / 50.0) * scene.n) + 4096
     MAX_STEPS = (4, 64)  # cap a, b: a ray still walking after a S + b steps goes to the brute force
-    WINDOW = 8192  # active rays per walk step (refilled from the block as rays retire)
+    WORKING_SET = 8192  # active rays per walk step (refilled from the block as rays retire)
 
     # -- build -------------------------------------------------------------------------------------
     def _load_libraries(self) -> None:
@@ -303,15 +323,33 @@ class Voronoi(Accelerator):
         return cell_geometry(self, cells, box)
 
     # -- the walk ----------------------------------------------------------------------------------
-    def _intersect(self, rays: Rays) -> Hits:
-        """First hits of ``rays`` by the Voronoi walk, over a window of ``WINDOW`` active rays.
+    def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
+        """The cells one ray walks (kind ``"sites"``), from the walk that answers batches.
+
+        ``regions`` are the cells walked, by site id (the unique sites' order, ``site_of`` maps spheres
+        to them), ``tested[k]`` the spheres tested in cell k (its list less the own sphere and, with
+        ``mailbox``, less those tested before); ``boxes`` is None (draw the cells with
+        :meth:`cell_geometry`).  A ray handed to the brute force (far origin, or the step cap) ends
+        with a region -1 testing every sphere but its own."""
+        rays = make_rays(origin, direction, origin_sphere)
+        self._check_rays(rays)
+        path = []
+        hits = self._intersect(rays, path)
+        regions, tested = [p[0] for p in path], [p[1] for p in path]
+        if hits.tests[0] > sum(len(x) for x in tested):  # the brute force
+            regions.append(-1), tested.append(np.setdiff1d(np.arange(self.scene.n), [int(rays.origin_sphere[0])]))
+        return Trace("sites", regions, tested, int(hits.index[0]), float(hits.t[0]), int(hits.steps[0]))
+
+    def _intersect(self, rays: Rays, path: list | None = None) -> Hits:
+        """First hits of ``rays`` by the Voronoi walk, over a working set of ``WORKING_SET`` active rays.
 
         Rays are clipped to the box holding every sphere; a ray starts in the cell of the site nearest its
         entry point and, per step, tests its cell's list (the own sphere excluded; with ``mailbox`` each
         sphere once per ray, by sorted (ray, sphere) keys), then leaves through the first bisector crossed
         outward (:meth:`_exit`).  It stops when its best hit lies in the cell (t_best <= t_exit), when the exit
         lies beyond the box exit, at a sentinel cell, or hands over to the brute force at the step cap
-        MAX_STEPS (4 S + 64).
+        MAX_STEPS (4 S + 64).  State: :class:`VoronoiRays` in a :class:`traversal.WorkingSet`.  ``path``
+        (a one-ray block, :meth:`trace`): (cell, spheres tested) is appended per step.
 
         Returns :class:`Hits`: t [unit], sphere index (-1: miss), ``tests`` = N_I, ``steps`` = cells visited.
         Invariant: answers bit-identical to the brute force."""
@@ -330,38 +368,31 @@ class Voronoi(Accelerator):
             tests[ids] = frame.brute_force(origins, d_all, rays.origin_sphere, self.scene.centres, self.scene.radii,
                                            self.ref, self.dtype, ids, best_t, best_i)
             inside &= ~far
-        queue = np.flatnonzero(inside)
-        window = int(self.WINDOW)
         mailbox = bool(self.options["mailbox"])
         seen = np.zeros(0, np.int64)
         centres, radii, S = self.scene.centres, self.scene.radii, self.S
         cap = self.MAX_STEPS[0] * S + self.MAX_STEPS[1]
-        ray = np.zeros(0, np.int64)
-        o, d = np.zeros((0, 3)), np.zeros((0, 3))
-        t_in, t_out, own, cell = np.zeros(0), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64)
-        head = 0
-        while True:
-            # keep the active set full: admit queued rays (indices ascend, so ``ray`` stays sorted)
-            if ray.size < window // 2 and head < queue.size:
-                new = queue[head:head + window - ray.size]
-                head += new.size
-                o_new, d_new, t_new = o_local[new], d_all[new], t0[new]
-                if self.fallback:
-                    c_new = np.zeros(new.size, np.int64)
-                else:
-                    c_new = self.tree.query(o_new + t_new[:, None] * d_new, k=1, workers=1)[1].astype(np.int64)
-                ray, o, d = np.concatenate([ray, new]), np.concatenate([o, o_new]), np.concatenate([d, d_new])
-                t_in, t_out = np.concatenate([t_in, t_new]), np.concatenate([t_out, t1[new]])
-                own, cell = np.concatenate([own, rays.origin_sphere[new]]), np.concatenate([cell, c_new])
-            if ray.size == 0:
-                break
+
+        def enter(new):
+            o_new, d_new, t_new = o_local[new], d_all[new], t0[new]
+            if self.fallback:
+                c_new = np.zeros(new.size, np.int64)
+            else:
+                c_new = self.tree.query(o_new + t_new[:, None] * d_new, k=1, workers=1)[1].astype(np.int64)
+            return VoronoiRays(ray=new, o=o_new, d=d_new, t_cur=t_new, t_out=t1[new], own=rays.origin_sphere[new], cell=c_new)
+
+        work = WorkingSet(np.flatnonzero(inside), self.WORKING_SET, enter)
+        while work.refill():
+            W = work.state
+            ray, cell = W.ray, W.cell
+            step_tested = []  # (path only) the spheres tested in this step's cell
             for part in self._chunks(cell):
                 item, ent, _ = vc.row_expand(cell[part], self.list_off)
                 if item.size == 0:
                     continue
                 item = item + part.start
                 sph = self.lists[ent].astype(np.int64)
-                keep = sph != own[item]
+                keep = sph != W.own[item]
                 if mailbox:
                     key = ray[item] * n + sph  # sorted: rays ascend, lists ascend
                     if seen.size:
@@ -370,16 +401,20 @@ class Voronoi(Accelerator):
                     seen = np.sort(np.concatenate([seen, key[keep]]), kind="stable")  # a merge of two runs
                 if not keep.all():
                     item, sph = item[keep], sph[keep]
+                if path is not None:
+                    step_tested.append(sph)
                 if item.size:
-                    t = pair_hits(origins[ray[item]], d[item], centres[sph], radii[sph], self.dtype)
+                    t = pair_hits(origins[ray[item]], W.d[item], centres[sph], radii[sph], self.dtype)
                     nearest(ray[item], t, sph, best_t, best_i)
                     tests[ray] += np.bincount(item, minlength=ray.size)
+            if path is not None:
+                path.append((int(cell[0]), np.concatenate(step_tested or [np.zeros(0, np.int64)])))
             steps[ray] += 1
             if self.fallback:
                 go = np.zeros(ray.size, dtype=bool)
             else:
-                t_exit, nxt = self._exit(cell, o, d, t_in)
-                go = (best_t[ray] > t_exit) & (t_exit < t_out) & (nxt < S)
+                t_exit, nxt = self._exit(cell, W.o, W.d, W.t_cur)
+                go = (best_t[ray] > t_exit) & (t_exit < W.t_out) & (nxt < S)
                 capped = go & (steps[ray] >= cap)
                 if capped.any():
                     self._brute(rays, ray[capped], best_t, best_i, tests)
@@ -389,11 +424,11 @@ class Voronoi(Accelerator):
                     alive = np.zeros(m, dtype=bool)
                     alive[ray[go]] = True
                     seen = seen[alive[seen // n]]
-                ray, o, d, t_out, own = (a[go] for a in (ray, o, d, t_out, own))
+                W = work.keep(go)
                 if self.fallback:
                     continue
                 t_exit, nxt = t_exit[go], nxt[go]
-            t_in, cell = t_exit, nxt
+            W.t_cur, W.cell = t_exit, nxt
         return Hits(best_t, best_i, tests, steps)
 
     def _chunks(self, cell):
