@@ -67,7 +67,8 @@ def inside_box(o, d, box, tol):
     return bool(clip(o[None], d[None], box[0] - tol, box[1] + tol)[2][0])
 
 
-@pytest.mark.parametrize("options", OPTION_SETS + [dict(resolution="explicit", cells=3), dict(resolution="proportional", k=4.0)])
+@pytest.mark.parametrize("options", OPTION_SETS + [dict(resolution="explicit", cells=3), dict(resolution="proportional", k=4.0),
+                                     dict(dtype="float32")])
 def test_grid_trace_is_the_batch_traversal(options):
     scene = poisson_scene(n=400, c=10.0, seed=3)
     acc = build("grid", scene, **options)
@@ -110,7 +111,7 @@ def test_grid_trace_is_the_batch_traversal(options):
             assert np.all(tr.boxes[k, 0] <= tr.boxes[k, 1])
 
 
-@pytest.mark.parametrize("options", OPTION_SETS + [dict(leaf_size=1, in_flight=2)])
+@pytest.mark.parametrize("options", OPTION_SETS + [dict(leaf_size=1, in_flight=2), dict(dtype="float32")])
 def test_octree_trace_is_the_batch_traversal(options):
     scene = poisson_scene(n=400, c=10.0, seed=6)
     acc = build("octree", scene, **options)
@@ -143,7 +144,7 @@ def test_octree_trace_is_the_batch_traversal(options):
             assert np.all(b[1:, 0] <= b[:-1, 1] + tol) and np.all(b[:-1, 0] <= b[1:, 1] + tol)
 
 
-@pytest.mark.parametrize("options", OPTION_SETS)
+@pytest.mark.parametrize("options", OPTION_SETS + [dict(dtype="float32")])
 def test_voronoi_trace_is_the_batch_walk(options):
     pytest.importorskip("scipy")
     scene = poisson_scene(n=300, c=20.0, seed=9)
