@@ -29,7 +29,7 @@ from ..accelerator import (Accelerator, Hits, Option, OptionError, Parser, Trace
 from ..geometry import frame
 from ..geometry.kernel import nearest, pair_hits
 from ..geometry.slab import clip
-from ..model.rays import Rays, make_rays
+from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
 
 RESOLUTIONS = ("pow2", "proportional", "explicit")
@@ -448,8 +448,7 @@ class Grid(Accelerator):
         sphere and, with ``mailbox``, less the spheres on an earlier visited cell's list (the mailbox
         counts these exactly, :meth:`_resolve_ambiguous`).  A ray beyond the pad's cover gets the
         brute force: one region -1 (the grid's box) testing every sphere but its own, no step."""
-        rays = make_rays(origin, direction, origin_sphere)
-        self._check_rays(rays)
+        rays = self._trace_ray(origin, direction, origin_sphere)
         path = []
         hits = self._intersect(rays, path)
         own = int(rays.origin_sphere[0])

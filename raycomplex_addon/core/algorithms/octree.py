@@ -30,7 +30,7 @@ from ..accelerator import Integer
 from ..geometry import frame
 from ..geometry.kernel import nearest, pair_hits
 from ..geometry.slab import clip
-from ..model.rays import Rays, make_rays
+from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
 
 MAX_DEPTH_LIMIT = 40  # beyond ~50 halvings a float64 box stops shrinking
@@ -305,8 +305,7 @@ class Octree(Accelerator):
         internal nodes entered on the way down to them, so ``steps - len(regions)`` internal nodes (see
         :meth:`intersect_stats`).  A ray beyond the margin's cover gets the brute force: one region -1
         (the root's box) testing every sphere but its own."""
-        rays = make_rays(origin, direction, origin_sphere)
-        self._check_rays(rays)
+        rays = self._trace_ray(origin, direction, origin_sphere)
         path = []
         hits = self._answer(rays, path)[0]
         regions = [p[0] for p in path]

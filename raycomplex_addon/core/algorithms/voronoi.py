@@ -28,7 +28,7 @@ from ..accelerator import Accelerator, Hits, Option, Trace, choice, parse_bool, 
 from ..geometry import frame
 from ..geometry.kernel import candidate_pairs, filter_coordinates, nearest, pair_hits
 from ..geometry.slab import clip
-from ..model.rays import Rays, make_rays
+from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
 
 CELL_TESTS = ("exact", "weak")
@@ -331,8 +331,7 @@ class Voronoi(Accelerator):
         ``mailbox``, less those tested before); ``boxes`` is None (draw the cells with
         :meth:`cell_geometry`).  A ray handed to the brute force (far origin, or the step cap) ends
         with a region -1 testing every sphere but its own."""
-        rays = make_rays(origin, direction, origin_sphere)
-        self._check_rays(rays)
+        rays = self._trace_ray(origin, direction, origin_sphere)
         path = []
         hits = self._intersect(rays, path)
         regions, tested = [p[0] for p in path], [p[1] for p in path]
