@@ -6,7 +6,7 @@ import pytest
 
 from raycomplex_addon.core import ALGORITHMS
 from raycomplex_addon.core.sweep import SpecError, builtin_spec, parse_file, parse_text
-from raycomplex_addon.core.sweep.spec import PLANNED, key_lines
+from raycomplex_addon.core.sweep.spec import key_lines
 
 GOOD = textwrap.dedent("""\
     [sweep]
@@ -103,10 +103,8 @@ def test_not_toml_and_missing_file_are_spec_errors(tmp_path):
         parse_file(tmp_path / "missing.toml")
 
 
-def test_planned_algorithm_not_registered_is_skipped_with_a_line(monkeypatch):
+def test_an_unregistered_algorithm_is_a_spec_error_naming_it(monkeypatch):
     from raycomplex_addon.core import accelerator
-    missing = PLANNED[-1]
-    monkeypatch.delitem(accelerator.ALGORITHMS, missing, raising=False)
-    spec = parse_text(edit('name = "naive"', f'name = "{missing}"'), "s.toml")
-    assert spec.skipped and missing in spec.skipped[0] and "s.toml:19" in spec.skipped[0]
-    assert all(c.algorithm != missing for c in spec.cells)
+    monkeypatch.delitem(accelerator.ALGORITHMS, "voronoi")
+    with pytest.raises(SpecError, match=r"s.toml:19: .*unknown algorithm 'voronoi'"):
+        parse_text(edit('name = "naive"', 'name = "voronoi"'), "s.toml")

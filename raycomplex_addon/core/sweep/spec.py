@@ -7,8 +7,7 @@ worst cases), ``[rays]`` (origin model, ray count or ``target_ci`` stopping rule
 the sweep runs the Cartesian product of all axes.
 
 Invariants: unknown keys, values of the wrong type or out of range, unknown algorithms and options
-are a :class:`SpecError` naming the key and the line of the file; an algorithm in :data:`PLANNED` but
-not registered is skipped with a line, not an error.  Every key: docs/sweep.md.
+are a :class:`SpecError` naming the key and the line of the file.  Every key: docs/sweep.md.
 """
 from __future__ import annotations
 
@@ -30,7 +29,6 @@ from ..model.rays import ORIGIN_MODELS
 from ..model.spec import SceneSpec, SceneSpecError, canonical
 from ..model.worst_case_scenes import WORST_CASES
 
-PLANNED = ("octree", "voronoi", "ray_coherence", "ray_classification")
 METRICS = ("N_I", "steps", "hit_rate", "memory", "time", "t_error", "theory")
 DEFAULT_METRICS = ("N_I", "steps", "hit_rate", "memory", "time")
 EXECUTION_OPTIONS = ("workers", "block", "max_memory")  # options that change how, never what, an algorithm answers
@@ -362,10 +360,6 @@ def parse_text(text: str, path: str = "<spec>") -> Spec:
         if not isinstance(options, dict):
             raise where.error(f"{base}.options", "must be a table")
         if name not in ALGORITHMS:
-            if name in PLANNED:
-                skipped.append(f"skipped: algorithm {name!r} ({path}:{where.line(base + '.name')}) is not registered yet "
-                               f"(its module has not landed); its cells run as soon as it does")
-                continue
             raise where.error(f"{base}.name", f"unknown algorithm {name!r}; known: {', '.join(sorted(ALGORITHMS))}")
         spec_opts = ALGORITHMS[name].all_options()
         axes = {}
