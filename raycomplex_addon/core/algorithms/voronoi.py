@@ -318,9 +318,7 @@ class Voronoi(Accelerator):
     def cell_geometry(self, cells=None, box=None):
         """Vertices and triangles of cells clipped to ``box`` (default: the scene's bounds); see
         :func:`voronoi_cells.cell_geometry`."""
-        from .voronoi_cells import cell_geometry
-
-        return cell_geometry(self, cells, box)
+        return vc.cell_geometry(self, cells, box)
 
     # -- the walk ----------------------------------------------------------------------------------
     def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:

@@ -193,9 +193,9 @@ def cell_geometry(acc, cells=None, box=None):
     (scipy.spatial.HalfspaceIntersection, the site as interior point), triangulated by its convex
     hull: a closed convex polytope containing its site.  A structure that fell back to one cell
     returns the box."""
-    from .voronoi import scipy_spatial
+    from .. import _optional
 
-    scipy_spatial()
+    _optional.scipy_spatial("the Voronoi method")
     lo, hi = (acc.scene.bounds if box is None else (np.asarray(box[0], float), np.asarray(box[1], float)))
     if acc.S == 0:
         return []
