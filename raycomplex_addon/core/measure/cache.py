@@ -10,24 +10,14 @@ The cache holds NumPy data only, so the Blender layer keeps it across undo and f
 """
 from __future__ import annotations
 
-import json
 from collections import Counter, OrderedDict
 from typing import Callable
 
 from ..accelerator import build
+from ..model.spec import canonical
 
 
-def key(obj) -> str:
-    """Canonical key of a JSON-like value (tuples as lists, NumPy scalars and arrays as numbers)."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=_plain)
-
-
-def _plain(x):
-    if isinstance(x, tuple):
-        return list(x)
-    if hasattr(x, "tolist"):
-        return x.tolist()
-    raise TypeError(f"not a key value: {x!r}")
+key = canonical  # the one canonical JSON (tuples as lists, NumPy scalars and arrays as numbers)
 
 
 def structure_key(scene_key: str, algorithm: str, options: dict) -> str:

@@ -42,15 +42,16 @@ class SceneSpecError(ValueError):
 
 
 def canonical(obj) -> str:
-    """Canonical JSON (sorted keys, no spaces; tuples as arrays, NumPy scalars as numbers)."""
+    """Canonical JSON (sorted keys, no spaces; tuples and NumPy arrays as arrays, NumPy scalars as
+    numbers): the one key function of scenes, structures (:mod:`..measure.cache`) and sweep cells."""
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=_jsonable)
 
 
 def _jsonable(x):
     if isinstance(x, tuple):
         return list(x)
-    if hasattr(x, "item"):
-        return x.item()
+    if hasattr(x, "tolist"):  # a NumPy scalar gives its number, an array its nested lists
+        return x.tolist()
     raise TypeError(f"not JSON-serialisable: {x!r}")
 
 
