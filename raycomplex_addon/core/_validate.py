@@ -25,3 +25,14 @@ def check_positive(x, name: str) -> None:
     """A finite scalar > 0."""
     if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)) or not math.isfinite(x) or x <= 0:
         raise ValueError(f"{name} must be a finite number > 0, got {name}={x!r}")
+
+
+def scaled_directions(d: np.ndarray) -> np.ndarray:
+    """Directions (one a row) divided by their largest |component|, so that tiny or huge ones then
+    normalise without under- or overflow; a zero direction is a ValueError naming it and its index.
+    The 3D rays' (:func:`..model.rays.make_rays`) and the flat scenes' first step."""
+    big = np.max(np.abs(d), axis=1) if d.size else np.zeros(0)
+    if np.any(big == 0):
+        i = int(np.argmax(big == 0))
+        raise ValueError(f"directions must be non-zero, got {d[i].tolist()!r} at index {i}")
+    return d / big[:, None]

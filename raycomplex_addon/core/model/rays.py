@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validate import as_finite_array
+from .._validate import as_finite_array, scaled_directions
 from .scene import Scene
 
 RAY_STREAM = 1  # spawn key of the rays' random streams (the scene uses 0)
@@ -58,13 +58,7 @@ def make_rays(origins, directions, origin_sphere=None, *, model: str = "given") 
             o = np.broadcast_to(o, d.shape)
         else:
             raise ValueError(f"origins and directions must have the same number of rays, got {o.shape[0]} and {d.shape[0]}")
-    # scale by the largest component first so that tiny or huge directions normalise without
-    # under- or overflow
-    big = np.max(np.abs(d), axis=1) if d.size else np.zeros(0)
-    if np.any(big == 0):
-        i = int(np.argmax(big == 0))
-        raise ValueError(f"directions must be non-zero, got {d[i].tolist()!r} at index {i}")
-    d = d / big[:, None]
+    d = scaled_directions(d)  # by the largest component first: no under- or overflow
     d = d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
     if origin_sphere is None:
         idx = np.full(o.shape[0], -1, dtype=np.int64)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validate import as_finite_array
+from .._validate import as_finite_array, scaled_directions
 
 TOUCH_RTOL = 1e-12
 
@@ -165,11 +165,7 @@ def flat_rays(origins, directions) -> FlatRays:
         o = np.broadcast_to(o, d.shape)
     if o.shape[0] != d.shape[0]:
         raise ValueError(f"origins and directions must have the same number of rays, got {o.shape[0]} and {d.shape[0]}")
-    big = np.max(np.abs(d), axis=1) if d.size else np.zeros(0)
-    if np.any(big == 0):
-        i = int(np.argmax(big == 0))
-        raise ValueError(f"directions must be non-zero, got {d[i].tolist()!r} at index {i}")
-    d = d / big[:, None]
+    d = scaled_directions(d)
     d = d / np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])[:, None]
     return FlatRays(np.ascontiguousarray(o + 0.0), np.ascontiguousarray(d + 0.0))
 
