@@ -68,6 +68,24 @@ def event_angles(X: np.ndarray, rho: np.ndarray, same: np.ndarray | None = None)
     return ang
 
 
+def _bisect(count: int, size: int, go):
+    """Binary search of ``count`` queries at once over positions [0, size): per query the first
+    position at which ``go`` (of one midpoint a query, clamped to size - 1) is false, and the
+    comparisons made (the depth the paper counts)."""
+    lo, hi = np.zeros(count, np.int64), np.full(count, size, np.int64)
+    steps = np.zeros(count, np.int64)
+    while True:
+        act = lo < hi
+        if not act.any():
+            break
+        mid = (lo + hi) >> 1
+        go_ = go(np.minimum(mid, size - 1))
+        lo = np.where(act & go_, mid + 1, lo)
+        hi = np.where(act & ~go_, mid, hi)
+        steps += act
+    return lo, steps
+
+
 class ComplementerPlane:
     """The 2D complementer plane structure on a :class:`FlatScene` (see the module docstring).
 
@@ -173,36 +191,16 @@ class ComplementerPlane:
     def locate_direction(self, theta: np.ndarray):
         """Interval index of each angle (binary search; (index, comparisons))."""
         ev = self.events
-        lo, hi = np.zeros(theta.size, np.int64), np.full(theta.size, ev.size, np.int64)
-        steps = np.zeros(theta.size, np.int64)
-        while True:
-            act = lo < hi
-            if not act.any():
-                break
-            mid = (lo + hi) >> 1
-            go = ev[np.minimum(mid, ev.size - 1)] <= theta
-            lo = np.where(act & go, mid + 1, lo)
-            hi = np.where(act & ~go, mid, hi)
-            steps += act
+        lo, steps = _bisect(theta.size, ev.size, lambda mid: ev[mid] <= theta)
         return np.mod(lo - 1, ev.size), steps
 
     def _lower_bound(self, k, p0, p1, x):
         """First sorted position j of diagram k with breakpoint value >= x, evaluated lazily."""
-        B = self.B
-        lo, hi = np.zeros(k.size, np.int64), np.full(k.size, B, np.int64)
-        steps = np.zeros(k.size, np.int64)
-        while True:
-            act = lo < hi
-            if not act.any():
-                break
-            mid = (lo + hi) >> 1
-            tok = self.tokens[k, np.minimum(mid, B - 1)]
-            val = p0 * self.X[tok, 0] + p1 * self.X[tok, 1] + self.rho[tok]
-            go = val < x
-            lo = np.where(act & go, mid + 1, lo)
-            hi = np.where(act & ~go, mid, hi)
-            steps += act
-        return lo, steps
+        def below(mid):
+            tok = self.tokens[k, mid]
+            return p0 * self.X[tok, 0] + p1 * self.X[tok, 1] + self.rho[tok] < x
+
+        return _bisect(k.size, self.B, below)
 
     def query(self, rays: FlatRays):
         """First hits: (t (m,), index (m,) with -1 for a miss, depth (m,) comparisons made: direction
