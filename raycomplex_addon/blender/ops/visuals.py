@@ -11,6 +11,8 @@ from .. import actions, scene_build
 from ._base import RayComplexOperator
 
 
+# Deliberately parallel: show_grid_cells, show_voronoi_regions and show_test_order share one skeleton
+# (Blender registers a class per operator: tooltip, id, label); the work each does is in actions.
 class RAYCOMPLEX_OT_show_grid_cells(RayComplexOperator):
     """Show the grid cells the current ray visits (wireframe) and spheres per cell (heat)"""
 
@@ -22,6 +24,7 @@ class RAYCOMPLEX_OT_show_grid_cells(RayComplexOperator):
         return f"{len(res['cells'])} cells, {res['tests']} tests"
 
 
+# parallel to show_grid_cells above (one class per Blender operator)
 class RAYCOMPLEX_OT_show_voronoi_regions(RayComplexOperator):
     """Show the Voronoi regions the current ray walks through (translucent convex cells)"""
 

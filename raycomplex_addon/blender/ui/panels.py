@@ -85,6 +85,8 @@ class RAYCOMPLEX_PT_ray(_Panel, bpy.types.Panel):
                     f"{r.ms:.2f}") for r in s.results])
 
 
+# Deliberately parallel: every panel here has Blender's skeleton (ids, label, parent, a draw of its own
+# rows); what they share is in _Panel, the rows differ (e.g. RAYCOMPLEX_PT_results below).
 class RAYCOMPLEX_PT_visualise(_Panel, bpy.types.Panel):
     bl_idname = "RAYCOMPLEX_PT_visualise"
     bl_label = "Visualise"
@@ -126,6 +128,7 @@ class RAYCOMPLEX_PT_presets(_Panel, bpy.types.Panel):
                 col.label(text=line)
 
 
+# parallel to RAYCOMPLEX_PT_visualise above (Blender's panel skeleton; its own rows)
 class RAYCOMPLEX_PT_results(_Panel, bpy.types.Panel):
     bl_idname = "RAYCOMPLEX_PT_results"
     bl_label = "Measure and Sweep"
