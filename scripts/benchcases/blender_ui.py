@@ -119,6 +119,8 @@ def shoot_visuals(args):
                     target_s=0.1)]
 
 
+# A sweep spec of the same shape as the Blender tests' (tests/blender/test_ui_operators.py, test_blender_sweep_parity.py):
+# data, not logic; here at benchmark sizes.
 SPEC = """
 [sweep]
 name = "bench-ui"
