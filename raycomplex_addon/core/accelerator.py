@@ -75,6 +75,7 @@ class Integer(Parser):
 class Number(Parser):
     """A real number in [lo, hi] (``open``: lo excluded); NaN refused, inf only with ``inf=True``."""
 
+    # parallel to Integer above (range text, string parsing, type and range checks): the rules differ
     def __init__(self, lo: float, hi: float | None = None, *, open_lo: bool = False, inf: bool = False):
         self.lo, self.hi, self.open_lo, self.inf = lo, hi, open_lo, inf
         low = f"> {lo:g}" if open_lo else f">= {lo:g}"

@@ -94,6 +94,8 @@ def ablations(out, seed, small, workers, progress, max_seconds=None) -> dict:
         ns = [2000, 20000] if small else [10000, 100000, 1000000]
         cells = [paper_cell(alg, opts, c, n, seed, "volume", rays, meta={"ablation": "finite"}, max_seconds=max_seconds)
                  for c in (0.5, 50.0) for n in ns]
+        # each study's section has one shape (run its cells, then heading, prose, table); the tables'
+        # columns differ, so they stay parallel (e.g. the float32 study below)
         rows = run_cells(out, "finite", cells, workers, progress)
         all_rows += rows
         text += ["### Finite scene (first deviation: low occupancy)", "",
@@ -255,7 +257,7 @@ def accuracy(out, seed, small, workers, progress, max_seconds=None) -> dict:
         cells.append(paper_cell(alg, {"dtype": "float32"}, 10.0, n, seed, origins, m if alg != "naive" else m // 20,
                                 meta={"accuracy": "dtype"}, metrics=("N_I", "hit_rate", "memory", "time", "t_error"),
                                 scene=sc, max_seconds=max_seconds))
-    f32 = run_cells(out, "dtype", cells, workers, progress)
+    f32 = run_cells(out, "dtype", cells, workers, progress)  # section parallel to the finite-scene one
     rows += f32
     text += ["### float32 against float64", "",
              "The same structure built with the kernel in float32 and in float64 (the reference, built only for this "
