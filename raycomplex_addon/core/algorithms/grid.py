@@ -27,7 +27,7 @@ import numpy as np
 from ..accelerator import (Accelerator, Hits, Option, OptionError, Parser, Trace, choice, parse_bool, positive_float,
                            positive_int, register)
 from ..geometry import frame
-from ..geometry.kernel import nearest, pair_hits
+from ..geometry.kernel import line_disc, nearest, pair_hits
 from ..geometry.slab import clip
 from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
@@ -89,6 +89,7 @@ class GridRays(RayState):
     N_I so far; rays leaving a sphere also ``own`` (its index), ``own_seen`` (it was on a visited list)
     and ``own_lo``/``own_hi`` (its index box B_s)."""
 
+    # fields parallel to octree.OctreeRays' (each traversal's own state; the shared rules are RayState's)
     ray: np.ndarray
     o: np.ndarray
     d: np.ndarray
@@ -145,7 +146,7 @@ def proportional_cells(extent: np.ndarray, n: int, k: float) -> np.ndarray:
 
 
 @register
-class Grid(Accelerator):
+class Grid(frame.WorldBox, Accelerator):
     name = "grid"
     OPTIONS = {
         "resolution": Option("pow2", choice(*RESOLUTIONS), "cells per axis: pow2 (the paper), proportional (k n cells), explicit (cells)"),
@@ -234,15 +235,7 @@ class Grid(Accelerator):
             self._planes[self._poff(a) + cells[a]] = hi[a]
         self._build_lists()
 
-    # world coordinates of the box and the planes (the structure keeps local ones)
-    @property
-    def lo(self) -> np.ndarray:
-        return frame.to_world(self._lo, self.ref, lower=True)
-
-    @property
-    def hi(self) -> np.ndarray:
-        return frame.to_world(self._hi, self.ref, lower=False)
-
+    # world coordinates of the planes (the structure keeps local ones; the box's: frame.WorldBox)
     @property
     def planes(self) -> np.ndarray:
         return np.concatenate([self._planes[self._poff(a):self._poff(a) + self.cells[a] + 1] + self.ref[a] for a in range(3)])
@@ -669,14 +662,7 @@ class Grid(Accelerator):
         b += tmp
         np.multiply(fz, S.d32[2].take(local), out=tmp)
         b += tmp
-        b *= b
-        b += e[3].take(pos)
-        fx *= fx
-        fy *= fy
-        fz *= fz
-        b -= fx
-        b -= fy
-        b -= fz
+        b = line_disc(fx, fy, fz, b, e[3].take(pos))
         idx = np.flatnonzero(b >= -self.margin)
         if idx.size == 0:
             return

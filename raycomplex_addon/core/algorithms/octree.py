@@ -28,7 +28,7 @@ from ..accelerator import (Accelerator, Hits, Option, Trace, choice, nonnegative
                            positive_int, register)
 from ..accelerator import Integer
 from ..geometry import frame
-from ..geometry.kernel import nearest, pair_hits
+from ..geometry.kernel import line_disc, nearest, pair_hits
 from ..geometry.slab import clip
 from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
@@ -56,6 +56,7 @@ class OctreeRays(RayState):
 
     RAY_AXIS = {"hist": 0}
 
+    # fields parallel to grid.GridRays' (each traversal's own state; the shared rules are RayState's)
     ray: np.ndarray
     o: np.ndarray
     d: np.ndarray
@@ -584,14 +585,7 @@ class Octree(Accelerator):
         b = fx * np.repeat(d32[0], cnt)
         b += fy * np.repeat(d32[1], cnt)
         b += fz * np.repeat(d32[2], cnt)
-        b *= b
-        b += entry[3].take(pos)
-        fx *= fx
-        fy *= fy
-        fz *= fz
-        b -= fx
-        b -= fy
-        b -= fz
+        b = line_disc(fx, fy, fz, b, entry[3].take(pos))
         return b >= -np.repeat(margin.astype(np.float32), cnt)
 
     @staticmethod

@@ -82,7 +82,7 @@ class VoronoiRays(RayState):
 
 
 @register
-class Voronoi(Accelerator):
+class Voronoi(frame.WorldBox, Accelerator):
     name = "voronoi"
     OPTIONS = {
         "cell_test": Option("exact", choice(*CELL_TESTS), "sphere on a cell's list: exact (meets the cell) or weak (no bisector plane separates them)"),
@@ -170,15 +170,6 @@ class Voronoi(Accelerator):
         self._build_lists()
         del self._tri, self._unit, self._w
         self.tree = spatial.cKDTree(rel)
-
-    # the box (the spheres' box grown by the pad) in world coordinates; the walk keeps local ones
-    @property
-    def lo(self) -> np.ndarray:
-        return frame.to_world(self._lo, self.ref, lower=True)
-
-    @property
-    def hi(self) -> np.ndarray:
-        return frame.to_world(self._hi, self.ref, lower=False)
 
     def _set_points(self, pts: np.ndarray) -> None:
         """Sites (and sentinels) relative to ``ref``: coordinates as separate arrays, |s|^2 (for the walk)."""

@@ -77,6 +77,19 @@ def to_world(local: np.ndarray, ref: np.ndarray, lower: bool) -> np.ndarray:
     return world - slack if lower else world + slack
 
 
+class WorldBox:
+    """``lo`` and ``hi``: a structure's box, kept local (``_lo``, ``_hi`` relative to ``ref``), in
+    world coordinates by :func:`to_world` (the grid's and Voronoi's box)."""
+
+    @property
+    def lo(self) -> np.ndarray:
+        return to_world(self._lo, self.ref, lower=True)
+
+    @property
+    def hi(self) -> np.ndarray:
+        return to_world(self._hi, self.ref, lower=False)
+
+
 def local_scale(lo: np.ndarray, hi: np.ndarray) -> float:
     """H: the local box's largest extent plus its largest |coordinate| (lo, hi relative to ref)."""
     return float(np.max(hi - lo) + np.max(np.abs(np.concatenate([lo, hi]))))

@@ -96,6 +96,22 @@ def nearest(ray_ids: np.ndarray, t: np.ndarray, sphere_ids: np.ndarray, best_t: 
     np.minimum.at(best_i, ray_ids[win], sphere_ids[win])
 
 
+def line_disc(fx: np.ndarray, fy: np.ndarray, fz: np.ndarray, b: np.ndarray, r2: np.ndarray) -> np.ndarray:
+    """r^2 - |f|^2 + (f.d)^2 (the sphere's radius squared less the squared distance from its centre
+    to the ray's line) from f = e - q and ``b`` = f.d, in place: ``fx``, ``fy``, ``fz`` and ``b``
+    are overwritten, ``b`` is returned.  The float32 cell filters of the grid and the octree; one
+    order of operations, so both round alike."""
+    b *= b
+    b += r2
+    fx *= fx
+    fy *= fy
+    fz *= fz
+    b -= fx
+    b -= fy
+    b -= fz
+    return b
+
+
 def eye_filter_terms(c_rel: np.ndarray, r: np.ndarray, dtype=np.float64):
     """Per-sphere terms of :func:`candidate_pairs_from_eye` for centres ``c_rel`` relative to an eye:
     (r^2 - |c|^2, the b threshold -r - margin_b, the disc margin)."""
