@@ -126,7 +126,7 @@ def cmd_demo(argv: list[str]) -> int:
     p = Parser(prog="sweep.py demo", description="Naive against provocative: a small measurement.")
     p.add_argument("--n", type=COUNT, default=20000)
     p.add_argument("--rays", type=COUNT, default=20000)
-    p.add_argument("--c", type=_floats, default=[5.0, 10.0, 50.0])
+    p.add_argument("--c", "--occupancy", dest="c", type=_floats, default=[5.0, 10.0, 50.0], help="occupancies [%%]")
     p.add_argument("--seed", type=SEED, default=1)
     p.add_argument("--format", choices=("table", "json"), default="table")
     args = p.parse_args(argv)

@@ -5,7 +5,7 @@
                               [--origin volume|outside] [--format json|table]
   python scripts/theory.py -- voronoi --c C [--r R] [--format json|table]
 
-Also under ``blender -b -P scripts/theory.py -- ...``.  c is the occupancy in per cent; lengths in the
+Also under ``blender -b -P scripts/theory.py -- ...`` (there spell ``--c`` as ``--occupancy``).  c is the occupancy in per cent; lengths in the
 scene's unit.  Bad arguments exit with status 2 and a one-line message.
 """
 from __future__ import annotations
@@ -36,7 +36,8 @@ def parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in ("provocative", "grid", "voronoi"):
         s = sub.add_parser(name)
-        s.add_argument("--c", type=float, required=True, help="occupancy [%%]")
+        # --occupancy: the spelling that works under Blender too (Cycles takes --c for its --cycles-* options)
+        s.add_argument("--c", "--occupancy", dest="c", type=float, required=True, help="occupancy [%%]")
         s.add_argument("--r", type=float, default=1.0, help="sphere radius")
         s.add_argument("--format", choices=("table", "json"), default="table")
         if name == "provocative":

@@ -56,7 +56,7 @@ EMBREE_BLOCK = 65536
 
 ARGS = [
     (("--n",), dict(type=int, default=None, help="peers: spheres (default 100000; --quick 10000)")),
-    (("--c",), dict(type=float, default=None, help="peers: occupancy [%%] (default 5)")),
+    (("--c", "--occupancy"), dict(dest="c", type=float, default=None, help="peers: occupancy [%%] (default 5)")),
     (("--rays",), dict(type=int, default=None, help="peers: rays per batch (default 10^6; --quick 10^5)")),
     (("--seed",), dict(type=int, default=1, help="peers: scene and ray seed")),
     (("--level",), dict(type=int, default=1, help="peers: icosphere level of the tessellated peers (20*4^L triangles)")),

@@ -123,7 +123,8 @@ def cmd_paper(argv, Parser, fail) -> int:
     p = Parser(prog="sweep.py paper", description="Reproduce the paper's Tables 3 to 6 side by side with its values.")
     p.add_argument("--out", type=_out_dir, required=True)
     p.add_argument("--tables", type=_ints, default=[3, 4, 5, 6], help="tables to run, e.g. 3,6")
-    p.add_argument("--c", type=_floats, default=None, help="occupancies [%%] (default: the paper's)")
+    p.add_argument("--c", "--occupancy", dest="c", type=_floats, default=None,  # --occupancy: works under Blender too
+                   help="occupancies [%%] (default: the paper's)")
     p.add_argument("--n", type=_ints, default=None, help="sphere counts (default: each table's)")
     p.add_argument("--rays", type=_int_at_least(1), default=None, help="rays per row (default 10^6; --quick: 10000)")
     p.add_argument("--target-ci", type=float, default=None,
