@@ -125,5 +125,27 @@ def main(argv=None) -> int:
     return 0
 
 
+def run_and_leave(argv=None) -> int:
+    """:func:`main`, then, when a case imported bpy, leave as the Blender test lane does: flush and
+    ``os._exit``.  The bpy wheel can hang at interpreter exit (its global destructor waits for a
+    thread), after the records are printed.  Returns the exit status when bpy was not imported."""
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # fail(): its one line is printed already
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except BaseException:
+        if "bpy" not in sys.modules:
+            raise
+        import traceback
+
+        traceback.print_exc()
+        code = 1
+    if "bpy" in sys.modules:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_and_leave())

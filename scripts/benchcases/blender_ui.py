@@ -11,7 +11,8 @@ blender-sweep-poll     a sweep run as the modal operator runs it (worker thread,
                        50 ms): the longest poll is the longest the UI is blocked; target <= 100 ms.
                        Also the longest inline step of the runner's generator (the alternative).
 
-Without bpy (the core venv) every case prints one line saying so and returns no record.
+Without bpy (the core venv) every case prints one line saying so and returns no record.  With bpy,
+bench.py leaves by ``os._exit`` after flushing (the wheel can hang at interpreter exit).
 """
 from __future__ import annotations
 
