@@ -2,7 +2,8 @@
 
 :func:`measure_steps` is the one loop (the CLI, the sweep runner, the Blender layer, the peers
 benchmark and the worst-case report step it): rays come in the prefix-stable blocks of
-:mod:`..model.rays`, N_I, steps, hits and t accumulate per ray, and after every ``batch`` rays the
+:mod:`..model.rays`, N_I, steps, hits and t accumulate per ray, and after every ``batch`` rays (with
+``target_ci``: every :data:`CHECK` rays, so a run stops within a few per cent of its target) the
 relative 95 % half-width of N_I (batch means, :func:`.stats.mean_ci`) is checked against
 ``target_ci``; a time cap and a cancel flag stop it between sub-batches.  It yields a :class:`Step`
 after every sub-batch and returns a :class:`Tally`.  :func:`measure` runs it to the end and returns
@@ -25,6 +26,9 @@ from .stats import mean_ci
 
 RECORD_KEYS = ("algorithm", "options", "origins", "c", "rho", "r", "n", "rays", "seed", "N_I_mean", "N_I_ci95",
                "steps_mean", "hit_rate", "memory_bytes", "build_s", "query_s", "rays_per_s")
+# rays between two checks of target_ci: the half-width shrinks like 1/sqrt(rays), so past ~20,000 rays
+# one more check block moves it by under 10 %; a 65,536-ray batch would overshoot small targets 2-4x
+CHECK = 4096
 
 
 @dataclass
@@ -86,11 +90,11 @@ def ray_span(scene: Scene, model: str, seed: int, a: int, b: int, eye=None, bloc
 def measure_steps(acc: Accelerator, scene: Scene, *, origins: str, seed: int, count: int, target_ci: float | None = None,
                   max_count: int | None = None, batch: int | None = BLOCK, max_seconds: float | None = None,
                   step_s: float | None = None, eye=None, cancel: Callable[[], bool] | None = None,
-                  started: float | None = None, source: Callable[[int, int], Rays] | None = None
-                  ) -> Iterator[Step]:
+                  started: float | None = None, source: Callable[[int, int], Rays] | None = None,
+                  check: int = CHECK) -> Iterator[Step]:
     """Shoot rays of model ``origins`` (seed ``seed``; ``source(a, b)`` instead gives rays a to b)
     at ``acc``: ``count`` rays, or with ``target_ci`` up to ``max_count`` rays, stopping after the
-    first check (every ``batch`` rays) whose relative half-width of N_I is at most ``target_ci``;
+    first check (every ``min(batch, check)`` rays) whose relative half-width of N_I is at most ``target_ci``;
     or after the sub-batch passing ``max_seconds`` of wall time since ``started`` (``time_capped``);
     or when ``cancel()`` is true before a sub-batch.  Sub-batches: whole batches, or sized to take
     about ``step_s`` seconds (or a twentieth of the cap).  Yields a :class:`Step` per sub-batch
@@ -98,6 +102,8 @@ def measure_steps(acc: Accelerator, scene: Scene, *, origins: str, seed: int, co
     wall0 = time.perf_counter() if started is None else started
     total = int(max_count if target_ci else count)
     batch = int(batch or BLOCK)
+    if target_ci:  # the stop is checked per block, not per batch (the per-ray counters do not change)
+        batch = max(1, min(batch, int(check)))
     blocks: dict[int, Rays] = {}
     shoot = source or (lambda a, b: ray_span(scene, origins, seed, a, b, eye, blocks, total))
     tests, steps, index, t = (np.zeros(total, np.int64), np.zeros(total, np.int64), np.zeros(total, np.int64),
@@ -171,20 +177,37 @@ def eye_options(algorithm: str, scene: Scene, origins: str | None, eye, options:
 
 
 def measure(algorithm: str, scene: Scene, *, rays: int, origins: str | None = None, seed: int = 0, eye=None,
-            **options) -> dict:
+            target_ci: float | None = None, **options) -> dict:
     """Build ``algorithm`` on ``scene``, shoot ``rays`` rays of origin model ``origins`` (the
-    algorithm's default when None) and return the record (see :data:`RECORD_KEYS`)."""
+    algorithm's default when None) and return the record (see :data:`RECORD_KEYS`); with
+    ``target_ci``, rays until the relative 95 % half-width of N_I is at most it (``rays`` at most)."""
     model, eye_pt, options = eye_options(algorithm, scene, origins, eye, options)
     check_count(rays)
+    check_target(target_ci)
     acc = build(algorithm, scene, **options)
-    return measure_structure(acc, scene, rays=rays, origins=model, seed=seed, eye=eye_pt)
+    return measure_structure(acc, scene, rays=rays, origins=model, seed=seed, eye=eye_pt, target_ci=target_ci)
 
 
-def measure_structure(acc: Accelerator, scene: Scene, *, rays: int, origins: str, seed: int = 0, eye=None) -> dict:
-    """The record of ``rays`` rays shot at a built (e.g. cached) structure, in one block."""
+def measure_structure(acc: Accelerator, scene: Scene, *, rays: int, origins: str, seed: int = 0, eye=None,
+                      target_ci: float | None = None) -> dict:
+    """The record of ``rays`` rays shot at a built (e.g. cached) structure, in one block; with
+    ``target_ci``, checked every :data:`CHECK` rays and stopped at the first check meeting it (the
+    record's ``rays`` are the rays it took, ``target_ci`` the target)."""
     check_count(rays)
-    tally = run(measure_steps(acc, scene, origins=origins, seed=seed, count=rays, batch=max(rays, 1), eye=eye))
-    return record(acc, scene, origins, seed, tally)
+    check_target(target_ci)
+    tally = run(measure_steps(acc, scene, origins=origins, seed=seed, count=rays, batch=max(rays, 1), eye=eye,
+                              target_ci=target_ci, max_count=rays))
+    rec = record(acc, scene, origins, seed, tally)
+    if target_ci is not None:
+        rec["target_ci"] = target_ci
+    return rec
+
+
+def check_target(target) -> None:
+    """A target relative half-width is None or a number in (0, 1) (NaN fails too)."""
+    if target is not None and (isinstance(target, bool) or not isinstance(target, (int, float, np.floating))
+                               or not 0 < target < 1):
+        raise ValueError(f"target_ci must be a relative half-width in (0, 1), got {target!r}")
 
 
 def record(acc: Accelerator, scene: Scene, origins: str, seed: int, tally: Tally) -> dict:

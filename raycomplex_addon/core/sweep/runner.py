@@ -29,7 +29,7 @@ from ..model.rays import ray_block
 from ..model.scene import Scene
 from ..model.spec import SceneSpec, make_scene
 from ..measure.cache import Cache
-from ..measure.loop import measure_steps, run
+from ..measure.loop import CHECK, measure_steps, run
 from ..measure.stats import mean_ci
 from .spec import EXECUTION_OPTIONS, Cell
 
@@ -141,7 +141,7 @@ class Runner:
         The scene and structure come from the cache (:mod:`..measure.cache`), the rays and counters from
         :func:`..measure.loop.measure_steps` (blocks of :mod:`rays` from the cell's seed, so N_I does not
         depend on the sub-batch sizes).  The cell stops at ``rays.count``, or,
-        with ``target_ci``, after the first batch whose relative 95 % half-width of N_I (batch means) is at
+        with ``target_ci``, after the first check (every ``check`` rays) whose relative 95 % half-width of N_I (batch means) is at
         most the target (at ``max_count`` rays at most), or after the sub-batch passing ``max_seconds`` of
         wall time (``time_capped``).  The row holds N_I, steps, hit rate, memory [bytes], build and query [s],
         the trajectory (rays, relative half-width, query seconds) and the build/shoot counters before and after."""
@@ -161,7 +161,8 @@ class Runner:
         target = ry.get("target_ci")
         steps_gen = measure_steps(acc, scene, origins=ry["origins"], seed=seed, count=ry.get("count"),
                                   target_ci=target, max_count=ry.get("max_count"), batch=ry.get("batch"),
-                                  max_seconds=ry.get("max_seconds"), step_s=step_s, eye=eye, started=wall0)
+                                  max_seconds=ry.get("max_seconds"), step_s=step_s, eye=eye, started=wall0,
+                                  check=ry.get("check", CHECK))
         while True:
             try:
                 yield next(steps_gen).fraction
