@@ -65,7 +65,9 @@ def measure_parser(algorithm: str | None) -> Parser:
     # with abbreviations and takes --c for its own --cycles-* options
     p.add_argument("--c", "--occupancy", dest="c", type=float, required=True, help="occupancy [%%], in (0, 100)")
     p.add_argument("--n", type=COUNT, required=True, help="number of spheres (expected number for --count poisson)")
-    p.add_argument("--rays", type=COUNT, required=True)
+    p.add_argument("--rays", type=COUNT, required=True, help="rays (with --target-ci: the most rays)")
+    p.add_argument("--target-ci", type=float, default=None,
+                   help="stop at this relative 95 %% half-width of N_I, in (0, 1); the record says the rays it took")
     p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--origins", choices=ORIGIN_MODELS, default=None,
                    help="origin model (default: volume; eye for the provocative algorithm)")
@@ -108,7 +110,7 @@ def cmd_measure(argv: list[str]) -> int:
                          free_eye=args.free_eye, eye=args.eye)
         # scene and rays from one seed, independent of the algorithm: records of two algorithms pair ray for ray
         rec = measure(args.algorithm, make_scene(spec), rays=args.rays, origins=args.origins, seed=args.seed,
-                      eye=args.eye, **options)
+                      eye=args.eye, target_ci=args.target_ci, **options)
         rec["free_eye"] = spec.free_eye
     except (ValueError, ImportError) as exc:
         fail(str(exc))

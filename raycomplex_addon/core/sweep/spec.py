@@ -25,6 +25,7 @@ except ImportError:  # pragma: no cover - Python 3.11+ ships tomllib
     tomllib = None
 
 from ..accelerator import ALGORITHMS, OptionError
+from ..measure.loop import CHECK
 from ..model.rays import ORIGIN_MODELS
 from ..model.spec import SceneSpec, SceneSpecError, canonical
 from ..model.worst_case_scenes import WORST_CASES
@@ -175,7 +176,7 @@ SCHEMA = {
              "max_seconds": "num>0"},
 }
 AXES = {("scene", "c"), ("scene", "rho"), ("scene", "n"), ("scene", "count"), ("scene", "free_eye"),
-        ("scene", "case"), ("rays", "origins"), ("rays", "count")}
+        ("scene", "case"), ("rays", "origins"), ("rays", "count"), ("rays", "target_ci")}
 
 
 def _check_value(where: _Where, key: str, kind: str, v) -> None:
@@ -393,16 +394,20 @@ def parse_text(text: str, path: str = "<spec>") -> Spec:
         n=_axis(scene["n"]), count=_axis(scene.get("count", "fixed")), free_eye=_axis(scene.get("free_eye", False)),
         case=_axis(scene.get("case")), mix=list(zip(radii_axis, props_axis)), seed=list(range(seed, seed + reps)),
     )
-    ray_axes = dict(origins=_axis(rays.get("origins", "volume")), count=_axis(rays.get("count")))
+    ray_axes = dict(origins=_axis(rays.get("origins", "volume")), count=_axis(rays.get("count")),
+                    target=_axis(rays.get("target_ci")))
     for d, n, count, free_eye, case, (rr, pp), s in itertools.product(*scene_axes.values()):
         sc = _scene_spec(where, "r" in scene, kind=kind, **{d[0]: d[1]}, n=n, count=count, free_eye=free_eye,
                          radii=rr if rr is not None else [float(scene.get("r", 1.0))], proportions=pp,
                          eye=scene.get("eye"), case=case, seed=s, extent=scene.get("extent", "finite"))
         for name, opts, own_origins in alg_axes:
-            for origins, m in itertools.product(own_origins or ray_axes["origins"], ray_axes["count"]):
-                ry = {"origins": origins, "count": m, "target_ci": rays.get("target_ci"),
+            for origins, m, target in itertools.product(own_origins or ray_axes["origins"], ray_axes["count"],
+                                                        ray_axes["target"]):
+                ry = {"origins": origins, "count": m, "target_ci": target,
                       "max_count": rays.get("max_count", 1_000_000 if "target_ci" in rays else None),
                       "batch": rays.get("batch", 65536)}
+                if target is not None:  # the stop is checked every CHECK rays (part of the key: it moves the stop)
+                    ry["check"] = CHECK
                 if "max_seconds" in rays:
                     ry["max_seconds"] = float(rays["max_seconds"])
                 cells.append(Cell(sc, ry, name, opts, metrics))
