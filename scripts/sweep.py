@@ -232,6 +232,56 @@ def cmd_stability(argv: list[str]) -> int:
 COMMANDS["stability"] = cmd_stability
 
 
+def cmd_accuracy(argv: list[str]) -> int:
+    """What accuracy costs in time (see raycomplex_addon/core/measure/accuracy.py)."""
+    from raycomplex_addon.core.measure import accuracy
+
+    def algorithms(text):
+        got = [x.strip() for x in text.split(",") if x.strip()]
+        bad = [x for x in got if x not in ALGORITHMS]
+        if bad or not got:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list of {', '.join(sorted(ALGORITHMS))}; "
+                                             f"got {text!r}")
+        return got
+
+    def targets(text):
+        got = _floats(text)
+        if not got or any(not 0 < x < 1 for x in got):  # NaN fails it too
+            raise argparse.ArgumentTypeError(f"expected relative half-widths in (0, 1), got {text!r}")
+        return sorted(set(got), reverse=True)
+
+    p = Parser(prog="sweep.py accuracy", description="What accuracy costs in time: half-width of N_I against seconds.")
+    p.add_argument("--algorithms", type=algorithms, default=["grid", "octree", "voronoi", "provocative"])
+    p.add_argument("--c", "--occupancy", dest="c", type=float, default=5.0, help="occupancy [%%], in (0, 100)")
+    p.add_argument("--n", type=COUNT, default=10000, help="number of spheres")
+    p.add_argument("--targets", type=targets, default=list(accuracy.TARGETS), help="relative 95 %% half-widths")
+    p.add_argument("--max-rays", type=COUNT, default=accuracy.PAPER_RAYS, help="rays at most per algorithm")
+    p.add_argument("--max-seconds", type=POSITIVE, default=60.0, help="wall seconds at most per algorithm")
+    p.add_argument("--knob-rays", type=COUNT, default=20000, help="rays for the cell-criterion and float32 tables")
+    p.add_argument("--no-knobs", action="store_true", help="only the rays against time")
+    p.add_argument("--seed", type=SEED, default=0)
+    p.add_argument("--out", default=None, help="folder for report.md, results.json and accuracy.png")
+    args = p.parse_args(argv)
+    if args.out and os.path.exists(args.out) and not os.path.isdir(args.out):
+        fail(f"--out must be a folder, got the file {args.out!r}")
+    try:
+        result = accuracy.report(args.algorithms, c=args.c, n=args.n, seed=args.seed, targets=args.targets,
+                                 max_rays=args.max_rays, max_seconds=args.max_seconds, knob_rays=args.knob_rays,
+                                 knobs=not args.no_knobs)
+    except (ValueError, ImportError) as exc:
+        fail(str(exc))
+    print(accuracy.text_table(result))
+    if args.out:
+        try:
+            accuracy.write(args.out, result, "sweep.py -- accuracy " + " ".join(argv))
+        except OSError as exc:
+            fail(f"cannot write {args.out}: {exc}")
+    return 0
+
+
+COMMANDS["accuracy"] = cmd_accuracy
+
+
 def main(argv: list[str] | None = None) -> int:
     args = script_args(argv)
     if not args or args[0] in ("-h", "--help"):
