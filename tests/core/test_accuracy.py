@@ -131,7 +131,7 @@ def test_accuracy_command_writes_table_report_results_and_plot(tmp_path):
     assert [r["algorithm"] for r in data["runs"]] == ["grid", "octree"] and data["targets"] == [0.1, 0.03]
     assert {r["cell_test"] for r in data["cell_criterion"]} == {"exact", "weak"} and len(data["precision"]) == 2
     md = (out / "report.md").read_text()
-    assert "[]" not in md and "grid (volume rays)" in md and "float32" in md
+    assert "[]" not in md and "grid (volume rays)" in md and "float32" in md and "quadrature tolerance" in md
     pytest.importorskip("matplotlib")
     assert (out / "accuracy.png").stat().st_size > 1000 and "accuracy.png" in md
     assert not list(out.glob("*.tmp*")) and not list(out.glob(".*"))  # atomic writes leave no temp files

@@ -9,6 +9,8 @@
   list), never the answer.
 * Kernel precision: float32 against float64 on the same rays: speed, the largest |t32 - t64| where
   both answer the same sphere, and the share of rays answered with another sphere.
+* The theory: the quadrature tolerance of eq. 11 against its evaluation time (report.md only, from
+  :func:`..sweep.paper_extras.theory_tolerance`).
 Scenes: the Poisson model of Section 5 (occupancy c [%], n spheres, r = 1); an eye-ray algorithm
 gets its eye in free space, as its analysis assumes.
 """
@@ -183,6 +185,9 @@ def markdown(result: dict, command: str, plotted: bool) -> str:
                       ("algorithm", "algorithm", "s"), ("rays", "rays", "d"), ("float64_rays_per_s", "float64 rays/s", ".3g"),
                       ("float32_rays_per_s", "float32 rays/s", ".3g"), ("t_error_max", "max abs dt", ".3g"),
                       ("t_error_rel_max", "max abs dt / t", ".3g"), ("other_sphere_share", "other sphere (share)", ".2g")]), ""]
+    if result.get("theory", True):
+        from ..sweep.paper_extras import theory_tolerance  # the theory's quadrature tolerance against its time
+        lines += [theory_tolerance().replace("### ", "## ", 1), ""]
     return "\n".join(lines)
 
 
