@@ -135,7 +135,7 @@ def draw_ray(scene, sc, o, d, hit: int, t: float) -> None:
     for role in RAY_ROLES:
         sb.replace_role(scene, role)
     dn = d / np.linalg.norm(d)
-    end = engine.ray_end(sc, o, dn, t)
+    end = sc.ray_end(o, dn, t)
     length = float(np.linalg.norm(end - o))
     rmin = float(sc.radii.min()) if sc.n else 1.0
     width = max(0.07 * rmin, 1e-4 * length)
@@ -173,11 +173,7 @@ def _visual_trace(scene, name: str, visual: str, compute):
     acc = engine.structure(spec, name, opts, rebuild_user(scene, spec))
 
     def run():
-        try:
-            trace = acc.trace(o, d, own)
-        except NotImplementedError as exc:  # an algorithm that does not report its path (yet)
-            raise UserError(str(exc)) from None
-        return compute(acc, trace)
+        return compute(acc, acc.trace(o, d, own))
 
     k = key({"visual": visual, "scene": spec, "options": opts, "ray": [o.tolist(), d.tolist(), own]})
     return sc, acc, CACHE.get("visual", k, run, f"visual:{visual}")

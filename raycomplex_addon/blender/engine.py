@@ -9,7 +9,6 @@ which keeps it testable and fast to import.
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -173,18 +172,3 @@ def shoot(spec: dict, settings, origin, direction, origin_sphere: int = -1, rebu
         k = key({"scene": spec, "algorithm": name, "options": options, "ray": [o, d, origin_sphere]})
         out.append(dict(CACHE.get("shot", k, run, f"shoot:{name}")))
     return out
-
-
-def ray_end(scene, origin, direction, t: float) -> np.ndarray:
-    """Where to draw the ray's end: its hit, or its exit from the scene's bounds (or a scene side)."""
-    from ..core.geometry.slab import clip
-
-    o = np.asarray(origin, float)
-    d = np.asarray(direction, float)
-    d = d / np.linalg.norm(d)
-    if math.isfinite(t):
-        return o + t * d
-    lo, hi = scene.bounds
-    t0, t1, inside = clip(o[None], d[None], lo, hi)
-    length = float(t1[0]) if bool(inside[0]) and math.isfinite(float(t1[0])) else float(scene.side) or 1.0
-    return o + max(length, 1e-6) * d

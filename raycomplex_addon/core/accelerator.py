@@ -41,12 +41,13 @@ class OptionError(ValueError):
 # -- the option vocabulary: parsers taking a CLI string or a Python (TOML) value ----------------------
 # Each parser returns the parsed value or raises ValueError(what is allowed); Option.parse adds the
 # algorithm, the option and the value.  ``allowed`` says the range in the messages and in --help.
-class Parser:
+class Parser(ABC):
     allowed = "a value"
     choices = None
 
-    def __call__(self, v):  # pragma: no cover - every parser overrides it
-        raise NotImplementedError
+    @abstractmethod
+    def __call__(self, v):
+        """The parsed value of ``v`` (a CLI string or a Python value), or ValueError(what is allowed)."""
 
     def __repr__(self) -> str:
         return f"<{self.allowed}>"
@@ -384,10 +385,10 @@ class Accelerator(ABC):
         with ThreadPoolExecutor(max_workers=min(workers, len(spans))) as pool:
             return Hits.concat(list(pool.map(lambda s: self._intersect(rays[s]), spans)))
 
+    @abstractmethod
     def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
         """The path of one ray through the structure (see :class:`Trace`), from the same traversal
-        that answers batches; algorithms that report their path override this."""
-        raise NotImplementedError(f"{self.name} does not report its path (trace)")
+        that answers batches (every algorithm reports its path: the Blender visuals draw it)."""
 
     def _trace_ray(self, origin, direction, origin_sphere: int = -1) -> Rays:
         """The one-ray block a trace answers: validated and normalised as :func:`make_rays` does for a

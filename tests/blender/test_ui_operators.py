@@ -198,12 +198,6 @@ def test_random_ray_is_the_cores_first_ray(bl):
 
 
 # --------------------------------------------------------------------------- visualisations
-def needs_trace(addon, name):
-    """Skip while algorithm ``name`` does not report its path (grid and Voronoi: the traversal branch)."""
-    if addon.core.ALGORITHMS[name].trace is addon.core.Accelerator.trace:
-        pytest.skip(f"{name} has no trace yet")
-
-
 class FakeStructure:
     """A built structure whose ``trace`` returns a given Trace (and records its calls); everything
     else is the real structure's.  The visuals must draw what the trace says and nothing else."""
@@ -251,7 +245,6 @@ def _shot(bpy, s, addon, direction=(0.45, 0.6, 0.66)):
 
 def test_grid_cells_are_the_cells_the_grid_visits(bl):
     bpy, s, addon = bl
-    needs_trace(addon, "grid")
     sc, o, d = _shot(bpy, s, addon)
     assert bpy.ops.raycomplex.show_grid_cells() == {"FINISHED"}
     grid = addon.core.build("grid", sc)
@@ -309,7 +302,6 @@ def test_voronoi_regions(bl):
     bpy, s, addon = bl
     if "voronoi" not in addon.core.ALGORITHMS:
         pytest.skip("the core has no voronoi algorithm registered")
-    needs_trace(addon, "voronoi")
     sc, o, d = _shot(bpy, s, addon)
     assert bpy.ops.raycomplex.show_voronoi_regions() == {"FINISHED"}
     vor = addon.core.build("voronoi", sc)
@@ -389,17 +381,8 @@ def test_voronoi_regions_are_drawn_from_the_trace(bl, monkeypatch):
     assert len(obj.data.polygons) == sum(len(f) for _, f in parts)
 
 
-def test_a_structure_without_a_trace_is_named(bl, monkeypatch):
-    bpy, s, addon = bl
-    _shot(bpy, s, addon)
-    fake_structures(monkeypatch, addon, {"grid": lambda real: NotImplementedError("grid does not report its path (trace)")})
-    with pytest.raises(RuntimeError, match="grid does not report its path"):
-        bpy.ops.raycomplex.show_grid_cells()
-
-
 def test_visuals_need_a_ray_and_clear_removes_them_all(bl):
     bpy, s, addon = bl
-    needs_trace(addon, "grid")
     bpy.ops.raycomplex.scatter()
     with pytest.raises(RuntimeError, match="shoot a ray first"):
         bpy.ops.raycomplex.show_grid_cells()
@@ -415,7 +398,6 @@ def test_visuals_need_a_ray_and_clear_removes_them_all(bl):
 
 def test_reshoot_refreshes_shown_visuals(bl):
     bpy, s, addon = bl
-    needs_trace(addon, "grid")
     _shot(bpy, s, addon)
     bpy.ops.raycomplex.show_grid_cells()
     first = role(bpy, "grid_cells")[0]["cells"]
@@ -602,8 +584,6 @@ def test_export_without_results_fails(bl, tmp_path):
 @pytest.mark.parametrize("preset", ["AVERAGE_VS_WORST", "FINITE_SCENE", "SAWTOOTH", "PROVOCATIVE_CAMERA"])
 def test_presets(bl, preset):
     bpy, s, addon = bl
-    if preset != "PROVOCATIVE_CAMERA":
-        needs_trace(addon, "grid")  # the preset ends by showing the grid cells
     assert bpy.ops.raycomplex.preset(preset=preset) == {"FINISHED"}
     assert s.explanation and s.preset == preset
     assert len(s.rows) >= 2 and s.has_ray

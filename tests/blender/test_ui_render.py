@@ -49,7 +49,7 @@ def bluish(px):  # the Voronoi cells' translucent blue over the dark background
 
 def test_every_image_is_written(renders):
     out, info = renders
-    names = {"scatter", "shoot", "test_order"} | ({"grid_cells"} if "grid" in info["traced"] else set())
+    names = {"scatter", "shoot", "test_order", "grid_cells", "voronoi"}
     assert names <= set(info["images"])
     for name in info["images"]:
         assert (out / f"{name}.png").stat().st_size > 1000
@@ -69,8 +69,6 @@ def test_hit_sphere_and_ray_appear_after_shooting_only(renders, bpy_module):
 def test_cell_wireframes_appear_in_the_grid_image_only(renders, bpy_module):
     out, info = renders
     col = info["colours"]
-    if "grid_cells" not in info["images"]:
-        pytest.skip("the grid has no trace yet (the traversal branch)")
     grid, shoot = pixels(bpy_module, out / "grid_cells.png"), pixels(bpy_module, out / "shoot.png")
     assert near(grid, col["cells"], 0.2) > 30
     assert near(shoot, col["cells"], 0.2) == 0
@@ -78,8 +76,6 @@ def test_cell_wireframes_appear_in_the_grid_image_only(renders, bpy_module):
 
 def test_voronoi_cells_are_translucent_blue(renders, bpy_module):
     out, info = renders
-    if "voronoi" not in info["images"]:
-        pytest.skip("no Voronoi image: the core has no voronoi algorithm, or its trace (the traversal branch)")
     vor, shoot = pixels(bpy_module, out / "voronoi.png"), pixels(bpy_module, out / "shoot.png")
     assert bluish(vor) > 100
     assert bluish(shoot) < bluish(vor) / 10

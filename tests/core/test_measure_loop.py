@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from raycomplex_addon.core import ALGORITHMS, build, poisson_scene, random_rays
-from raycomplex_addon.core.accelerator import Accelerator, Hits, Option, positive_int, register
+from raycomplex_addon.core.accelerator import Accelerator, Hits, Option, Trace, positive_int, register
 from raycomplex_addon.core.geometry.kernel import nearest, pair_hits
 from raycomplex_addon.core.measure.cache import Cache
 from raycomplex_addon.core.measure.loop import RECORD_KEYS, measure, measure_steps, run
@@ -185,6 +185,12 @@ class Toy(Accelerator):
         best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
         nearest(ri, t, si, best_t, best_i)
         return Hits(best_t, best_i, np.bincount(ri, minlength=m).astype(np.int64), np.ones(m, np.int64))
+
+    def trace(self, origin, direction, origin_sphere=-1):
+        """One region: every sphere but the ray's own, tested in index order."""
+        h = self._intersect(self._trace_ray(origin, direction, origin_sphere))
+        tested = [j for j in range(self.scene.n) if j != origin_sphere]
+        return Trace("scene", [0], [tested], int(h.index[0]), float(h.t[0]), int(h.steps[0]))
 
 
 @pytest.fixture

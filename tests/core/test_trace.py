@@ -6,13 +6,12 @@ import numpy as np
 import pytest
 
 from agreement import axis_rays, lattice_scene
-from raycomplex_addon.core import ALGORITHMS, Accelerator, build, make_rays, poisson_scene, random_rays, user_scene
+from raycomplex_addon.core import build, make_rays, poisson_scene, random_rays, user_scene
 from raycomplex_addon.core.geometry.direction_cube import cell_of
 from raycomplex_addon.core.geometry.kernel import pair_hits
 
 EDGE_DIRS = np.array([[1, 1, 1], [-1, 1, 1], [1, 1, 0], [0, -1, 1], [-0.0, 1, -0.0], [0, 0, -1], [1, -1, 0],
                       [1, 1e-17, 0], [0.5, 0.5 + 1e-16, -0.5]], float)
-GRID_TRACES = ALGORITHMS["grid"].trace is not Accelerator.trace  # the grid's trace lands with the traversal branch
 
 
 def traces(acc, raw):
@@ -131,32 +130,18 @@ def test_ray_coherence_eye_cube_lists():
         check_coherence(build("ray_coherence", lat, eye=eye, N=7), make_rays(np.broadcast_to(eye, dirs.shape), dirs))
 
 
-def finished_by_rows(acc, raw):
-    """The rays of ``raw`` that no list sends on to the fallback grid (those need the grid's trace)."""
-    rays = make_rays(raw.origins, raw.directions, raw.origin_sphere)
-    keep = [k for k in range(len(rays)) if not any(r == "fallback" for r, _ in _record(acc, rays[k:k + 1]))]
-    return raw[np.array(keep, np.int64)]
-
-
-def _record(acc, one):
-    used: list = []
-    acc._intersect(one, record=used)
-    return used
-
-
 def test_ray_coherence_sphere_rows():
     scene = poisson_scene(n=600, c=10.0, seed=7)
     raw = random_rays(scene, 150, "surface", seed=8)
     for options in ({}, {"list_size": 4, "N": 3}, {"list_size": 48, "N": 100, "dtype": "float32"}):
         acc = build("ray_coherence", scene, **options)
-        check_coherence(acc, raw if GRID_TRACES else finished_by_rows(acc, raw))
+        check_coherence(acc, raw)
     dup = user_scene([[0, 0, 0], [0, 0, 0], [3, 0, 0], [1, 0.5, 0]], [1.0, 2.0, 1.0, 0.7])
     acc = build("ray_coherence", dup, list_size=2)
     raw = random_rays(dup, 200, "surface", seed=1)
-    check_coherence(acc, raw if GRID_TRACES else finished_by_rows(acc, raw))
+    check_coherence(acc, raw)
 
 
-@pytest.mark.skipif(not GRID_TRACES, reason="the grid's trace lands with the traversal branch")
 def test_ray_coherence_grid_legs_past_the_horizon():
     scene = poisson_scene(n=800, c=2.0, seed=9)  # sparse: rows of 2 spheres end before most hits
     raw = random_rays(scene, 200, "surface", seed=10)

@@ -1,36 +1,14 @@
 """Local coordinates: every structure is built, and every ray traversed, relative to a point of the
 scene's box, so rounding scales with the box, not with where the box sits.
 
-``local_origin`` picks the reference point ``ref``: per axis the lowest centre rounded down to a
-multiple of ``unit``, the smallest power of two > the centres' extent, and 0 when that is within
-2 units of 0 (the scene already sits at the origin: local coordinates would be no smaller; the
-structures are then bit for bit what they were in world coordinates, e.g. for the paper's cube
-[0, L]).  Local coordinates are then at most 3 units (< 6 extents) in magnitude.  Translating a
-scene by a multiple of ``unit`` (and exactly, so every coordinate stays a float) translates ``ref``
-by the same amount and leaves every local coordinate x - ref bit for bit unchanged: the structure,
-the traversal, N_I and steps do not depend on where the scene sits.  The exact hit test
-(:func:`kernel.pair_hits`) still runs on the scene's raw coordinates; o - c is translation
-invariant up to its rounding u |o - c| (u = eps / 2), so its answers keep their bits.
-
-The rounding the list padding must now cover (u = eps / 2 of float64; H the local scale, i.e. the
-box extent plus the box's largest local coordinate, H <= 3 x the extent):
-
-* the shift itself: fl(x - ref) = (x - ref)(1 + delta), |delta| <= u, so each coordinate moves by at
-  most u |x - ref| absolute -- u times the distance from the box, never u |x| (the 2^-30 |x| that
-  made far scenes brute force), and 0 when ref/2 <= x <= 2 ref (Sterbenz), which is the case of
-  every translated scene.  This is at most the brief's eps |offset| and usually far less;
-* the traversal inside the box (entry point o + t d, cell indices floor((x - lo) / w), plane
-  crossings (p - o) / d and their comparisons): each a handful of roundings, in all
-  < 10 u (|o_local| + |t| + H), as before but now relative to the box;
-* the reach of the exact test beyond r: pair_hits forms f = o - c (u |f|), b = -f.d (gamma(3) |f|)
-  and the perpendicular l = f + b d, so |l| is off by < 16 u |o - c|, |o - c| <= |o_local| + H.
-
-With |o_local| <= F H and |t| <= |o_local| + 2 H inside the box, the sum is
-< (10 (2 F + 3) + 16 (F + 1)) u H = (36 F + 46) u H.  The grid's, ray classification's and the
-Voronoi walk's pad of 2^-30 H = 2^23 u H covers it with a factor > 3 to spare for F = 2^16
-(``FAR``); the octree's margin of 2^-40 of its size (2^13 u) for F = 2^6 (``FAR_OCTREE``).  Rays
-starting farther from the box are answered by the brute force instead (:func:`far_rays`,
-:func:`brute_force`), so the cover holds for every ray, not just likely ones.
+``local_origin`` picks ``ref`` (0 for a scene already near the origin, so the paper's cubes build bit
+for bit as in world coordinates); translating a scene by a multiple of its ``unit`` leaves every local
+coordinate unchanged, so structures, N_I and steps do not depend on where the scene sits, while the
+exact test (:func:`kernel.pair_hits`) still runs on the raw coordinates.  Invariant: the list pads
+(2^-30 of the local scale H; the octree's 2^-40) cover every rounding of the shift, the traversal and
+the exact test for origins within ``FAR`` (octree: ``FAR_OCTREE``) scales, (36 F + 46) u H in all;
+farther rays get :func:`brute_force`.  In float32 the pads and filter margins also cover the float32
+rounding of the raw inputs (:func:`float32_shift`).  The derivation: docs/kernel.md.
 """
 from __future__ import annotations
 

@@ -108,6 +108,21 @@ class Scene:
         grow = float(self.radii.max()) if self.n else 0.0
         return self.box_lo - grow, self.box_hi + grow
 
+    def ray_end(self, origin, direction, t: float) -> np.ndarray:
+        """Where a ray drawn from ``origin`` along ``direction`` ends: its hit at distance ``t``, or,
+        for a miss (t = inf), its exit from :attr:`bounds` (a ray missing the box: one scene side)."""
+        from ..geometry.slab import clip
+
+        o = np.asarray(origin, float)
+        d = np.asarray(direction, float)
+        d = d / np.linalg.norm(d)
+        if math.isfinite(t):
+            return o + t * d
+        lo, hi = self.bounds
+        t0, t1, inside = clip(o[None], d[None], lo, hi)
+        length = float(t1[0]) if bool(inside[0]) and math.isfinite(float(t1[0])) else float(self.side) or 1.0
+        return o + max(length, 1e-6) * d
+
     def without_spheres_containing(self, point) -> "Scene":
         """The scene conditioned on ``point`` lying in free space: spheres containing it removed.
 

@@ -54,7 +54,7 @@ def main():
     s.ray_source = "GIVEN"
     s.ray_origin = tuple(Vector(sc.box_lo) + Vector((0.15, 0.2, 0.25)) * side)
     s.ray_direction = tuple((centre + Vector((0.1, 0.0, 0.05)) * side - Vector(s.ray_origin)).normalized())
-    s.algorithms = "naive,grid,provocative" + (",voronoi" if "voronoi" in raycomplex_addon.core.ALGORITHMS else "")
+    s.algorithms = "naive,grid,provocative,voronoi"
 
     cam = bpy.data.objects.new("Render Camera", bpy.data.cameras.new("Render Camera"))
     scene.collection.objects.link(cam)
@@ -92,26 +92,19 @@ def main():
     render("scatter", ["spheres"])
     bpy.ops.raycomplex.shoot_ray()
     render("shoot", ["spheres", "ray", "hit_sphere"])
-    core = raycomplex_addon.core
-
-    def traces(name):  # the visuals draw the structures' traces (grid, Voronoi: the traversal branch)
-        return name in core.ALGORITHMS and core.ALGORITHMS[name].trace is not core.Accelerator.trace
-
-    if traces("grid"):
-        bpy.ops.raycomplex.show_grid_cells()
-        render("grid_cells", ["spheres", "ray", "hit_sphere", "cells"])
-        bpy.ops.raycomplex.clear_visuals()
-        bpy.ops.raycomplex.shoot_ray()
-    if traces("voronoi"):
-        bpy.ops.raycomplex.show_voronoi_regions()
-        render("voronoi", ["spheres", "ray", "hit_sphere", "voronoi"])
-        bpy.ops.raycomplex.clear_visuals()
-        bpy.ops.raycomplex.shoot_ray()
+    bpy.ops.raycomplex.show_grid_cells()
+    render("grid_cells", ["spheres", "ray", "hit_sphere", "cells"])
+    bpy.ops.raycomplex.clear_visuals()
+    bpy.ops.raycomplex.shoot_ray()
+    bpy.ops.raycomplex.show_voronoi_regions()
+    render("voronoi", ["spheres", "ray", "hit_sphere", "voronoi"])
+    bpy.ops.raycomplex.clear_visuals()
+    bpy.ops.raycomplex.shoot_ray()
     bpy.ops.raycomplex.show_test_order()
     spheres = actions.sb.spheres_of_scene(scene)
     spheres.hide_render = True  # the tested spheres alone, coloured by order
     render("test_order", ["test_order", "ray", "hit_sphere", "miss"])
-    info = {"colours": geometry.COLOURS, "images": shots, "n": sc.n, "traced": [a for a in core.ALGORITHMS if traces(a)],
+    info = {"colours": geometry.COLOURS, "images": shots, "n": sc.n,
             "hit": int(s.results[0].hit), "tests_provocative": int(next(r.n_i for r in s.results if r.algorithm == "provocative"))}
     (a.out / "render.json").write_text(json.dumps(info, indent=1))
     print(json.dumps({k: v["seconds"] for k, v in shots.items()}))
