@@ -1,6 +1,16 @@
 """Settings shared by every test lane (tests/core and tests/blender)."""
 
 import os
+import tempfile
+
+# Compiled kernels (core/jit) are cached for this run only: shared by the test modules and by the
+# scripts the tests start (they inherit the variable), never reused across runs.
+if "NUMBA_CACHE_DIR" not in os.environ:
+    import atexit
+    import shutil
+
+    os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="raycomplex-numba-")
+    atexit.register(shutil.rmtree, os.environ["NUMBA_CACHE_DIR"], True)
 
 try:
     from hypothesis import HealthCheck, settings

@@ -22,6 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from . import memory
+from .jit import runtime as jit_runtime
 from .memory import MemoryLimitError
 from .model.rays import ORIGIN_MODELS, Rays, make_rays
 from .model.scene import Scene
@@ -292,7 +293,9 @@ class Accelerator(ABC):
     """Base class: subclasses set ``name``, ``OPTIONS``, their capabilities, and implement ``_build``,
     ``_intersect`` and ``estimate_memory_bytes``.
 
-    Options common to all: ``dtype`` ("float64" or "float32", the kernel's precision), ``workers``
+    Options common to all: ``backend`` (``numba``: compiled kernels, ``numpy``: the vectorised
+    reference, ``auto``: numba where it imports and the algorithm declares kernels in ``BACKENDS``;
+    both give the same answers and counters), ``dtype`` ("float64" or "float32", the kernel's precision), ``workers``
     (threads; 0 = all cores), ``block`` (rays per block) and ``max_memory`` (bytes a structure may
     take; default :func:`memory.default_limit`).  Every option is parsed and range-checked once, by
     its declaration (:meth:`resolve_options`), before anything is built.
@@ -305,6 +308,8 @@ class Accelerator(ABC):
     name: ClassVar[str] = ""
     OPTIONS: ClassVar[dict[str, Option]] = {}
     COMMON: ClassVar[dict[str, Option]] = {
+        "backend": Option("auto", choice(*jit_runtime.BACKENDS),
+                          "traversal code: numba (compiled kernels), numpy (vectorised reference), auto (numba if it imports)"),
         "dtype": Option("float64", choice("float64", "float32"), "precision of the ray-sphere kernel"),
         "workers": Option(0, nonnegative_int(), "threads answering ray blocks (0: all cores)"),
         "block": Option(2048, positive_int(), "rays per block"),
@@ -315,6 +320,7 @@ class Accelerator(ABC):
     ORIGINS: ClassVar[tuple[str, ...]] = ORIGIN_MODELS
     NEEDS_EYE: ClassVar[bool] = False
     BATCH_ONLY: ClassVar[bool] = False
+    BACKENDS: ClassVar[tuple[str, ...]] = ("numpy",)  # "numba" too where core/jit has its kernels
     MEMORY_OPTIONS: ClassVar[tuple[str, ...]] = ()  # the options the memory estimate grows with (named when refused)
 
     def __init__(self, scene: Scene, **options):
@@ -322,6 +328,10 @@ class Accelerator(ABC):
         self.options = self.resolve_options(options)
         self.check_memory(scene, self.options)
         self.dtype = np.dtype(self.options["dtype"]).type
+        try:
+            self.backend = jit_runtime.resolve_backend(self.name, self.options["backend"], self.BACKENDS)
+        except ValueError as exc:
+            raise OptionError(str(exc), str(exc).split(": ", 1)[1]) from None
         self._load_libraries()  # outside the build timer: a first import of scipy is not build work
         start = time.perf_counter()
         self._build()
@@ -378,6 +388,9 @@ class Accelerator(ABC):
         m, block = len(rays), int(self.options["block"])
         if m == 0:
             return Hits.empty(0)
+        if self.backend == "numba":  # one launch over the whole batch, parallel over rays inside
+            with jit_runtime.launch(int(self.options["workers"])):
+                return self._intersect_numba(rays)
         spans = [slice(s, min(s + block, m)) for s in range(0, m, block)]
         workers = int(self.options["workers"]) or (os.cpu_count() or 1)
         if workers == 1 or len(spans) == 1:
@@ -398,9 +411,17 @@ class Accelerator(ABC):
         return rays
 
     def info(self) -> dict:
-        return {"algorithm": self.name, "options": dict(self.options), "memory_bytes": self.memory_bytes, "build_s": self.build_s}
+        return {"algorithm": self.name, "options": dict(self.options), "backend": self.backend, "memory_bytes": self.memory_bytes, "build_s": self.build_s}
 
     # -- for subclasses --------------------------------------------------------------------------
+    def _kernels(self):
+        """This algorithm's compiled-kernel module (core/jit/<name>.py), compiled on first use."""
+        return jit_runtime.kernels(self.name)
+
+    def _intersect_numba(self, rays: Rays) -> Hits:
+        """Answer a whole batch with the compiled kernels (algorithms declaring "numba" in BACKENDS)."""
+        raise TypeError(f"{self.name} declares no numba kernels")  # unreachable: resolve_backend checks BACKENDS
+
     def _load_libraries(self) -> None:
         """Import optional libraries the build needs (a clear ImportError if one is missing)."""
 

@@ -17,6 +17,7 @@ from ..model.rays import Rays
 @register
 class Naive(Accelerator):
     name = "naive"
+    BACKENDS = ("numpy", "numba")
     OPTIONS = {"chunk": Option(1024, positive_int(), "spheres per chunk of the brute force")}
 
     @classmethod
@@ -48,6 +49,14 @@ class Naive(Accelerator):
             nearest(ri, t, si, best_t, best_i)
         tests = np.full(m, n, np.int64) - (rays.origin_sphere >= 0)
         return Hits(best_t, best_i, tests, np.zeros(m, np.int64))
+
+    def _intersect_numba(self, rays: Rays) -> Hits:
+        m, n, dt = len(rays), self.scene.n, self.dtype
+        t, i = np.empty(m), np.empty(m, np.int64)
+        self._kernels().intersect(rays.origins.astype(dt), rays.directions.astype(dt), self.scene.centres.astype(dt),
+                                  self.scene.radii.astype(dt), rays.origin_sphere.astype(np.int64), t, i)
+        tests = np.full(m, n, np.int64) - (rays.origin_sphere >= 0)
+        return Hits(t, i, tests, np.zeros(m, np.int64))
 
     def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
         """One region, the whole scene: every sphere tested in index order (the origin sphere left

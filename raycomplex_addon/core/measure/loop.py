@@ -24,7 +24,7 @@ from ..model.rays import BLOCK, Rays, random_rays, ray_block
 from ..model.scene import Scene, poisson_scene
 from .stats import mean_ci
 
-RECORD_KEYS = ("algorithm", "options", "origins", "c", "rho", "r", "n", "rays", "seed", "N_I_mean", "N_I_ci95",
+RECORD_KEYS = ("algorithm", "backend", "options", "origins", "c", "rho", "r", "n", "rays", "seed", "N_I_mean", "N_I_ci95",
                "steps_mean", "hit_rate", "memory_bytes", "build_s", "query_s", "rays_per_s")
 # rays between two checks of target_ci: the half-width shrinks like 1/sqrt(rays), so past ~20,000 rays
 # one more check block moves it by under 10 %; a 65,536-ray batch would overshoot small targets 2-4x
@@ -218,6 +218,7 @@ def record(acc: Accelerator, scene: Scene, origins: str, seed: int, tally: Tally
     q = tally.query_s
     return {
         "algorithm": acc.name,
+        "backend": acc.backend,
         "options": dict(acc.options),
         "origins": origins,
         "c": scene.c if scene.model.get("kind") != "poisson" else scene.model["c"],

@@ -59,6 +59,10 @@ def environment() -> dict:
         env["scipy"] = scipy.__version__
     except ImportError:
         env["scipy"] = None
+    from ..jit import runtime as jit_runtime
+    numba = jit_runtime.numba_module()
+    env["numba"] = numba.__version__ if numba else None
+    env["numba_threads"] = numba.config.NUMBA_NUM_THREADS if numba else None
     bpy = sys.modules.get("bpy")
     env["bpy"] = getattr(getattr(bpy, "app", None), "version_string", None) if bpy else None
     env["raycomplex_commit"] = _commit()

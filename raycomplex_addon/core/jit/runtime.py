@@ -1,0 +1,108 @@
+"""Where numba comes from and how its kernels run: lazy import, cache directory, one launch at a time.
+
+Backend rule (:func:`resolve_backend`): ``numpy`` is the vectorised reference; ``numba`` needs numba
+and an algorithm that declares kernels; ``auto`` is numba where both hold, else numpy.  Launches are
+serialised by one process-wide lock on numba's ``workqueue`` layer (the layer every wheel has; it
+aborts when two threads launch at once): see docs/backends.md.
+"""
+from __future__ import annotations
+
+import contextlib
+import glob
+import os
+import sys
+import threading
+from importlib import import_module
+
+BACKENDS = ("auto", "numba", "numpy")
+_LOCK = threading.RLock()
+_STATE: dict = {"numba": None, "error": None, "announced": set(), "reporter": None}
+
+
+def cache_dir() -> str:
+    """Where compiled kernels are cached: ``NUMBA_CACHE_DIR`` if set, else ``RAYCOMPLEX_CACHE_DIR``,
+    else ``$XDG_CACHE_HOME/raycomplex/numba`` (``~/.cache/raycomplex/numba``); never the package."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return os.environ["NUMBA_CACHE_DIR"]
+    base = os.environ.get("RAYCOMPLEX_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "raycomplex")
+    return os.path.join(base, "numba")
+
+
+def numba_module():
+    """numba, imported once with its cache directory and threading layer set; None if it cannot be
+    imported (:func:`import_error` says why)."""
+    if _STATE["numba"] is None and _STATE["error"] is None:
+        with _LOCK:
+            if _STATE["numba"] is None and _STATE["error"] is None:
+                path = cache_dir()
+                os.environ.setdefault("NUMBA_CACHE_DIR", path)
+                try:
+                    numba = import_module("numba")
+                except Exception as exc:  # ImportError, or a broken llvmlite
+                    _STATE["error"] = f"{type(exc).__name__}: {exc}"
+                    return None
+                numba.config.CACHE_DIR = path  # numba may have been imported before the variable was set
+                numba.config.THREADING_LAYER = "workqueue"
+                _STATE["numba"] = numba
+    return _STATE["numba"]
+
+
+def available() -> bool:
+    return numba_module() is not None
+
+
+def import_error() -> str | None:
+    numba_module()
+    return _STATE["error"]
+
+
+def resolve_backend(algorithm: str, requested: str, declared: tuple[str, ...]) -> str:
+    """The backend an algorithm runs on: "numba" or "numpy" (see the module docstring); ValueError
+    naming the algorithm when ``numba`` is asked for and cannot be had."""
+    if requested == "numpy":
+        return "numpy"
+    if "numba" not in declared:
+        if requested == "numba":
+            raise ValueError(f"{algorithm} option backend='numba': {algorithm} has no compiled kernels "
+                             f"(backends: {', '.join(declared)}); use backend=numpy or auto")
+        return "numpy"
+    if not available():
+        if requested == "numba":
+            raise ValueError(f"{algorithm} option backend='numba': numba cannot be imported ({import_error()}); "
+                             f"install numba (requirements/core.txt) or use backend=numpy")
+        return "numpy"
+    return "numba"
+
+
+def set_reporter(fn) -> None:
+    """``fn(text)`` shows compile progress (Blender's status bar); None: one line on stderr."""
+    _STATE["reporter"] = fn
+
+
+def kernels(group: str):
+    """The compiled-kernel module ``core.jit.<group>``, imported on first use; the first time in a
+    process whose cache lacks the group, one progress line "compiling <group> kernels ..."."""
+    numba_module()
+    module = import_module(f"{__package__}.{group}")
+    if group not in _STATE["announced"]:
+        _STATE["announced"].add(group)
+        stem = os.path.splitext(os.path.basename(module.__file__))[0]
+        if not glob.glob(os.path.join(cache_dir(), "**", f"{stem}.*.nbi"), recursive=True):
+            text = f"compiling {group} kernels (once; cached in {cache_dir()}) ..."
+            if _STATE["reporter"] is not None:
+                _STATE["reporter"](text)
+            else:
+                print(text, file=sys.stderr, flush=True)
+    return module
+
+
+@contextlib.contextmanager
+def launch(workers: int = 0):
+    """Run parallel kernels inside: one launch at a time in the process, on ``workers`` threads
+    (0: numba's own count, ``NUMBA_NUM_THREADS``, which caps any request)."""
+    numba = numba_module()
+    with _LOCK:
+        cap = numba.config.NUMBA_NUM_THREADS
+        numba.set_num_threads(min(int(workers), cap) if workers else cap)
+        yield

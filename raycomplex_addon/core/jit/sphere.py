@@ -1,0 +1,34 @@
+"""The scalar ray-sphere kernel every compiled traversal inlines: :func:`..geometry.kernel.pair_hits`
+for one (ray, sphere) pair, operation for operation, so both backends return the same t bits.
+
+Arguments are scalars of one type (float64, or float32 for the single-precision kernel: the caller
+passes arrays already rounded to it); the result is a float64 distance, inf for a miss (t > 0 rule).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(inline="always", cache=True)
+def pair_hit(ox, oy, oz, dx, dy, dz, cx, cy, cz, r):
+    fx, fy, fz = ox - cx, oy - cy, oz - cz
+    b = -(fx * dx + fy * dy + fz * dz)
+    lx, ly, lz = fx + b * dx, fy + b * dy, fz + b * dz
+    rr = r * r
+    disc = rr - (lx * lx + ly * ly + lz * lz)
+    if not disc >= 0:  # NaN too, as in pair_hits
+        return np.inf
+    sq = np.sqrt(disc)
+    q = b + sq if b >= 0 else b - sq
+    cterm = (fx * fx + fy * fy + fz * fz) - rr
+    other = cterm / q if q != 0 else q - q  # q - q: a zero of q's type (pair_hits' zeros_like)
+    near, far = (q, other) if q < other else (other, q)
+    t = near if near > 0 else far
+    return np.float64(t) if t > 0 else np.inf
+
+
+@njit(inline="always", cache=True)
+def closer(t, i, best_t, best_i) -> bool:
+    """Whether hit (t, i) replaces (best_t, best_i): smaller t, then lower index (kernel.nearest)."""
+    return t < best_t or (t == best_t and i < best_i and t < np.inf)

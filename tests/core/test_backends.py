@@ -1,0 +1,130 @@
+"""The numba backend against the NumPy reference: the same sphere, the same t bits, the same N_I and
+steps per ray, for every algorithm that declares compiled kernels (issue 13).
+
+Checked on every hard-case family with the stability report's option sets, on seeded batches of
+every origin model an algorithm accepts, and on hypothesis scenes; plus the backend rules, thread
+safety (two threads launching kernels at once) and independence from the thread count."""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from raycomplex_addon.core import build, make_rays, user_scene
+from raycomplex_addon.core.accelerator import ALGORITHMS, OptionError
+from raycomplex_addon.core.jit import runtime
+from raycomplex_addon.core.measure.stability import OPTION_SETS, answer
+from raycomplex_addon.core.model.hard_cases import HardCase, catalogue
+from raycomplex_addon.core.model.rays import random_rays
+from raycomplex_addon.core.model.scene import poisson_scene
+
+COMPILED = sorted(name for name, cls in ALGORITHMS.items() if "numba" in cls.BACKENDS)
+needs_numba = pytest.mark.skipif(not runtime.available(), reason=f"numba cannot be imported: {runtime.import_error()}")
+
+
+def assert_identical(ref, got, what: str):
+    for key in ("index", "tests", "steps"):
+        a, b = getattr(ref, key), getattr(got, key)
+        bad = np.flatnonzero(a != b)
+        assert bad.size == 0, f"{what}: {key} differs on {bad.size} rays, first ray {bad[0]}: numpy {a[bad[0]]}, numba {b[bad[0]]}"
+    bad = np.flatnonzero(ref.t.view(np.int64) != got.t.view(np.int64))
+    assert bad.size == 0, f"{what}: t bits differ on {bad.size} rays, first ray {bad[0]}: numpy {ref.t[bad[0]]!r}, numba {got.t[bad[0]]!r}"
+
+
+def both(case: HardCase, algorithm: str, options: dict, dtype: str):
+    ids_a, ref = answer(case, algorithm, {**options, "backend": "numpy"}, dtype, max_eyes=4)
+    ids_b, got = answer(case, algorithm, {**options, "backend": "numba"}, dtype, max_eyes=4)
+    assert np.array_equal(ids_a, ids_b)
+    return ref, got
+
+
+@needs_numba
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("algorithm", COMPILED)
+def test_hard_cases_identical(algorithm, dtype):
+    for case in catalogue(reduced=True):
+        for options in OPTION_SETS[algorithm]:
+            ref, got = both(case, algorithm, options, dtype)
+            assert_identical(ref, got, f"{algorithm} {options} {dtype} on {case.name}")
+
+
+@needs_numba
+@pytest.mark.parametrize("algorithm", COMPILED)
+def test_seeded_batches_identical(algorithm):
+    scene = poisson_scene(n=3000, c=0.1, seed=11)
+    for model in ALGORITHMS[algorithm].ORIGINS:
+        rays = random_rays(scene, 20_000, model, seed=5)
+        case = HardCase(model, "seeded batch", scene, rays)
+        for options in OPTION_SETS[algorithm]:
+            ref, got = both(case, algorithm, options, "float64")
+            assert_identical(ref, got, f"{algorithm} {options} on {model} rays")
+
+
+@st.composite
+def small_scenes(draw):
+    n = draw(st.integers(1, 30))
+    coords = st.floats(-5, 5, allow_nan=False, width=32)
+    c = np.array(draw(st.lists(st.tuples(coords, coords, coords), min_size=n, max_size=n)), float)
+    if n > 2 and draw(st.booleans()):
+        c[1] = c[0]  # a duplicate centre
+    r = np.array(draw(st.lists(st.floats(1e-3, 2.0), min_size=n, max_size=n)))
+    return user_scene(c, r)
+
+
+@needs_numba
+@settings(max_examples=40)
+@given(scene=small_scenes(), seed=st.integers(0, 2**16), algorithm=st.sampled_from(COMPILED or ["naive"]),
+       dtype=st.sampled_from(["float64", "float32"]))
+def test_hypothesis_scenes_identical(scene, seed, algorithm, dtype):
+    rng = np.random.default_rng(seed)
+    o = rng.uniform(-6, 6, (200, 3))
+    o[:50] = o[0]  # a shared eye for the eye-built algorithms
+    rays = make_rays(o, rng.normal(size=(200, 3)))
+    case = HardCase("hypothesis", "random scene", scene, rays)
+    for options in OPTION_SETS[algorithm]:
+        ref, got = both(case, algorithm, options, dtype)
+        assert_identical(ref, got, f"{algorithm} {options} {dtype}")
+
+
+def test_backend_rules():
+    scene = poisson_scene(n=50, c=0.1, seed=1)
+    assert build("naive", scene, backend="numpy").backend == "numpy"
+    assert build("naive", scene).backend == ("numba" if runtime.available() else "numpy")
+    plain = [name for name, cls in ALGORITHMS.items() if "numba" not in cls.BACKENDS]
+    for name in plain:  # an algorithm without kernels: auto falls back, numba is refused by name
+        cls = ALGORITHMS[name]
+        with pytest.raises(OptionError, match=f"{name} option backend='numba'"):
+            cls(scene, backend="numba", **({"eye": (0.0, 0.0, 0.0)} if cls.NEEDS_EYE else {}))
+    with pytest.raises(OptionError, match="backend='gpu'"):
+        build("naive", scene, backend="gpu")
+
+
+@needs_numba
+@pytest.mark.parametrize("algorithm", COMPILED)
+def test_two_threads_at_once_and_thread_count(algorithm):
+    """numba's workqueue layer aborts on concurrent launches: the runtime serialises them."""
+    scene = poisson_scene(n=2000, c=0.1, seed=3)
+    cls = ALGORITHMS[algorithm]
+    eye = tuple(scene.centre.tolist()) if cls.NEEDS_EYE else None
+    model = "eye" if cls.NEEDS_EYE else cls.DEFAULT_ORIGINS
+    rays = random_rays(scene, 30_000, model, seed=4, eye=eye)
+    opts = {"eye": eye} if eye else {}
+    ref = build(algorithm, scene, backend="numpy", **opts).intersect(rays)
+    acc = build(algorithm, scene, backend="numba", **opts)
+    out = [None] * 4
+
+    def work(k):
+        out[k] = acc.intersect(rays)
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    for got in out:
+        assert_identical(ref, got, f"{algorithm} from 4 threads")
+    one = build(algorithm, scene, backend="numba", workers=1, **opts).intersect(rays)
+    assert_identical(ref, one, f"{algorithm} on 1 thread")
