@@ -150,3 +150,12 @@ def test_accuracy_without_matplotlib_writes_no_plot_and_says_so(tmp_path, monkey
 def test_accuracy_command_refuses_bad_values_in_one_line(args, word):
     res = sweep("accuracy", *args)
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1 and word in res.stderr
+
+
+def test_sweep_plot_series_names_are_readable():
+    """The paper report's plots named series "grid [] volume" (issue 14): now the algorithm, the options
+    away from their defaults and the rays."""
+    from raycomplex_addon.core.sweep.report import series_key
+    assert series_key({"algorithm": "grid", "set_options": {}, "origins": "volume"}) == "grid (volume rays)"
+    named = series_key({"algorithm": "grid", "set_options": {"mailbox": False, "workers": 1}, "origins": "eye"})
+    assert named == "grid mailbox=False (eye rays)" and "[" not in named

@@ -35,7 +35,7 @@ def label(algorithm: str, options: dict, origins: str) -> str:
     """A readable series name: the algorithm, the options that differ from their defaults, the rays."""
     spec = ALGORITHMS[algorithm].all_options()
     changed = [f"{k}={v}" for k, v in sorted(options.items())
-               if k in spec and k != "eye" and v != spec[k].default]
+               if k in spec and k not in ("eye", "workers", "block") and v != spec[k].default]
     return " ".join([algorithm] + ([", ".join(changed)] if changed else []) + [f"({origins} rays)"])
 
 

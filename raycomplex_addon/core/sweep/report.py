@@ -95,7 +95,10 @@ def _save(fig, path: Path) -> None:
 
 
 def series_key(r: dict) -> str:
-    return f"{r['algorithm']} [{_opts(r)}] {r.get('origins', '')}"
+    """A plot's series name: the algorithm, the options set away from their defaults, the rays
+    ("grid mailbox=False (volume rays)"), as the accuracy report names them."""
+    from ..measure.accuracy import label
+    return label(r["algorithm"], r.get("set_options", r.get("options")) or {}, r.get("origins") or "given")
 
 
 def plot_vs_n(rows: list[dict], path: Path, y: str, ylabel: str, err: str | None = None, title: str = "") -> bool:
