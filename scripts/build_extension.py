@@ -1,17 +1,20 @@
 """Build the RayComplex extension zip(s) with Blender's own tooling.
 
-    .venv/blender/bin/python scripts/build_extension.py [--output-dir DIR] [--no-wheels]
+    .venv/blender/bin/python scripts/build_extension.py [--output-dir DIR] [--no-numba | --no-wheels]
         [--platforms linux-x64,...] [--wheel-cache DIR]
 
-Default: one zip per platform (``--split-platforms``), each carrying the scipy wheels (SCIPY, for
-the Voronoi method and the 'outside' origin model) of that platform for both Pythons supported
-Blender versions use: CPython 3.11 (Blender 4.2 to 5.0) and 3.13 (5.1 and later; also Debian's
-4.3 build). Platforms: windows-x64, windows-arm64, linux-x64, linux-arm64, macos-x64, macos-arm64
-(scipy's macOS wheels need macOS 14). Wheels are fetched once with ``pip download --only-binary
-:all: --platform TAG --python-version X.Y scipy==SCIPY`` into the wheel cache (default
-~/.cache/raycomplex/wheels, or $RAYCOMPLEX_WHEEL_CACHE) and copied to ``wheels/`` of the staging
-folder, whose manifest copy lists them (``wheels``, ``platforms``). numpy is never bundled.
-``--no-wheels`` builds the single platform-independent zip (no scipy; fast, for tests).
+Default: one zip per platform (``--split-platforms``), each carrying the wheels of that platform for
+both Pythons supported Blender versions use, CPython 3.11 (Blender 4.2 to 4.5) and 3.13 (5.x; also
+Debian's 4.3 build): scipy (SCIPY, for the Voronoi method and the 'outside' origin model) and numba
+with its llvmlite (NUMBA, LLVMLITE: the compiled kernels, backend=numba). Platforms: windows-x64,
+windows-arm64, linux-x64, linux-arm64, macos-x64, macos-arm64 (scipy's macOS wheels need macOS 14).
+numba publishes no wheel for the pairs in NO_NUMBA: those zips (or Pythons) run on the NumPy backend.
+Wheels are fetched once with ``pip download --only-binary=:all: --no-deps --platform TAG
+--python-version X.Y NAME==VERSION`` into the wheel cache (default ~/.cache/raycomplex/wheels, or
+$RAYCOMPLEX_WHEEL_CACHE; outside the repository) and copied to ``wheels/`` of the staging folder,
+whose manifest copy lists them (``wheels``, ``platforms``). numpy is never bundled (Blender's own).
+``--no-numba`` builds the lean platform zips (scipy only: the NumPy backend, about 60 MB less each);
+``--no-wheels`` the single platform-independent zip (no scipy, no numba; fast, for tests).
 
 The repository keeps blender_manifest.toml at its root and the code in raycomplex_addon/, but an
 extension needs its manifest next to its ``__init__.py``. So this script stages the two together in a
@@ -41,8 +44,11 @@ MANIFEST = ROOT / "blender_manifest.toml"
 _IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.pyo", ".*")
 
 SCIPY = "1.17.1"
-PYTHONS = ("3.11", "3.13")  # Blender 4.2-5.0 and 5.1+
-# Blender platform -> pip platform tags (any of them; the first is what scipy 1.17 publishes)
+NUMBA = "0.68.1"  # the versions requirements/*.txt pin (core/jit is tested with these)
+LLVMLITE = "0.50.0"
+PYTHONS = ("3.11", "3.13")  # Blender 4.2-4.5 and 5.x
+# Blender platform -> pip platform tags, best first (pip's --platform list; a wheel of the platform
+# is chosen by the first tag its name carries)
 PLATFORMS = {
     "linux-x64": ("manylinux_2_28_x86_64", "manylinux_2_27_x86_64", "manylinux2014_x86_64"),
     "linux-arm64": ("manylinux_2_28_aarch64", "manylinux_2_27_aarch64", "manylinux2014_aarch64"),
@@ -51,18 +57,40 @@ PLATFORMS = {
     "macos-x64": ("macosx_14_0_x86_64", "macosx_10_14_x86_64"),
     "macos-arm64": ("macosx_14_0_arm64", "macosx_12_0_arm64"),
 }
-# the part of a scipy wheel's file name that tells its platform
-_WHEEL_MARK = {"linux-x64": "x86_64.whl", "linux-arm64": "aarch64.whl", "windows-x64": "win_amd64.whl",
-               "windows-arm64": "win_arm64.whl", "macos-x64": "macosx_14_0_x86_64.whl",
-               "macos-arm64": "macosx_14_0_arm64.whl"}
+# (platform, Python) without numba 0.68.1 / llvmlite 0.50.0 wheels on PyPI (checked with pip
+# download: macOS x86_64 wheels stopped at numba 0.63.0b1 / llvmlite 0.46.0b1; Windows arm64 has
+# cp313 only). There the extension runs on the NumPy backend (backend=auto falls back).
+NO_NUMBA = {("macos-x64", "3.11"), ("macos-x64", "3.13"), ("windows-arm64", "3.11")}
+
+
+def distributions(numba: bool = True) -> dict[str, str]:
+    """The bundled distributions and their versions (never numpy: Blender ships it)."""
+    return {"scipy": SCIPY, **({"numba": NUMBA, "llvmlite": LLVMLITE} if numba else {})}
 
 
 def wheel_cache() -> Path:
     return Path(os.environ.get("RAYCOMPLEX_WHEEL_CACHE") or Path.home() / ".cache" / "raycomplex" / "wheels")
 
 
-def fetch_wheels(platforms, cache: Path | None = None) -> list[Path]:
-    """The scipy wheels for ``platforms`` and :data:`PYTHONS`, from the cache or ``pip download``."""
+def _rank(name: str, plat: str) -> int | None:
+    """Position in PLATFORMS[plat] of the first tag the wheel file ``name`` carries (None: none)."""
+    tags = name[: -len(".whl")].split("-")[-1].split(".")
+    for i, ptag in enumerate(PLATFORMS[plat]):
+        if ptag in tags:
+            return i
+    return None
+
+
+def _cached(cache: Path, dist: str, version: str, py: str, plat: str) -> Path | None:
+    tag = "cp" + py.replace(".", "")
+    found = [(r, w) for w in cache.glob(f"{dist}-{version}-{tag}-{tag}-*.whl")
+             if (r := _rank(w.name, plat)) is not None]
+    return min(found)[1] if found else None
+
+
+def fetch_wheels(platforms, cache: Path | None = None, numba: bool = True) -> list[Path]:
+    """The wheels of :func:`distributions` for ``platforms`` and :data:`PYTHONS` (numba's skipping
+    :data:`NO_NUMBA`), from the cache or ``pip download``."""
     cache = Path(cache or wheel_cache())
     cache.mkdir(parents=True, exist_ok=True)
     out = []
@@ -70,20 +98,21 @@ def fetch_wheels(platforms, cache: Path | None = None) -> list[Path]:
         if plat not in PLATFORMS:
             raise BuildError(f"unknown platform {plat!r}; known: {', '.join(PLATFORMS)}")
         for py in PYTHONS:
-            tag = "cp" + py.replace(".", "")
-            pattern = f"scipy-{SCIPY}-{tag}-{tag}-*{_WHEEL_MARK[plat]}"
-            found = sorted(cache.glob(pattern))
-            if not found:
-                cmd = [sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--only-binary=:all:",
-                       "--python-version", py, "--dest", str(cache), f"scipy=={SCIPY}"]
-                for ptag in PLATFORMS[plat]:
-                    cmd += ["--platform", ptag]
-                proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
-                found = sorted(cache.glob(pattern))
-                if proc.returncode != 0 or not found:
-                    raise BuildError(f"pip download of scipy=={SCIPY} for {plat}, Python {py} failed:\n"
-                                     + (proc.stdout + proc.stderr).strip())
-            out.append(found[-1])
+            for dist, version in distributions(numba).items():
+                if dist in ("numba", "llvmlite") and (plat, py) in NO_NUMBA:
+                    continue
+                found = _cached(cache, dist, version, py, plat)
+                if found is None:
+                    cmd = [sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--only-binary=:all:",
+                           "--python-version", py, "--dest", str(cache), f"{dist}=={version}"]
+                    for ptag in PLATFORMS[plat]:
+                        cmd += ["--platform", ptag]
+                    proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+                    found = _cached(cache, dist, version, py, plat)
+                    if proc.returncode != 0 or found is None:
+                        raise BuildError(f"pip download of {dist}=={version} for {plat}, Python {py} failed:\n"
+                                         + (proc.stdout + proc.stderr).strip())
+                out.append(found)
     return out
 
 
@@ -183,13 +212,15 @@ def build(output_dir: Path) -> Path:
     return zip_path
 
 
-def build_with_wheels(output_dir: Path, platforms=tuple(PLATFORMS), cache: Path | None = None) -> list[Path]:
-    """Stage with the scipy wheels of ``platforms``, validate, build one zip per platform
-    (``--split-platforms``), validate each; return their paths."""
+def build_with_wheels(output_dir: Path, platforms=tuple(PLATFORMS), cache: Path | None = None,
+                      numba: bool = True) -> list[Path]:
+    """Stage with the wheels of ``platforms`` (scipy, and numba with llvmlite unless ``numba`` is
+    False), validate, build one zip per platform (``--split-platforms``), validate each; return
+    their paths."""
     output_dir = Path(output_dir).resolve()
     output_dir.mkdir(parents=True, exist_ok=True)
     platforms = list(platforms)
-    wheels = fetch_wheels(platforms, cache)
+    wheels = fetch_wheels(platforms, cache, numba)
     meta = manifest()
     with tempfile.TemporaryDirectory(prefix="raycomplex-stage-") as tmp:
         staged = stage(Path(tmp) / meta["id"])
@@ -214,8 +245,11 @@ def main(argv: list[str] | None = None) -> int:
     if argv is None:
         # Accept `python build_extension.py [--] ARGS` and `blender -b -P build_extension.py -- ARGS`.
         argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else sys.argv[1:]
-    parser.add_argument("--no-wheels", action="store_true",
-                        help="one platform-independent zip without the scipy wheels (fast; for tests)")
+    what = parser.add_mutually_exclusive_group()
+    what.add_argument("--no-numba", action="store_true",
+                      help="lean platform zips: scipy's wheels but not numba's and llvmlite's (NumPy backend)")
+    what.add_argument("--no-wheels", action="store_true",
+                      help="one platform-independent zip without wheels (no scipy, no numba; fast; for tests)")
     parser.add_argument("--platforms", default=",".join(PLATFORMS),
                         help=f"comma-separated Blender platforms (default: all: {','.join(PLATFORMS)})")
     parser.add_argument("--wheel-cache", type=Path, default=None,
@@ -227,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
             zips = [build(args.output_dir)]
         else:
             plats = [p.strip() for p in args.platforms.split(",") if p.strip()]
-            zips = build_with_wheels(args.output_dir, plats, args.wheel_cache)
+            zips = build_with_wheels(args.output_dir, plats, args.wheel_cache, numba=not args.no_numba)
     except BuildError as exc:
         print(f"build_extension: {exc}", file=sys.stderr)
         return 1
