@@ -5,18 +5,20 @@ one operator per file; :mod:`.ui` the sidebar panels; :mod:`.actions` what the o
 :mod:`.scene_build` the points object, Geometry Nodes instancer, materials and visual objects;
 :mod:`.engine` and :mod:`.cache` the bridge to the core with demand-driven caching;
 :mod:`.geometry` NumPy helpers; :mod:`.sweep_job` sweeps off the UI thread; :mod:`.live` the timer
-re-shooting on change. Classes are registered in the order of ``classes`` and unregistered in
+re-shooting on change; :mod:`.kernels` the compiled kernels' cache directory and the first compile in
+the status bar. Classes are registered in the order of ``classes`` and unregistered in
 reverse; unregister() removes the timer and any running sweep.
 """
 
 import bpy
 
-from . import live, ops, props, ui
+from . import kernels, live, ops, props, ui
 
 classes = (*props.classes, *ops.classes, *ui.classes)
 
 
 def register():
+    kernels.register()  # first: the kernels' cache directory is set before anything is built
     for cls in classes:
         bpy.utils.register_class(cls)
     props.register()
@@ -33,3 +35,4 @@ def unregister():
     props.unregister()
     for cls in reversed(classes):
         bpy.utils.unregister_class(cls)
+    kernels.unregister()

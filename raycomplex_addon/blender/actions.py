@@ -119,7 +119,7 @@ def shoot(context, read: bool = True) -> list[dict]:
     s.results.clear()
     for r in results:
         row = s.results.add()
-        row.algorithm, row.n_i, row.steps = r["algorithm"], r["tests"], r["steps"]
+        row.algorithm, row.backend, row.n_i, row.steps = r["algorithm"], r["backend"], r["tests"], r["steps"]
         row.hit, row.t, row.ms, row.rays, row.n = r["hit"], min(r["t"], 3.0e38), r["ms"], 1, sc.n
     s.has_ray = True
     hit = results[0]["hit"] if results else -1
@@ -393,6 +393,7 @@ def measure(context, rays: int, seed: int = 0, label: str = "", names=None, orig
 def add_row(settings, rec: dict, label: str = "") -> None:
     row = settings.rows.add()
     row.algorithm = str(rec.get("algorithm", ""))
+    row.backend = str(rec.get("backend") or "")
     row.label = label
     row.n = int(rec.get("n") or 0)
     row.c = float(rec.get("c") or 0.0)

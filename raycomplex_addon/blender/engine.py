@@ -152,7 +152,8 @@ def random_ray(scene, model: str, seed: int):
 
 def shoot(spec: dict, settings, origin, direction, origin_sphere: int = -1, rebuild=None) -> list[dict]:
     """Shoot one ray with every selected algorithm; one dict per algorithm: N_I (``tests``),
-    ``steps``, ``hit`` (sphere index, -1: miss), ``t`` (distance, inf: miss) and ``ms`` (query time)."""
+    ``steps``, ``hit`` (sphere index, -1: miss), ``t`` (distance, inf: miss), ``ms`` (query time) and
+    ``backend`` (numba or numpy)."""
     rays = make_rays(np.asarray(origin, float)[None], np.asarray(direction, float)[None], [origin_sphere])
     o, d = rays.origins[0].tolist(), rays.directions[0].tolist()
     out = []
@@ -166,7 +167,7 @@ def shoot(spec: dict, settings, origin, direction, origin_sphere: int = -1, rebu
             start = time.perf_counter()
             hits = acc.intersect(rays)
             ms = 1000.0 * (time.perf_counter() - start)
-            return {"algorithm": acc.name, "tests": int(hits.tests[0]), "steps": int(hits.steps[0]),
+            return {"algorithm": acc.name, "backend": acc.backend, "tests": int(hits.tests[0]), "steps": int(hits.steps[0]),
                     "hit": int(hits.index[0]), "t": float(hits.t[0]), "ms": ms}
 
         k = key({"scene": spec, "algorithm": name, "options": options, "ray": [o, d, origin_sphere]})

@@ -29,6 +29,7 @@ class RAYCOMPLEX_PG_result(bpy.types.PropertyGroup):
     """One row of a result table: a shot ray for one algorithm, or one measurement / sweep cell."""
 
     algorithm: StringProperty(name="Algorithm")
+    backend: StringProperty(name="Backend", description="Traversal code that answered: numba (compiled) or numpy")
     label: StringProperty(name="Label", description="What the row measured (scene, options)")
     n: IntProperty(name="n")
     c: FloatProperty(name="c (%)")

@@ -12,7 +12,7 @@ raycomplex.export_results: the result table as CSV and JSON (and the plot as PNG
 import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from .. import actions, plots, sweep_job
+from .. import actions, kernels, plots, sweep_job
 from ._base import RayComplexOperator
 
 JOBS = {}  # the running job of this session (no Blender data inside); read by the panel and tests
@@ -100,7 +100,9 @@ class RAYCOMPLEX_OT_run_sweep(RayComplexOperator):
             s.sweep_progress = 100.0 * job.progress.fraction
             context.window_manager.progress_update(int(s.sweep_progress))
         s.sweep_status = job.status()
-        context.workspace.status_text_set(f"RayComplex sweep: {s.sweep_status}  (Esc: cancel)")
+        compiling = kernels.current()  # a first compile in the worker shows here too
+        context.workspace.status_text_set(f"RayComplex sweep: {s.sweep_status}  (Esc: cancel)"
+                                          + (f"  |  {compiling}" if compiling else ""))
         for area in context.screen.areas:
             if area.type == "VIEW_3D":
                 area.tag_redraw()

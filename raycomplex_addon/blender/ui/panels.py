@@ -7,6 +7,11 @@ import bpy
 
 
 
+def named(r) -> str:
+    """A result row's algorithm with the backend that answered (numba: compiled kernels)."""
+    return f"{r.algorithm} · {r.backend}" if r.backend else r.algorithm
+
+
 def table(layout, heads, rows):
     """A table of labels: one row per entry, the first column wider."""
     col = layout.column(align=True)
@@ -81,7 +86,7 @@ class RAYCOMPLEX_PT_ray(_Panel, bpy.types.Panel):
         row.prop(s, "live", toggle=True)
         if s.results:
             table(layout.box(), ("Algorithm", "N_I", "Steps", "Hit", "ms"),
-                  [(r.algorithm, str(int(r.n_i)), str(int(r.steps)), str(r.hit) if r.hit >= 0 else "miss",
+                  [(named(r), str(int(r.n_i)), str(int(r.steps)), str(r.hit) if r.hit >= 0 else "miss",
                     f"{r.ms:.2f}") for r in s.results])
 
 
@@ -148,7 +153,7 @@ class RAYCOMPLEX_PT_results(_Panel, bpy.types.Panel):
             layout.label(text=s.sweep_status)
         if s.rows:
             table(layout.box(), ("Algorithm", "n", "c", "N_I", "Hit rate"),
-                  [(r.algorithm, str(r.n), f"{r.c:g}", f"{r.n_i:.2f}" if math.isfinite(r.n_i) else "-",
+                  [(named(r), str(r.n), f"{r.c:g}", f"{r.n_i:.2f}" if math.isfinite(r.n_i) else "-",
                     f"{r.hit_rate:.2f}" if math.isfinite(r.hit_rate) else "-") for r in list(s.rows)[:40]])
             if len(s.rows) > 40:
                 layout.label(text=f"... {len(s.rows) - 40} more rows (export for all)")
