@@ -8,6 +8,7 @@ about 200 MB with pip). Each install runs tests/realblender/extension_numba.py i
 that hides the venv's own numba, so the zip's wheels must supply it, with an empty kernel cache.
 """
 
+import importlib.util
 import json
 import os
 import pwd
@@ -24,11 +25,12 @@ import pytest
 from conftest import ROOT
 
 from raycomplex_addon.core import ALGORITHMS, build
-from raycomplex_addon.core.measure import loop
-from raycomplex_addon.core.model.rays import Rays
 from raycomplex_addon.core.model.spec import SceneSpec, make_scene
 
-SCRIPT = ROOT / "tests" / "realblender" / "extension_numba.py"
+SCRIPT = ROOT / "tests" / "realblender" / "extension_numba.py"  # also the host-side comparisons
+_spec = importlib.util.spec_from_file_location("raycomplex_extension_numba", SCRIPT)
+inside = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(inside)
 NUMBA_ALGORITHMS = sorted(a for a, cls in ALGORITHMS.items() if "numba" in cls.BACKENDS)
 
 
@@ -70,35 +72,6 @@ def installed_lean(built_zip, tmp_path_factory):
     return install_and_measure(built_zip, tmp_path_factory.mktemp("install-lean"))
 
 
-def core_records(info: dict) -> dict:
-    """The host core's records for the rows Blender measured, on the NumPy backend."""
-    scene = make_scene(SceneSpec.from_dict(info["spec"]))
-    out = {}
-    for row in info["rows"]:
-        opts = {k: v for k, v in row["options"].items() if k != "backend"}
-        eye = opts.pop("eye", None)
-        out[row["algorithm"]] = loop.measure(row["algorithm"], scene, rays=row["rays"], origins=row["origins"],
-                                             seed=row["seed"], eye=eye, backend="numpy", **opts)
-    return out
-
-
-def check_batch(info: dict, backend: str) -> None:
-    """The Blender layer's answers to the seeded batch equal the host core's NumPy answers, bit for bit."""
-    scene = make_scene(SceneSpec.from_dict(info["spec"]))
-    r = info["rays"]
-    rays = Rays(np.array([[float.fromhex(v) for v in row] for row in r["origins"]]),  # the very bits, not
-                np.array([[float.fromhex(v) for v in row] for row in r["directions"]]),  # renormalised
-                np.array(r["origin_sphere"], dtype=np.int64), "volume")
-    assert info["batch"], "no algorithm answered the batch"
-    for name, got in info["batch"].items():
-        assert got["backend"] == backend, name
-        want = build(name, scene, backend="numpy").intersect(rays)
-        assert got["index"] == want.index.tolist(), name
-        assert got["tests"] == want.tests.tolist(), name
-        assert got["steps"] == want.steps.tolist(), name
-        assert got["t"] == [float(v).hex() for v in want.t], name
-
-
 def test_platform_zip_carries_numba_and_llvmlite_for_both_pythons(numba_zip, build_ext):
     with zipfile.ZipFile(numba_zip) as zf:
         wheels = sorted(n.split("/", 1)[1] for n in zf.namelist() if n.startswith("wheels/"))
@@ -120,15 +93,8 @@ def test_installed_zip_runs_numba_from_its_own_wheels(installed):
 
 def test_numba_measurement_in_blender_equals_the_core(installed):
     assert installed["measure"] == ["FINISHED"]
-    want = core_records(installed)
-    assert sorted(want) == NUMBA_ALGORITHMS
-    for row in installed["rows"]:
-        assert row["backend"] == "numba", row["algorithm"]  # the panel's row shows it too
-        ref = want[row["algorithm"]]
-        assert ref["backend"] == "numpy"
-        for key in ("rays", "N_I_mean", "N_I_ci95", "steps_mean", "hit_rate", "memory_bytes"):
-            assert row[key] == ref[key], (row["algorithm"], key)
-    check_batch(installed, "numba")
+    inside.check_rows(installed, "numba")  # the panel's rows show the backend too
+    inside.check_batch(installed, "numba")
 
 
 def test_kernels_are_cached_in_the_extensions_user_directory(installed):
@@ -148,11 +114,8 @@ def test_lean_zip_runs_on_the_numpy_backend(installed_lean):
     assert info["install"] == ["FINISHED"] and info["hidden"]
     assert info["numba_file"] is None and "numba" in (info["numba_error"] or "")
     assert info["messages"] == [] and info["cache_files"] == []
-    assert {row["backend"] for row in info["rows"]} == {"numpy"}
-    want = core_records(info)
-    for row in info["rows"]:
-        assert (row["N_I_mean"], row["hit_rate"]) == (want[row["algorithm"]]["N_I_mean"], want[row["algorithm"]]["hit_rate"])
-    check_batch(info, "numpy")
+    inside.check_rows(info, "numpy")
+    inside.check_batch(info, "numpy")
 
 
 # --------------------------------------------------------------------------- threads
@@ -208,3 +171,31 @@ def test_sweep_thread_and_ui_thread_answer_rays_at_once(enabled_addon, bpy_modul
         assert shot[0]["backend"] == "numba" and shot[0]["hit"] == int(want.index[k % 4000])
     assert sorted(round(row["c"], 9) for row in sweep.rows) == [5.0, 10.0, 15.0, 20.0]
     assert all(row["N_I_mean"] == 3000 for row in sweep.rows)  # naive tests every sphere of every ray
+
+
+def test_a_compile_message_from_a_worker_thread_waits_for_the_ui_timer(enabled_addon, addon_switch):
+    """runtime's reporter may be called from a sweep worker: there it only queues the text (no bpy
+    call off the UI thread); the UI-thread timer shows it. On the UI thread it shows at once."""
+    name = enabled_addon.__name__
+    kernels = sys.modules[name + ".blender.kernels"]
+    runtime = sys.modules[name + ".core.jit.runtime"]
+    assert runtime._STATE["reporter"] is kernels.report
+    kernels.tick()
+    kernels._SHOWN["until"] = 0.0
+    worker = threading.Thread(target=kernels.report, args=("compiling grid kernels (test) ...",))
+    worker.start()
+    worker.join()
+    assert kernels.messages[-1] == "compiling grid kernels (test) ..."
+    assert kernels.current() is None  # not shown from the worker
+    kernels.tick()  # the timer, on the UI thread
+    assert kernels.current() == "compiling grid kernels (test) ..."
+    kernels.report("compiling octree kernels (test) ...")
+    assert kernels.current() == "compiling octree kernels (test) ..."
+    addon_switch.disable(name)
+    assert runtime._STATE["reporter"] is None and not bpy_timers().is_registered(kernels.tick)
+
+
+def bpy_timers():
+    import bpy
+
+    return bpy.app.timers
