@@ -57,7 +57,7 @@ def info(tmp_path_factory):
     assert proc.returncode == 0, proc.stderr[-3000:]
     work = Path(rootfs("path").stdout.strip() + INSIDE)
     shutil.rmtree(work, ignore_errors=True)
-    work.mkdir(parents=True)
+    (work / "home").mkdir(parents=True)
     shutil.copy2(zip_path, work / zip_path.name)
     shutil.copy2(HERE / "extension_numba.py", work / "extension_numba.py")
     proc = rootfs("run", "/usr/bin/env", f"HOME={INSIDE}/home", f"BLENDER_USER_RESOURCES={INSIDE}/user",
