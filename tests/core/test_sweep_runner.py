@@ -54,6 +54,7 @@ def test_a_row_equals_the_measure_command_record():
     rec = measure_poisson("grid", c=5.0, n=400, rays=600, seed=5, cell_test="weak")
     assert row["N_I_mean"] == rec["N_I_mean"] and row["hit_rate"] == rec["hit_rate"]
     assert row["memory_bytes"] == rec["memory_bytes"] and row["rays"] == 600
+    assert row["backend"] == rec["backend"] and row["backend"] in ("numba", "numpy")  # the backend that ran
 
 
 def test_grid_spec_never_builds_voronoi_and_ray_counts_reuse_structures():
@@ -92,6 +93,7 @@ def test_rows_carry_full_provenance():
     assert prov["effects"]["origins"] == "volume" and prov["effects"]["cell_test"] == "weak" and prov["effects"]["count"] == "fixed"
     env = prov["environment"]
     assert env["numpy"] == np.__version__ and env["python"] and env["cpu_count"] and "machine" in env
+    assert "numba" in env and "numba_threads" in env
     assert prov["timings"]["query_s"] > 0 and prov["timings"]["build_s"] >= 0
 
 

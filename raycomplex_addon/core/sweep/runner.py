@@ -212,6 +212,7 @@ class Runner:
             if key in recorded:
                 effects[key] = recorded[key]
         row = {"cell": cell.key, **{k: v for k, v in cell.meta.items()}, "algorithm": cell.algorithm,
+               "backend": acc.backend,
                "c": float(scene.c if sc.kind == "worst" else scene.model["c"]), "rho": float(scene.rho),
                "n": sc.n, "spheres": scene.n, "seed": sc.seed, "origins": cell.rays["origins"],
                "rays": int(m), "target_ci": cell.rays.get("target_ci"), "options": recorded,
