@@ -1,32 +1,42 @@
-"""Performance against peers (issue 8): every project algorithm beside Embree and Blender's BVH tree,
-on ONE scene and ONE ray batch, in one run.
+"""Performance against peers (issues 8 and 13): every project algorithm, on every backend it
+declares, beside Embree and Blender's BVH tree, on ONE scene and ONE ray batch, in one run.
 
 ``python scripts/bench.py -- peers --n N --c C --rays M [--format json] [--scaling]``
 
 Contestants.  Every algorithm registered in :data:`raycomplex_addon.core.ALGORITHMS` (exact spheres,
-counting N_I, the ray-sphere tests of section 5), on 'volume' rays; an algorithm whose own origin
-model is not 'volume' (``DEFAULT_ORIGINS``: the provocative algorithm and ray coherence answer rays
-from an eye or from sphere surfaces only) gets a batch of that model instead, of the same size and
-seed, and the table says so.  The peers trace the spheres tessellated as icospheres of ``--level``
+counting N_I, the ray-sphere tests of section 5), once per backend in its ``BACKENDS`` (``numpy``, the
+vectorised reference, and ``numba``, the compiled kernels, where it has them; ``--backends`` narrows
+that), on 'volume' rays; an algorithm whose own origin model is not 'volume' (``DEFAULT_ORIGINS``:
+the provocative algorithm and ray coherence answer rays from an eye or from sphere surfaces only)
+gets a batch of that model instead, of the same size and seed, and the table says so.  A compiled
+backend first answers a few rays (``first_call_s``: compiling or loading its cached kernels), so its
+timed query is warm.  Three peers: ``embree-spheres``, Embree 4's own exact spheres in float32
+(:file:`scripts/peers_embree_spheres.py`: the C API of the wheel's libembree4 called from a numba
+loop, one thread per core), and two on the spheres tessellated as icospheres of ``--level``
 (:mod:`raycomplex_addon.core.geometry.tessellate`): ``embree`` through ``embreex`` (Embree 4, single rays
 from ``EmbreeScene.run``, which releases the GIL, so ray blocks run in one thread per core) and
 ``bvhtree``, ``mathutils.bvhtree.BVHTree.ray_cast`` called from a Python loop in the bpy-wheel venv
 (:file:`scripts/peers_bvhtree.py`, one thread).  A peer that is not installed gives a row saying
-why (``bash tools/bootstrap.sh peers`` installs both).
+why (``bash tools/bootstrap.sh peers`` installs them).
 
-Exact answer.  The naive brute force is the reference: it runs on the first ``--naive-rays`` rays
-of each batch (prefix-stable draws: the same rays), default about 5e8 / n rays, since all 10^6 rays
-would take 10^11 tests.  ``agreement`` is the share of those rays whose sphere index matches the
-naive one (for the peers: hit triangle // triangles per sphere); ``hit_rate_diff`` is the
-contestant's hit rate minus the exact one on those rays (what the tessellation costs a peer).
+Exact answer.  The naive brute force (NumPy backend) is the reference: it runs on the first
+``--naive-rays`` rays of each batch (prefix-stable draws: the same rays), default about 5e8 / n rays,
+since all 10^6 rays would take 10^11 tests; the compiled naive kernel answers the same rays (its
+``tests_per_s`` is the rate the issue's limit is measured against).  ``agreement`` is the share of
+those rays whose sphere index matches the naive one (for the tessellated peers: hit triangle //
+triangles per sphere); ``hit_rate_diff`` is the contestant's hit rate minus the exact one on those
+rays (what the tessellation costs a peer).  ``embree-spheres`` also gives ``t_abs_err_max`` and
+``t_rel_err_p99``: how far its float32 t lies from the exact float64 t where both hit the same sphere.
 
 Figures.  ``rays_per_s`` = rays / query seconds (best of ``--repeat``), ``build_s`` the build
 [s], ``memory_bytes`` the bytes the structure keeps: the project's arrays (``Accelerator.memory_bytes``),
-the peers' resident-set growth during their build (their mesh copy included).  ``x_embree`` and
+the peers' resident-set growth during their build (their mesh or sphere copy included).
+``tests_per_s`` = N_I x rays/s (ray-sphere tests per second), ``x_naive_tests`` its ratio to the
+compiled naive kernel's (the issue's limit: at least 1/3).  ``x_embree``, ``x_embree_spheres`` and
 ``x_bvhtree`` are rays/s ratios to the peers (above 1: faster than the peer).
 
 ``--scaling`` runs n = 10^4, 10^5, 10^6 at c = 5 % and writes log-log plots of build time, memory
-and rays/s against n (``--out``, PNG) with one curve per contestant.
+and rays/s against n (``--out``, PNG) with one curve per contestant and backend.
 """
 from __future__ import annotations
 
@@ -53,6 +63,9 @@ NAIVE_PAIRS = 5e8          # default naive reference budget: rays x spheres
 SCALING_N = (10_000, 100_000, 1_000_000)
 BVH_TRIANGLE_LIMIT = 20_000_000   # Python lists of more triangles than this need > ~4 GB
 EMBREE_BLOCK = 65536
+PEERS = ("embree", "embree-spheres", "bvhtree")
+PEER_BACKEND = {"embree": "embreex", "embree-spheres": "C API", "bvhtree": "mathutils"}  # the backend column
+WARM_RAYS = 64             # rays a compiled backend answers before its timed query
 
 ARGS = [
     (("--n",), dict(type=int, default=None, help="peers: spheres (default 100000; --quick 10000)")),
@@ -64,17 +77,22 @@ ARGS = [
     (("--cap",), dict(default=None, help="peers: NAME=M[,NAME=M]: that contestant answers only the first M rays of its batch")),
     (("--repeat",), dict(type=int, default=1, help="peers: query timings, best of this many")),
     (("--algorithms",), dict(default=None, help="peers: comma-separated contestants (default: all; names as in the table)")),
+    (("--backends",), dict(default=None, help="peers: comma-separated backends the project algorithms run on "
+                                              "(default: every one in each algorithm's BACKENDS)")),
+    (("--embree-packet",), dict(type=int, default=1, choices=(1, 16),
+                                help="peers: embree-spheres calls rtcIntersect1 per ray (1) or rtcIntersect16 per 16 rays")),
     (("--blender-python",), dict(default=None, help="peers: the bpy wheel's python (default .venv/blender/bin/python)")),
     (("--scaling",), dict(action="store_true", help="peers: n = 10^4, 10^5, 10^6 at c = 5 %%, log-log plots")),
     (("--out",), dict(default=None, help="peers --scaling: folder of the plots and records (default results/peers)")),
 ]
 
 COLUMNS = {"peers": [
-    ("algorithm", "algorithm", "s"), ("origins", "origins", "s"), ("n", "n", "d"), ("rays", "rays", "d"),
-    ("build_s", "build [s]", ".3g"), ("memory_bytes", "memory [B]", ".3g"), ("rays_per_s", "rays/s", ".3g"),
-    ("x_embree", "x embree", ".3g"), ("x_bvhtree", "x bvhtree", ".3g"), ("N_I_mean", "N_I", ".4g"),
-    ("hit_rate", "hit rate", ".4f"), ("agreement", "agree", ".4f"), ("hit_rate_diff", "hit-exact", "+.4f"),
-    ("note", "note", "s")]}
+    ("algorithm", "algorithm", "s"), ("backend", "backend", "s"), ("origins", "origins", "s"), ("n", "n", "d"),
+    ("rays", "rays", "d"), ("build_s", "build [s]", ".3g"), ("memory_bytes", "memory [B]", ".3g"),
+    ("rays_per_s", "rays/s", ".3g"), ("N_I_mean", "N_I", ".4g"), ("tests_per_s", "tests/s", ".3g"),
+    ("x_naive_tests", "tests/naive", ".3g"), ("x_embree", "x embree", ".3g"),
+    ("x_embree_spheres", "x embree-sph", ".3g"), ("x_bvhtree", "x bvhtree", ".3g"), ("hit_rate", "hit rate", ".4f"),
+    ("agreement", "agree", ".4f"), ("hit_rate_diff", "hit-exact", "+.4f"), ("note", "note", "s")]}
 
 
 # --------------------------------------------------------------------------- header
@@ -94,7 +112,7 @@ def blender_python(args) -> Path | None:
 def HEADER(args) -> dict:
     import scipy
 
-    head = {"scipy": scipy.__version__, "embreex": _version("embreex"), "bpy": None}
+    head = {"scipy": scipy.__version__, "numba": _version("numba"), "embreex": _version("embreex"), "bpy": None}
     py = blender_python(args)
     if py is not None:
         try:
@@ -142,7 +160,7 @@ def compare(index: np.ndarray, ref: np.ndarray) -> dict:
 
 
 def skipped(name: str, reason: str, base: dict) -> dict:
-    return {**base, "algorithm": name, "rays_per_s": None, "build_s": None, "memory_bytes": None, "hit_rate": None,
+    return {"backend": PEER_BACKEND.get(name), **base, "algorithm": name, "rays_per_s": None, "build_s": None, "memory_bytes": None, "hit_rate": None,
             "skipped": reason, "note": f"skipped: {reason}"}
 
 
@@ -159,15 +177,22 @@ def shoot_best_of(acc, rays, repeat: int):
     return best, best.query_s
 
 
-def run_project(name: str, scene, rays, repeat: int) -> dict:
-    acc = build(name, scene)
+def run_project(name: str, scene, rays, repeat: int, backend: str = "numpy") -> dict:
+    acc = build(name, scene, backend=backend)
+    first = None
+    if acc.backend == "numba" and len(rays):
+        # a compiled backend compiles (or loads from its cache) at its first call: not part of the timing
+        start = time.perf_counter()
+        acc.intersect(rays[:min(WARM_RAYS, len(rays))])
+        first = time.perf_counter() - start
     hits, sec = shoot_best_of(acc, rays, repeat)
     m = len(rays)
-    return {"algorithm": name, "origins": rays.model, "rays": m, "rays_per_s": m / sec, "query_s": sec,
+    return {"algorithm": name, "backend": acc.backend, "first_call_s": first, "origins": rays.model, "rays": m,
+            "rays_per_s": m / sec, "query_s": sec,
             "tests_per_s": float(hits.tests.sum()) / sec, "N_I_mean": float(hits.tests.mean()) if m else None,
             "steps_mean": float(hits.steps.mean()) if m else None, "hit_rate": float(np.mean(hits.index >= 0)),
             "build_s": acc.build_s, "memory_bytes": acc.memory_bytes, "threads": int(acc.options["workers"]) or os.cpu_count(),
-            "options": acc.options, "_index": hits.index}
+            "options": acc.options, "_index": hits.index, "_t": hits.t}
 
 
 def run_embree(scene, rays, level: int, repeat: int) -> dict:
@@ -196,10 +221,46 @@ def run_embree(scene, rays, level: int, repeat: int) -> dict:
     prim, sec = best_of(repeat, query)
     index = sphere_of(prim, level)
     m = len(o)
-    return {"algorithm": "embree", "origins": rays.model, "rays": m, "rays_per_s": m / sec, "query_s": sec,
+    return {"algorithm": "embree", "backend": PEER_BACKEND["embree"], "origins": rays.model, "rays": m, "rays_per_s": m / sec, "query_s": sec,
             "tests_per_s": None, "N_I_mean": None, "hit_rate": float(np.mean(index >= 0)), "build_s": build_s,
             "memory_bytes": int(memory), "threads": threads, "level": level,
             "triangles": int(scene.n * triangles_per_sphere(level)), "_index": index}
+
+
+def run_embree_spheres(scene, rays, repeat: int, packet: int) -> dict:
+    """Embree's own spheres (:mod:`peers_embree_spheres`): build, one warm-up call (compiles the
+    numba loop of this process), then the timed query, one thread per core."""
+    from peers_embree_spheres import EmbreeSpheres
+
+    before = rss_bytes()
+    start = time.perf_counter()
+    es = EmbreeSpheres(scene.centres, scene.radii)
+    build_s = time.perf_counter() - start
+    memory = rss_bytes() - before
+    try:
+        start = time.perf_counter()
+        es.intersect(rays.origins[:WARM_RAYS], rays.directions[:WARM_RAYS], packet=packet)
+        first = time.perf_counter() - start
+        (t, index), sec = best_of(repeat, lambda: es.intersect(rays.origins, rays.directions, packet=packet))
+    finally:
+        es.close()
+    m = len(rays)
+    return {"algorithm": "embree-spheres", "backend": PEER_BACKEND["embree-spheres"], "origins": rays.model, "rays": m,
+            "rays_per_s": m / sec, "query_s": sec, "tests_per_s": None, "N_I_mean": None,
+            "hit_rate": float(np.mean(index >= 0)), "build_s": build_s, "memory_bytes": int(memory),
+            "first_call_s": first, "threads": os.cpu_count() or 1, "packet": packet, "embree": es.version,
+            "_index": index, "_t": t}
+
+
+def t_errors(t: np.ndarray, index: np.ndarray, ref_t: np.ndarray, ref_index: np.ndarray) -> dict:
+    """How far a float32 peer's t lies from the exact t, on the reference's rays where both hit the
+    same sphere: the largest absolute error [scene units] and the 99th percentile of the relative one."""
+    k = min(len(ref_t), len(t))
+    same = (index[:k] == ref_index[:k]) & (ref_index[:k] >= 0)
+    if not same.any():
+        return {"t_abs_err_max": None, "t_rel_err_p99": None}
+    err = np.abs(t[:k][same].astype(np.float64) - ref_t[:k][same])
+    return {"t_abs_err_max": float(err.max()), "t_rel_err_p99": float(np.quantile(err / ref_t[:k][same], 0.99))}
 
 
 def run_bvhtree(scene, rays, level: int, repeat: int, py: Path) -> dict:
@@ -219,7 +280,7 @@ def run_bvhtree(scene, rays, level: int, repeat: int, py: Path) -> dict:
         shutil.rmtree(tmp, ignore_errors=True)
     index = sphere_of(tri, level)
     m = len(tri)
-    return {"algorithm": "bvhtree", "origins": rays.model, "rays": m, "rays_per_s": m / res["query_s"],
+    return {"algorithm": "bvhtree", "backend": PEER_BACKEND["bvhtree"], "origins": rays.model, "rays": m, "rays_per_s": m / res["query_s"],
             "query_s": res["query_s"], "tests_per_s": None, "N_I_mean": None, "hit_rate": float(np.mean(index >= 0)),
             "build_s": res["build_s"], "lists_s": res["lists_s"], "memory_bytes": res["memory_bytes"], "threads": 1,
             "level": level, "triangles": int(scene.n * triangles_per_sphere(level)), "bpy": res["bpy"],
@@ -228,7 +289,7 @@ def run_bvhtree(scene, rays, level: int, repeat: int, py: Path) -> dict:
 
 # --------------------------------------------------------------------------- one run
 def contestants(args) -> list[str]:
-    names = list(ALGORITHMS) + ["embree", "bvhtree"]
+    names = list(ALGORITHMS) + list(PEERS)
     if not getattr(args, "algorithms", None):
         return names
     wanted = [w.strip() for w in args.algorithms.split(",") if w.strip()]
@@ -238,9 +299,22 @@ def contestants(args) -> list[str]:
     return wanted
 
 
+def backends(args, name: str) -> tuple[str, ...]:
+    """The backends ``name`` runs on: the ones it declares (``BACKENDS``), narrowed by ``--backends``."""
+    declared = tuple(ALGORITHMS[name].BACKENDS)
+    if not getattr(args, "backends", None):
+        return declared
+    wanted = [w.strip() for w in args.backends.split(",") if w.strip()]
+    unknown = [w for w in wanted if w not in ("numpy", "numba")]
+    if unknown or not wanted:
+        raise ValueError(f"--backends: unknown backend(s) {', '.join(unknown) or repr(args.backends)}; known: numpy, numba")
+    return tuple(b for b in declared if b in wanted)
+
+
 def caps(args) -> dict:
     """``--cap NAME=M,...`` as {name: M}: a contestant too slow or too big for the whole batch
-    answers its first M rays (the same rays as everyone's first M)."""
+    answers its first M rays (the same rays as everyone's first M); ``NAME:BACKEND=M`` caps one
+    backend of an algorithm only (e.g. ``ray_classification:numpy=20000``)."""
     out = {}
     for item in (getattr(args, "cap", None) or "").split(","):
         if not item.strip():
@@ -262,6 +336,11 @@ def one_run(args, n: int, c: float, m: int) -> list[dict]:
     for key, value in (("n", n), ("rays", m), ("repeat", repeat)):
         if value < 1:
             raise ValueError(f"peers: --{key} must be >= 1, got {value}")
+    names = contestants(args)
+    # naive first (the reference, then the compiled yardstick), then the others in registry order
+    plan = [(name, b) for name in sorted((x for x in names if x not in PEERS), key=lambda x: x != "naive")
+            for b in backends(args, name)]
+    cap = caps(args)
     scene = make_scene(SceneSpec(kind="poisson", n=n, c=c, seed=seed))
     base = {"n": scene.n, "c": c, "seed": seed}
     k = int(args.naive_rays) if args.naive_rays else int(min(m, max(1000, NAIVE_PAIRS // max(n, 1))))
@@ -274,70 +353,89 @@ def one_run(args, n: int, c: float, m: int) -> list[dict]:
             batches[model] = random_rays(scene, m, model, seed=seed)
         return batches[model]
 
-    def reference(model: str) -> tuple[np.ndarray, dict]:
+    def reference(model: str) -> tuple[np.ndarray, np.ndarray, dict]:
+        """The NumPy brute force on the first k rays of the batch: (index, t, its row)."""
         if model not in refs:
-            rays = batch(model)[:k]
-            acc = build("naive", scene)
-            hits, sec = shoot_best_of(acc, rays, 1)
-            refs[model] = (hits.index, {"algorithm": "naive", "origins": model, "rays": k, "rays_per_s": k / sec,
-                                        "query_s": sec, "tests_per_s": float(hits.tests.sum()) / sec,
-                                        "N_I_mean": float(hits.tests.mean()), "hit_rate": float(np.mean(hits.index >= 0)),
-                                        "build_s": acc.build_s, "memory_bytes": acc.memory_bytes,
-                                        "threads": os.cpu_count(), "agreement": 1.0, "hit_rate_diff": 0.0,
-                                        "reference_rays": k, "note": f"the exact reference: first {k} rays"})
+            rec = run_project("naive", scene, batch(model)[:k], 1, backend="numpy")
+            index, t = rec.pop("_index"), rec.pop("_t")
+            rec.update({"agreement": 1.0, "hit_rate_diff": 0.0, "reference_rays": k,
+                        "note": f"the exact reference: first {k} rays"})
+            refs[model] = (index, t, rec)
         return refs[model]
 
     rows = []
-    names = contestants(args)
-    cap = caps(args)
     start = time.perf_counter()
     reference("volume")
     progress(f"n={scene.n} naive reference ({k} rays)", start)
-    for name in names:
+    naive_compiled = None  # the compiled naive kernel's tests/s: the limit's yardstick
+    for name, backend in plan:
         start = time.perf_counter()
-        if name == "naive":
+        model = ALGORITHMS[name].DEFAULT_ORIGINS
+        if name == "naive" and backend == "numpy":
+            rows.append({**base, **reference("volume")[2]})
             continue
-        if name in ("embree", "bvhtree"):
-            rows.append(peer(name, args, scene, batch("volume")[:cap.get(name, m)], reference("volume")[0], base, level, repeat, m))
-            progress(f"n={scene.n} {name}", start)
-            continue
-        model = ALGORITHMS[name].DEFAULT_ORIGINS if name in ALGORITHMS else "volume"
+        size = k if name == "naive" else cap.get(f"{name}:{backend}", cap.get(name, m))
         try:
-            rec = run_project(name, scene, batch(model)[:cap.get(name, m)], repeat)
+            rec = run_project(name, scene, batch(model)[:size], repeat, backend=backend)
         except Exception as exc:  # an algorithm still being written must not stop the others
-            rows.append(skipped(name, f"failed: {type(exc).__name__}: {exc}"[:160], {**base, "origins": model}))
+            rows.append(skipped(name, f"failed: {type(exc).__name__}: {exc}"[:160], {**base, "origins": model, "backend": backend}))
             continue
-        ref = reference(model)[0]
-        rec.update(compare(rec.pop("_index"), ref))
+        ref_index, _, _ = reference(model)
+        rec.pop("_t")
+        rec.update(compare(rec.pop("_index"), ref_index))
         notes = [f"own '{model}' batch (not the volume rays)"] if model != "volume" else []
-        if name in cap and cap[name] < m:
-            notes.append(f"first {cap[name]} rays")
+        if name == "naive":
+            notes.append(f"the reference's first {k} rays")
+            naive_compiled = rec["tests_per_s"]
+        elif size < m:
+            notes.append(f"first {size} rays")
         if notes:
             rec["note"] = "; ".join(notes)
         rows.append({**base, **rec})
-        progress(f"n={scene.n} {name}", start)
+        progress(f"n={scene.n} {name} ({backend})", start)
+    if naive_compiled is None and "naive" in ALGORITHMS and "numba" in ALGORITHMS["naive"].BACKENDS:
+        # the limit's yardstick even when naive is not a listed contestant: the compiled kernel on the reference rays
+        try:
+            naive_compiled = run_project("naive", scene, batch("volume")[:k], 1, backend="numba")["tests_per_s"]
+        except ValueError:  # numba cannot be imported here: no compiled yardstick
+            pass
+    for name in names:
+        if name in PEERS:
+            start = time.perf_counter()
+            ref_index, ref_t, _ = reference("volume")
+            rows.append(peer(name, args, scene, batch("volume")[:cap.get(name, m)], ref_index, ref_t, base, level, repeat, m))
+            progress(f"n={scene.n} {name}", start)
     if "naive" in names:
-        rows.insert(0, {**base, **refs["volume"][1]})
-    for model, (_, rec) in refs.items():
-        if model != "volume" and "naive" in names:
-            rows.append({**base, **rec, "note": f"exact reference of the '{model}' batch: first {k} rays"})
-    by = {r["algorithm"]: r for r in rows if r.get("origins") == "volume" and r.get("rays_per_s")}
+        for model, (_, _, rec) in refs.items():
+            if model != "volume":
+                rows.append({**base, **rec, "note": f"exact reference of the '{model}' batch: first {k} rays"})
+    by = {r["algorithm"]: r for r in rows if r["algorithm"] in PEERS and r.get("rays_per_s")}
     for r in rows:
-        for peer_name in ("embree", "bvhtree"):
+        for peer_name in PEERS:
             p = by.get(peer_name)
-            r[f"x_{peer_name}"] = (r["rays_per_s"] / p["rays_per_s"]) if (p and r.get("rays_per_s")) else None
+            r[f"x_{peer_name.replace('-', '_')}"] = (r["rays_per_s"] / p["rays_per_s"]) if (p and r.get("rays_per_s")) else None
+        r["x_naive_tests"] = (r["tests_per_s"] / naive_compiled) if (naive_compiled and r.get("tests_per_s")) else None
     return rows
 
 
-def peer(name: str, args, scene, rays, ref, base: dict, level: int, repeat: int, batch_size: int) -> dict:
-    meta = {**base, "origins": rays.model, "level": level}
-    if name == "embree":
+def peer(name: str, args, scene, rays, ref, ref_t, base: dict, level: int, repeat: int, batch_size: int) -> dict:
+    meta = {**base, "origins": rays.model, "backend": PEER_BACKEND[name], "level": level}
+    if name in ("embree", "embree-spheres"):
         try:
             import embreex  # noqa: F401
         except ImportError as exc:
             return skipped(name, f"embreex not importable ({exc}); bash tools/bootstrap.sh peers installs it", meta)
+    if name == "embree":
         rec = run_embree(scene, rays, level, repeat)
         note = f"icosphere level {level}, {rec['threads']} threads"
+    elif name == "embree-spheres":
+        del meta["level"]
+        try:
+            rec = run_embree_spheres(scene, rays, repeat, int(getattr(args, "embree_packet", 1) or 1))
+        except (ImportError, RuntimeError, OSError) as exc:  # no numba, no library, an Embree error
+            return skipped(name, f"{type(exc).__name__}: {exc}"[:200], meta)
+        call = "rtcIntersect1 per ray" if rec["packet"] == 1 else "rtcIntersect16 per 16 rays"
+        note = f"exact spheres (SPHERE_POINT, float32), Embree {rec['embree']}, {call}, {rec['threads']} threads"
     else:
         py = blender_python(args)
         if py is None:
@@ -352,7 +450,11 @@ def peer(name: str, args, scene, rays, ref, base: dict, level: int, repeat: int,
         note = f"icosphere level {level}, Python loop, 1 thread"
     if rec["rays"] < batch_size:
         note += f", first {rec['rays']} rays"
-    rec.update(compare(rec.pop("_index"), ref))
+    index = rec.pop("_index")
+    t = rec.pop("_t", None)
+    rec.update(compare(index, ref))
+    if t is not None:
+        rec.update(t_errors(t, index, ref_t, ref))
     return {**meta, **rec, "note": note}
 
 
@@ -365,19 +467,21 @@ def plot_scaling(rows: list[dict], out: Path) -> list[Path]:
     paths = []
     for key, label in (("build_s", "build [s]"), ("memory_bytes", "memory [bytes]"), ("rays_per_s", "rays per second")):
         fig, ax = plt.subplots(figsize=(6.4, 4.4))
-        # one curve per contestant and origin model (the naive reference of an eye batch is left out)
-        names = list(dict.fromkeys((r["algorithm"], r.get("origins")) for r in rows
+        # one curve per contestant, backend and origin model (the naive reference of an eye batch is left out)
+        names = list(dict.fromkeys((r["algorithm"], r.get("backend"), r.get("origins")) for r in rows
                                    if r["algorithm"] != "naive" or r.get("origins") == "volume"))
-        for j, (name, origins) in enumerate(names):  # colour j: the same curve, the same colour, in all plots
-            pts = sorted((r["n"], r[key]) for r in rows
-                         if r["algorithm"] == name and r.get("origins") == origins and r.get(key))
+        for j, (name, backend, origins) in enumerate(names):  # colour j: the same curve, the same colour, in all plots
+            pts = sorted((r["n"], r[key]) for r in rows if r["algorithm"] == name and r.get("backend") == backend
+                         and r.get("origins") == origins and r.get(key))
             if key == "build_s" and name == "naive":
                 continue
             if pts:
                 x, y = zip(*pts)
-                peer_style = name in ("embree", "bvhtree")
-                curve = name + (" (peer)" if peer_style else "") + ("" if origins == "volume" else f" ({origins} rays)")
-                ax.loglog(x, y, "--s" if peer_style else "-o", color=f"C{j % 10}", label=curve)
+                peer_style = name in PEERS
+                curve = (name + (" (peer)" if peer_style else f" ({backend})")
+                         + ("" if origins == "volume" else f" ({origins} rays)"))
+                ax.loglog(x, y, "--s" if peer_style else ("-o" if backend == "numba" else ":o"),
+                          color=f"C{j % 10}", label=curve)
         ax.set_xlabel("n (spheres), c = 5 %")
         ax.set_ylabel(label)
         ax.set_title(f"{label} against n: project algorithms and peers")
@@ -392,7 +496,8 @@ def plot_scaling(rows: list[dict], out: Path) -> list[Path]:
 
 
 def peers(args):
-    """Every algorithm beside Embree and Blender's BVH tree on one scene and one ray batch (issue 8)."""
+    """Every algorithm on each of its backends beside Embree (its own spheres and tessellated) and
+    Blender's BVH tree, on one scene and one ray batch (issues 8 and 13)."""
     quick = getattr(args, "quick", False)
     if getattr(args, "scaling", False):
         m = args.rays or (20_000 if quick else 200_000)
