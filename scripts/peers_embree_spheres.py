@@ -20,7 +20,7 @@ RenderKit/embree), the version the wheel ships (checked at run time: RTC_DEVICE_
 ``RTCRayHit`` is 12 words of ray (org_x, org_y, org_z, tnear, dir_x, dir_y, dir_z, time, tfar, mask, id,
 flags) then the hit (Ng_x, Ng_y, Ng_z, u, v, primID, geomID, instID[L], instPrimID[L]) with L =
 RTC_MAX_INSTANCE_LEVEL_COUNT a build option: the words read here come before instID, so they sit at the
-same offsets whatever L, and the buffer leaves room for L <= 4.  ``RTCRayHit16`` has the same fields,
+same offsets whatever L, and the buffer leaves room for L <= 6.  ``RTCRayHit16`` has the same fields,
 each an array of 16 (field f at words 16 f ... 16 f + 15).  ``RTCIntersectArguments`` is passed as NULL:
 Embree then uses rtcInitIntersectArguments' defaults (incoherent rays, every feature), which are ours.
 """
@@ -183,12 +183,17 @@ class EmbreeSpheres:
         self.device = self.lib.rtcNewDevice(None)
         if not self.device:
             raise EmbreeError("embree: rtcNewDevice failed")
+        try:
+            self._build(np.asarray(centres, np.float64), np.asarray(radii, np.float64))
+        except BaseException:
+            self.close()
+            raise
+
+    def _build(self, centres: np.ndarray, radii: np.ndarray) -> None:
         version = self.lib.rtcGetDeviceProperty(self.device, RTC_DEVICE_PROPERTY_VERSION)
         if version // 10000 != 4:
-            self.close()
             raise EmbreeError(f"embree: this code follows the Embree 4 headers, the library is version {version}")
         if not self.lib.rtcGetDeviceProperty(self.device, RTC_DEVICE_PROPERTY_POINT_GEOMETRY_SUPPORTED):
-            self.close()
             raise EmbreeError("embree: this libembree4 was built without point (sphere) geometry")
         self.version = f"{version // 10000}.{version // 100 % 100}.{version % 100}"
         self.backface_culling = bool(self.lib.rtcGetDeviceProperty(self.device, RTC_DEVICE_PROPERTY_BACKFACE_CULLING_SPHERES_ENABLED))
@@ -219,6 +224,8 @@ class EmbreeSpheres:
         thread per core (``workers`` 0) through numba's prange."""
         if packet not in PACKETS:
             raise ValueError(f"embree-spheres: packet must be one of {PACKETS}, got {packet!r}")
+        if not self.scene:
+            raise ValueError("embree-spheres: the scene is closed")
         from raycomplex_addon.core.jit import runtime
 
         trace = kernels()[packet]

@@ -157,6 +157,8 @@ def test_embree_spheres_on_hand_made_rays(spheres_module):
             assert t[3] == np.inf and t.dtype == np.float32
         with pytest.raises(ValueError, match="packet"):
             es.intersect(o, d, packet=8)
+    with pytest.raises(ValueError, match="closed"):  # not a call into a released scene
+        es.intersect(o, d)
 
 
 def test_embree_spheres_match_the_brute_force_and_packets_match_single_rays(spheres_module):
