@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-TIMING = {"rays_per_s", "tests_per_s", "build_s", "query_s", "time", "seconds"}  # wall clock: differs run to run
+TIMING = {"rays_per_s", "tests_per_s", "build_s", "query_s", "time", "seconds",  # wall clock: differs run to run
+          "first_call_s", "x_naive_tests", "x_embree", "x_embree_spheres", "x_bvhtree"}  # and the peers case's ratios of it
 
 
 def script(name):
