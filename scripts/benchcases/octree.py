@@ -1,8 +1,15 @@
 """Cases of the octree (issue 3): throughput at n = 100,000, c = 5 %; the octree beside the uniform
 grid (the paper, section 5.3: the octree "does not result in savings in intersection tests (it
 does, however, save number of cell-steps)"); build time and memory against n (log-log slopes);
-the worst case of section 2 (N_I linear in n)."""
+the worst case of section 2 (N_I linear in n); the numba backend beside the NumPy one (issue 13)."""
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
 
 import numpy as np
 
@@ -83,4 +90,69 @@ def octree_worst(args):
     return out
 
 
-CASES = {"octree": octree, "octree-vs-grid": octree_vs_grid, "octree-scaling": octree_scaling, "octree-worst": octree_worst}
+_FIRST_CALL = """
+import time, numpy as np
+t0 = time.perf_counter()
+from raycomplex_addon.core import build, poisson_scene, random_rays
+scene = poisson_scene(n=2000, c=5.0, seed=1)
+rays = random_rays(scene, 100, "volume", seed=1)
+t1 = time.perf_counter()
+for dtype in {dtypes}:
+    build("octree", scene, backend="numba", dtype=dtype).intersect(rays)
+t2 = time.perf_counter()
+build("octree", scene, backend="numba").intersect(rays)
+print(t1 - t0, t2 - t1, time.perf_counter() - t2)
+"""
+
+
+def _first_call(cache: str, dtypes) -> tuple[float, float]:
+    """(seconds of the first octree queries in a fresh process with NUMBA_CACHE_DIR=cache, seconds of
+    one more query there): compile or cache load, against a warm call."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": cache,
+           "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", _FIRST_CALL.format(dtypes=tuple(dtypes))], env=env, capture_output=True,
+                         text=True, timeout=900, check=True)
+    _, first, again = (float(x) for x in out.stdout.split())
+    return first, again
+
+
+def octree_backends(args):
+    """The octree's numba backend beside the NumPy one and the compiled naive kernel, in one run:
+    n = 100,000, c = 5 %, 10^6 volume rays (NumPy: the first 10^5), default options; rays/s, tests/s
+    (N_I x rays/s) and their ratio to the naive kernel's (target >= 1/3); the answers compared ray by
+    ray; cold compile (an empty NUMBA_CACHE_DIR) and warm start (the cache filled) of the kernels."""
+    m = 100000 if args.quick else 1000000
+    scene = poisson_scene(n=100000, c=5.0, seed=1)
+    rays = random_rays(scene, m, "volume", seed=1)
+    out = []
+    with tempfile.TemporaryDirectory(prefix="raycomplex-numba-") as cache:
+        cold64, warm_call = _first_call(cache, ["float64"])
+        cold32, _ = _first_call(cache, ["float32"])
+        warm, _ = _first_call(cache, ["float64", "float32"])
+    fast = build("octree", scene, backend="numba")
+    fast.intersect(rays[:10])  # compiled (or loaded) outside the timing
+    hits, sec = timed(fast, rays)
+    ref_rays = rays[: max(1, m // 10)]
+    slow = build("octree", scene, backend="numpy")
+    ref, sec_np = timed(slow, ref_rays)
+    k = len(ref_rays)
+    same = bool(np.array_equal(ref.index, hits.index[:k]) and np.array_equal(ref.tests, hits.tests[:k])
+                and np.array_equal(ref.steps, hits.steps[:k]) and np.array_equal(ref.t.view(np.int64), hits.t[:k].view(np.int64)))
+    naive = build("naive", scene, backend="numba")
+    few = rays[:2000]
+    naive.intersect(few[:10])
+    nh, nsec = timed(naive, few)
+    naive_tps = float(nh.tests.sum()) / nsec
+    out.append(record(naive, scene, few, nh, nsec, note="naive, numba (the tests/s reference)"))
+    out.append(_octree_record(slow, scene, ref_rays, sec_np, backend="numpy", note=f"numpy backend, first {k} rays"))
+    rec = _octree_record(fast, scene, rays, sec, backend="numba", identical_to_numpy=same,
+                         x_numpy=(m / sec) / (k / sec_np), tests_vs_naive=(float(hits.tests.sum()) / sec) / naive_tps,
+                         cold_compile_s=cold64, cold_compile_float32_s=cold32, warm_start_s=warm, warm_call_s=warm_call)
+    rec["note"] = (f"numba: {rec['x_numpy']:.1f}x numpy, tests/s {rec['tests_vs_naive']:.2f} of naive's, "
+                   f"{'identical' if same else 'DIFFERENT'} on the numpy rays; cold compile {cold64:.1f} s "
+                   f"(+{cold32:.1f} s float32), warm start {warm:.2f} s (both dtypes)")
+    out.append(rec)
+    return out
+
+
+CASES = {"octree": octree, "octree-backends": octree_backends, "octree-vs-grid": octree_vs_grid, "octree-scaling": octree_scaling, "octree-worst": octree_worst}

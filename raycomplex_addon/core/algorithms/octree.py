@@ -29,7 +29,8 @@ from ..accelerator import (Accelerator, Hits, Option, Trace, choice, nonnegative
 from ..accelerator import Integer
 from ..geometry import frame
 from ..geometry.kernel import line_disc, nearest, pair_hits
-from ..geometry.slab import clip
+from ..geometry.slab import GAMMA3, clip
+from ..jit import runtime as jit_runtime
 from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
 
@@ -83,6 +84,7 @@ class OctreeRays(RayState):
 @register
 class Octree(Accelerator):
     name = "octree"
+    BACKENDS = ("numpy", "numba")
     OPTIONS = {
         "leaf_size": Option(8, nonnegative_int(), "split a node while it holds more than this many spheres"),
         "max_depth": Option(12, nonnegative_int(MAX_DEPTH_LIMIT), "never split a node at this depth (root: depth 0)"),
@@ -327,6 +329,10 @@ class Octree(Accelerator):
         """Like ``intersect``, plus per-ray counters: ``leaf_steps`` (leaves visited) and
         ``internal_steps`` (internal nodes entered); ``Hits.steps`` is their sum."""
         self._check_rays(rays)
+        if self.backend == "numba":
+            with jit_runtime.launch(int(self.options["workers"])):
+                hits, leaf_steps, internal_steps = self._answer_numba(rays)
+            return hits, {"leaf_steps": leaf_steps, "internal_steps": internal_steps}
         m, block = len(rays), int(self.options["block"])
         spans = [slice(s, min(s + block, m)) for s in range(0, m, block)]
         workers = int(self.options["workers"]) or (os.cpu_count() or 1)
@@ -347,6 +353,37 @@ class Octree(Accelerator):
         counts = np.zeros((3, m), np.int64)  # N_I, leaf steps, internal steps
         if m and self.scene.n:
             self._run(rays, best_t, best_i, counts, path)
+        tests, leaf_steps, internal_steps = counts
+        return Hits(best_t, best_i, tests, leaf_steps + internal_steps), leaf_steps, internal_steps
+
+    def _intersect_numba(self, rays: Rays) -> Hits:
+        return self._answer_numba(rays)[0]
+
+    def _answer_numba(self, rays: Rays):
+        """:meth:`_answer` for a whole batch by the compiled traversal (core/jit/octree.py: the same
+        nodes, tests and steps per ray, rays in parallel); origins beyond the margin's cover get the
+        brute force here, as in :meth:`_run`."""
+        m, n, dt = len(rays), self.scene.n, self.dtype
+        best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+        counts = np.zeros((3, m), np.int64)  # N_I, leaf steps, internal steps
+        if m and n:
+            far = np.zeros(m, dtype=bool)
+            scale = self.local_scale / 2.0  # as in _run's frame.far_rays
+            world_limit = 2.0 * (float(np.max(np.abs(self.ref))) + scale)
+            mailbox = bool(self.options["mailbox"])
+            chunk = max(1024, n // 16) if mailbox else 1024  # rays per parallel iteration (one mailbox array each)
+            c64 = lambda a, t=np.float64: np.ascontiguousarray(a, dtype=t)  # one layout: one compiled signature
+            self._kernels().intersect(
+                c64(rays.origins), c64(rays.directions), c64(rays.origins, dt), c64(rays.directions, dt),
+                c64(self.scene.centres, dt), c64(self.scene.radii, dt), c64(rays.origin_sphere, np.int64),
+                c64(self.ref), frame.FAR_OCTREE * scale, world_limit, self.dtype == np.float32,
+                self._root_lo, self._root_hi, 2.0 * GAMMA3, self.cen, self.half, self._scale, self.first_child,
+                self.parent, self.depth, self.offsets, self.spheres, self.top, self.top_depth, mailbox, n, chunk,
+                best_t, best_i, counts[0], counts[1], counts[2], far)
+            if far.any():
+                ids = np.flatnonzero(far)
+                counts[0, ids] = frame.brute_force(rays.origins, rays.directions, rays.origin_sphere, self.scene.centres,
+                                                   self.scene.radii, self.ref, self.dtype, ids, best_t, best_i)
         tests, leaf_steps, internal_steps = counts
         return Hits(best_t, best_i, tests, leaf_steps + internal_steps), leaf_steps, internal_steps
 

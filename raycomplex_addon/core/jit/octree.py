@@ -1,0 +1,229 @@
+"""The octree compiled: per ray, Revelles' parametric traversal front to back (section 5.2; Revelles,
+Urena and Lastra 2000), rays in parallel.
+
+The same traversal as :meth:`..algorithms.octree.Octree._run`, one ray at a time instead of in lock
+step, operation for operation in float64, so every node, N_I and step agrees: clip to the root
+(:func:`..geometry.slab.clip`); start at the dense top's node (``Octree._start``); descend to the
+leaf holding the ray at t_cur (first_node: child bit = mid-plane parameter t_m <= t_cur, XOR d < 0;
+a zero component takes the origin's side); test the leaf's list less the own sphere and, with the
+mailbox, the spheres tested before; stop when the best hit lies in the leaf (t_best <= t_exit) or the
+ray leaves the root, else go to the neighbour through the exit face (new_node: pop to the level of
+the highest bit where the coordinate on the exit axis changes, then descend).  A per-ray stack of
+the ancestors (pbrt's todo stack) makes the pop one read.
+
+Why it is arranged so: at n = 100,000 the lists and centres do not fit in a core's cache, and a ray
+waits on memory more than it computes.  So the next leaf is found before the current leaf's tests
+and its list is prefetched (its steps are counted only if the ray goes on), and the float32
+pre-filter of the NumPy path is left out (it only skips pairs the exact test misses, and reading its
+copies costs more than the exact test it saves).  Figures: docs/algorithms/octree.md.
+"""
+from __future__ import annotations
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+from .sphere import closer, pair_hit
+
+
+@intrinsic
+def prefetch(typingctx, arr, idx):
+    """Hint the cache to fetch ``arr[idx]`` (LLVM's prefetch: read, high locality); no effect on results."""
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0")
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+    return types.void(arr, types.intp), codegen
+
+
+@njit(inline="always", cache=True)
+def _slab(o, d, lo, hi):
+    """One axis of :func:`..geometry.slab.slab_axes`: (near, far) of the slab lo <= x <= hi."""
+    d = d + 0.0
+    if d == 0:
+        inside = o >= lo and o <= hi
+        return (-np.inf, np.inf) if inside else (np.inf, -np.inf)
+    ta, tb = (lo - o) / d, (hi - o) / d
+    return (ta, tb) if ta < tb else (tb, ta)
+
+
+@njit(inline="always", cache=True)
+def _past(o, inv, zero, neg, plane, tc):
+    """Whether the ray at t_cur lies on the upper side of ``plane`` (Revelles' first_node rule)."""
+    if zero:
+        return o > plane
+    return ((plane - o) * inv <= tc) != neg
+
+
+@njit(inline="always", cache=True)
+def _top_index(o, d, inv, zero, neg, tc, c, h, side, sc):
+    """``Octree._start`` on one axis: the number of depth-D0 planes the ray at t_cur is past (the
+    predicate is monotone over them), from the entry point's estimate, corrected until it agrees."""
+    est = np.floor((o + tc * d - (c - h)) / (2.0 * h) * side)
+    i = np.int64(0) if not np.isfinite(est) else np.int64(min(max(est, 0.0), side - 1.0))
+    while True:
+        if i >= 1 and not _past(o, inv, zero, neg, c + h * (i * sc - 1.0), tc):
+            i -= 1
+        elif i + 1 <= side - 1 and _past(o, inv, zero, neg, c + h * ((i + 1) * sc - 1.0), tc):
+            i += 1
+        else:
+            return i
+
+
+@njit(inline="always", cache=True)
+def _descend(node, level, i, j, l, tc, ox, oy, oz, ix, iy, iz, zx, zy, zz, gx, gy, gz, cen, half, scale, first_child, anc):
+    """From ``node`` (integer coordinates i, j, l at ``level``) down to the leaf holding the ray at
+    t_cur; the nodes entered go on the ancestor stack.  (leaf, level, i, j, l, internal nodes entered)."""
+    entered = np.int64(0)
+    fc = np.int64(first_child[node])
+    while fc >= 0:
+        s = scale[level + 1]
+        i2, j2, l2 = 2 * i + 1, 2 * j + 1, 2 * l + 1
+        bx = _past(ox, ix, zx, gx, cen[0] + half[0] * (i2 * s - 1.0), tc)
+        by = _past(oy, iy, zy, gy, cen[1] + half[1] * (j2 * s - 1.0), tc)
+        bz = _past(oz, iz, zz, gz, cen[2] + half[2] * (l2 * s - 1.0), tc)
+        i, j, l = i2 - 1 + bx, j2 - 1 + by, l2 - 1 + bz
+        node = fc + bx + 2 * by + 4 * bz
+        level += 1
+        anc[level] = node
+        entered += 1
+        fc = np.int64(first_child[node])
+    return node, level, i, j, l, entered
+
+
+@njit(cache=True)
+def _rays(lo, hi, o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit, world_limit, check_world,
+          root_lo, root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets, spheres, top, top_depth,
+          mailbox, stamp, anc, t_out, i_out, tests_out, leaves_out, internal_out, far_out):
+    """Rays lo .. hi - 1 (arguments: :func:`intersect`; ``stamp`` the mailbox, stamp[s] = the last ray
+    that tested sphere s; ``anc`` the ancestor stack, anc[level] = the node entered at that level)."""
+    for k in range(lo, hi):
+        t_out[k], i_out[k], tests_out[k], leaves_out[k], internal_out[k], far_out[k] = np.inf, -1, 0, 0, 0, False
+        ox, oy, oz = o_world[k, 0] - ref[0], o_world[k, 1] - ref[1], o_world[k, 2] - ref[2]
+        # beyond the margin's cover (frame.far_rays): left to the brute force
+        if max(abs(ox), abs(oy), abs(oz)) > far_limit or (
+                check_world and max(abs(ox + ref[0]), abs(oy + ref[1]), abs(oz + ref[2])) > world_limit):
+            far_out[k] = True
+            continue
+        dx, dy, dz = d_world[k, 0], d_world[k, 1], d_world[k, 2]
+        # enter the root (slab.clip with t_min = 0, the exit widened by 2 gamma(3) |t1|)
+        nx, fx = _slab(ox, dx, root_lo[0], root_hi[0])
+        ny, fy = _slab(oy, dy, root_lo[1], root_hi[1])
+        nz, fz = _slab(oz, dz, root_lo[2], root_hi[2])
+        tc = max(max(max(nx, ny), nz), 0.0)
+        t1 = min(min(fx, fy), fz)
+        if np.isfinite(t1):
+            t1 = t1 + abs(t1) * gamma2
+        if not tc <= t1:
+            continue
+        # 1/d; a zero (or subnormal: 1/d overflows) component is parallel to that axis's planes
+        ix = 1.0 / dx if dx != 0 else np.inf
+        iy = 1.0 / dy if dy != 0 else np.inf
+        iz = 1.0 / dz if dz != 0 else np.inf
+        zx, zy, zz = not np.isfinite(ix), not np.isfinite(iy), not np.isfinite(iz)
+        gx, gy, gz = dx < 0, dy < 0, dz < 0  # -0.0 is not negative
+        ex, ey, ez, vx, vy, vz = o_ex[k, 0], o_ex[k, 1], o_ex[k, 2], d_ex[k, 0], d_ex[k, 1], d_ex[k, 2]
+        me = own[k]
+        best_t, best_i = np.inf, np.int64(-1)
+        node, level, i, j, l = np.int64(0), np.int64(0), np.int64(0), np.int64(0), np.int64(0)
+        if top_depth > 0:  # the dense top: the node the descent reaches at depth <= D0, its ancestors stacked
+            side = np.int64(1) << top_depth
+            sc = scale[top_depth]
+            i = _top_index(ox, dx, ix, zx, gx, tc, cen[0], half[0], side, sc)
+            j = _top_index(oy, dy, iy, zy, gy, tc, cen[1], half[1], side, sc)
+            l = _top_index(oz, dz, iz, zz, gz, tc, cen[2], half[2], side, sc)
+            node = np.int64(top[(i * side + j) * side + l])
+            level = np.int64(depth[node])
+            i, j, l = i >> (top_depth - level), j >> (top_depth - level), l >> (top_depth - level)
+            a = node
+            for lv in range(level, -1, -1):
+                anc[lv] = a
+                a = np.int64(parent[a])
+        anc[level] = node
+        ninner = level  # the ancestors entered on the way down
+        node, level, i, j, l, e = _descend(node, level, i, j, l, tc, ox, oy, oz, ix, iy, iz, zx, zy, zz, gx, gy, gz,
+                                           cen, half, scale, first_child, anc)
+        ntest, nleaf, ninner = np.int64(0), np.int64(0), ninner + e
+        while True:
+            # the leaf's exit: the smallest parameter of its far faces (Revelles' new_node)
+            s = scale[level]
+            tx = np.inf if zx else (cen[0] + half[0] * ((i + (not gx)) * s - 1.0) - ox) * ix
+            ty = np.inf if zy else (cen[1] + half[1] * ((j + (not gy)) * s - 1.0) - oy) * iy
+            tz = np.inf if zz else (cen[2] + half[2] * ((l + (not gz)) * s - 1.0) - oz) * iz
+            t_exit = min(min(tx, ty), tz)
+            nleaf += 1
+            if tx == t_exit:
+                axis, cur, step = 0, i, (-1 if gx else 1)
+            elif ty == t_exit:
+                axis, cur, step = 1, j, (-1 if gy else 1)
+            else:
+                axis, cur, step = 2, l, (-1 if gz else 1)
+            nxt = cur + step
+            inside = nxt >= 0 and nxt < (np.int64(1) << level)
+            if inside:  # the next leaf now, so that its list is on its way while this one is tested
+                diff, up = cur ^ nxt, np.int64(0)
+                while diff > 1:  # pop to the level of the highest bit where cur and nxt differ
+                    diff >>= 1
+                    up += 1
+                ni, nj, nl = i >> up, j >> up, l >> up
+                if axis == 0:
+                    ni = nxt >> up
+                elif axis == 1:
+                    nj = nxt >> up
+                else:
+                    nl = nxt >> up
+                nlev = level - up
+                nnode = anc[nlev] + (step << axis)
+                anc[nlev] = nnode
+                nnode, nlev, ni, nj, nl, e = _descend(nnode, nlev, ni, nj, nl, t_exit, ox, oy, oz, ix, iy, iz, zx, zy, zz,
+                                                      gx, gy, gz, cen, half, scale, first_child, anc)
+                prefetch(spheres, np.int64(offsets[nnode]))
+            for p in range(offsets[node], offsets[node + 1]):
+                sph = np.int64(spheres[p])
+                if sph == me:
+                    continue
+                if mailbox:
+                    if stamp[sph] == k:
+                        continue
+                    stamp[sph] = k
+                ntest += 1
+                t = pair_hit(ex, ey, ez, vx, vy, vz, c_ex[sph, 0], c_ex[sph, 1], c_ex[sph, 2], r_ex[sph])
+                if closer(t, sph, best_t, best_i):
+                    best_t, best_i = t, sph
+            # stop when the best hit lies in this leaf, or the ray leaves the root
+            if not best_t > t_exit or not inside:
+                break
+            node, level, i, j, l = nnode, nlev, ni, nj, nl
+            ninner += e
+        t_out[k], i_out[k], tests_out[k], leaves_out[k], internal_out[k] = best_t, best_i, ntest, nleaf, ninner
+
+
+@njit(parallel=True, cache=True)
+def intersect(o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit, world_limit, check_world,
+              root_lo, root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets, spheres, top, top_depth,
+              mailbox, n, chunk, t_out, i_out, tests_out, leaves_out, internal_out, far_out):
+    """First hits of rays (``o_world``, ``d_world``: float64 world origins, unit directions) in the octree.
+
+    ``o_ex``, ``d_ex``, ``c_ex``, ``r_ex``: the exact test's inputs in its dtype; ``own`` the sphere a
+    ray leaves (-1: none); ``ref`` the local origin; a ray with max |o - ref| > ``far_limit`` (or, with
+    ``check_world``, max |o| > ``world_limit``) is flagged in ``far_out`` and left to the brute force.
+    ``root_lo``/``root_hi`` the root box (local), ``gamma2`` = 2 gamma(3) (the slab test's widening),
+    planes cen + half (i scale[level] - 1), and the tree as the NumPy build made it (``first_child``,
+    ``parent``, ``depth``, CSR ``offsets``/``spheres``, the dense ``top`` of depth ``top_depth``).
+    Rays go ``chunk`` at a time to a thread (each chunk its own mailbox of n stamps and its own
+    ancestor stack), so results do not depend on the thread count.  Writes t [unit], sphere (-1: miss),
+    N_I, leaves and internal nodes entered per ray."""
+    m = o_world.shape[0]
+    for ch in prange((m + chunk - 1) // chunk):
+        stamp = np.full(n if mailbox else 1, -1, np.int64)
+        anc = np.empty(64, np.int64)  # levels 0 .. MAX_DEPTH_LIMIT (40)
+        _rays(ch * chunk, min(m, (ch + 1) * chunk), o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit,
+              world_limit, check_world, root_lo, root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets,
+              spheres, top, top_depth, mailbox, stamp, anc, t_out, i_out, tests_out, leaves_out, internal_out, far_out)
