@@ -36,6 +36,7 @@ SITE_BYTES = 9000  # [bytes per sphere] the build's peak (calibrated in a test)
 PAD = 2.0**-30  # list padding, relative to the scene's local scale (frame.local_scale)
 SENTINEL = 4.0  # sentinel cube half-side in half-diagonals of the spheres' box
 CHUNK = 1 << 20  # (ray, sphere) or (pair, plane) entries processed at once: bounds the working memory
+LIST_PAIRS = 1 << 22  # (sphere, cell) candidate pairs per chunk of the compiled list build
 
 
 def scipy_spatial():
@@ -84,6 +85,7 @@ class VoronoiRays(RayState):
 @register
 class Voronoi(frame.WorldBox, Accelerator):
     name = "voronoi"
+    BACKENDS = ("numpy", "numba")
     OPTIONS = {
         "cell_test": Option("exact", choice(*CELL_TESTS), "sphere on a cell's list: exact (meets the cell) or weak (no bisector plane separates them)"),
         "mailbox": Option(True, parse_bool, "test a sphere at most once per ray"),
@@ -206,10 +208,57 @@ class Voronoi(frame.WorldBox, Accelerator):
 
     def _weak_part(self, sph, cell, c_rel):
         item, ent, cnt = vc.row_expand(cell, self.nbr_off)
-        sd = np.einsum("ij,ij->i", self._unit[ent], c_rel[sph[item]]) - self._w[ent]
+        sd = vc.dot3(self._unit[ent], c_rel[sph[item]]) - self._w[ent]
         return np.maximum.reduceat(sd, np.cumsum(cnt) - cnt) <= self.scene.radii[sph] + self.pad
 
     def _build_lists(self) -> None:
+        """Cell lists (``list_off``, ``lists``) by the backend's build: :meth:`_build_lists_numpy`, or
+        the compiled one (:meth:`_build_lists_numba`), which gives the same lists."""
+        if self.backend == "numba":
+            self._build_lists_numba()
+        else:
+            self._build_lists_numpy()
+
+    def _build_lists_numba(self) -> None:
+        """The lists of :meth:`_build_lists_numpy`, compiled and chunked: per sphere (in parallel) the
+        same breadth-first search and tests (core/jit/voronoi.py); a first pass counts each sphere's
+        weakly reached cells, then spheres are filled and tested in chunks of at most LIST_PAIRS
+        candidate pairs, so the working memory beyond the lists is bounded at any n."""
+        K = self._kernels()
+        sc, S = self.scene, self.S
+        n = sc.n
+        c_rel = np.ascontiguousarray(sc.centres - self.ref)
+        rp = sc.radii + self.pad
+        site_of = self.site_of.astype(np.int64)
+        nbr = self.nbr.astype(np.int64)
+        args = (c_rel, rp, site_of, self.nbr_off, nbr, self._unit, self._w, self.points, S)
+        counts, used = np.zeros(n, np.int64), np.zeros(S, dtype=bool)
+        K.list_counts(*args, counts, used)
+        exact = self.options["cell_test"] == "exact"
+        if exact:
+            edge_off, P, Q = self._edge_csr(np.flatnonzero(used))
+        else:
+            edge_off, P, Q = np.zeros(S + 1, np.int64), np.zeros((0, 3)), np.zeros((0, 3))
+        acc_j, acc_c = [], []
+        ends = np.cumsum(counts)
+        lo = 0
+        while lo < n:  # spheres lo..hi-1: at most LIST_PAIRS candidates (at least one sphere)
+            base = ends[lo - 1] if lo else 0
+            hi = max(lo + 1, int(np.searchsorted(ends, base + LIST_PAIRS, side="right")))
+            off = np.concatenate([[0], ends[lo:hi - 1] - base]).astype(np.int64)
+            total = int(ends[hi - 1] - base)
+            cells, keep = np.empty(total, np.int64), np.empty(total, dtype=bool)
+            K.list_fill(lo, hi, off, c_rel, rp, self.pad, site_of, self.nbr_off, nbr, self._unit, self._w, self.points,
+                        S, exact, edge_off, P, Q, cells, keep)
+            acc_j.append(np.repeat(np.arange(lo, hi, dtype=np.int32), counts[lo:hi])[keep])
+            acc_c.append(cells[keep].astype(np.int32))
+            del cells, keep
+            lo = hi
+        sph, cell = np.concatenate(acc_j), np.concatenate(acc_c)
+        del acc_j, acc_c
+        self.list_off, self.lists = K.csr_by_cell(sph, cell, S)
+
+    def _build_lists_numpy(self) -> None:
         """Cell lists (``list_off``, ``lists``: sphere indices, int32, ascending per cell) by a
         breadth-first search over the Delaunay graph.
 
@@ -241,7 +290,7 @@ class Voronoi(frame.WorldBox, Accelerator):
             pj, pk = pj[real], pk[real]
             if first:  # k neighbours the sphere's own site (see the module docstring)
                 g = self.points[pk] - c_rel[pj]
-                near = np.einsum("ij,ij->i", g, g) <= (2.0 * rp[pj]) ** 2 * (1.0 + 1e-9)
+                near = vc.dot3(g, g) <= (2.0 * rp[pj]) ** 2 * (1.0 + 1e-9)
                 pj, pk = pj[near], pk[near]
             key = np.sort(pj * S + pk)
             fresh = np.ones(key.size, dtype=bool)
@@ -270,8 +319,15 @@ class Voronoi(frame.WorldBox, Accelerator):
         self.lists = sph[order].astype(np.int32)
 
     def _exact(self, sph, cell, c_rel):
+        edge_off, P, Q = self._edge_csr(np.unique(cell))
+        return self._pairwise(lambda a, b: vc.exact_meets(a, b, c_rel, self.scene.radii, self.pad, self.nbr_off,
+                                                          self._unit, self._w, edge_off, P, Q), sph, cell)
+
+    def _edge_csr(self, cells):
+        """Edge segments of ``cells`` as a CSR over all cells: (edge_off (S + 1,), P (E, 3), Q (E, 3));
+        counts the cells whose edges came from their polytopes in ``exact_fallback_cells``."""
         tri = self._tri
-        ecell, P, Q, fallback = vc.cell_edges(self.points, tri.simplices, tri.neighbors, self.S, np.unique(cell))
+        ecell, P, Q, fallback = vc.cell_edges(self.points, tri.simplices, tri.neighbors, self.S, cells)
         if fallback.size:  # cells touching an unresolved flat tetrahedron: edges from their polytopes
             extra_c, extra_p, extra_q = [], [], []
             for i in fallback:
@@ -283,9 +339,7 @@ class Voronoi(frame.WorldBox, Accelerator):
         self.exact_fallback_cells = int(fallback.size)
         order = np.argsort(ecell, kind="stable")
         edge_off = np.concatenate([[0], np.cumsum(np.bincount(ecell, minlength=self.S))])
-        P, Q = P[order], Q[order]
-        return self._pairwise(lambda a, b: vc.exact_meets(a, b, c_rel, self.scene.radii, self.pad, self.nbr_off,
-                                                          self._unit, self._w, edge_off, P, Q), sph, cell)
+        return edge_off.astype(np.int64), np.ascontiguousarray(P[order]), np.ascontiguousarray(Q[order])
 
     def _structure_arrays(self):
         arrays = [self.px, self.py, self.pz, self.nbr_off, self.nbr, self.planes, self.list_off, self.lists]
@@ -418,6 +472,39 @@ class Voronoi(frame.WorldBox, Accelerator):
                 t_exit, nxt = t_exit[go], nxt[go]
             W.t_cur, W.cell = t_exit, nxt
         return Hits(best_t, best_i, tests, steps)
+
+    def _intersect_numba(self, rays: Rays) -> Hits:
+        """:meth:`_intersect` compiled (core/jit/voronoi.py ``walk``): the same clip, far-ray rule and
+        start cells (the same KD-tree query on the same entry points), then one kernel over the batch."""
+        m, n, dt = len(rays), self.scene.n, self.dtype
+        best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+        tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
+        if n == 0:
+            return Hits(best_t, best_i, tests, steps)
+        d_all = rays.directions + 0.0
+        o_local = rays.origins - self.ref
+        t0, t1, inside = clip(o_local, d_all, self._lo, self._hi)
+        far = frame.far_rays(o_local, self.scale, ref=self.ref, dtype=dt)
+        mode = np.where(far, 2, np.where(inside, 1, 0)).astype(np.int8)
+        start = np.zeros(m, np.int64)
+        walking = np.flatnonzero(mode == 1)
+        if walking.size and not self.fallback:
+            p0 = o_local[walking] + t0[walking][:, None] * d_all[walking]
+            start[walking] = self.tree.query(p0, k=1, workers=int(self.options["workers"]) or -1)[1]
+        hit = self._hit_arrays()
+        cap = self.MAX_STEPS[0] * self.S + self.MAX_STEPS[1]
+        self._kernels().walk(o_local, d_all, rays.origins.astype(dt), d_all.astype(dt), hit[0], hit[1],
+                             rays.origin_sphere.astype(np.int64), t0, t1, mode, start, self.nbr_off, self._nbr64,
+                             self.planes, self.px, self.py, self.pz, self.list_off, self.lists, self.S, cap,
+                             bool(self.options["mailbox"]), bool(self.fallback), best_t, best_i, tests, steps)
+        return Hits(best_t, best_i, tests, steps)
+
+    def _hit_arrays(self):
+        """Centres and radii in the kernel's dtype (cast once; not part of the structure)."""
+        if getattr(self, "_hit", None) is None:
+            self._hit = (self.scene.centres.astype(self.dtype), self.scene.radii.astype(self.dtype))
+            self._nbr64 = self.nbr.astype(np.int64)
+        return self._hit
 
     def _chunks(self, cell):
         """Slices of the active rays whose cell lists hold at most CHUNK entries together (one slice

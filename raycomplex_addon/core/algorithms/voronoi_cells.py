@@ -19,6 +19,13 @@ FLAT = 1e-10  # a tetrahedron with |6 volume| <= FLAT * (longest edge)^3 counts 
 COSPHERICAL = 1e-9  # relative tolerance on the circumradius for "the same Delaunay region"
 
 
+def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row dot products of (k, 3) arrays in one fixed order, (a0 b0 + a1 b1) + a2 b2: the compiled
+    build (core/jit/voronoi.py) sums alike, so both backends list the same cells (einsum's order
+    depends on numpy's SIMD path)."""
+    return (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]) + a[:, 2] * b[:, 2]
+
+
 def row_expand(rows: np.ndarray, offsets: np.ndarray):
     """CSR expansion: for each item of ``rows`` its entries offsets[row]..offsets[row+1].
 
@@ -149,7 +156,7 @@ def exact_meets(sph, cell, centres, radii, pad, plane_off, unit, w, edge_off, ed
         return meets
     c, rp = centres[sph], radii[sph] + pad
     item, ent, cnt = row_expand(cell, plane_off)
-    sd = np.einsum("ij,ij->i", unit[ent], c[item]) - w[ent]
+    sd = dot3(unit[ent], c[item]) - w[ent]
     starts = np.cumsum(cnt) - cnt
     worst = np.maximum.reduceat(sd, starts)
     inside = worst <= pad
@@ -161,7 +168,7 @@ def exact_meets(sph, cell, centres, radii, pad, plane_off, unit, w, edge_off, ed
     if ci.size:
         foot = c[item[ci]] - sd[ci, None] * unit[ent[ci]]
         it2, ent2, cnt2 = row_expand(cell[item[ci]], plane_off)
-        sd2 = np.einsum("ij,ij->i", unit[ent2], foot[it2]) - w[ent2]
+        sd2 = dot3(unit[ent2], foot[it2]) - w[ent2]
         ok = np.maximum.reduceat(sd2, np.cumsum(cnt2) - cnt2) <= pad
         meets[item[ci[ok]]] = True
     # edges: the rest of the weakly passing pairs
@@ -173,10 +180,10 @@ def exact_meets(sph, cell, centres, radii, pad, plane_off, unit, w, edge_off, ed
             P, Q = edge_p[ent3], edge_q[ent3]
             u = Q - P
             x = c[rest[it3]] - P
-            uu = np.einsum("ij,ij->i", u, u)
-            s = np.clip(np.divide(np.einsum("ij,ij->i", x, u), uu, out=np.zeros_like(uu), where=uu > 0), 0.0, 1.0)
+            uu = dot3(u, u)
+            s = np.clip(np.divide(dot3(x, u), uu, out=np.zeros_like(uu), where=uu > 0), 0.0, 1.0)
             g = x - s[:, None] * u
-            d2 = np.einsum("ij,ij->i", g, g)
+            d2 = dot3(g, g)
             best = np.full(rest.size, np.inf)
             best[has] = np.minimum.reduceat(d2, (np.cumsum(cnt3) - cnt3)[has])
             meets[rest[best <= rp[rest] ** 2]] = True

@@ -1,0 +1,219 @@
+"""The Voronoi method compiled (Marton 1995; sections 4 and 5.3): the walk, rays in parallel, and the
+cell-list build, spheres in parallel.
+
+Both follow :mod:`..algorithms.voronoi` operation for operation (same planes, same tie rules, same
+order of every sum: :func:`..algorithms.voronoi_cells.dot3`), so lists, sphere indices, t bits,
+N_I and steps are those of the NumPy reference.  Ray-block and sphere-block loops allocate their own
+scratch (mailbox stamps, BFS marks), so results never depend on the thread count.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .sphere import closer, pair_hit
+
+RAY_BLOCK = 4096  # rays per prange item (one mailbox stamp array of n int32 each)
+SPHERE_BLOCK = 64  # spheres per prange item of the build (one mark array of S int32 each)
+
+
+# -- the walk ------------------------------------------------------------------------------------
+@njit(inline="always", cache=True)
+def _brute(k, o, d, c, r, own, best_t, best_i):
+    """Every sphere but the ray's own (the brute force): the best (t, index) folded in."""
+    for j in range(c.shape[0]):
+        if j == own:
+            continue
+        t = pair_hit(o[k, 0], o[k, 1], o[k, 2], d[k, 0], d[k, 1], d[k, 2], c[j, 0], c[j, 1], c[j, 2], r[j])
+        if closer(t, j, best_t, best_i):
+            best_t, best_i = t, j
+    return best_t, best_i
+
+
+@njit(inline="always", cache=True)
+def _exit(cell, ox, oy, oz, dx, dy, dz, t_in, nbr_off, nbr, planes, px, py, pz):
+    """First outward bisector crossing beyond t_in: (t, next cell), as ``Voronoi._exit``."""
+    a, b = nbr_off[cell], nbr_off[cell + 1]
+    phi_i = px[cell] * dx + py[cell] * dy + pz[cell] * dz
+    best, choice = np.inf, a
+    for e in range(a, b):
+        nd = planes[e, 0] * dx + planes[e, 1] * dy + planes[e, 2] * dz
+        num = planes[e, 3] - (planes[e, 0] * ox + planes[e, 1] * oy + planes[e, 2] * oz)
+        tk = np.inf if nd <= 0 else num / nd
+        if tk <= t_in:  # a zero-length step only if d . s grows (no cycles)
+            k = nbr[e]
+            tk = t_in if px[k] * dx + py[k] * dy + pz[k] * dz > phi_i else np.inf
+        if e == a or tk < best:
+            best, choice = tk, e
+    return best, np.int64(nbr[choice])
+
+
+@njit(parallel=True, cache=True)
+def walk(o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, nbr_off, nbr, planes, px, py, pz,
+         list_off, lists, S, cap, mailbox, single, t_out, i_out, tests_out, steps_out):
+    """First hits by the Voronoi walk (``Voronoi._intersect``), one ray per iteration.
+
+    ``o_loc``, ``d`` (float64, local coordinates) drive the walk; ``o_hit``, ``d_hit``, ``c_hit``,
+    ``r_hit`` (the kernel's dtype, world coordinates) the ray-sphere tests.  ``mode``: 0 the ray misses
+    the box, 1 it walks from cell ``start`` over [t0, t1], 2 the brute force (far origin).  ``single``:
+    the one-cell fallback structure.  Outputs t, sphere index, N_I and cells visited per ray."""
+    m, n = o_loc.shape[0], c_hit.shape[0]
+    blocks = (m + RAY_BLOCK - 1) // RAY_BLOCK
+    for blk in prange(blocks):
+        stamp = np.full(n if mailbox else 0, -1, np.int32)  # the ray that last tested each sphere
+        for k in range(blk * RAY_BLOCK, min(m, (blk + 1) * RAY_BLOCK)):
+            best_t, best_i, nt, ns = np.inf, np.int64(-1), np.int64(0), np.int64(0)
+            mine = own[k]
+            if mode[k] == 2:
+                best_t, best_i = _brute(k, o_hit, d_hit, c_hit, r_hit, mine, best_t, best_i)
+                nt = n - (1 if mine >= 0 else 0)
+            elif mode[k] == 1:
+                ox, oy, oz, dx, dy, dz = o_loc[k, 0], o_loc[k, 1], o_loc[k, 2], d[k, 0], d[k, 1], d[k, 2]
+                hx, hy, hz = o_hit[k, 0], o_hit[k, 1], o_hit[k, 2]
+                ex, ey, ez = d_hit[k, 0], d_hit[k, 1], d_hit[k, 2]
+                cell, t_cur = start[k], t0[k]
+                while True:
+                    for e in range(list_off[cell], list_off[cell + 1]):
+                        j = lists[e]
+                        if j == mine:
+                            continue
+                        if mailbox:
+                            if stamp[j] == k:
+                                continue
+                            stamp[j] = k
+                        nt += 1
+                        t = pair_hit(hx, hy, hz, ex, ey, ez, c_hit[j, 0], c_hit[j, 1], c_hit[j, 2], r_hit[j])
+                        if closer(t, j, best_t, best_i):
+                            best_t, best_i = t, np.int64(j)
+                    ns += 1
+                    if single:
+                        break
+                    t_exit, nxt = _exit(cell, ox, oy, oz, dx, dy, dz, t_cur, nbr_off, nbr, planes, px, py, pz)
+                    if not (best_t > t_exit and t_exit < t1[k] and nxt < S):
+                        break
+                    if ns >= cap:  # the step cap: the brute force keeps the answer exact
+                        best_t, best_i = _brute(k, o_hit, d_hit, c_hit, r_hit, mine, best_t, best_i)
+                        nt += n - (1 if mine >= 0 else 0)
+                        break
+                    cell, t_cur = nxt, t_exit
+            t_out[k], i_out[k], tests_out[k], steps_out[k] = best_t, best_i, nt, ns
+
+
+# -- the cell lists ------------------------------------------------------------------------------
+@njit(inline="always", cache=True)
+def _weak(j, cell, c, rp, nbr_off, unit, w):
+    """No bisector plane of ``cell`` separates the padded sphere j from it (``Voronoi._weak``)."""
+    for e in range(nbr_off[cell], nbr_off[cell + 1]):
+        if (unit[e, 0] * c[j, 0] + unit[e, 1] * c[j, 1]) + unit[e, 2] * c[j, 2] - w[e] > rp[j]:
+            return False
+    return True
+
+
+@njit(inline="always", cache=True)
+def _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue):
+    """The cells of sphere j's list under the weak test: its own cell, then a breadth-first search
+    through weakly passing cells (``Voronoi._build_lists``).  Fills ``queue[:count]``; returns count."""
+    home = site_of[j]
+    mark[home] = j
+    queue[0] = home
+    head, count = 0, 1
+    lim = (2.0 * rp[j]) ** 2 * (1.0 + 1e-9)
+    while head < count:
+        x = queue[head]
+        head += 1
+        for e in range(nbr_off[x], nbr_off[x + 1]):
+            k = nbr[e]
+            if k >= S or mark[k] == j:
+                continue
+            if x == home:  # the first round: k within 2 (r + pad) of the sphere's own site
+                gx, gy, gz = points[k, 0] - c[j, 0], points[k, 1] - c[j, 1], points[k, 2] - c[j, 2]
+                if not (gx * gx + gy * gy) + gz * gz <= lim:
+                    continue
+            mark[k] = j
+            if _weak(j, k, c, rp, nbr_off, unit, w):
+                queue[count] = k
+                count += 1
+    return count
+
+
+@njit(parallel=True, cache=True)
+def list_counts(c, rp, site_of, nbr_off, nbr, unit, w, points, S, counts, used):
+    """Per sphere the number of weakly reached cells (``counts``); ``used`` marks every cell reached
+    by some sphere other than its own (the cells the exact test needs edges of)."""
+    n = c.shape[0]
+    blocks = (n + SPHERE_BLOCK - 1) // SPHERE_BLOCK
+    for blk in prange(blocks):
+        mark = np.full(S, -1, np.int64)
+        queue = np.empty(S, np.int64)
+        for j in range(blk * SPHERE_BLOCK, min(n, (blk + 1) * SPHERE_BLOCK)):
+            cnt = _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue)
+            counts[j] = cnt
+            for q in range(1, cnt):
+                used[queue[q]] = True
+
+
+@njit(inline="always", cache=True)
+def _exact(j, cell, c, rp, pad, nbr_off, unit, w, edge_off, P, Q):
+    """The exact test (``voronoi_cells.exact_meets``) for the pair (sphere j, cell), same operations."""
+    cx, cy, cz, rj = c[j, 0], c[j, 1], c[j, 2], rp[j]
+    a, b = nbr_off[cell], nbr_off[cell + 1]
+    worst = -np.inf
+    for e in range(a, b):
+        sd = (unit[e, 0] * cx + unit[e, 1] * cy) + unit[e, 2] * cz - w[e]
+        worst = max(worst, sd)
+    if not worst <= rj:
+        return False
+    if worst <= pad:
+        return True
+    for e in range(a, b):  # faces: the centre's foot on a plane it violates by at most r
+        sd = (unit[e, 0] * cx + unit[e, 1] * cy) + unit[e, 2] * cz - w[e]
+        if sd > pad and sd <= rj:
+            fx, fy, fz = cx - sd * unit[e, 0], cy - sd * unit[e, 1], cz - sd * unit[e, 2]
+            worst2 = -np.inf
+            for f in range(a, b):
+                worst2 = max(worst2, (unit[f, 0] * fx + unit[f, 1] * fy) + unit[f, 2] * fz - w[f])
+            if worst2 <= pad:
+                return True
+    best = np.inf
+    for e in range(edge_off[cell], edge_off[cell + 1]):  # edges
+        ux, uy, uz = Q[e, 0] - P[e, 0], Q[e, 1] - P[e, 1], Q[e, 2] - P[e, 2]
+        xx, xy, xz = cx - P[e, 0], cy - P[e, 1], cz - P[e, 2]
+        uu = (ux * ux + uy * uy) + uz * uz
+        s = ((xx * ux + xy * uy) + xz * uz) / uu if uu > 0 else 0.0
+        s = min(max(s, 0.0), 1.0)
+        gx, gy, gz = xx - s * ux, xy - s * uy, xz - s * uz
+        best = min(best, (gx * gx + gy * gy) + gz * gz)
+    return best <= rj * rj
+
+
+@njit(parallel=True, cache=True)
+def list_fill(lo, hi, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, exact, edge_off, P, Q, cells, keep):
+    """Spheres lo..hi-1: their weakly reached cells into ``cells[off[j - lo]:...]`` (as counted by
+    :func:`list_counts`) and whether each stays on the list (own cell, or weak; with ``exact`` the
+    exact test)."""
+    blocks = (hi - lo + SPHERE_BLOCK - 1) // SPHERE_BLOCK
+    for blk in prange(blocks):
+        mark = np.full(S, -1, np.int64)
+        queue = np.empty(S, np.int64)
+        for j in range(lo + blk * SPHERE_BLOCK, min(hi, lo + (blk + 1) * SPHERE_BLOCK)):
+            cnt = _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue)
+            at = off[j - lo]
+            for q in range(cnt):
+                cells[at + q] = queue[q]
+                keep[at + q] = q == 0 or not exact or _exact(j, queue[q], c, rp, pad, nbr_off, unit, w, edge_off, P, Q)
+
+
+@njit(cache=True)
+def csr_by_cell(sph, cell, S):
+    """Pairs (sphere, cell), spheres ascending, as cell lists: (offsets (S + 1,), spheres (int32))."""
+    off = np.zeros(S + 1, np.int64)
+    for p in range(cell.size):
+        off[cell[p] + 1] += 1
+    for i in range(S):
+        off[i + 1] += off[i]
+    at = off[:-1].copy()
+    out = np.empty(cell.size, np.int32)
+    for p in range(cell.size):
+        out[at[cell[p]]] = sph[p]
+        at[cell[p]] += 1
+    return off, out
