@@ -486,14 +486,25 @@ class Voronoi(frame.WorldBox, Accelerator):
         t0, t1, inside = clip(o_local, d_all, self._lo, self._hi)
         far = frame.far_rays(o_local, self.scale, ref=self.ref, dtype=dt)
         mode = np.where(far, 2, np.where(inside, 1, 0)).astype(np.int8)
+        K = self._kernels()
+        hit = self._hit_arrays()
         start = np.zeros(m, np.int64)
         walking = np.flatnonzero(mode == 1)
+        p0 = o_local[walking] + t0[walking][:, None] * d_all[walking]  # as in _intersect's enter()
+        code = np.zeros(walking.size, np.int64)
+        K.morton(p0, self._lo, 1.0 / np.maximum(self._hi - self._lo, 1e-300), code)
+        sub = np.argsort(code, kind="stable")
         if walking.size and not self.fallback:
-            p0 = o_local[walking] + t0[walking][:, None] * d_all[walking]
-            start[walking] = self.tree.query(p0, k=1, workers=int(self.options["workers"]) or -1)[1]
-        hit = self._hit_arrays()
+            site = np.empty(walking.size, np.int64)
+            K.locate(sub, p0, self.nbr_off, self._nbr64, self.px, self.py, self.pz, self.S,
+                     1e-12 * self.scale * self.scale, site)
+            unclear = np.flatnonzero(site < 0)
+            if unclear.size:  # near-ties: the KD-tree's answer, as the NumPy walk takes it
+                site[unclear] = self.tree.query(p0[unclear], k=1, workers=1)[1]
+            start[walking] = site
+        order = np.concatenate([walking[sub], np.flatnonzero(mode != 1)])
         cap = self.MAX_STEPS[0] * self.S + self.MAX_STEPS[1]
-        self._kernels().walk(o_local, d_all, rays.origins.astype(dt), d_all.astype(dt), hit[0], hit[1],
+        K.walk(order, o_local, d_all, rays.origins.astype(dt), d_all.astype(dt), hit[0], hit[1],
                              rays.origin_sphere.astype(np.int64), t0, t1, mode, start, self.nbr_off, self._nbr64,
                              self.planes, self.px, self.py, self.pz, self.list_off, self.lists, self.S, cap,
                              bool(self.options["mailbox"]), bool(self.fallback), best_t, best_i, tests, steps)

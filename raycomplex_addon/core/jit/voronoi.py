@@ -4,7 +4,9 @@ cell-list build, spheres in parallel.
 Both follow :mod:`..algorithms.voronoi` operation for operation (same planes, same tie rules, same
 order of every sum: :func:`..algorithms.voronoi_cells.dot3`), so lists, sphere indices, t bits,
 N_I and steps are those of the NumPy reference.  Ray-block and sphere-block loops allocate their own
-scratch (mailbox stamps, BFS marks), so results never depend on the thread count.
+scratch (mailbox stamps, BFS marks), so results never depend on the thread count.  ``error_model=
+"numpy"``: a float division by zero gives inf or NaN as in NumPy (the NumPy walk divides the same way)
+instead of a check and branch per division.
 """
 from __future__ import annotations
 
@@ -13,12 +15,13 @@ from numba import njit, prange
 
 from .sphere import closer, pair_hit
 
-RAY_BLOCK = 4096  # rays per prange item (one mailbox stamp array of n int32 each)
+RAY_BLOCK = 4096  # rays per prange item (its own mailbox buffers)
+MAILBOX = 48  # spheres a ray's mailbox scans before it spills to a stamp array of n int32
 SPHERE_BLOCK = 64  # spheres per prange item of the build (one mark array of S int32 each)
 
 
 # -- the walk ------------------------------------------------------------------------------------
-@njit(inline="always", cache=True)
+@njit(inline="always", cache=True, error_model="numpy")
 def _brute(k, o, d, c, r, own, best_t, best_i):
     """Every sphere but the ray's own (the brute force): the best (t, index) folded in."""
     for j in range(c.shape[0]):
@@ -30,77 +33,175 @@ def _brute(k, o, d, c, r, own, best_t, best_i):
     return best_t, best_i
 
 
-@njit(inline="always", cache=True)
+@njit(inline="always", cache=True, error_model="numpy")
 def _exit(cell, ox, oy, oz, dx, dy, dz, t_in, nbr_off, nbr, planes, px, py, pz):
     """First outward bisector crossing beyond t_in: (t, next cell), as ``Voronoi._exit``."""
     a, b = nbr_off[cell], nbr_off[cell + 1]
     phi_i = px[cell] * dx + py[cell] * dy + pz[cell] * dz
-    best, choice = np.inf, a
+    best, choice = np.inf, a  # all inf: the first entry, as the NumPy walk's first tied entry
     for e in range(a, b):
         nd = planes[e, 0] * dx + planes[e, 1] * dy + planes[e, 2] * dz
         num = planes[e, 3] - (planes[e, 0] * ox + planes[e, 1] * oy + planes[e, 2] * oz)
-        tk = np.inf if nd <= 0 else num / nd
+        q = num / nd  # computed always (no branch to mispredict); error_model="numpy": no zero check
+        tk = q if nd > 0 else np.inf
         if tk <= t_in:  # a zero-length step only if d . s grows (no cycles)
             k = nbr[e]
             tk = t_in if px[k] * dx + py[k] * dy + pz[k] * dz > phi_i else np.inf
-        if e == a or tk < best:
-            best, choice = tk, e
+        choice = e if tk < best else choice
+        best = min(best, tk)  # (min and a select: no data-dependent branch; 1.5x faster)
     return best, np.int64(nbr[choice])
 
 
-@njit(parallel=True, cache=True)
-def walk(o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, nbr_off, nbr, planes, px, py, pz,
+@njit(cache=True, error_model="numpy")
+def _walk_block(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, nbr_off, nbr, planes,
+                px, py, pz, list_off, lists, S, cap, mailbox, single, t_out, i_out, tests_out, steps_out):
+    """Rays order[lo..hi-1] of :func:`walk` (a plain function: the parallel kernel stays small to compile)."""
+    n = c_hit.shape[0]
+    # the mailbox: each ray's tested spheres in a short buffer (scanned; in L1), and past MAILBOX of
+    # them in ``stamp`` (the ray that last tested each sphere; allocated on first need)
+    buf = np.empty(MAILBOX, np.int64)
+    stamp = np.full(0, -1, np.int32)
+    for at in range(lo, hi):
+        k = order[at]
+        held, spilled = 0, False
+        best_t, best_i, nt, ns = np.inf, np.int64(-1), np.int64(0), np.int64(0)
+        mine = own[k]
+        if mode[k] == 2:
+            best_t, best_i = _brute(k, o_hit, d_hit, c_hit, r_hit, mine, best_t, best_i)
+            nt = n - (1 if mine >= 0 else 0)
+        elif mode[k] == 1:
+            ox, oy, oz, dx, dy, dz = o_loc[k, 0], o_loc[k, 1], o_loc[k, 2], d[k, 0], d[k, 1], d[k, 2]
+            hx, hy, hz = o_hit[k, 0], o_hit[k, 1], o_hit[k, 2]
+            ex, ey, ez = d_hit[k, 0], d_hit[k, 1], d_hit[k, 2]
+            cell, t_cur = start[k], t0[k]
+            while True:
+                for e in range(list_off[cell], list_off[cell + 1]):
+                    j = lists[e]
+                    if j == mine:
+                        continue
+                    if mailbox:
+                        if spilled:
+                            if stamp[j] == k:
+                                continue
+                            stamp[j] = k
+                        else:
+                            seen = False
+                            for q in range(held):
+                                if buf[q] == j:
+                                    seen = True
+                                    break
+                            if seen:
+                                continue
+                            if held < MAILBOX:
+                                buf[held] = j
+                                held += 1
+                            else:  # spill: from now on the stamps
+                                if stamp.size == 0:
+                                    stamp = np.full(n, -1, np.int32)
+                                for q in range(held):
+                                    stamp[buf[q]] = k
+                                stamp[j] = k
+                                spilled = True
+                    nt += 1
+                    t = pair_hit(hx, hy, hz, ex, ey, ez, c_hit[j, 0], c_hit[j, 1], c_hit[j, 2], r_hit[j])
+                    if closer(t, j, best_t, best_i):
+                        best_t, best_i = t, np.int64(j)
+                ns += 1
+                if single:
+                    break
+                t_exit, nxt = _exit(cell, ox, oy, oz, dx, dy, dz, t_cur, nbr_off, nbr, planes, px, py, pz)
+                if not (best_t > t_exit and t_exit < t1[k] and nxt < S):
+                    break
+                if ns >= cap:  # the step cap: the brute force keeps the answer exact
+                    best_t, best_i = _brute(k, o_hit, d_hit, c_hit, r_hit, mine, best_t, best_i)
+                    nt += n - (1 if mine >= 0 else 0)
+                    break
+                cell, t_cur = nxt, t_exit
+        t_out[k], i_out[k], tests_out[k], steps_out[k] = best_t, best_i, nt, ns
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def walk(order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, nbr_off, nbr, planes, px, py, pz,
          list_off, lists, S, cap, mailbox, single, t_out, i_out, tests_out, steps_out):
-    """First hits by the Voronoi walk (``Voronoi._intersect``), one ray per iteration.
+    """First hits by the Voronoi walk (``Voronoi._intersect``), one ray per iteration, blocks of
+    RAY_BLOCK rays in parallel.
 
     ``o_loc``, ``d`` (float64, local coordinates) drive the walk; ``o_hit``, ``d_hit``, ``c_hit``,
     ``r_hit`` (the kernel's dtype, world coordinates) the ray-sphere tests.  ``mode``: 0 the ray misses
     the box, 1 it walks from cell ``start`` over [t0, t1], 2 the brute force (far origin).  ``single``:
-    the one-cell fallback structure.  Outputs t, sphere index, N_I and cells visited per ray."""
-    m, n = o_loc.shape[0], c_hit.shape[0]
+    the one-cell fallback structure.  Rays go in ``order`` (spatially sorted: neighbouring rays share
+    cells in cache); each ray's answer depends on that ray only.  Outputs t, sphere index, N_I and
+    cells visited per ray."""
+    m = o_loc.shape[0]
     blocks = (m + RAY_BLOCK - 1) // RAY_BLOCK
     for blk in prange(blocks):
-        stamp = np.full(n if mailbox else 0, -1, np.int32)  # the ray that last tested each sphere
-        for k in range(blk * RAY_BLOCK, min(m, (blk + 1) * RAY_BLOCK)):
-            best_t, best_i, nt, ns = np.inf, np.int64(-1), np.int64(0), np.int64(0)
-            mine = own[k]
-            if mode[k] == 2:
-                best_t, best_i = _brute(k, o_hit, d_hit, c_hit, r_hit, mine, best_t, best_i)
-                nt = n - (1 if mine >= 0 else 0)
-            elif mode[k] == 1:
-                ox, oy, oz, dx, dy, dz = o_loc[k, 0], o_loc[k, 1], o_loc[k, 2], d[k, 0], d[k, 1], d[k, 2]
-                hx, hy, hz = o_hit[k, 0], o_hit[k, 1], o_hit[k, 2]
-                ex, ey, ez = d_hit[k, 0], d_hit[k, 1], d_hit[k, 2]
-                cell, t_cur = start[k], t0[k]
-                while True:
-                    for e in range(list_off[cell], list_off[cell + 1]):
-                        j = lists[e]
-                        if j == mine:
-                            continue
-                        if mailbox:
-                            if stamp[j] == k:
-                                continue
-                            stamp[j] = k
-                        nt += 1
-                        t = pair_hit(hx, hy, hz, ex, ey, ez, c_hit[j, 0], c_hit[j, 1], c_hit[j, 2], r_hit[j])
-                        if closer(t, j, best_t, best_i):
-                            best_t, best_i = t, np.int64(j)
-                    ns += 1
-                    if single:
-                        break
-                    t_exit, nxt = _exit(cell, ox, oy, oz, dx, dy, dz, t_cur, nbr_off, nbr, planes, px, py, pz)
-                    if not (best_t > t_exit and t_exit < t1[k] and nxt < S):
-                        break
-                    if ns >= cap:  # the step cap: the brute force keeps the answer exact
-                        best_t, best_i = _brute(k, o_hit, d_hit, c_hit, r_hit, mine, best_t, best_i)
-                        nt += n - (1 if mine >= 0 else 0)
-                        break
-                    cell, t_cur = nxt, t_exit
-            t_out[k], i_out[k], tests_out[k], steps_out[k] = best_t, best_i, nt, ns
+        _walk_block(blk * RAY_BLOCK, min(m, (blk + 1) * RAY_BLOCK), order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1,
+                    mode, start, nbr_off, nbr, planes, px, py, pz, list_off, lists, S, cap, mailbox, single,
+                    t_out, i_out, tests_out, steps_out)
+
+
+# -- the start cells -----------------------------------------------------------------------------
+@njit(inline="always", cache=True, error_model="numpy")
+def _d2(x, y, z, px, py, pz, s):
+    gx, gy, gz = x - px[s], y - py[s], z - pz[s]
+    return (gx * gx + gy * gy) + gz * gz
+
+
+@njit(cache=True, error_model="numpy")
+def _locate_block(lo, hi, order, p, nbr_off, nbr, px, py, pz, S, tol, site):
+    """Rays order[lo..hi-1]: greedy descent through the Delaunay graph from the previous ray's site
+    to a site no neighbour of which is nearer p; kept only when every neighbour is farther by a
+    clear margin (then it is THE nearest site, whatever the rounding of a KD-tree), else -1."""
+    a = np.int64(0)
+    limit = 4 * S + 64
+    for at in range(lo, hi):
+        k = order[at]
+        x, y, z = p[k, 0], p[k, 1], p[k, 2]
+        best = _d2(x, y, z, px, py, pz, a)
+        for _ in range(limit):
+            nxt, second = a, np.inf
+            for e in range(nbr_off[a], nbr_off[a + 1]):
+                v = _d2(x, y, z, px, py, pz, nbr[e])
+                if v < second:
+                    second, nxt = v, nbr[e]
+            if second < best:
+                a, best = nxt, second
+                continue
+            break
+        if a < S and second > best + 1e-9 * second + tol:
+            site[k] = a
+        else:
+            site[k] = -1
+            a = np.int64(0) if a >= S else a
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def locate(order, p, nbr_off, nbr, px, py, pz, S, tol, site):
+    """The nearest site of each point p[k] (rays in ``order``), or -1 where it is not clear-cut (the
+    caller asks the KD-tree for those): see :func:`_locate_block`."""
+    m = order.size
+    blocks = (m + RAY_BLOCK - 1) // RAY_BLOCK
+    for blk in prange(blocks):
+        _locate_block(blk * RAY_BLOCK, min(m, (blk + 1) * RAY_BLOCK), order, p, nbr_off, nbr, px, py, pz, S, tol, site)
+
+
+@njit(cache=True, error_model="numpy")
+def morton(p, lo, inv, out):
+    """30-bit Morton codes of points p (10 bits per axis of the box lo + [0, 1/inv))."""
+    for k in range(p.shape[0]):
+        code = np.int64(0)
+        q = np.empty(3, np.int64)
+        for a in range(3):
+            v = (p[k, a] - lo[a]) * inv[a]
+            q[a] = min(max(np.int64(v * 1024.0) if v == v else 0, 0), 1023)
+        for b in range(10):
+            for a in range(3):
+                code |= ((q[a] >> b) & 1) << (3 * b + a)
+        out[k] = code
 
 
 # -- the cell lists ------------------------------------------------------------------------------
-@njit(inline="always", cache=True)
+@njit(inline="always", cache=True, error_model="numpy")
 def _weak(j, cell, c, rp, nbr_off, unit, w):
     """No bisector plane of ``cell`` separates the padded sphere j from it (``Voronoi._weak``)."""
     for e in range(nbr_off[cell], nbr_off[cell + 1]):
@@ -109,7 +210,7 @@ def _weak(j, cell, c, rp, nbr_off, unit, w):
     return True
 
 
-@njit(inline="always", cache=True)
+@njit(inline="always", cache=True, error_model="numpy")
 def _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue):
     """The cells of sphere j's list under the weak test: its own cell, then a breadth-first search
     through weakly passing cells (``Voronoi._build_lists``).  Fills ``queue[:count]``; returns count."""
@@ -117,7 +218,8 @@ def _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue):
     mark[home] = j
     queue[0] = home
     head, count = 0, 1
-    lim = (2.0 * rp[j]) ** 2 * (1.0 + 1e-9)
+    two = 2.0 * rp[j]
+    lim = two * two * (1.0 + 1e-9)
     while head < count:
         x = queue[head]
         head += 1
@@ -136,23 +238,29 @@ def _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue):
     return count
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, error_model="numpy")
+def _count_block(lo, hi, c, rp, site_of, nbr_off, nbr, unit, w, points, S, counts, used):
+    mark = np.full(S, -1, np.int64)
+    queue = np.empty(S, np.int64)
+    for j in range(lo, hi):
+        cnt = _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue)
+        counts[j] = cnt
+        for q in range(1, cnt):
+            used[queue[q]] = True
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
 def list_counts(c, rp, site_of, nbr_off, nbr, unit, w, points, S, counts, used):
     """Per sphere the number of weakly reached cells (``counts``); ``used`` marks every cell reached
     by some sphere other than its own (the cells the exact test needs edges of)."""
     n = c.shape[0]
     blocks = (n + SPHERE_BLOCK - 1) // SPHERE_BLOCK
     for blk in prange(blocks):
-        mark = np.full(S, -1, np.int64)
-        queue = np.empty(S, np.int64)
-        for j in range(blk * SPHERE_BLOCK, min(n, (blk + 1) * SPHERE_BLOCK)):
-            cnt = _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue)
-            counts[j] = cnt
-            for q in range(1, cnt):
-                used[queue[q]] = True
+        _count_block(blk * SPHERE_BLOCK, min(n, (blk + 1) * SPHERE_BLOCK), c, rp, site_of, nbr_off, nbr, unit, w,
+                     points, S, counts, used)
 
 
-@njit(inline="always", cache=True)
+@njit(inline="always", cache=True, error_model="numpy")
 def _exact(j, cell, c, rp, pad, nbr_off, unit, w, edge_off, P, Q):
     """The exact test (``voronoi_cells.exact_meets``) for the pair (sphere j, cell), same operations."""
     cx, cy, cz, rj = c[j, 0], c[j, 1], c[j, 2], rp[j]
@@ -186,24 +294,32 @@ def _exact(j, cell, c, rp, pad, nbr_off, unit, w, edge_off, P, Q):
     return best <= rj * rj
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, error_model="numpy")
+def _fill_block(lo, hi, base, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, exact, edge_off, P, Q,
+                cells, keep):
+    mark = np.full(S, -1, np.int64)
+    queue = np.empty(S, np.int64)
+    for j in range(lo, hi):
+        cnt = _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue)
+        at = off[j - base]
+        for q in range(cnt):
+            cells[at + q] = queue[q]
+            keep[at + q] = q == 0 or not exact or _exact(j, queue[q], c, rp, pad, nbr_off, unit, w, edge_off, P, Q)
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
 def list_fill(lo, hi, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, exact, edge_off, P, Q, cells, keep):
     """Spheres lo..hi-1: their weakly reached cells into ``cells[off[j - lo]:...]`` (as counted by
     :func:`list_counts`) and whether each stays on the list (own cell, or weak; with ``exact`` the
     exact test)."""
     blocks = (hi - lo + SPHERE_BLOCK - 1) // SPHERE_BLOCK
     for blk in prange(blocks):
-        mark = np.full(S, -1, np.int64)
-        queue = np.empty(S, np.int64)
-        for j in range(lo + blk * SPHERE_BLOCK, min(hi, lo + (blk + 1) * SPHERE_BLOCK)):
-            cnt = _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue)
-            at = off[j - lo]
-            for q in range(cnt):
-                cells[at + q] = queue[q]
-                keep[at + q] = q == 0 or not exact or _exact(j, queue[q], c, rp, pad, nbr_off, unit, w, edge_off, P, Q)
+        a = lo + blk * SPHERE_BLOCK
+        _fill_block(a, min(hi, a + SPHERE_BLOCK), lo, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, exact,
+                    edge_off, P, Q, cells, keep)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def csr_by_cell(sph, cell, S):
     """Pairs (sphere, cell), spheres ascending, as cell lists: (offsets (S + 1,), spheres (int32))."""
     off = np.zeros(S + 1, np.int64)
