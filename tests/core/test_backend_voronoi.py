@@ -1,0 +1,115 @@
+"""The Voronoi method's numba backend against its NumPy reference, on what test_backends.py does not
+reach: the compiled list build (same lists, also when chunked), the mailbox past its scanned buffer,
+the step cap, far origins, the one-cell fallback, and start cells at ties of the nearest site."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import spatial
+
+from raycomplex_addon.core import build, make_rays, user_scene
+from raycomplex_addon.core.algorithms import voronoi as vmod
+from raycomplex_addon.core.jit import runtime
+from raycomplex_addon.core.model.rays import random_rays
+from raycomplex_addon.core.model.scene import poisson_scene
+from raycomplex_addon.core.model.worst_case_scenes import worst_case_scene
+
+pytestmark = pytest.mark.skipif(not runtime.available(), reason=f"numba cannot be imported: {runtime.import_error()}")
+
+
+def pair(scene, **options):
+    return build("voronoi", scene, backend="numpy", **options), build("voronoi", scene, backend="numba", **options)
+
+
+def assert_same(ref, got, what):
+    for key in ("index", "tests", "steps"):
+        a, b = getattr(ref, key), getattr(got, key)
+        bad = np.flatnonzero(a != b)
+        assert bad.size == 0, f"{what}: {key} differs on {bad.size} rays, first {bad[0]}: numpy {a[bad[0]]}, numba {b[bad[0]]}"
+    assert np.array_equal(ref.t.view(np.int64), got.t.view(np.int64)), f"{what}: t bits differ"
+
+
+def assert_same_lists(a, b, what):
+    assert np.array_equal(a.list_off, b.list_off), f"{what}: list offsets differ"
+    assert np.array_equal(a.lists, b.lists), f"{what}: lists differ"
+    assert a.lists.dtype == b.lists.dtype and a.memory_bytes == b.memory_bytes
+
+
+@pytest.mark.parametrize("cell_test", ["exact", "weak"])
+@pytest.mark.parametrize("case", ["packed", "common_point", "line", "embedded_cluster"])
+def test_worst_case_lists_identical(case, cell_test):
+    scene = worst_case_scene(case, 150, seed=2)
+    a, b = pair(scene, cell_test=cell_test)
+    assert_same_lists(a, b, f"{case} {cell_test}")
+    assert a.info()["exact_fallback_cells"] == b.info()["exact_fallback_cells"]
+    rays = random_rays(scene, 3000, "volume", seed=3)
+    assert_same(a.intersect(rays), b.intersect(rays), f"{case} {cell_test}")
+
+
+@pytest.mark.parametrize("cell_test", ["exact", "weak"])
+def test_chunked_build_gives_the_same_lists(monkeypatch, cell_test):
+    """Chunks of a few candidate pairs (many chunks, a sphere per chunk at the least) change nothing."""
+    scene = poisson_scene(n=1500, c=20.0, seed=7)
+    whole = build("voronoi", scene, backend="numba", cell_test=cell_test)
+    monkeypatch.setattr(vmod, "LIST_PAIRS", 7)
+    chunked = build("voronoi", scene, backend="numba", cell_test=cell_test)
+    ref = build("voronoi", scene, backend="numpy", cell_test=cell_test)
+    assert_same_lists(whole, chunked, "chunked")
+    assert_same_lists(ref, chunked, "numpy")
+
+
+def test_mailbox_past_its_buffer():
+    """Rays through the packed worst case test far more spheres than the scanned mailbox holds."""
+    scene = worst_case_scene("packed", 400, seed=1)
+    a, b = pair(scene, mailbox=True)
+    rays = random_rays(scene, 2000, "volume", seed=4)
+    ref, got = a.intersect(rays), b.intersect(rays)
+    assert ref.tests.max() > 4 * 48  # well past jit.voronoi.MAILBOX
+    assert_same(ref, got, "packed, mailbox")
+    assert got.tests.max() <= scene.n  # each sphere once per ray
+
+
+def test_step_cap_and_far_origins(monkeypatch):
+    monkeypatch.setattr(vmod.Voronoi, "MAX_STEPS", (0, 2))
+    scene = poisson_scene(n=400, c=5.0, seed=4)
+    rays = random_rays(scene, 1000, "volume", seed=5)
+    o = rays.origins.copy()
+    o[:50] += 1e9 * scene.centre.max()  # far origins: the brute force, pointed back at the scene
+    d = rays.directions.copy()
+    d[:50] = scene.centres[:50] - o[:50]
+    rays = make_rays(o, d)
+    for dtype in ("float64", "float32"):
+        a, b = pair(scene, dtype=dtype)
+        ref, got = a.intersect(rays), b.intersect(rays)
+        assert_same(ref, got, f"step cap {dtype}")
+        assert got.steps.max() == 2 and np.any(got.tests[50:] >= scene.n - 1) and np.all(got.tests[:50] == scene.n)
+
+
+def test_one_cell_fallback(monkeypatch):
+    def fail(*args, **kwargs):
+        raise spatial.QhullError("QH6154 simulated failure")
+
+    monkeypatch.setattr(spatial, "Delaunay", fail)
+    scene = poisson_scene(n=60, c=20.0, seed=2)
+    a, b = pair(scene)
+    assert b.fallback
+    rays = random_rays(scene, 500, "surface", seed=3)
+    assert_same(a.intersect(rays), b.intersect(rays), "fallback")
+
+
+@pytest.mark.parametrize("cell_test", ["exact", "weak"])
+def test_start_cells_at_ties(cell_test):
+    """Lattice sites: rays entering at cube centres, face and edge midpoints and at sites are
+    equidistant from up to 8 sites; the compiled start cell must be the NumPy walk's (KD-tree) one."""
+    g = np.arange(5, dtype=float) * 2.0
+    centres = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    scene = user_scene(centres, np.full(len(centres), 0.5))
+    rng = np.random.default_rng(1)
+    pts = np.concatenate([centres + 1.0, centres + [1.0, 1.0, 0.0], centres + [1.0, 0.0, 0.0], centres])
+    pts = pts[np.all(pts <= 8.0, axis=1)]
+    o = np.repeat(pts, 3, axis=0)
+    d = rng.normal(size=o.shape)
+    d[::3] = [1.0, 0.0, 0.0]
+    a, b = pair(scene, cell_test=cell_test)
+    rays = make_rays(o, d)
+    assert_same(a.intersect(rays), b.intersect(rays), f"lattice ties {cell_test}")
