@@ -166,3 +166,15 @@ def compile_times(args):
 
 CASES = {"voronoi": figures, "voronoi-paper": paper, "voronoi-worst": worst, "voronoi-backends": backends,
          "voronoi-build": worst_build, "voronoi-compile": compile_times}
+
+COLUMNS = {
+    "voronoi-backends": [("backend", "backend", "s"), ("n", "n", "d"), ("rays", "rays", "d"), ("rays_per_s", "rays/s", ".3g"),
+                         ("tests_per_s", "tests/s", ".3g"), ("N_I_mean", "N_I", ".4g"), ("steps_mean", "steps", ".4g"),
+                         ("build_s", "build [s]", ".3g"), ("memory_bytes", "memory [B]", "d")],
+    "voronoi-build": [("scene", "scene", "s"), ("n", "n", "d"), ("backend", "backend", "s"), ("cell_test", "cell test", "s"),
+                      ("build_s", "build [s]", ".3g"), ("peak_rss_MB", "peak RSS [MB]", ".0f"), ("entries", "entries", "d"),
+                      ("memory_bytes", "memory [B]", "d"), ("rays_per_s", "rays/s", ".3g"), ("N_I_mean", "N_I", ".4g"),
+                      ("note", "note", "s")],
+    "voronoi-compile": [("cold_s", "cold [s]", ".3g"), ("warm_s", "warm [s]", ".3g"), ("numpy_s", "numpy [s]", ".3g"),
+                        ("compile_s", "compile [s]", ".3g"), ("warm_start_s", "warm start [s]", ".3g"), ("note", "note", "s")],
+}
