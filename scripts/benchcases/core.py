@@ -8,6 +8,7 @@ import time
 import numpy as np
 
 from raycomplex_addon.core import build, mean_free_path, poisson_scene, random_rays, rho_from_c
+from raycomplex_addon.core.jit import runtime
 from raycomplex_addon.core.measure.stats import mean_ci
 from raycomplex_addon.core.theory import eq18_bounds, provocative_expected_tests
 
@@ -40,14 +41,32 @@ def naive(args):
 
 
 def provocative(args):
-    """Provocative from an eye at the cube's centre, c = 50 %, n = 100,000 (target >= 5e5 rays/s)."""
+    """Provocative from an eye at the cube's centre (free), c = 50 %, n = 100,000, numpy beside numba
+    (target: numba >= 2e6 rays/s, and its tests/s >= a third of the compiled naive kernel's, measured
+    in the same scene and run); ``first_call_s``: the first one-ray call (compile or cache load)."""
     m = 100000 if args.quick else 1000000
     scene = poisson_scene(n=100000, c=50.0, seed=1)
     scene = scene.without_spheres_containing(scene.centre)
     rays = random_rays(scene, m, "eye", seed=1)
-    acc = build("provocative", scene)
-    hits, sec = timed(acc, rays)
-    return [record(acc, scene, rays, hits, sec, note="eye in free space")]
+    out, naive_tps = [], None
+    if runtime.available():  # the limit: the compiled brute force's tests per second on this scene
+        acc = build("naive", scene, backend="numba")
+        acc.intersect(rays[:1])
+        hits, sec = timed(acc, rays[:2000])
+        naive_tps = float(hits.tests.sum()) / sec
+        out.append(record(acc, scene, rays[:2000], hits, sec, backend="numba", note="numba; the limit for the ratio"))
+    for backend in ("numpy", "numba") if runtime.available() else ("numpy",):
+        for dtype in ("float64", "float32"):
+            acc = build("provocative", scene, backend=backend, dtype=dtype)
+            start = time.perf_counter()
+            acc.intersect(rays[:1])
+            first = time.perf_counter() - start
+            hits, sec = timed(acc, rays)
+            rec = record(acc, scene, rays, hits, sec, backend=backend, first_call_s=first)
+            ratio = f"; tests/s {rec['tests_per_s'] / naive_tps:.2f}x compiled naive" if naive_tps else ""
+            rec["note"] = f"{backend} {dtype}, eye in free space{ratio}"
+            out.append(rec)
+    return out
 
 
 def provocative_theory(args):

@@ -33,6 +33,7 @@ class Provocative(Accelerator):
     DEFAULT_ORIGINS = "eye"
     ORIGINS = ("eye",)  # rays from its eye only (section 5.1)
     NEEDS_EYE = True
+    BACKENDS = ("numpy", "numba")
 
     @classmethod
     def estimate_memory_bytes(cls, scene, options) -> int:
@@ -100,6 +101,19 @@ class Provocative(Accelerator):
             s, size = e, 2 * size
         tests = np.maximum(np.searchsorted(self.suffix_min[:n], best_t, side="right"), best_k + 1).astype(np.int64)
         return Hits(best_t, best_i, tests, np.zeros(m, np.int64))
+
+    def _intersect_numba(self, rays: Rays) -> Hits:
+        """The same walk compiled (core/jit/provocative.py): one ray at a time over the same chunks,
+        so the same answers and N_I as :meth:`_intersect`."""
+        m, n, dt = len(rays), self.scene.n, self.dtype
+        t, i, k = np.empty(m), np.empty(m, np.int64), np.empty(m, np.int64)
+        w, b_min, margin = self._terms
+        self._kernels().intersect(
+            rays.origins.astype(dt), rays.directions.astype(dt), rays.directions, self._centres.astype(dt, copy=False),
+            self._radii.astype(dt, copy=False), self._shifted, w, b_min, float(margin), self.order,
+            rays.origin_sphere.astype(np.int64, copy=False), self.suffix_min, self._stop_margin, t, i, k)
+        tests = np.maximum(np.searchsorted(self.suffix_min[:n], t, side="right"), k + 1).astype(np.int64)
+        return Hits(t, i, tests, np.zeros(m, np.int64))
 
     def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
         """The test order: region k is the k-th sphere tested (``order[k]``, k < N_I), with its hit
