@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from ..jit import runtime as jit_runtime
 from .flatscene import FlatRays, FlatScene, object_hits
 
 TOL = 1e-9
@@ -89,12 +90,23 @@ def _bisect(count: int, size: int, go):
 class ComplementerPlane:
     """The 2D complementer plane structure on a :class:`FlatScene` (see the module docstring).
 
-    ``batch`` diagrams are built at a time (memory of the build ~ batch x list entries).
-    Attributes after the build: ``events`` (E,), ``tokens`` (E, B), ``offsets`` (E, B + 2) relative to
-    ``base`` (E + 1,), ``entries`` (sum of list lengths,), ``build_s`` [s]."""
+    ``backend``: ``numba`` builds the diagrams incrementally in compiled code (core/jit/complementer.py:
+    the token order carried from interval to interval, one swap per simple event; territories swept
+    once), ``numpy`` sorts and lists each diagram in full (the reference; ``batch`` diagrams at a time,
+    memory of the build ~ batch x list entries), ``auto`` numba where it imports.  Both give the
+    same arrays.  Attributes after the build: ``events`` (E,), ``tokens`` (E, B), ``offsets``
+    (E, B + 2) relative to ``base`` (E + 1,), ``entries`` (sum of list lengths,), ``build_s`` [s],
+    ``backend``, ``swaps`` (numba: token swaps between consecutive diagrams; None for numpy)."""
 
-    def __init__(self, scene: FlatScene, batch: int | None = None):
+    def __init__(self, scene: FlatScene, batch: int | None = None, backend: str = "auto"):
+        if backend not in jit_runtime.BACKENDS:
+            raise ValueError(f"complementer plane backend={backend!r}: must be one of {', '.join(jit_runtime.BACKENDS)}")
+        if backend == "numba" and not jit_runtime.available():
+            raise ValueError(f"complementer plane backend='numba': numba cannot be imported ({jit_runtime.import_error()}); "
+                             f"use backend=numpy")
         self.scene = scene
+        self.backend = "numba" if backend != "numpy" and jit_runtime.available() else "numpy"
+        self.swaps = None
         start = time.perf_counter()
         self._build(batch)
         self.build_s = time.perf_counter() - start
@@ -112,6 +124,10 @@ class ComplementerPlane:
         self.samples = 0.5 * (self.events + nxt)  # one direction inside each interval
         tok_dtype = np.int16 if B < 2**15 else np.int32
         ent_dtype = np.int16 if N < 2**15 else np.int32
+        self.B, self.E = B, E
+        if self.backend == "numba":
+            self._build_compiled(tok_dtype, ent_dtype)
+            return
         if batch is None:
             batch = max(1, int(4e6 // max(1, B * max(1, N) // 4 + B)))
         toks, offs, ents, totals = [], [], [], []
@@ -126,7 +142,29 @@ class ComplementerPlane:
         self.offsets = off.astype(np.uint16) if off.max(initial=0) < 2**16 else off.astype(np.uint32)
         self.base = np.concatenate([[0], np.cumsum(np.concatenate(totals))]).astype(np.int64)
         self.entries = np.concatenate(ents) if ents else np.zeros(0, ent_dtype)
-        self.B, self.E = B, E
+
+    def _build_compiled(self, tok_dtype, ent_dtype):
+        """The same arrays as the NumPy build, incrementally (core/jit/complementer.py): token orders
+        first (they give each diagram's entry count, so every array is allocated once, at its final
+        type), then the territory lists, diagrams in parallel chunks."""
+        sc, B, E, N = self.scene, self.B, self.E, self.scene.n
+        kern = jit_runtime.kernels("complementer")
+        d0, d1 = np.cos(self.samples), np.sin(self.samples)
+        p0, p1 = -d1, d0
+        starts = np.unique(np.linspace(0, E, min(E, 64) + 1).astype(np.int64))
+        self.tokens = np.empty((E, B), tok_dtype)
+        totals, swaps = np.empty(E, np.int64), np.empty(starts.size - 1, np.int64)
+        flat = self.obj_tok.ravel()
+        tok_obj = np.repeat(np.arange(N, dtype=np.int64), 2)[np.argsort(flat, kind="stable")]
+        tok_ptr = np.concatenate([[0], np.cumsum(np.bincount(flat, minlength=B))]).astype(np.int64)
+        with jit_runtime.launch():
+            kern.token_orders(self.X, self.rho, p0, p1, self.obj_tok, starts, self.tokens, totals, swaps)
+            self.base = np.concatenate([[0], np.cumsum(totals)]).astype(np.int64)
+            self.offsets = np.empty((E, B + 2), np.uint16 if totals.max(initial=0) < 2**16 else np.uint32)
+            self.entries = np.empty(int(self.base[-1]), ent_dtype)
+            kern.territory_lists(self.X, self.rho, p0, p1, d0, d1, self.tokens, self.obj_tok, tok_ptr, tok_obj,
+                                 sc.kind, sc.P, sc.E, starts, self.base, self.offsets, self.entries)
+        self.swaps = int(swaps.sum())
 
     def _diagrams(self, theta: np.ndarray):
         """Token order, per-territory offsets and ordered lists of the diagrams at directions theta."""
