@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from raycomplex_addon.core.jit import runtime
 from raycomplex_addon.core.worstcase.complementer3d import count_3d, random_disjoint_spheres
 from raycomplex_addon.core.worstcase.flatland import ComplementerPlane
 from raycomplex_addon.core.worstcase.flatscene import brute_force, flat_rays
@@ -18,7 +19,37 @@ def _record(cp, scene, m, sec, **extra):
     st = cp.storage()
     return {"case": "complementer", "algorithm": "complementer plane 2D", "n": scene.n, "c": scene.model.get("c"),
             "rays": m, "rays_per_s": m / sec, "tests_per_s": float("nan"), "build_s": cp.build_s,
-            "memory_bytes": cp.memory_bytes, "query_us": 1e6 * sec / m, **st, **extra}
+            "memory_bytes": cp.memory_bytes, "query_us": 1e6 * sec / m, "backend": cp.backend, **st, **extra}
+
+
+def build_time(args):
+    """Build seconds of the 2D structure at n = 64, 128, 256 (random discs, c = 10 %), the incremental
+    numba build beside the full per-diagram sort (numpy), in one run; the arrays of the two are
+    compared (target: n = 256 in under 60 s).  The numba build runs first on a 4-disc scene, so
+    kernel loading (or compiling) is not in the figures."""
+    ns = (64, 128) if args.quick else (64, 128, 256)
+    out = []
+    if runtime.available():
+        start = time.perf_counter()
+        ComplementerPlane(random_discs(4, 10.0, seed=4), backend="numba")
+        first = time.perf_counter() - start
+    for n in ns:
+        scene = random_discs(n, 10.0, seed=n)
+        built = {}
+        for backend in ("numba", "numpy") if runtime.available() else ("numpy",):
+            cp = ComplementerPlane(scene, backend=backend)
+            built[backend] = cp
+            rec = _record(cp, scene, 1, 1.0, swaps=cp.swaps, note=f"{backend} build")
+            if backend == "numba":
+                rec["first_call_s"] = first
+                rec["note"] += f"; {cp.swaps} swaps over {cp.E} events"
+            out.append(rec)
+        if len(built) == 2:
+            a, b = (built[k].arrays() for k in ("numpy", "numba"))
+            same = all(a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]) for k in a)
+            out[-1]["note"] += f"; x{out[-1]['build_s'] / out[-2]['build_s']:.0f} the numba build; arrays {'equal' if same else 'DIFFER'}"
+        del built
+    return out
 
 
 def query_log(args):
@@ -84,4 +115,4 @@ def count3d(args):
     return out
 
 
-CASES = {"complementer-query-log": query_log, "complementer-storage": storage, "complementer-3d": count3d}
+CASES = {"complementer-build": build_time, "complementer-query-log": query_log, "complementer-storage": storage, "complementer-3d": count3d}

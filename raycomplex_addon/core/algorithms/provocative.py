@@ -103,14 +103,15 @@ class Provocative(Accelerator):
         return Hits(best_t, best_i, tests, np.zeros(m, np.int64))
 
     def _intersect_numba(self, rays: Rays) -> Hits:
-        """The same walk compiled (core/jit/provocative.py): one ray at a time over the same chunks,
-        so the same answers and N_I as :meth:`_intersect`."""
+        """The walk compiled (core/jit/provocative.py): the same answers and N_I as :meth:`_intersect`
+        (its margin makes the stop point's granularity irrelevant)."""
         m, n, dt = len(rays), self.scene.n, self.dtype
         t, i, k = np.empty(m), np.empty(m, np.int64), np.empty(m, np.int64)
         w, b_min, margin = self._terms
+        cx, cy, cz = np.ascontiguousarray(self._shifted.T)  # one array per axis: the filter runs SIMD
         self._kernels().intersect(
             rays.origins.astype(dt), rays.directions.astype(dt), rays.directions, self._centres.astype(dt, copy=False),
-            self._radii.astype(dt, copy=False), self._shifted, w, b_min, float(margin), self.order,
+            self._radii.astype(dt, copy=False), cx, cy, cz, w, b_min, float(margin), self.order,
             rays.origin_sphere.astype(np.int64, copy=False), self.suffix_min, self._stop_margin, t, i, k)
         tests = np.maximum(np.searchsorted(self.suffix_min[:n], t, side="right"), k + 1).astype(np.int64)
         return Hits(t, i, tests, np.zeros(m, np.int64))

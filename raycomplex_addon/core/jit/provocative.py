@@ -1,11 +1,12 @@
 """The provocative algorithm compiled (section 5.1): per ray, the spheres in centre-distance order, rays
 in parallel.
 
-The same walk as :meth:`..algorithms.provocative.Provocative._intersect`, one ray at a time: chunks of
-``first_chunk`` spheres doubling after each, every sphere of a chunk tested (the conservative eye
-filter first, then the exact kernel), and the ray retired after the chunk [s, e) once its best hit
-lies below ``suffix_min[e] - stop_margin``.  Testing whole chunks, as the NumPy code does, keeps the
-answer bit-identical to it even where float32 rounding puts a later sphere's t below its start.
+The walk of :meth:`..algorithms.provocative.Provocative._intersect` one ray at a time: blocks of
+``BLOCK`` spheres through the conservative eye filter, the exact kernel on the survivors, and the ray
+retired before block k0 once its best hit lies below ``suffix_min[k0] - stop_margin``.  The NumPy
+code retires rays only at its chunk ends; the answers are the same bits because, by that margin, a
+sphere starting beyond the best hit plus the margin cannot return a t at or below it (the spheres
+one walk tests and the other does not change nothing): docs/algorithms/provocative.md.
 """
 from __future__ import annotations
 
@@ -15,28 +16,40 @@ from numba import njit, prange
 from .sphere import closer, pair_hit
 
 
+BLOCK = 8  # spheres filtered per step: one stop check, one branch on "any survivor", a SIMD loop
+
+
 @njit(parallel=True, cache=True)
-def intersect(o, d, dk, c, r, c_rel, w, b_min, filter_margin, order, own, suffix_min, stop_margin,
+def intersect(o, d, dk, c, r, cx, cy, cz, w, b_min, filter_margin, order, own, suffix_min, stop_margin,
               t_out, i_out, k_out):
     """First hits of rays (o, d) (m, 3) from the eye among the spheres in test order (c (n, 3), r (n,),
     ``order[k]`` the scene index of position k), skipping sphere ``own[q]``.  ``dk`` (m, 3) the float64
-    directions and ``c_rel``, ``w``, ``b_min``, ``filter_margin`` the filter's terms
-    (:func:`..geometry.kernel.eye_filter_terms`); writes t, index and the order position of the hit."""
+    directions and ``cx``, ``cy``, ``cz`` (the centres relative to the eye, one array per axis),
+    ``w``, ``b_min``, ``filter_margin`` the filter's terms (:func:`..geometry.kernel.eye_filter_terms`);
+    writes t, index and the order position of the hit."""
     n = c.shape[0]
     for q in prange(o.shape[0]):
         ox, oy, oz, dx, dy, dz = o[q, 0], o[q, 1], o[q, 2], d[q, 0], d[q, 1], d[q, 2]
         ex, ey, ez = dk[q, 0], dk[q, 1], dk[q, 2]
         best_t, best_i, best_k = np.inf, -1, -1
-        for k in range(n):
-            if best_t < suffix_min[k] - stop_margin:
-                break  # every sphere from k on starts beyond the best hit, rounding included
-            b = ex * c_rel[k, 0] + ey * c_rel[k, 1] + ez * c_rel[k, 2]
-            # both filter conditions without a branch between them: b >= b_min is a coin toss per
-            # sphere (half lie behind the eye), a mispredicted branch costs more than the test
-            if (b >= b_min[k]) & (b * b + w[k] >= -filter_margin):
-                j = order[k]
-                if j != own[q]:
-                    t = pair_hit(ox, oy, oz, dx, dy, dz, c[k, 0], c[k, 1], c[k, 2], r[k])
-                    if closer(t, j, best_t, best_i):
-                        best_t, best_i, best_k = t, j, k
+        keep = np.empty(BLOCK, np.bool_)
+        for k0 in range(0, n, BLOCK):
+            if best_t < suffix_min[k0] - stop_margin:
+                break  # every sphere from k0 on starts beyond the best hit, rounding included
+            k1 = min(k0 + BLOCK, n)
+            any_kept = False
+            for k in range(k0, k1):  # the filter, branch-free ("behind the eye" is a coin toss)
+                b = ex * cx[k] + ey * cy[k] + ez * cz[k]
+                kept = (b >= b_min[k]) & (b * b + w[k] >= -filter_margin)
+                keep[k - k0] = kept
+                any_kept |= kept
+            if not any_kept:
+                continue
+            for k in range(k0, k1):
+                if keep[k - k0]:
+                    j = order[k]
+                    if j != own[q]:
+                        t = pair_hit(ox, oy, oz, dx, dy, dz, c[k, 0], c[k, 1], c[k, 2], r[k])
+                        if closer(t, j, best_t, best_i):
+                            best_t, best_i, best_k = t, j, k
         t_out[q], i_out[q], k_out[q] = best_t, best_i, best_k
