@@ -31,6 +31,7 @@ from ..geometry.kernel import nearest, pair_hits
 from ..model.rays import Rays
 
 SPHERE_BLOCK = 4096  # sphere rays answered together (their work arrays are rays x list_size)
+NUMBA_SPHERE_BLOCK = 16384  # the same for the compiled backend (the cone tests stay NumPy's)
 EYE_ENTRIES = 4  # spheres per eye-cube cell in the memory estimate (calibrated in a test)
 ORIGIN_TOL = 1e-9  # rays from sphere i may start up to this times the scene's scale outside it
 
@@ -54,6 +55,7 @@ class RayCoherence(Accelerator):
     ORIGINS = ("surface", "eye")  # rays from an origin object only (a sphere's surface or the eye)
     NEEDS_EYE = True
     BATCH_ONLY = True  # one ray at a time: 0.05 to 0.4 s
+    BACKENDS = ("numpy", "numba")  # numba: the queries compiled (core/jit/ray_coherence.py), the same lists
     MEMORY_OPTIONS = ("N", "list_size")
 
     @classmethod
@@ -286,14 +288,12 @@ class RayCoherence(Accelerator):
         if record is not None:
             record.append((("eye", int(cell[0])), lists[first[0]:out_pos[0]].astype(np.int64)))
 
-    def _sphere_rays(self, rays, sel, best_t, best_i, tests, record=None) -> np.ndarray:
-        """Sphere cubes: the origin's row filtered by the cell's cone test is the cell's list; test
-        it in lb order in chunks.  Returns the rays left for the fallback (best hit >= horizon)."""
+    def _sphere_rows(self, rays, sel):
+        """The rows of sphere rays ``sel`` as their cell sees them: origin spheres i, row J (m, K),
+        ``member`` (m, K) the cone test of the ray's direction cell, ``lb_m`` (m, K) the lower bound of
+        each member (inf for the others and the padding)."""
         sc = self.scene
         i = rays.origin_sphere[sel]
-        K = self.sphere_lists.shape[1]
-        if K == 0:
-            return sel
         cell, face, iu, iv = cell_of(rays.directions[sel], self.N)
         a, delta = cell_cones(face, iu, iv, self.N)
         J = self.sphere_lists[i].astype(np.int64)  # (m, K)
@@ -303,14 +303,23 @@ class RayCoherence(Accelerator):
         dist = np.sqrt(np.einsum("ijk,ijk->ij", w, w))
         member = valid & cone_meets(a[:, None, :], delta[:, None], w, dist, self._R[i][:, None] + sc.radii[Jc])
         lb = np.where(valid, np.maximum(dist - self._R[i][:, None] - sc.radii[Jc], 0.0) - self.tol, np.inf)
-        lb_m = np.where(member, lb, np.inf)
+        return i, cell, J, member, np.where(member, lb, np.inf)
+
+    def _sphere_rays(self, rays, sel, best_t, best_i, tests, record=None) -> np.ndarray:
+        """Sphere cubes: the origin's row filtered by the cell's cone test is the cell's list; test
+        it in lb order in chunks.  Returns the rays left for the fallback (best hit >= horizon)."""
+        sc = self.scene
+        K = self.sphere_lists.shape[1]
+        if K == 0:
+            return sel
+        i, cell, J, member, lb_m = self._sphere_rows(rays, sel)
         rest = np.minimum.accumulate(lb_m[:, ::-1], axis=1)[:, ::-1]  # min lb of members from k on
         active = np.arange(sel.size)
         pos, size = 0, 8
         while active.size and pos < K:
             e = min(pos + size, K)
             bt = best_t[sel[active]]
-            go = lb_m[active, pos:e] <= bt[:, None]
+            go = member[active, pos:e] & (lb_m[active, pos:e] <= bt[:, None])  # members only (lb_m inf <= a miss's inf)
             rl, kl = np.nonzero(go)
             ray_l = active[rl]
             ray, sph = sel[ray_l], J[ray_l, pos + kl]
@@ -319,12 +328,52 @@ class RayCoherence(Accelerator):
             pos, size = e, size * 2
             if pos < K:
                 active = active[rest[active, pos] <= best_t[sel[active]]]
-        counted = lb_m <= best_t[sel][:, None]
+        counted = member & (lb_m <= best_t[sel][:, None])  # member: a miss (inf) must not count the rest of the row
         tests[sel] += np.sum(counted, axis=1)
         if record is not None:
             record.append((("sphere", int(i[0]), int(cell[0])), J[0][counted[0]]))
         h = self.horizon[i]
         return sel[(best_t[sel] >= h) & np.isfinite(h)]  # an infinite horizon: the row is complete
+
+    def _intersect_numba(self, rays: Rays) -> Hits:
+        """The whole batch on the compiled kernels: eye rays walk the eye cube's lists, sphere rays
+        their origin's row (its cone tests from :meth:`_sphere_rows`, in blocks of NUMBA_SPHERE_BLOCK),
+        rays past a row's horizon go to the fallback grid as in :meth:`_intersect`."""
+        m, sc, dt, jit = len(rays), self.scene, self.dtype, self._kernels()
+        best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+        tests, steps = np.zeros(m, np.int64), np.ones(m, np.int64)
+        c, r = sc.centres.astype(dt), sc.radii.astype(dt)
+        from_eye = np.flatnonzero(rays.origin_sphere < 0)
+        if from_eye.size and sc.n:
+            if self.eye_lists is None:
+                with self._lock:
+                    if self.eye_lists is None:
+                        self._build_eye_cube()
+            d = rays.directions[from_eye]
+            t, i, nt = np.empty(from_eye.size), np.empty(from_eye.size, np.int64), np.empty(from_eye.size, np.int64)
+            jit.eye_rays(self.eye.astype(dt), d.astype(dt), cell_of(d, self.N)[0], self.eye_offsets, self.eye_lists,
+                         self.eye_lb, c, r, t, i, nt)
+            best_t[from_eye], best_i[from_eye], tests[from_eye] = t, i, nt
+        from_sphere = np.flatnonzero(rays.origin_sphere >= 0)
+        K = self.sphere_lists.shape[1]
+        for s in range(0, from_sphere.size, NUMBA_SPHERE_BLOCK):
+            sel = from_sphere[s:s + NUMBA_SPHERE_BLOCK]
+            late = sel
+            if K:
+                i, _, J, member, lb_m = self._sphere_rows(rays, sel)
+                t, bi, nt = best_t[sel], best_i[sel], np.empty(sel.size, np.int64)
+                jit.sphere_rays(rays.origins[sel].astype(dt), rays.directions[sel].astype(dt), J, lb_m, member, c, r,
+                                t, bi, nt)
+                best_t[sel], best_i[sel], tests[sel] = t, bi, tests[sel] + nt
+                h = self.horizon[i]
+                late = sel[(t >= h) & np.isfinite(h)]
+            if late.size:  # the fallback grid (NumPy: its answers and counters are the reference's)
+                sub = Rays(rays.origins[late], rays.directions[late], rays.origin_sphere[late], rays.model)
+                h = self.fallback._intersect(sub)
+                best_t[late], best_i[late] = h.t, h.index
+                tests[late] += h.tests
+                steps[late] += h.steps
+        return Hits(best_t, best_i, tests, steps)
 
     def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
         """The lists used: the eye cube's cell list or the origin sphere's row (filtered by the cell's

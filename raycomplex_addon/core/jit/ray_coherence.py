@@ -1,0 +1,66 @@
+"""Ray coherence compiled (Ohta and Maekawa 1987; section 4): the queries of
+:mod:`..algorithms.ray_coherence`, one ray per iteration of a ``prange`` loop.
+
+A ray walks its list in lb order and tests every entry whose lower bound lb is at most its best hit
+so far (ties tested), which is the sequential count the NumPy rounds reproduce: the same spheres
+tested, the same N_I.  The lists and the cone tests come from the NumPy code (their arcsin and tan
+are NumPy's; numba's libm differs from NumPy's SIMD loops in the last bit), so both backends walk
+identical lists.  Lengths in the scene's unit.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .sphere import closer, pair_hit
+
+
+@njit(parallel=True, cache=True)
+def eye_rays(eye, d, cell, offsets, lists, lb, c, r, t_out, i_out, tests_out):
+    """Rays from the eye (3,) with directions d (m, 3) in direction-cube cells ``cell`` (m,): cell k's
+    list is ``lists[offsets[k]:offsets[k + 1]]`` (sphere ids in lb order), ``lb`` (n,) float64 per
+    sphere.  Writes the first hit (t, sphere) and N_I (the entries tested)."""
+    ex, ey, ez = eye[0], eye[1], eye[2]
+    for k in prange(d.shape[0]):
+        dx, dy, dz = d[k, 0], d[k, 1], d[k, 2]
+        first, stop = offsets[cell[k]], offsets[cell[k] + 1]
+        bt, bi = np.inf, -1
+        pos = first
+        while pos < stop:
+            j = lists[pos]
+            if pos > first and not lb[j] <= bt:  # the next entry cannot beat the best hit
+                break
+            t = pair_hit(ex, ey, ez, dx, dy, dz, c[j, 0], c[j, 1], c[j, 2], r[j])
+            if closer(t, j, bt, bi):
+                bt, bi = t, j
+            pos += 1
+        t_out[k], i_out[k], tests_out[k] = bt, bi, pos - first
+
+
+@njit(parallel=True, cache=True)
+def sphere_rays(o, d, J, lb, member, c, r, t_out, i_out, tests_out):
+    """Rays (o, d) (m, 3) leaving a sphere whose row J (m, K) (sphere ids in lb order, -1 padding) has
+    lower bounds ``lb`` (m, K, float64, inf for padding) and cone-test results ``member`` (m, K): the
+    members are tested in the NumPy code's chunks of 8, 16, 32, ... entries, those with lb <= the best
+    hit at the chunk's start (in float32 a hit can fall below a float64 lb, so the schedule matters);
+    N_I counts the members with lb <= the final best hit (the NumPy rounds' count).  ``t_out``/``i_out`` hold the best hit so far and are updated."""
+    K = J.shape[1]
+    for k in prange(o.shape[0]):
+        ox, oy, oz, dx, dy, dz = o[k, 0], o[k, 1], o[k, 2], d[k, 0], d[k, 1], d[k, 2]
+        bt, bi = t_out[k], i_out[k]
+        pos, size = 0, 8
+        while pos < K:  # the NumPy rounds' chunks (8, 16, 32, ...): a chunk's entries see its start's best hit
+            end = min(pos + size, K)
+            start_t = bt
+            for e in range(pos, end):
+                if member[k, e] and lb[k, e] <= start_t:
+                    j = J[k, e]
+                    t = pair_hit(ox, oy, oz, dx, dy, dz, c[j, 0], c[j, 1], c[j, 2], r[j])
+                    if closer(t, j, bt, bi):
+                        bt, bi = t, j
+            pos, size = end, 2 * size
+        count = 0
+        for e in range(K):
+            if member[k, e] and lb[k, e] <= bt:
+                count += 1
+        t_out[k], i_out[k], tests_out[k] = bt, bi, count
