@@ -26,7 +26,7 @@ import threading
 import numpy as np
 
 from .._optional import scipy_spatial
-from ..accelerator import Accelerator, Hits, Option, Trace, positive_float, positive_int, register
+from ..accelerator import Accelerator, Hits, Option, Trace, parse_bytes, positive_float, positive_int, register
 from ..geometry.direction_cube import all_cells, cell_cones, cell_of
 from .grid import PAD, index_dtype, pow2_cells, stable_argsort
 from ..geometry import frame
@@ -40,6 +40,9 @@ MIN_HORIZON, MAX_HORIZON = 0.1, 64.0  # [origin-cell widths] see the ``horizon``
 MAX_M = 64  # 6 M^2 = 24576 direction cells per origin cell at most
 LB_STEPS = 65000  # lb quantum q = H / LB_STEPS
 KEY_MAX = 0xFFFF  # sort keys 0 .. KEY_MAX: one 16-bit radix pass
+BUDGET_PER_SPHERE, MIN_BUDGET = 4096, 64 << 20  # [bytes] the default list budget (Table 5: ~2.4 KB per sphere)
+BUILD_GROUP = 256  # origin cells built per vectorised pass (bounds the build's temporaries)
+EVICT_TO = 0.75  # an eviction frees the least recently used cells down to this share of the budget
 
 
 def _box_lb(cx, cy, cz, r, lo, hi, tol, q):
@@ -69,11 +72,20 @@ class RayClassification(Accelerator):
         # each): below MIN_HORIZON the legs, not the lists, cost the time (1e-4: 11 s, 1e-9: forever)
         "horizon": Option(2.0, positive_float(MIN_HORIZON, MAX_HORIZON),
                           "beam length H in origin-cell widths: lists hold the spheres with lb <= H"),
+        "list_budget": Option(None, parse_bytes, "bytes the built lists may hold before the least recently used "
+                                                 "origin cells are freed (default: 4 KiB per sphere, at least 64 MiB)"),
     }
     COMMON = {**Accelerator.COMMON, "block": Option(32768, positive_int(), "rays per block")}
     DEFAULT_ORIGINS = "volume"
     BATCH_ONLY = True  # one ray at a time: 0.05 to 0.4 s (a list per hypercube built on demand)
-    MEMORY_OPTIONS = ("M", "horizon")
+    BACKENDS = ("numpy", "numba")  # numba: the legs compiled (core/jit/ray_classification.py), the same lists
+    MEMORY_OPTIONS = ("M", "horizon", "list_budget")
+
+    @staticmethod
+    def list_budget(scene, opt) -> int:
+        """Bytes the built lists may hold (option ``list_budget``; default 4 KiB per sphere, >= 64 MiB)."""
+        b = opt.get("list_budget")
+        return int(b) if b is not None else max(BUDGET_PER_SPHERE * scene.n, MIN_BUDGET)
 
     @classmethod
     def estimate_memory_bytes(cls, scene, opt) -> int:
@@ -86,7 +98,7 @@ class RayClassification(Accelerator):
         cells = max(float(n), 1.0)
         built = cells / 2.0 + 1.0
         lists = built * D * (8 + 2 * min(n, (float(opt["horizon"]) + 2) ** 3))
-        return int(64 * n + 4 * cells + lists)
+        return int(64 * n + 12 * cells + min(lists, cls.list_budget(scene, opt)))
 
     def _load_libraries(self) -> None:
         scipy_spatial("ray classification")
@@ -127,10 +139,29 @@ class RayClassification(Accelerator):
             cKDTree = scipy_spatial("ray classification").cKDTree
             self._tree = cKDTree(c_local)
         # built origin cells: ``row`` per origin cell (-1: not built), per built cell the D + 1 list
-        # offsets of its hypercubes into ``pool`` (the lists, sorted by (lb, index))
-        self.row = np.full(int(np.prod(self.cells)), -1, np.int32)
-        self.offsets = np.zeros((0, self.D + 1), np.int64)
-        self.pool = np.zeros(0, index_dtype(max(sc.n - 1, 0)) if sc.n < 2**16 else np.int32)
+        # offsets of its hypercubes into ``pool`` (the lists, sorted by (lb, index)); one tuple, swapped
+        # whole, so a reader's snapshot is consistent; ``stamp`` the last use of each cell (the LRU order)
+        ncells = int(np.prod(self.cells))
+        self._lists = (np.full(ncells, -1, np.int32), np.zeros((0, self.D + 1), np.int64),
+                       np.zeros(0, index_dtype(max(sc.n - 1, 0)) if sc.n < 2**16 else np.int32))
+        self.stamp = np.zeros(ncells, np.int64)
+        self._tick = 0
+        self.budget = self.list_budget(sc, self.options)
+        self._demanded = np.zeros(ncells, bool)  # cells ever built (memory_bytes: their lists' bytes, capped)
+        self._demanded_bytes = 0
+        self.evictions = 0
+
+    @property
+    def row(self):
+        return self._lists[0]
+
+    @property
+    def offsets(self):
+        return self._lists[1]
+
+    @property
+    def pool(self):
+        return self._lists[2]
 
     # -- geometry --------------------------------------------------------------------------------
     def _cell_boxes(self, oc):
@@ -217,16 +248,14 @@ class RayClassification(Accelerator):
         return np.concatenate(pairs), np.concatenate(cells)
 
     # -- lazy construction -----------------------------------------------------------------------
-    def _build_cells(self, oc: np.ndarray) -> None:
-        """Build the hypercube lists of origin cells ``oc`` (unique, none built), all their 6 M^2
-        direction cells at once, in one vectorised pass, and append them (new arrays: readers keep
-        their snapshots).
+    def _build_cells(self, oc: np.ndarray):
+        """The hypercube lists of origin cells ``oc`` (unique, none built), all their 6 M^2 direction
+        cells at once, in one vectorised pass: (offsets (k, D + 1) into entries, entries).
 
         One KD-tree ball query per origin cell (radius H + rb + r_max) gives the nearby spheres; those with
         lb <= H get their direction cells from :meth:`_cap_cells` and the beam test (the cell's bounding cone
         meets the cap: angle(a, w) <= alpha + delta, margin 1e-9).  Lists are sorted by (lb key, index), the
-        lb key quantised to ``q`` = H / LB_STEPS.  Invariant: ``row`` is set last, so a concurrent reader sees
-        an origin cell as built only once its lists are in place."""
+        lb key quantised to ``q`` = H / LB_STEPS (:meth:`_store` appends them)."""
         sc, D = self.scene, self.D
         blo, bhi = self._cell_boxes(oc)
         m = (blo + bhi) / 2
@@ -257,28 +286,87 @@ class RayClassification(Accelerator):
         entries, hc = sph[pr][order], hc[order]
         offsets = np.zeros((oc.size, D + 1), np.int64)
         offsets[:, 1:] = np.cumsum(np.bincount(hc, minlength=oc.size * D).reshape(oc.size, D), axis=1)
-        rows = self.offsets.shape[0]
-        start = np.r_[0, np.cumsum(offsets[:, -1])[:-1]] + self.pool.size
-        self.offsets = np.concatenate([self.offsets, (offsets + start[:, None]).astype(self.offsets.dtype)])
-        self.pool = np.concatenate([self.pool, entries.astype(self.pool.dtype)])
-        row = self.row.copy()
+        start = np.r_[0, np.cumsum(offsets[:, -1])[:-1]]
+        return offsets + start[:, None], entries
+
+    def _store(self, oc, offsets, entries, keep) -> None:
+        """Append the lists of new origin cells ``oc`` (``offsets`` (k, D + 1) into ``entries``), first
+        freeing least recently used cells (not in ``keep``) if the lists would pass the budget."""
+        row, old_off, pool = self._lists
+        new = entries.size * pool.itemsize + offsets.nbytes
+        if pool.nbytes + old_off.nbytes + new > self.budget:
+            row, old_off, pool = self._evict(pool.nbytes + old_off.nbytes + new - int(EVICT_TO * self.budget), keep)
+        rows = old_off.shape[0]
+        old_off = np.concatenate([old_off, offsets + pool.size])
+        pool = np.concatenate([pool, entries.astype(pool.dtype)])
+        row = row.copy()
         row[oc] = rows + np.arange(oc.size, dtype=np.int32)
-        self.row = row  # set last: readers see the cells built only once their lists are in place
+        self._lists = (row, old_off, pool)  # one swap: readers see a cell only with its lists
+        fresh = ~self._demanded[oc]  # first builds only: a cell freed and built again counts once
+        self._demanded[oc] = True
+        per_cell = (offsets[:, -1] - offsets[:, 0]) * pool.itemsize + offsets.shape[1] * 8
+        self._demanded_bytes += int(per_cell[fresh].sum())
+
+    def _evict(self, free: int, keep):
+        """The lists with the least recently used origin cells (oldest ``stamp`` first, then cell id;
+        never those in ``keep``) dropped until ``free`` bytes are freed, compacted."""
+        row, offsets, pool = self._lists
+        built = np.flatnonzero(row >= 0)
+        cand = built[~np.isin(built, keep)]
+        r = row[cand]
+        size = (offsets[r, -1] - offsets[r, 0]) * pool.itemsize + offsets.shape[1] * 8
+        order = np.lexsort((cand, self.stamp[cand]))
+        drop = cand[order[:int(np.searchsorted(np.cumsum(size[order]), free)) + 1]]
+        self.evictions += 1
+        live = np.setdiff1d(built, drop)
+        r = row[live]
+        r = r[np.argsort(r)]  # keep the pool's order
+        first, length = offsets[r, 0], offsets[r, -1] - offsets[r, 0]
+        new_first = np.cumsum(length) - length
+        idx = np.repeat(first - new_first, length) + np.arange(int(length.sum()))
+        new_row = np.full(row.size, -1, np.int32)
+        inv = np.full(offsets.shape[0], -1, np.int64)
+        inv[r] = np.arange(r.size)
+        new_row[live] = inv[row[live]]
+        return new_row, offsets[r] - (first - new_first)[:, None], pool[idx]
+
+    def _resident(self, oc: np.ndarray, keep=None):
+        """(row, offsets, pool) with origin cells ``oc`` built (in groups of BUILD_GROUP cells, each one
+        vectorised pass), stamped as used now; ``keep`` (default ``oc``) is never evicted meanwhile."""
+        with self._lock:
+            self._tick += 1
+            self.stamp[oc] = self._tick
+            row = self._lists[0]
+            new = np.unique(oc[row[oc] < 0])
+            keep = np.unique(oc) if keep is None else keep
+            for g in range(0, new.size, BUILD_GROUP):
+                part = new[g:g + BUILD_GROUP]
+                self._store(part, *self._build_cells(part), keep)
+            return self._lists
 
     def hypercube_count(self) -> int:
         """Hypercubes built so far (6 M^2 per origin cell built)."""
         return int(self.offsets.shape[0] * self.D)
 
     def _structure_arrays(self):
-        arrays = [self.row, self.offsets, self.pool, self.cx, self.cy, self.cz]
+        arrays = [self.row, self.offsets, self.pool, self.cx, self.cy, self.cz, self.stamp, self._demanded]
         if self._tree is not None:
             arrays += [self._tree.data, self._tree.indices]
         return arrays
 
+    @property
+    def memory_bytes(self) -> int:
+        """The fixed arrays plus the lists' share, deterministically: the bytes of every origin cell's
+        lists ever built (D + 1 offsets and its entries), capped at the budget, which the resident lists
+        never pass (beyond the cells one query round needs).  It does not depend on how a batch is
+        split, on the backend, or on the order the cells were built and freed."""
+        fixed = sum(a.nbytes for a in self._structure_arrays()[3:])
+        return int(fixed + self.row.nbytes + min(self.budget, self._demanded_bytes))
+
     def info(self) -> dict:
         out = super().info()
         out.update(hypercubes=self.hypercube_count(), candidates=int(self.pool.size), cells=self.cells.tolist(),
-                   width=self.width.tolist(), H=self.H)
+                   width=self.width.tolist(), H=self.H, list_budget=self.budget, evictions=self.evictions)
         return out
 
     # -- query -----------------------------------------------------------------------------------
@@ -291,6 +379,69 @@ class RayClassification(Accelerator):
         tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
         if not sc.n:
             return Hits(best_t, best_i, tests, steps)
+        o, d, idx, s, t1, dc = self._first_legs(rays, best_t, best_i, tests, record)
+        while idx.size:
+            p = np.clip(o[idx] + s[:, None] * d[idx], self.lo, self.hi)
+            oc = self._cell_of_points(p)
+            row, offsets, pool = self._resident(oc)
+            r = row[oc]
+            first, end = offsets[r, dc], offsets[r, dc + 1]
+            steps[idx] += 1
+            leg = None
+            if record is not None:
+                leg = []
+                record.append(((int(oc[0]), int(dc[0])), leg))
+            self._scan(rays, idx, s, oc, first, end, pool, best_t, best_i, tests, leg)
+            # every sphere hit at t <= s + H is found: continue the others from s + H (inside the box)
+            s_next = s + self.H * (1.0 - 1e-9)
+            go = (best_t[idx] > s + self.H * (1.0 - 1e-9)) & (s_next <= t1)
+            idx, s, t1, dc = idx[go], s_next[go], t1[go], dc[go]
+        return Hits(best_t, best_i, tests, steps)
+
+    def _intersect_numba(self, rays: Rays) -> Hits:
+        """The whole batch on the compiled legs (core/jit/ray_classification.py), in rounds: every
+        waiting ray runs until it is done or meets an origin cell that is not built; those cells are
+        built (as many as half the budget holds, by :meth:`_resident`) and the waiting rays resume."""
+        m, sc, dt, jit = len(rays), self.scene, self.dtype, self._kernels()
+        best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+        tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
+        if not sc.n:
+            return Hits(best_t, best_i, tests, steps)
+        o, d, idx, s0, t1_in, dc_in = self._first_legs(rays, best_t, best_i, tests)
+        s, t1, dc = np.zeros(m), np.zeros(m), np.zeros(m, np.int64)
+        s[idx], t1[idx], dc[idx] = s0, t1_in, dc_in
+        need = np.full(m, -1, np.int64)
+        raw = (rays.origins.astype(dt), rays.directions.astype(dt), sc.centres.astype(dt), sc.radii.astype(dt))
+        own = rays.origin_sphere.astype(np.int64)
+        o, d = np.ascontiguousarray(o), np.ascontiguousarray(d, dtype=np.float64)
+        act = idx
+        while act.size:
+            with self._lock:
+                self._tick += 1
+                tick, (row, offsets, pool) = self._tick, self._lists
+            jit.legs(act, o, d, *raw, self.cx, self.cy, self.cz, sc.radii, own, dc, s, t1, row, offsets, pool,
+                     self.stamp, tick, self.lo, self.hi, self.width, self.cells.astype(np.int64), self.pad, self.tol,
+                     self.q, self.H, best_t, best_i, tests, steps, need)
+            act = act[need[act] >= 0]
+            if act.size:
+                cells = np.unique(need[act])
+                self._resident(cells[:self._cells_per_round()])
+        return Hits(best_t, best_i, tests, steps)
+
+    def _cells_per_round(self) -> int:
+        """How many new origin cells one round builds: half the budget over the mean bytes of a cell's
+        lists so far (before any: the estimate's (horizon + 2)^3 entries per list)."""
+        row, offsets, pool = self._lists
+        built = offsets.shape[0]
+        per = ((pool.nbytes + offsets.nbytes) / built if built else
+               self.D * (8 + pool.itemsize * min(self.scene.n, (float(self.options["horizon"]) + 2) ** 3)))
+        return max(1, int(0.5 * self.budget / max(per, 1.0)))
+
+    def _first_legs(self, rays, best_t, best_i, tests, record=None):
+        """Where the rays' first legs start: (local origins o, directions d, ids of the rays in the box,
+        their leg starts s, box exits t1, direction cells dc); rays beyond the pad's cover are answered
+        here by the brute force (their N_I: n)."""
+        sc = self.scene
         o, d = rays.origins - self.ref, rays.directions  # local
         grow = self.pad if self.dtype == np.float32 else 0.0  # float32: the padded box (see the grid)
         t0, t1, inbox = clip(o, d, self.lo - grow, self.hi + grow)
@@ -307,28 +458,7 @@ class RayClassification(Accelerator):
         s = np.where(t0[idx] > 0, np.maximum(t0[idx] - self.pad, 0.0), 0.0)  # leg starts
         t1 = t1[idx]
         dc = cell_of(d[idx], self.M)[0]
-        while idx.size:
-            p = np.clip(o[idx] + s[:, None] * d[idx], self.lo, self.hi)
-            oc = self._cell_of_points(p)
-            if np.any(self.row[oc] < 0):
-                with self._lock:
-                    new = np.unique(oc[self.row[oc] < 0])
-                    if new.size:
-                        self._build_cells(new)
-            row, offsets, pool = self.row, self.offsets, self.pool
-            r = row[oc]
-            first, end = offsets[r, dc], offsets[r, dc + 1]
-            steps[idx] += 1
-            leg = None
-            if record is not None:
-                leg = []
-                record.append(((int(oc[0]), int(dc[0])), leg))
-            self._scan(rays, idx, s, oc, first, end, pool, best_t, best_i, tests, leg)
-            # every sphere hit at t <= s + H is found: continue the others from s + H (inside the box)
-            s_next = s + self.H * (1.0 - 1e-9)
-            go = (best_t[idx] > s + self.H * (1.0 - 1e-9)) & (s_next <= t1)
-            idx, s, t1, dc = idx[go], s_next[go], t1[go], dc[go]
-        return Hits(best_t, best_i, tests, steps)
+        return o, d, idx, s, t1, dc
 
     def _scan(self, rays, idx, s, oc, first, end, pool, best_t, best_i, tests, leg=None) -> None:
         """Rays idx walk their lists [first, end) in chunks of doubling size: entries with
