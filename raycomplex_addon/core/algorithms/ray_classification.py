@@ -42,6 +42,7 @@ LB_STEPS = 65000  # lb quantum q = H / LB_STEPS
 KEY_MAX = 0xFFFF  # sort keys 0 .. KEY_MAX: one 16-bit radix pass
 BUDGET_PER_SPHERE, MIN_BUDGET = 4096, 64 << 20  # [bytes] the default list budget (Table 5: ~2.4 KB per sphere)
 BUILD_GROUP = 256  # origin cells built per vectorised pass (bounds the build's temporaries)
+PREFILTER = False  # numba: the pre-filter only skips pairs the exact test misses (tests/core/test_backends.py)
 EVICT_TO = 0.75  # an eviction frees the least recently used cells down to this share of the budget
 
 
@@ -143,7 +144,7 @@ class RayClassification(Accelerator):
         # whole, so a reader's snapshot is consistent; ``stamp`` the last use of each cell (the LRU order)
         ncells = int(np.prod(self.cells))
         self._lists = (np.full(ncells, -1, np.int32), np.zeros((0, self.D + 1), np.int64),
-                       np.zeros(0, index_dtype(max(sc.n - 1, 0)) if sc.n < 2**16 else np.int32))
+                       np.zeros(0, index_dtype(max(sc.n - 1, 0)) if sc.n < 2**16 else np.int32), np.zeros(0, np.uint16))
         self.stamp = np.zeros(ncells, np.int64)
         self._tick = 0
         self.budget = self.list_budget(sc, self.options)
@@ -162,6 +163,11 @@ class RayClassification(Accelerator):
     @property
     def pool(self):
         return self._lists[2]
+
+    @property
+    def keys(self):
+        """The lb key of every pool entry (lb = key q - tol, the query's bound without its sqrt)."""
+        return self._lists[3]
 
     # -- geometry --------------------------------------------------------------------------------
     def _cell_boxes(self, oc):
@@ -250,7 +256,7 @@ class RayClassification(Accelerator):
     # -- lazy construction -----------------------------------------------------------------------
     def _build_cells(self, oc: np.ndarray):
         """The hypercube lists of origin cells ``oc`` (unique, none built), all their 6 M^2 direction
-        cells at once, in one vectorised pass: (offsets (k, D + 1) into entries, entries).
+        cells at once, in one vectorised pass: (offsets (k, D + 1) into entries, entries, their lb keys).
 
         One KD-tree ball query per origin cell (radius H + rb + r_max) gives the nearby spheres; those with
         lb <= H get their direction cells from :meth:`_cap_cells` and the beam test (the cell's bounding cone
@@ -283,38 +289,40 @@ class RayClassification(Accelerator):
         hc = k[pr] * D + dc  # local hypercube id: row of the new cell, direction cell
         order = stable_argsort(key[pr], KEY_MAX + 1)
         order = order[stable_argsort(hc[order], oc.size * D)]
-        entries, hc = sph[pr][order], hc[order]
+        entries, hc, keys = sph[pr][order], hc[order], key[pr][order].astype(np.uint16)
         offsets = np.zeros((oc.size, D + 1), np.int64)
         offsets[:, 1:] = np.cumsum(np.bincount(hc, minlength=oc.size * D).reshape(oc.size, D), axis=1)
         start = np.r_[0, np.cumsum(offsets[:, -1])[:-1]]
-        return offsets + start[:, None], entries
+        return offsets + start[:, None], entries, keys
 
-    def _store(self, oc, offsets, entries, keep) -> None:
+    def _store(self, oc, offsets, entries, keys, keep) -> None:
         """Append the lists of new origin cells ``oc`` (``offsets`` (k, D + 1) into ``entries``), first
         freeing least recently used cells (not in ``keep``) if the lists would pass the budget."""
-        row, old_off, pool = self._lists
-        new = entries.size * pool.itemsize + offsets.nbytes
-        if pool.nbytes + old_off.nbytes + new > self.budget:
-            row, old_off, pool = self._evict(pool.nbytes + old_off.nbytes + new - int(EVICT_TO * self.budget), keep)
+        row, old_off, pool, old_keys = self._lists
+        new = entries.size * (pool.itemsize + 2) + offsets.nbytes
+        held = pool.nbytes + old_keys.nbytes + old_off.nbytes
+        if held + new > self.budget:
+            row, old_off, pool, old_keys = self._evict(held + new - int(EVICT_TO * self.budget), keep)
         rows = old_off.shape[0]
         old_off = np.concatenate([old_off, offsets + pool.size])
         pool = np.concatenate([pool, entries.astype(pool.dtype)])
+        old_keys = np.concatenate([old_keys, keys])
         row = row.copy()
         row[oc] = rows + np.arange(oc.size, dtype=np.int32)
-        self._lists = (row, old_off, pool)  # one swap: readers see a cell only with its lists
+        self._lists = (row, old_off, pool, old_keys)  # one swap: readers see a cell only with its lists
         fresh = ~self._demanded[oc]  # first builds only: a cell freed and built again counts once
         self._demanded[oc] = True
-        per_cell = (offsets[:, -1] - offsets[:, 0]) * pool.itemsize + offsets.shape[1] * 8
+        per_cell = (offsets[:, -1] - offsets[:, 0]) * (pool.itemsize + 2) + offsets.shape[1] * 8
         self._demanded_bytes += int(per_cell[fresh].sum())
 
     def _evict(self, free: int, keep):
         """The lists with the least recently used origin cells (oldest ``stamp`` first, then cell id;
         never those in ``keep``) dropped until ``free`` bytes are freed, compacted."""
-        row, offsets, pool = self._lists
+        row, offsets, pool, keys = self._lists
         built = np.flatnonzero(row >= 0)
         cand = built[~np.isin(built, keep)]
         r = row[cand]
-        size = (offsets[r, -1] - offsets[r, 0]) * pool.itemsize + offsets.shape[1] * 8
+        size = (offsets[r, -1] - offsets[r, 0]) * (pool.itemsize + 2) + offsets.shape[1] * 8
         order = np.lexsort((cand, self.stamp[cand]))
         drop = cand[order[:int(np.searchsorted(np.cumsum(size[order]), free)) + 1]]
         self.evictions += 1
@@ -328,7 +336,7 @@ class RayClassification(Accelerator):
         inv = np.full(offsets.shape[0], -1, np.int64)
         inv[r] = np.arange(r.size)
         new_row[live] = inv[row[live]]
-        return new_row, offsets[r] - (first - new_first)[:, None], pool[idx]
+        return new_row, offsets[r] - (first - new_first)[:, None], pool[idx], keys[idx]
 
     def _resident(self, oc: np.ndarray, keep=None):
         """(row, offsets, pool) with origin cells ``oc`` built (in groups of BUILD_GROUP cells, each one
@@ -349,7 +357,7 @@ class RayClassification(Accelerator):
         return int(self.offsets.shape[0] * self.D)
 
     def _structure_arrays(self):
-        arrays = [self.row, self.offsets, self.pool, self.cx, self.cy, self.cz, self.stamp, self._demanded]
+        arrays = [self.row, self.offsets, self.pool, self.keys, self.cx, self.cy, self.cz, self.stamp, self._demanded]
         if self._tree is not None:
             arrays += [self._tree.data, self._tree.indices]
         return arrays
@@ -357,10 +365,10 @@ class RayClassification(Accelerator):
     @property
     def memory_bytes(self) -> int:
         """The fixed arrays plus the lists' share, deterministically: the bytes of every origin cell's
-        lists ever built (D + 1 offsets and its entries), capped at the budget, which the resident lists
+        lists ever built (D + 1 offsets, its entries and their keys), capped at the budget, which the resident lists
         never pass (beyond the cells one query round needs).  It does not depend on how a batch is
         split, on the backend, or on the order the cells were built and freed."""
-        fixed = sum(a.nbytes for a in self._structure_arrays()[3:])
+        fixed = sum(a.nbytes for a in self._structure_arrays()[4:])
         return int(fixed + self.row.nbytes + min(self.budget, self._demanded_bytes))
 
     def info(self) -> dict:
@@ -383,7 +391,7 @@ class RayClassification(Accelerator):
         while idx.size:
             p = np.clip(o[idx] + s[:, None] * d[idx], self.lo, self.hi)
             oc = self._cell_of_points(p)
-            row, offsets, pool = self._resident(oc)
+            row, offsets, pool, keys = self._resident(oc)
             r = row[oc]
             first, end = offsets[r, dc], offsets[r, dc + 1]
             steps[idx] += 1
@@ -391,7 +399,7 @@ class RayClassification(Accelerator):
             if record is not None:
                 leg = []
                 record.append(((int(oc[0]), int(dc[0])), leg))
-            self._scan(rays, idx, s, oc, first, end, pool, best_t, best_i, tests, leg)
+            self._scan(rays, idx, s, oc, first, end, pool, keys, best_t, best_i, tests, leg)
             # every sphere hit at t <= s + H is found: continue the others from s + H (inside the box)
             s_next = s + self.H * (1.0 - 1e-9)
             go = (best_t[idx] > s + self.H * (1.0 - 1e-9)) & (s_next <= t1)
@@ -418,10 +426,10 @@ class RayClassification(Accelerator):
         while act.size:
             with self._lock:
                 self._tick += 1
-                tick, (row, offsets, pool) = self._tick, self._lists
-            jit.legs(act, o, d, *raw, self.cx, self.cy, self.cz, sc.radii, own, dc, s, t1, row, offsets, pool,
-                     self.stamp, tick, self.lo, self.hi, self.width, self.cells.astype(np.int64), self.pad, self.tol,
-                     self.q, self.H, best_t, best_i, tests, steps, need)
+                tick, (row, offsets, pool, keys) = self._tick, self._lists
+            jit.legs(act, o, d, *raw, self.cx, self.cy, self.cz, sc.radii, own, dc, s, t1, row, offsets, pool, keys,
+                     self.stamp, tick, self.lo, self.hi, self.width, self.cells.astype(np.int64), self.tol,
+                     self.q, self.H, PREFILTER, best_t, best_i, tests, steps, need)
             act = act[need[act] >= 0]
             if act.size:
                 cells = np.unique(need[act])
@@ -431,10 +439,10 @@ class RayClassification(Accelerator):
     def _cells_per_round(self) -> int:
         """How many new origin cells one round builds: half the budget over the mean bytes of a cell's
         lists so far (before any: the estimate's (horizon + 2)^3 entries per list)."""
-        row, offsets, pool = self._lists
+        row, offsets, pool, keys = self._lists
         built = offsets.shape[0]
-        per = ((pool.nbytes + offsets.nbytes) / built if built else
-               self.D * (8 + pool.itemsize * min(self.scene.n, (float(self.options["horizon"]) + 2) ** 3)))
+        per = ((pool.nbytes + keys.nbytes + offsets.nbytes) / built if built else
+               self.D * (8 + (pool.itemsize + 2) * min(self.scene.n, (float(self.options["horizon"]) + 2) ** 3)))
         return max(1, int(0.5 * self.budget / max(per, 1.0)))
 
     def _first_legs(self, rays, best_t, best_i, tests, record=None):
@@ -460,7 +468,7 @@ class RayClassification(Accelerator):
         dc = cell_of(d[idx], self.M)[0]
         return o, d, idx, s, t1, dc
 
-    def _scan(self, rays, idx, s, oc, first, end, pool, best_t, best_i, tests, leg=None) -> None:
+    def _scan(self, rays, idx, s, oc, first, end, pool, keys, best_t, best_i, tests, leg=None) -> None:
         """Rays idx walk their lists [first, end) in chunks of doubling size: entries with
         s + lb <= best hit are tested, a ray retires once its chunk's last lb exceeds its best hit."""
         sc, cen, rad = self.scene, self.scene.centres, self.scene.radii
@@ -471,7 +479,7 @@ class RayClassification(Accelerator):
         while act.size:
             for part in range(0, act.size, max(1, CHUNK_PAIRS // C)):
                 sub = act[part:part + max(1, CHUNK_PAIRS // C)]
-                keep = self._chunk(rays, idx[sub], off[sub], oc[sub], pos[part:part + sub.size], end[sub], C, pool,
+                keep = self._chunk(rays, idx[sub], off[sub], pos[part:part + sub.size], end[sub], C, pool, keys,
                                    best_t, best_i, tests, leg)
                 act[part:part + sub.size] = np.where(keep, sub, -1)
             pos = pos + C
@@ -479,15 +487,15 @@ class RayClassification(Accelerator):
             act, pos = act[live], pos[live]
             C = min(2 * C, 256)
 
-    def _chunk(self, rays, ray, off, oc, pos, end, C, pool, best_t, best_i, tests, leg=None):
+    def _chunk(self, rays, ray, off, pos, end, C, pool, keys, best_t, best_i, tests, leg=None):
         """One chunk of C list entries for each ray ``ray``: (rays, C) arrays, one axis at a time."""
         sc = self.scene
         ent = pos[:, None] + np.arange(C)[None, :]
         valid = ent < end[:, None]
-        sph = pool[np.minimum(ent, end[:, None] - 1)].astype(np.intp)
+        at = np.minimum(ent, end[:, None] - 1)
+        sph = pool[at].astype(np.intp)
         cx, cy, cz, r = self.cx[sph], self.cy[sph], self.cz[sph], sc.radii[sph]
-        blo, bhi = self._cell_boxes(oc)
-        _, lb = _box_lb(cx, cy, cz, r, blo[:, None, :], bhi[:, None, :], self.tol, self.q)
+        lb = keys[at] * self.q - self.tol  # the build's _box_lb for the leg's cell: key q - tol
         lb += off[:, None]
         bt = best_t[ray]
         go = valid & (lb <= bt[:, None]) & (sph != rays.origin_sphere[ray][:, None])
