@@ -1,0 +1,87 @@
+"""The lists of ray coherence and ray classification under both backends (issue 13): N_I counts the
+cell's list only, ray classification's lists are bounded by their budget (freed and rebuilt by
+demand with the same answers), and ``memory_bytes`` does not depend on how a batch is split."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from raycomplex_addon.core import build, random_rays
+from raycomplex_addon.core.jit import runtime
+from raycomplex_addon.core.model.rays import Rays
+from raycomplex_addon.core.model.scene import poisson_scene
+
+BACKENDS = ["numpy"] + (["numba"] if runtime.available() else [])
+
+
+def _same(a, b):
+    assert np.array_equal(a.index, b.index) and np.array_equal(a.t.view(np.int64), b.t.view(np.int64))
+    assert np.array_equal(a.tests, b.tests) and np.array_equal(a.steps, b.steps)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_ray_coherence_surface_miss_counts_its_cell_list_only(backend):
+    """A surface ray that misses tests the members of its cell's list, not the origin's whole row
+    (the NumPy count was the row's length, list_size, for every miss)."""
+    scene = poisson_scene(n=60, c=1.0, seed=2)
+    rays = random_rays(scene, 3000, "surface", seed=3)
+    acc = build("ray_coherence", scene, N=8, list_size=100, backend=backend, eye=tuple(scene.centre))
+    assert np.all(np.isinf(acc.horizon))  # complete rows: a miss is answered by the row alone
+    h = acc.intersect(rays)
+    miss = np.flatnonzero(h.index < 0)
+    assert miss.size > 50
+    sub = Rays(rays.origins[miss], rays.directions[miss], rays.origin_sphere[miss], rays.model)
+    _, _, _, member, _ = acc._sphere_rows(sub, np.arange(miss.size))
+    assert np.array_equal(h.tests[miss], member.sum(axis=1))
+    assert np.any(member.sum(axis=1) < acc.sphere_lists.shape[1])
+
+
+def _scene_and_rays():
+    scene = poisson_scene(n=3000, c=5.0, seed=4)
+    return scene, random_rays(scene, 6000, "volume", seed=6)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_ray_classification_memory_does_not_depend_on_the_split(backend):
+    scene, rays = _scene_and_rays()
+    whole = build("ray_classification", scene, backend=backend, block=65536)
+    ref = whole.intersect(rays)
+    parts = build("ray_classification", scene, backend=backend, block=333)
+    got = [parts.intersect(rays[s:s + 1000]) for s in range(0, len(rays), 1000)]
+    assert whole.memory_bytes == parts.memory_bytes
+    h = got[0].concat(got)
+    _same(ref, h)
+    other = build("ray_classification", scene, backend="numpy" if backend == "numba" else backend)
+    other.intersect(rays[::-1])  # another order: the same cells, the same figure
+    assert other.memory_bytes == whole.memory_bytes
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_ray_classification_budget_bounds_the_lists_and_keeps_the_answers(backend):
+    """A budget far below the lists the rays need: least recently used cells are freed and built again
+    on demand; answers and counters are those of the unbounded structure, the resident lists stay
+    within the budget (plus the cells one round needs), memory_bytes reports the budget."""
+    scene, rays = _scene_and_rays()
+    free = build("ray_classification", scene, backend=backend)
+    ref = free.intersect(rays)
+    full = free.pool.nbytes + free.keys.nbytes + free.offsets.nbytes
+    budget = full // 8
+    tight = build("ray_classification", scene, backend=backend, list_budget=budget, block=64)  # NumPy: <= 64 cells a round
+    peak = 0
+    for s in range(0, len(rays), 1500):
+        _same(_slice(ref, s, s + 1500), tight.intersect(rays[s:s + 1500]))
+        peak = max(peak, tight.pool.nbytes + tight.keys.nbytes + tight.offsets.nbytes)
+    assert tight.evictions > 0
+    assert peak <= 2 * budget  # the budget, plus one round's cells at most
+    fixed = free.memory_bytes - full
+    assert tight.memory_bytes == fixed + budget < free.memory_bytes
+
+
+def _slice(h, a, b):
+    return type(h)(h.t[a:b], h.index[a:b], h.tests[a:b], h.steps[a:b])
+
+
+def test_ray_classification_budget_option_is_checked():
+    scene, _ = _scene_and_rays()
+    with pytest.raises(ValueError, match="list_budget"):
+        build("ray_classification", scene, list_budget="lots")
