@@ -148,6 +148,7 @@ def proportional_cells(extent: np.ndarray, n: int, k: float) -> np.ndarray:
 @register
 class Grid(frame.WorldBox, Accelerator):
     name = "grid"
+    BACKENDS = ("numpy", "numba")
     OPTIONS = {
         "resolution": Option("pow2", choice(*RESOLUTIONS), "cells per axis: pow2 (the paper), proportional (k n cells), explicit (cells)"),
         # k n cells: the memory limit bounds it from above, 1e-9 keeps k n a count of cells
@@ -566,6 +567,46 @@ class Grid(frame.WorldBox, Accelerator):
                 steps[rid] = it + 1 - S.born.take(done)  # one cell per iteration
                 work.keep(go)
             it += 1
+        return Hits(best_t, best_i, tests, steps)
+
+    def _intersect_numba(self, rays: Rays) -> Hits:
+        """:meth:`_intersect` compiled (core/jit/grid.py): one ray per loop iteration, the same stepping,
+        counting, filter and kernel, so the same Hits bit for bit; rays beyond the pad's cover get the
+        same brute force (:func:`frame.brute_force`) here."""
+        m, n, dt = len(rays), self.scene.n, self.dtype
+        best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+        tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
+        if n == 0 or m == 0:
+            return Hits(best_t, best_i, tests, steps)
+
+        def arr(a, dtype):  # one compiled signature: C order, writeable, fixed dtypes
+            return np.require(a, dtype, ("C", "W"))
+
+        o, d = arr(rays.origins, np.float64), arr(rays.directions, np.float64)
+        d_k = d + 0.0  # -0.0 -> +0.0, as _intersect's d_all
+        if dt != np.float64:
+            o_k, d_k = o.astype(dt), d_k.astype(dt)
+        else:
+            o_k = o
+        scale = self.scale
+        world_lim = 2.0 * (float(np.max(np.abs(self.ref))) + scale) if np.dtype(dt) == np.float32 else 0.0
+        mailbox, exact = bool(self.options["mailbox"]), self.options["cell_test"] == "exact"
+        resolve = self.ambiguous is not None
+        small = np.zeros(1, np.int32)
+        far = np.zeros(m, bool)
+        self._kernels().intersect(
+            o, d, o_k, d_k, arr(rays.origin_sphere, np.int64), arr(self.ref, np.float64), frame.FAR * scale, world_lim,
+            self._lo, self._hi, self._lo - self.pad, self._hi + self.pad, arr(self.width, np.float64),
+            arr(self.cells, np.int64), self._planes, np.array([self._poff(a) for a in range(3)], np.int64),
+            arr(self.offsets, np.int64), arr(self.lists, np.int32), self.entry, np.float32(-self.margin),
+            arr(self.skips, np.int32) if mailbox else small, arr(self.ambiguous, np.int32) if resolve else small,
+            arr(self.boxes, np.int32) if resolve else np.zeros((6, 1), np.int32), mailbox, exact, resolve,
+            arr(self._c, np.float64), arr(self.scene.radii, np.float64), float(self.pad),
+            arr(self.scene.centres, dt), arr(self.scene.radii, dt), best_t, best_i, tests, steps, far)
+        if far.any():  # beyond the pad's cover: the brute force, as in _intersect
+            ids = np.flatnonzero(far)
+            tests[ids] = frame.brute_force(rays.origins, d + 0.0, rays.origin_sphere, self.scene.centres,
+                                           self.scene.radii, self.ref, dt, ids, best_t, best_i)
         return Hits(best_t, best_i, tests, steps)
 
     def _enter(self, ray, it, o_local, d_all, t0, origin_sphere, own_any, planes) -> "GridRays":
