@@ -594,11 +594,18 @@ class Grid(frame.WorldBox, Accelerator):
         resolve = self.ambiguous is not None
         small = np.zeros(1, np.int32)
         far = np.zeros(m, bool)
-        self._kernels().intersect(
-            o, d, o_k, d_k, arr(rays.origin_sphere, np.int64), arr(self.ref, np.float64), frame.FAR * scale, world_lim,
-            self._lo, self._hi, self._lo - self.pad, self._hi + self.pad, arr(self.width, np.float64),
-            arr(self.cells, np.int64), self._planes, np.array([self._poff(a) for a in range(3)], np.int64),
-            arr(self.offsets, np.int64), arr(self.lists, np.int32), self.entry, np.float32(-self.margin),
+        K = self._kernels()
+        ncell = int(np.prod(self.cells))
+        lo_pad, hi_pad = self._lo - self.pad, self._hi + self.pad
+        where = (arr(self.ref, np.float64), frame.FAR * scale, world_lim, self._lo, self._hi, lo_pad, hi_pad,
+                 arr(self.width, np.float64), arr(self.cells, np.int64))
+        # rays walked in the order of the cell they enter (cache locality; any order gives the same answers)
+        key = np.empty(m, np.int64)
+        K.entry_cells(o, d, *where, key)
+        order = K.counting_order(key, ncell) if ncell <= 4 * m else np.argsort(key, kind="stable")
+        K.intersect(
+            order, o, d, o_k, d_k, arr(rays.origin_sphere, np.int64), *where, self._planes, np.array([self._poff(a) for a in range(3)], np.int64),
+            arr(self.offsets, np.int64), arr(self.lists, np.int32), np.ascontiguousarray(self.entry.T), np.float32(-self.margin),
             arr(self.skips, np.int32) if mailbox else small, arr(self.ambiguous, np.int32) if resolve else small,
             arr(self.boxes, np.int32) if resolve else np.zeros((6, 1), np.int32), mailbox, exact, resolve,
             arr(self._c, np.float64), arr(self.scene.radii, np.float64), float(self.pad),

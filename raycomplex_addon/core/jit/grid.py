@@ -88,15 +88,74 @@ def in_box(i, j, k, boxes, s):
             and boxes[2, s] <= k <= boxes[5, s])
 
 
+@njit(cache=True, error_model="numpy")
+def enter(q, o, d, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, ol, dl, ijk):
+    """(status, t_cur) of ray q: 0 misses the (padded) box, 1 is far (brute force), 2 enters at t_cur
+    in cell ``ijk``; ``ol``/``dl`` get its local origin and direction (-0.0 made +0.0)."""
+    big = 0.0
+    wbig = 0.0
+    for a in range(3):
+        ol[a] = o[q, a] - ref[a]
+        dl[a] = d[q, a] + 0.0
+        big = max(big, abs(ol[a]))
+        wbig = max(wbig, abs(ol[a] + ref[a]))
+    if big > far_lim or (world_lim > 0.0 and wbig > world_lim):
+        return 1, 0.0
+    t_cur, hit = slab_clip(ol[0], ol[1], ol[2], dl[0], dl[1], dl[2], lo, hi)
+    if not hit:  # only the box grown by the pad: enter there
+        t_cur, hit = slab_clip(ol[0], ol[1], ol[2], dl[0], dl[1], dl[2], lo_pad, hi_pad)
+        if not hit:
+            return 0, 0.0
+    for a in range(3):
+        x = ol[a] + t_cur * dl[a]
+        v = np.floor((x - lo[a]) / width[a])
+        top = cells[a] - 1
+        v = 0.0 if v < 0.0 else (float(top) if v > top else v)
+        ijk[a] = int(v)
+    return 2, t_cur
+
+
 @njit(parallel=True, cache=True)
-def intersect(o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
+def entry_cells(o, d, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, key):
+    """``key[q]`` = the flat cell ray q enters (the number of cells if it misses or is far): the
+    walk takes rays in this order, so neighbouring rays share cells in cache (answers do not depend
+    on the order)."""
+    m = o.shape[0]
+    ncell = cells[0] * cells[1] * cells[2]
+    for ch in prange((m + CHUNK - 1) // CHUNK):
+        ol = np.empty(3, np.float64)
+        dl = np.empty(3, np.float64)
+        ijk = np.empty(3, np.int64)
+        for q in range(ch * CHUNK, min(m, (ch + 1) * CHUNK)):
+            status, _ = enter(q, o, d, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, ol, dl, ijk)
+            key[q] = (ijk[0] * cells[1] + ijk[1]) * cells[2] + ijk[2] if status == 2 else ncell
+
+
+@njit(cache=True)
+def counting_order(key, nkey):
+    """A stable order of ``key`` (values 0..nkey) by counting sort, O(len + nkey)."""
+    count = np.zeros(nkey + 2, np.int64)
+    for v in key:
+        count[v + 1] += 1
+    for v in range(1, nkey + 2):
+        count[v] += count[v - 1]
+    order = np.empty(key.size, np.int64)
+    for q in range(key.size):
+        v = key[q]
+        order[count[v]] = q
+        count[v] += 1
+    return order
+
+
+@njit(parallel=True, cache=True)
+def intersect(order, o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
               offsets, lists, entry, neg_margin, skips, ambiguous, boxes, mailbox, exact, resolve,
               c_loc, r, pad, c_k, r_k, best_t, best_i, tests, steps, far):
-    """First hits, N_I and steps of rays (o, d) (m, 3) [float64, world]; ``o_k``/``d_k`` and ``c_k``/``r_k``
+    """First hits, N_I and steps of rays (o, d), taken in ``order``, (m, 3) [float64, world]; ``o_k``/``d_k`` and ``c_k``/``r_k``
     the rays and spheres in the kernel's dtype (float64 or float32, ``d`` with -0.0 made +0.0), ``own``
     (m,) the sphere each ray leaves (-1: none).  The grid: box ``lo``/``hi`` (and grown by the pad),
     ``width``, ``cells`` per axis, flat ``planes`` (axis a from ``poff[a]``), CSR ``offsets``/``lists``,
-    the filter's ``entry`` (4, entries) float32 and ``neg_margin`` (float32), the mailbox's ``skips`` and
+    the filter's ``entry`` (entries, 4) float32 (the structure's rows interleaved) and ``neg_margin`` (float32), the mailbox's ``skips`` and
     (``resolve``: exact criterion) ``ambiguous`` per 6 cell + direction and the index ``boxes`` (6, n);
     ``c_loc`` the local centres, ``r`` the radii [float64].  ``world_lim`` > 0: the float32 far rule.
     Rays in chunks of ``CHUNK``, chunks in parallel (the parallel loop is kept tiny: numba's parfor
@@ -104,13 +163,13 @@ def intersect(o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_p
     m = o.shape[0]
     nchunk = (m + CHUNK - 1) // CHUNK
     for ch in prange(nchunk):
-        walk(ch * CHUNK, min(m, (ch + 1) * CHUNK), o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pad,
+        walk(ch * CHUNK, min(m, (ch + 1) * CHUNK), order, o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pad,
              hi_pad, width, cells, planes, poff, offsets, lists, entry, neg_margin, skips, ambiguous, boxes, mailbox,
              exact, resolve, c_loc, r, pad, c_k, r_k, best_t, best_i, tests, steps, far)
 
 
 @njit(cache=True, error_model="numpy")
-def walk(q0, q1, o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
+def walk(q0, q1, order, o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
          offsets, lists, entry, neg_margin, skips, ambiguous, boxes, mailbox, exact, resolve,
          c_loc, r, pad, c_k, r_k, best_t, best_i, tests, steps, far):
     """Rays q0..q1-1 of :func:`intersect`, one after the other."""
@@ -123,30 +182,16 @@ def walk(q0, q1, o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pad, h
     t_next = np.empty(3, np.float64)
     ol = np.empty(3, np.float64)
     dl = np.empty(3, np.float64)
-    for q in range(q0, q1):
-        big = 0.0
-        wbig = 0.0
-        for a in range(3):
-            ol[a] = o[q, a] - ref[a]
-            dl[a] = d[q, a] + 0.0
-            big = max(big, abs(ol[a]))
-            wbig = max(wbig, abs(ol[a] + ref[a]))
-        if big > far_lim or (world_lim > 0.0 and wbig > world_lim):
+    for qq in range(q0, q1):
+        q = order[qq]
+        status, t_cur = enter(q, o, d, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, ol, dl, ijk)
+        if status == 1:
             far[q] = True
+        if status != 2:
             continue
         ox, oy, oz, dx, dy, dz = ol[0], ol[1], ol[2], dl[0], dl[1], dl[2]
-        t_cur, hit = slab_clip(ox, oy, oz, dx, dy, dz, lo, hi)
-        if not hit:
-            t_cur, hit = slab_clip(ox, oy, oz, dx, dy, dz, lo_pad, hi_pad)
-            if not hit:
-                continue
         s_own = own[q]
         for a in range(3):
-            x = ol[a] + t_cur * dl[a]
-            v = np.floor((x - lo[a]) / width[a])
-            top = cells[a] - 1
-            v = 0.0 if v < 0.0 else (float(top) if v > top else v)
-            ijk[a] = int(v)
             step[a] = (1 if dl[a] > 0 else 0) - (1 if dl[a] < 0 else 0)
             back[a] = (1 if dl[a] < 0 else 0) + 2 * a
             if dl[a] != 0:
@@ -208,12 +253,12 @@ def walk(q0, q1, o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pad, h
                 qy = np.float32(oy + t_cur * dy - planes[poff[1] + j])
                 qz = np.float32(oz + t_cur * dz - planes[poff[2] + k])
                 for p in range(start, stop):
-                    fx = entry[0, p] - qx
-                    fy = entry[1, p] - qy
-                    fz = entry[2, p] - qz
+                    fx = entry[p, 0] - qx
+                    fy = entry[p, 1] - qy
+                    fz = entry[p, 2] - qz
                     b = fx * d32x + fy * d32y
                     b = b + fz * d32z
-                    disc = b * b + entry[3, p]
+                    disc = b * b + entry[p, 3]
                     disc = disc - fx * fx
                     disc = disc - fy * fy
                     disc = disc - fz * fz
