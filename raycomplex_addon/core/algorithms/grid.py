@@ -584,32 +584,28 @@ class Grid(frame.WorldBox, Accelerator):
 
         o, d = arr(rays.origins, np.float64), arr(rays.directions, np.float64)
         d_k = d + 0.0  # -0.0 -> +0.0, as _intersect's d_all
-        if dt != np.float64:
-            o_k, d_k = o.astype(dt), d_k.astype(dt)
+        c_k, r_k = arr(self.scene.centres, np.float64), arr(self.scene.radii, np.float64)
+        single = np.dtype(dt) == np.float32  # the same kernel takes float32 copies for the exact test
+        if single:
+            o_s, d_s, c_s, r_s = o.astype(dt), d_k.astype(dt), c_k.astype(dt), r_k.astype(dt)
         else:
-            o_k = o
+            o_s = d_s = c_s = np.zeros((1, 3), np.float32)
+            r_s = np.zeros(1, np.float32)
         scale = self.scale
-        world_lim = 2.0 * (float(np.max(np.abs(self.ref))) + scale) if np.dtype(dt) == np.float32 else 0.0
+        world_lim = 2.0 * (float(np.max(np.abs(self.ref))) + scale) if single else 0.0
         mailbox, exact = bool(self.options["mailbox"]), self.options["cell_test"] == "exact"
         resolve = self.ambiguous is not None
         small = np.zeros(1, np.int32)
         far = np.zeros(m, bool)
-        K = self._kernels()
-        ncell = int(np.prod(self.cells))
-        lo_pad, hi_pad = self._lo - self.pad, self._hi + self.pad
-        where = (arr(self.ref, np.float64), frame.FAR * scale, world_lim, self._lo, self._hi, lo_pad, hi_pad,
-                 arr(self.width, np.float64), arr(self.cells, np.int64))
-        # rays walked in the order of the cell they enter (cache locality; any order gives the same answers)
-        key = np.empty(m, np.int64)
-        K.entry_cells(o, d, *where, key)
-        order = K.counting_order(key, ncell) if ncell <= 4 * m else np.argsort(key, kind="stable")
-        K.intersect(
-            order, o, d, o_k, d_k, arr(rays.origin_sphere, np.int64), *where, self._planes, np.array([self._poff(a) for a in range(3)], np.int64),
-            arr(self.offsets, np.int64), arr(self.lists, np.int32), np.ascontiguousarray(self.entry.T), np.float32(-self.margin),
-            arr(self.skips, np.int32) if mailbox else small, arr(self.ambiguous, np.int32) if resolve else small,
-            arr(self.boxes, np.int32) if resolve else np.zeros((6, 1), np.int32), mailbox, exact, resolve,
-            arr(self._c, np.float64), arr(self.scene.radii, np.float64), float(self.pad),
-            arr(self.scene.centres, dt), arr(self.scene.radii, dt), best_t, best_i, tests, steps, far)
+        self._kernels().intersect(
+            o, d, o, d_k, o_s, d_s, arr(rays.origin_sphere, np.int64), arr(self.ref, np.float64), frame.FAR * scale,
+            world_lim, self._lo, self._hi, self._lo - self.pad, self._hi + self.pad, arr(self.width, np.float64),
+            arr(self.cells, np.int64), self._planes, np.array([self._poff(a) for a in range(3)], np.int64),
+            arr(self.offsets, np.int64), arr(self.lists, np.int32), np.ascontiguousarray(self.entry.T),
+            np.float32(-self.margin), arr(self.skips, np.int32) if mailbox else small,
+            arr(self.ambiguous, np.int32) if resolve else small, arr(self.boxes, np.int32) if resolve else np.zeros((6, 1), np.int32),
+            mailbox, exact, resolve, arr(self._c, np.float64), r_k, float(self.pad), c_k, r_k, c_s, r_s, single,
+            best_t, best_i, tests, steps, far)
         if far.any():  # beyond the pad's cover: the brute force, as in _intersect
             ids = np.flatnonzero(far)
             tests[ids] = frame.brute_force(rays.origins, d + 0.0, rays.origin_sphere, self.scene.centres,

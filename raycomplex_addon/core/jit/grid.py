@@ -116,43 +116,12 @@ def enter(q, o, d, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells
 
 
 @njit(parallel=True, cache=True)
-def entry_cells(o, d, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, key):
-    """``key[q]`` = the flat cell ray q enters (the number of cells if it misses or is far): the
-    walk takes rays in this order, so neighbouring rays share cells in cache (answers do not depend
-    on the order)."""
-    m = o.shape[0]
-    ncell = cells[0] * cells[1] * cells[2]
-    for ch in prange((m + CHUNK - 1) // CHUNK):
-        ol = np.empty(3, np.float64)
-        dl = np.empty(3, np.float64)
-        ijk = np.empty(3, np.int64)
-        for q in range(ch * CHUNK, min(m, (ch + 1) * CHUNK)):
-            status, _ = enter(q, o, d, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, ol, dl, ijk)
-            key[q] = (ijk[0] * cells[1] + ijk[1]) * cells[2] + ijk[2] if status == 2 else ncell
-
-
-@njit(cache=True)
-def counting_order(key, nkey):
-    """A stable order of ``key`` (values 0..nkey) by counting sort, O(len + nkey)."""
-    count = np.zeros(nkey + 2, np.int64)
-    for v in key:
-        count[v + 1] += 1
-    for v in range(1, nkey + 2):
-        count[v] += count[v - 1]
-    order = np.empty(key.size, np.int64)
-    for q in range(key.size):
-        v = key[q]
-        order[count[v]] = q
-        count[v] += 1
-    return order
-
-
-@njit(parallel=True, cache=True)
-def intersect(order, o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
+def intersect(o, d, o_k, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
               offsets, lists, entry, neg_margin, skips, ambiguous, boxes, mailbox, exact, resolve,
-              c_loc, r, pad, c_k, r_k, best_t, best_i, tests, steps, far):
-    """First hits, N_I and steps of rays (o, d), taken in ``order``, (m, 3) [float64, world]; ``o_k``/``d_k`` and ``c_k``/``r_k``
-    the rays and spheres in the kernel's dtype (float64 or float32, ``d`` with -0.0 made +0.0), ``own``
+              c_loc, r, pad, c_k, r_k, c_s, r_s, single, best_t, best_i, tests, steps, far):
+    """First hits, N_I and steps of rays (o, d) (m, 3) [float64, world]; ``o_k``/``d_k`` and ``c_k``/``r_k``
+    the rays and spheres for the float64 kernel (``d`` with -0.0 made +0.0), ``o_s``/``d_s``/``c_s``/``r_s``
+    the same in float32 for ``single`` (one compiled signature serves both dtypes), ``own``
     (m,) the sphere each ray leaves (-1: none).  The grid: box ``lo``/``hi`` (and grown by the pad),
     ``width``, ``cells`` per axis, flat ``planes`` (axis a from ``poff[a]``), CSR ``offsets``/``lists``,
     the filter's ``entry`` (entries, 4) float32 (the structure's rows interleaved) and ``neg_margin`` (float32), the mailbox's ``skips`` and
@@ -163,15 +132,15 @@ def intersect(order, o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pa
     m = o.shape[0]
     nchunk = (m + CHUNK - 1) // CHUNK
     for ch in prange(nchunk):
-        walk(ch * CHUNK, min(m, (ch + 1) * CHUNK), order, o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pad,
+        walk(ch * CHUNK, min(m, (ch + 1) * CHUNK), o, d, o_k, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
              hi_pad, width, cells, planes, poff, offsets, lists, entry, neg_margin, skips, ambiguous, boxes, mailbox,
-             exact, resolve, c_loc, r, pad, c_k, r_k, best_t, best_i, tests, steps, far)
+             exact, resolve, c_loc, r, pad, c_k, r_k, c_s, r_s, single, best_t, best_i, tests, steps, far)
 
 
 @njit(cache=True, error_model="numpy")
-def walk(q0, q1, order, o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
+def walk(q0, q1, o, d, o_k, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
          offsets, lists, entry, neg_margin, skips, ambiguous, boxes, mailbox, exact, resolve,
-         c_loc, r, pad, c_k, r_k, best_t, best_i, tests, steps, far):
+         c_loc, r, pad, c_k, r_k, c_s, r_s, single, best_t, best_i, tests, steps, far):
     """Rays q0..q1-1 of :func:`intersect`, one after the other."""
     n1, n2 = cells[1], cells[2]
     hist = np.empty((cells[0] + n1 + n2 + 1, 3), np.int64)  # the cells visited (exact mailbox's walk back)
@@ -182,8 +151,7 @@ def walk(q0, q1, order, o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo
     t_next = np.empty(3, np.float64)
     ol = np.empty(3, np.float64)
     dl = np.empty(3, np.float64)
-    for qq in range(q0, q1):
-        q = order[qq]
+    for q in range(q0, q1):
         status, t_cur = enter(q, o, d, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, ol, dl, ijk)
         if status == 1:
             far[q] = True
@@ -265,7 +233,11 @@ def walk(q0, q1, order, o, d, o_k, d_k, own, ref, far_lim, world_lim, lo, hi, lo
                     if disc >= neg_margin:
                         s = lists[p]
                         if s != s_own:
-                            t = pair_hit(okx, oky, okz, dkx, dky, dkz, c_k[s, 0], c_k[s, 1], c_k[s, 2], r_k[s])
+                            if single:
+                                t = pair_hit(o_s[q, 0], o_s[q, 1], o_s[q, 2], d_s[q, 0], d_s[q, 1], d_s[q, 2],
+                                             c_s[s, 0], c_s[s, 1], c_s[s, 2], r_s[s])
+                            else:
+                                t = pair_hit(okx, oky, okz, dkx, dky, dkz, c_k[s, 0], c_k[s, 1], c_k[s, 2], r_k[s])
                             if closer(t, s, bt, bi):
                                 bt, bi = t, s
             # the exit: the nearest next plane, ties x before y before z
