@@ -1,9 +1,15 @@
-"""Cases of the uniform grid (issue 3): throughput at n = 100,000, scaling in n, the paper's Table 3
-rows, and the worst cases of section 2 against the Poisson scene."""
+"""Cases of the uniform grid (issue 3): throughput at n = 100,000 (the numba backend beside the NumPy
+reference, issue 13), scaling in n, the paper's Table 3 rows, the worst cases of section 2 against the
+Poisson scene, and the kernels' cold compile and warm start (``grid-compile``)."""
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -17,6 +23,8 @@ PAPER_C5 = {20000: (63.9, 1.6), 50000: (37.0, 4.3), 100000: (53.5, 8.2), 200000:
 
 def run(case, scene, rays, **options):
     acc = build("grid", scene, **options)
+    if acc.backend == "numba":
+        acc.intersect(rays[:1])  # compile (or load) the kernels outside the timing: grid-compile times that
     start = time.perf_counter()
     hits = acc.intersect(rays)
     sec = time.perf_counter() - start
@@ -25,7 +33,8 @@ def run(case, scene, rays, **options):
             "origins": rays.model, "rays_per_s": len(rays) / sec, "tests_per_s": float(hits.tests.sum()) / sec,
             "build_s": acc.build_s, "memory_bytes": acc.memory_bytes, "N_I_mean": ni, "N_I_ci95": ci,
             "steps_mean": float(hits.steps.mean()), "hit_rate": float(np.mean(hits.index >= 0)), "query_s": sec,
-            "cells": acc.cells.tolist(), "entries": int(acc.lists.size), "options": dict(acc.options)}
+            "cells": acc.cells.tolist(), "entries": int(acc.lists.size), "options": dict(acc.options),
+            "backend": acc.backend, "note": acc.backend}
 
 
 def throughput(args):
@@ -36,7 +45,67 @@ def throughput(args):
     out = []
     for opts in (dict(), dict(cell_test="weak", mailbox=False), dict(cell_test="weak", mailbox=True),
                  dict(resolution="proportional", k=1.0), dict(resolution="proportional", k=1.0, cell_test="weak")):
-        out.append(run("grid", scene, rays, **opts))
+        pair = [run("grid", scene, rays, backend=b, **opts) for b in ("numpy", "numba")]
+        same = all(x == y for x, y in zip((pair[0][k] for k in ("N_I_mean", "steps_mean", "hit_rate")),
+                                          (pair[1][k] for k in ("N_I_mean", "steps_mean", "hit_rate"))))
+        pair[1]["x_numpy"] = pair[1]["rays_per_s"] / pair[0]["rays_per_s"]
+        pair[1]["note"] = f"numba, {pair[1]['x_numpy']:.2f}x numpy" + ("" if same else ", COUNTERS DIFFER")
+        out.extend(pair)
+    # the limit of issue 13: the compiled naive kernel's tests per second, the same scene and rays
+    naive = build("naive", scene, backend="numba")
+    naive.intersect(rays[:1])
+    k = 100 if args.quick else 2000
+    start = time.perf_counter()
+    h = naive.intersect(rays[:k])
+    sec = time.perf_counter() - start
+    limit = float(h.tests.sum()) / sec
+    out.append({"case": "grid", "algorithm": "naive", "n": scene.n, "c": 5.0, "rays": k, "rays_per_s": k / sec,
+                "tests_per_s": limit, "N_I_mean": float(h.tests.mean()), "build_s": naive.build_s,
+                "memory_bytes": naive.memory_bytes, "backend": "numba", "note": "numba: the tests/s limit"})
+    for rec in out:
+        if rec.get("backend") == "numba" and rec["algorithm"] == "grid":
+            rec["x_naive_tests"] = rec["tests_per_s"] / limit
+            rec["note"] += f", tests/s {rec['x_naive_tests']:.2f}x naive's"
+    return out
+
+
+COMPILE_SCRIPT = """
+import time
+start = time.perf_counter()
+from raycomplex_addon.core import build, poisson_scene, random_rays
+scene = poisson_scene(n=2000, c=5.0, seed=1)
+rays = random_rays(scene, 1000, "volume", seed=1)
+ready = time.perf_counter()
+print(ready - start)
+for dtype in ("float64", "float32"):
+    acc = build("grid", scene, backend="numba", dtype=dtype)
+    cpu, wall = time.process_time(), time.perf_counter()
+    acc.intersect(rays)
+    first = (time.process_time() - cpu, time.perf_counter() - wall)
+    cpu, wall = time.process_time(), time.perf_counter()
+    acc.intersect(rays)
+    print(first[0] - (time.process_time() - cpu), first[1] - (time.perf_counter() - wall))
+"""
+
+
+def compile_times(args):
+    """Cold compile (an empty NUMBA_CACHE_DIR) and warm start (the same directory again) of the grid's
+    kernels, float64 then float32: the first call's seconds less the second's, CPU and wall (a loaded
+    machine stretches the wall time; the CPU time is the compile work), in fresh processes."""
+    root = Path(__file__).resolve().parents[2]
+    out = []
+    with tempfile.TemporaryDirectory(prefix="raycomplex-numba-") as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache,
+               "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+        for phase in ("cold", "warm"):
+            proc = subprocess.run([sys.executable, "-c", COMPILE_SCRIPT], capture_output=True, text=True, env=env, timeout=1200)
+            if proc.returncode != 0:
+                raise RuntimeError(f"grid-compile: {phase} run failed: {proc.stderr.strip().splitlines()[-1:]}")
+            lines = [[float(x) for x in line.split()] for line in proc.stdout.split("\n") if line.strip()]
+            for dtype, (cpu, wall) in zip(("float64", "float32"), lines[1:]):
+                out.append({"case": "grid-compile", "algorithm": "grid", "n": 2000, "rays": 1000, "phase": phase,
+                            "dtype": dtype, "compile_cpu_s": cpu, "compile_wall_s": wall, "import_s": lines[0][0],
+                            "note": f"{phase} {dtype}: {cpu:.2f} CPU-s, {wall:.2f} s wall (first call less second)"})
     return out
 
 
@@ -109,4 +178,4 @@ def worst(args):
     return out
 
 
-CASES = {"grid": throughput, "grid-scaling": scaling, "grid-paper": paper, "grid-worst": worst}
+CASES = {"grid": throughput, "grid-scaling": scaling, "grid-paper": paper, "grid-worst": worst, "grid-compile": compile_times}
