@@ -1,0 +1,322 @@
+"""Algorithms on the unbounded Poisson scene (:mod:`..model.unbounded`): no walls, so no finite-scene effect.
+
+``naive``        the brute force within the horizon: a ray walks its path in steps of one field cell and
+                 tests every sphere of the cells within r of the step (every sphere hitting before the
+                 step's end is among them), until its best hit lies within the walked part or the horizon
+                 is reached (a miss, counted).  N_I: the spheres it tested (a finite brute force cannot
+                 test "all" of an infinite scene; the reference is for answers, not for N_I).
+``provocative``  section 5.1, each ray from its own eye (the theory's expectation over field and direction;
+                 eyes far apart, so rays are independent).  The first hit t* comes from ``naive``; N_I is
+                 the count of :mod:`..algorithms.provocative` exactly: the spheres j with
+                 |c_j - eye| - r <= t* (and every sphere not farther than the hit's own centre), counted in
+                 shells around the eye: field cells wholly inside by their drawn counts, cells on the
+                 shell's surface by their centres.  A miss tests every sphere within the horizon.
+``grid``         the uniform grid (FTK86 3DDDA, Amanatides and Woo 1987) on the infinite lattice of cells
+                 of width a (cells [i a, (i + 1) a)), each cell's list (criterion ``exact`` or ``weak``,
+                 :mod:`..algorithms.grid`) built on its first visit from the field's cached blocks; a ray
+                 stops in the cell holding its best hit (t_best <= t_exit); N_I counts every listed sphere
+                 of each visited cell (each once per ray with ``mailbox``), steps the cells visited.
+``octree`` and the finite structures  ``voronoi``, ``ray_coherence``, ``ray_classification``: refused
+                 (:data:`REFUSED`), they need a finite scene.
+
+Invariants: every hit is :func:`..geometry.kernel.pair_hits` on the field's own centres, folded by
+:func:`..geometry.kernel.nearest` (smallest t, then lowest sphere id), so every algorithm here returns the
+brute force's sphere and t bits; the field is the same for all of them.  Lengths in the scene's unit.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..geometry.kernel import nearest, pair_hits
+from ..model.rays import Rays
+from ..model.unbounded import BlockCache, PoissonField, philox4x64, _u64, _uniform, _KEY_COUNT
+from .stats import mean_ci
+
+ALGORITHMS = ("naive", "provocative", "grid")
+REFUSED = {
+    "voronoi": "the Voronoi diagram needs a finite scene (its cells are built from every site at once)",
+    "ray_coherence": "ray coherence needs a finite scene (a direction cube per object over all objects)",
+    "ray_classification": "ray classification needs a finite scene (its root hypercubes hold every object)",
+    "octree": "the octree needs a finite scene (its root cell bounds every sphere); use the grid",
+}
+GRID_CELL = 1.5  # default grid cell width in units of rho^(-1/3) (the middle of the paper's [1, 2))
+CHUNK = 1 << 20  # field cells (or centres) handled at once by a shell count
+
+
+class UnboundedError(ValueError):
+    """A request the unbounded scene cannot answer (one line, naming the algorithm)."""
+
+
+def check_algorithm(name: str) -> None:
+    if name in REFUSED:
+        raise UnboundedError(f"{name} cannot run on an unbounded scene: {REFUSED[name]} (extent = 'finite')")
+    if name not in ALGORITHMS:
+        raise UnboundedError(f"unknown algorithm {name!r} for an unbounded scene; it runs {', '.join(ALGORITHMS)}")
+
+
+# -- the brute force within the horizon ---------------------------------------------------------------
+def first_hits(field: PoissonField, cache: BlockCache, rays: Rays):
+    """(t, sphere id, spheres tested, horizon miss) per ray; t = inf and id -1 for a miss (module doc)."""
+    o, d = rays.origins, rays.directions
+    m, b, r, H = len(rays), field.cell, field.r, field.horizon
+    best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+    tested = np.zeros(m, np.int64)
+    K = int(math.ceil((b + 2 * r) / b)) + 1  # field cells per axis the grown box of one step can touch
+    offs = np.stack(np.meshgrid(*[np.arange(K)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    active, t0 = np.arange(m), np.zeros(m)
+    while active.size:
+        t1 = np.minimum(t0[active] + b, H)
+        p0 = o[active] + t0[active, None] * d[active]
+        p1 = o[active] + t1[:, None] * d[active]
+        clo = np.floor((np.minimum(p0, p1) - r) / b).astype(np.int64)
+        chi = np.floor((np.maximum(p0, p1) + r) / b).astype(np.int64)
+        cells = clo[:, None, :] + offs[None]
+        ok = np.all(cells <= chi[:, None, :], axis=2)
+        ray_of = np.broadcast_to(active[:, None], ok.shape)[ok]
+        centres, ids, owner = cache.spheres(cells[ok])
+        ray = ray_of[owner]
+        t = pair_hits(o[ray], d[ray], centres, np.full(ray.size, r))
+        tested += np.bincount(ray, minlength=m)
+        nearest(ray, t, ids, best_t, best_i)
+        t0[active] = t1
+        active = active[(best_t[active] > t1) & (t1 < H)]
+    miss = best_t > H
+    best_t[miss], best_i[miss] = np.inf, -1
+    return best_t, best_i, tested, miss
+
+
+# -- provocative: shells around the eye ---------------------------------------------------------------
+def _run_counts(field: PoissonField, ix, iy, zlo, zhi) -> np.ndarray:
+    """Centres in the z-runs of cells (ix, iy, zlo..zhi) (empty when zlo > zhi): four cells per counter."""
+    q0, q1 = zlo >> 2, zhi >> 2
+    nq = np.where(zhi >= zlo, q1 - q0 + 1, 0)
+    run = np.repeat(np.arange(ix.size), nq)
+    q = q0[run] + np.arange(run.size) - (np.cumsum(nq) - nq)[run]
+    w = philox4x64(_u64(ix[run]), _u64(iy[run]), _u64(q), np.zeros(run.size, np.uint64), field.seed, _KEY_COUNT)
+    total = np.zeros(ix.size, np.int64)
+    for lane in range(4):
+        z = 4 * q + lane
+        n = np.searchsorted(field._cdf, _uniform(w[lane]), side="right")
+        keep = (z >= zlo[run]) & (z <= zhi[run])
+        total += np.bincount(run[keep], weights=n[keep], minlength=ix.size).astype(np.int64)
+    return total
+
+
+def shell_counts(field: PoissonField, eyes: np.ndarray, t_star: np.ndarray, d_hit: np.ndarray) -> np.ndarray:
+    """Per ray: #{j : |c_j - eye| - r <= t*  or  |c_j - eye| <= d_hit} over the whole field (module doc),
+    |c - eye| computed as :mod:`..algorithms.provocative` computes it."""
+    b, r = field.cell, field.r
+    T = np.maximum(t_star + r, d_hit)
+    pad = 1e-9 * (np.max(np.abs(eyes), axis=1) + T + b)
+    Tin, Tout = T - pad, T + pad
+    m = eyes.shape[0]
+    out = np.zeros(m, np.int64)
+    lo = np.floor((eyes[:, :2] - Tout[:, None]) / b).astype(np.int64)
+    hi = np.floor((eyes[:, :2] + Tout[:, None]) / b).astype(np.int64)
+    ncol = np.prod(hi - lo + 1, axis=1)
+    # columns in chunks of rays so that the (ray, column) arrays stay small
+    bounds = np.searchsorted(np.cumsum(ncol), np.arange(0, int(ncol.sum()) + CHUNK, CHUNK), side="right")
+    starts = np.unique(np.concatenate([[0], np.minimum(bounds, m), [m]]))
+    for a, z in zip(starts[:-1], starts[1:]):
+        rows = np.arange(a, z)
+        if rows.size:
+            _shell_rows(field, eyes, t_star, d_hit, Tin, Tout, lo, hi, ncol, rows, out)
+    return out
+
+
+def _shell_rows(field, eyes, t_star, d_hit, Tin, Tout, lo, hi, ncol, rows, out) -> None:
+    b, r = field.cell, field.r
+    nc = ncol[rows]
+    ray = np.repeat(rows, nc)
+    k = np.arange(ray.size) - (np.cumsum(nc) - nc)[np.searchsorted(rows, ray)]
+    ny = (hi[ray, 1] - lo[ray, 1] + 1)
+    ix, iy = lo[ray, 0] + k // ny, lo[ray, 1] + k % ny
+    e = eyes[ray]
+    gx0, gx1 = ix * b - e[:, 0], (ix + 1) * b - e[:, 0]
+    gy0, gy1 = iy * b - e[:, 1], (iy + 1) * b - e[:, 1]
+    dmin = np.maximum(0, np.maximum(gx0, -gx1)) ** 2 + np.maximum(0, np.maximum(gy0, -gy1)) ** 2
+    dmax = np.maximum(gx0 * gx0, gx1 * gx1) + np.maximum(gy0 * gy0, gy1 * gy1)
+    touch = dmin <= Tout[ray] ** 2
+    ray, ix, iy, e, dmin, dmax = ray[touch], ix[touch], iy[touch], e[touch], dmin[touch], dmax[touch]
+    h = np.sqrt(Tout[ray] ** 2 - dmin)
+    zlo, zhi = np.floor((e[:, 2] - h) / b).astype(np.int64), np.floor((e[:, 2] + h) / b).astype(np.int64)
+    hin = np.sqrt(np.maximum(Tin[ray] ** 2 - dmax, 0.0))
+    inside = Tin[ray] ** 2 > dmax
+    ilo = np.where(inside, np.ceil((e[:, 2] - hin) / b), 0).astype(np.int64)
+    ihi = np.where(inside, np.floor((e[:, 2] + hin) / b) - 1, -1).astype(np.int64)
+    ihi = np.where(ilo <= ihi, ihi, ilo - 1)  # empty runs: ilo > ihi
+    # cells wholly inside the shell: their counts
+    for s in range(0, ix.size, CHUNK // 8):
+        sl = slice(s, s + CHUNK // 8)
+        out += np.bincount(ray[sl], weights=_run_counts(field, ix[sl], iy[sl], ilo[sl], ihi[sl]),
+                           minlength=out.size).astype(np.int64)
+    # cells on the shell's surface: their centres (the touching run less the inside run)
+    empty = ilo > ihi
+    nb = np.where(empty, zhi - zlo + 1, (ilo - zlo) + (zhi - ihi))
+    col = np.repeat(np.arange(ix.size), nb)
+    j = np.arange(col.size) - (np.cumsum(nb) - nb)[col]
+    below = np.where(empty, zhi - zlo + 1, ilo - zlo)[col]
+    iz = np.where(j < below, zlo[col] + j, ihi[col] + 1 + (j - below))
+    for s in range(0, col.size, CHUNK // 16):
+        c = col[s:s + CHUNK // 16]
+        cells = np.stack([ix[c], iy[c], iz[s:s + CHUNK // 16]], axis=1)
+        centres, _, owner = field.spheres(cells, with_ids=False)
+        rr = ray[c][owner]
+        dist = np.sqrt(np.sum((centres - eyes[rr]) ** 2, axis=1))  # as the finite algorithm's build
+        near = (dist - r <= t_star[rr]) | (dist <= d_hit[rr])
+        out += np.bincount(rr[near], minlength=out.size)
+
+
+def provocative(field: PoissonField, cache: BlockCache, rays: Rays):
+    """(t, id, N_I, miss) of the provocative algorithm, each ray from its own origin as its eye."""
+    t, i, _, miss = first_hits(field, cache, rays)
+    t_star = np.where(miss, field.horizon, t)
+    d_hit = np.zeros(len(rays))
+    hit = ~miss
+    if hit.any():
+        centres, ids = _centres_of(field, i[hit])
+        d_hit[hit] = np.sqrt(np.sum((centres - rays.origins[hit]) ** 2, axis=1))
+    return t, i, shell_counts(field, rays.origins, t_star, d_hit), miss
+
+
+def _centres_of(field: PoissonField, ids: np.ndarray):
+    """The centres of spheres by id (their cells re-drawn)."""
+    from ..model.unbounded import COORD_BITS, COORD_LIMIT, RANK_BITS
+
+    mask = (1 << COORD_BITS) - 1
+    rank = ids & ((1 << RANK_BITS) - 1)
+    u = ids >> RANK_BITS
+    cells = np.stack([(u >> (2 * COORD_BITS)) & mask, (u >> COORD_BITS) & mask, u & mask], axis=1) - COORD_LIMIT
+    centres, got, owner = field.spheres(cells)
+    first = np.cumsum(np.bincount(owner, minlength=cells.shape[0])) - np.bincount(owner, minlength=cells.shape[0])
+    return centres[first + rank], got[first + rank]
+
+
+# -- the grid on the infinite lattice ------------------------------------------------------------------
+def grid_width(field: PoissonField, cell: float = GRID_CELL) -> float:
+    """Grid cell width a = cell rho^(-1/3) [unit]."""
+    return float(cell) * field.rho ** (-1.0 / 3.0)
+
+
+def _grid_lists(field, cache, gcells, a, cell_test):
+    """CSR lists (offsets (G + 1,), ids, centres) of the grid cells ``gcells`` (G, 3), in id order."""
+    b, r = field.cell, field.r
+    pad = r + 2.0**-30 * (float(np.max(np.abs(gcells), initial=0)) * a + a + r)  # as the finite grid's list pad
+    lo, hi = gcells * a - pad, (gcells + 1) * a + pad
+    clo, chi = np.floor(lo / b).astype(np.int64), np.floor(hi / b).astype(np.int64)
+    K = int(math.ceil((a + 2 * pad) / b)) + 1
+    offs = np.stack(np.meshgrid(*[np.arange(K)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    cells = clo[:, None, :] + offs[None]
+    ok = np.all(cells <= chi[:, None, :], axis=2)
+    g_of = np.broadcast_to(np.arange(gcells.shape[0])[:, None], ok.shape)[ok]
+    centres, ids, owner = cache.spheres(cells[ok])
+    g = g_of[owner]
+    blo, bhi = gcells[g] * a, (gcells[g] + 1) * a
+    if cell_test == "weak":
+        keep = np.all((centres >= blo - pad) & (centres <= bhi + pad), axis=1)
+    else:
+        gap = np.maximum(0.0, np.maximum(blo - centres, centres - bhi))
+        keep = np.sum(gap * gap, axis=1) <= pad * pad
+    g, ids, centres = g[keep], ids[keep], centres[keep]
+    order = np.lexsort((ids, g))
+    g, ids, centres = g[order], ids[order], centres[order]
+    offsets = np.concatenate([[0], np.cumsum(np.bincount(g, minlength=gcells.shape[0]))])
+    return offsets, ids, centres
+
+
+def grid(field: PoissonField, cache: BlockCache, rays: Rays, *, a: float, cell_test: str = "exact",
+         mailbox: bool = True):
+    """(t, id, N_I, steps, miss) of the uniform grid of cell width ``a`` (module doc)."""
+    if cell_test not in ("exact", "weak"):
+        raise ValueError(f"cell_test must be exact or weak, got cell_test={cell_test!r}")
+    o, d = rays.origins, rays.directions + 0.0
+    m, r, H = len(rays), field.r, field.horizon
+    best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
+    steps, total = np.zeros(m, np.int64), np.zeros(m, np.int64)
+    cell = np.floor(o / a).astype(np.int64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        step = np.where(d > 0, 1, np.where(d < 0, -1, 0)).astype(np.int64)
+        t_max = np.where(d > 0, ((cell + 1) * a - o) / d, np.where(d < 0, (cell * a - o) / d, np.inf))
+        t_delta = np.where(d != 0, a / np.abs(d), np.inf)
+    seen_r, seen_i = [], []
+    active = np.arange(m)
+    while active.size:
+        gc, inv = np.unique(cell[active], axis=0, return_inverse=True)
+        offsets, ids, centres = _grid_lists(field, cache, gc, a, cell_test)
+        inv = inv.ravel()
+        n = (offsets[1:] - offsets[:-1])[inv]
+        ray = np.repeat(active, n)
+        k = offsets[inv][np.repeat(np.arange(active.size), n)] + np.arange(ray.size) - np.repeat(np.cumsum(n) - n, n)
+        t = pair_hits(o[ray], d[ray], centres[k], np.full(ray.size, r))
+        nearest(ray, t, ids[k], best_t, best_i)
+        steps[active] += 1
+        total[active] += n
+        if mailbox:
+            seen_r.append(ray)
+            seen_i.append(ids[k])
+        t_exit = np.min(t_max[active], axis=1)
+        go = (best_t[active] > t_exit) & (t_exit < H)
+        active = active[go]
+        axis = np.argmin(t_max[active], axis=1)
+        cell[active, axis] += step[active, axis]
+        t_max[active, axis] += t_delta[active, axis]
+    if mailbox:
+        pairs = np.stack([np.concatenate(seen_r), np.concatenate(seen_i)], axis=1) if seen_r else np.zeros((0, 2), np.int64)
+        total = np.bincount(np.unique(pairs, axis=0)[:, 0], minlength=m).astype(np.int64)
+    miss = best_t > H
+    best_t[miss], best_i[miss] = np.inf, -1
+    return best_t, best_i, total, steps, miss
+
+
+# -- the measurement -----------------------------------------------------------------------------------
+def measure_unbounded(algorithm: str, field: PoissonField, rays: Rays, *, cache_block: int = 2,
+                      cache_bytes: int = 64 << 20, options: dict | None = None, batch: int = 4096) -> dict:
+    """Shoot ``rays`` at the field with ``algorithm``: the record of :func:`.loop.measure` plus the
+    horizon's misses (``horizon_misses``), the cache's peak bytes and the theory's value where one exists."""
+    check_algorithm(algorithm)
+    opts = dict(options or {})
+    cache = BlockCache(field, block=cache_block, max_bytes=cache_bytes)
+    tests, steps, miss, idx, tt = [], [], [], [], []
+    start = time.perf_counter()
+    for s in range(0, len(rays), batch):
+        part = rays[s:s + batch]
+        if algorithm == "naive":
+            t, i, n, ms = first_hits(field, cache, part)
+            st = np.zeros_like(n)
+        elif algorithm == "provocative":
+            t, i, n, ms = provocative(field, cache, part)
+            st = np.zeros_like(n)
+        else:
+            t, i, n, st, ms = grid(field, cache, part, a=float(opts.get("a", grid_width(field, opts.get("cell", GRID_CELL)))),
+                                   cell_test=opts.get("cell_test", "exact"), mailbox=bool(opts.get("mailbox", True)))
+        tests.append(n), steps.append(st), miss.append(ms), idx.append(i), tt.append(t)
+    query_s = time.perf_counter() - start
+    n, st, ms = np.concatenate(tests), np.concatenate(steps), np.concatenate(miss)
+    mean, hw = mean_ci(n)
+    return {"algorithm": algorithm, "extent": "unbounded", "options": opts, "origins": rays.model, "c": field.c,
+            "rho": field.rho, "r": field.r, "seed": field.seed, "horizon": field.horizon, "rays": int(n.size),
+            "N_I_mean": mean, "N_I_ci95": hw, "steps_mean": float(st.mean()) if st.size else math.nan,
+            "hit_rate": float(1.0 - ms.mean()) if ms.size else math.nan, "horizon_misses": int(ms.sum()),
+            "cache_peak_bytes": int(cache.peak_bytes), "cache_blocks_drawn": int(cache.drawn),
+            "query_s": query_s, "rays_per_s": n.size / query_s if query_s > 0 else math.inf,
+            "_t": np.concatenate(tt), "_index": np.concatenate(idx), "_tests": n}
+
+
+def theory(algorithm: str, field: PoissonField, origins: str, options: dict | None = None) -> float | None:
+    """The Poisson-model E[N_I] this run should meet: eq. 11 exactly (provocative, eye in free space) or
+    :func:`..theory.grid.grid_expected_tests` (grid); None otherwise."""
+    opts = dict(options or {})
+    if algorithm == "provocative" and origins == "unbounded-outside":
+        from ..theory.provocative import provocative_expected_tests
+
+        return provocative_expected_tests(field.rho, field.r)
+    if algorithm == "grid" and origins in ("unbounded-outside", "unbounded-volume"):
+        from ..theory.grid import grid_expected_tests
+
+        a = float(opts.get("a", grid_width(field, opts.get("cell", GRID_CELL))))
+        return grid_expected_tests(field.rho, field.r, a, opts.get("cell_test", "exact"), bool(opts.get("mailbox", True)),
+                                   origins.split("-")[1])["N_I"]
+    return None
