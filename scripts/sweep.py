@@ -64,7 +64,8 @@ def measure_parser(algorithm: str | None) -> Parser:
     # --occupancy is the spelling that works under Blender too: Cycles parses the arguments after --
     # with abbreviations and takes --c for its own --cycles-* options
     p.add_argument("--c", "--occupancy", dest="c", type=float, required=True, help="occupancy [%%], in (0, 100)")
-    p.add_argument("--n", type=COUNT, required=True, help="number of spheres (expected number for --count poisson)")
+    p.add_argument("--n", type=COUNT, default=None,
+                   help="number of spheres (expected number for --count poisson); not used with --extent unbounded")
     p.add_argument("--rays", type=COUNT, required=True, help="rays (with --target-ci: the most rays)")
     p.add_argument("--target-ci", type=float, default=None,
                    help="stop at this relative 95 %% half-width of N_I, in (0, 1); the record says the rays it took")
@@ -79,6 +80,13 @@ def measure_parser(algorithm: str | None) -> Parser:
     p.add_argument("--free-eye", action="store_true",
                    help="condition the scene on the eye lying in free space (remove spheres containing it)")
     p.add_argument("--format", choices=("table", "json"), default="table")
+    u = p.add_argument_group("unbounded scene (--extent unbounded: no walls, no finite-scene effect)")
+    u.add_argument("--extent", choices=("finite", "unbounded"), default="finite",
+                   help="finite: n spheres in a cube; unbounded: the Poisson field generated where rays go")
+    u.add_argument("--horizon", type=POSITIVE, default=None,
+                   help="unbounded: how far a ray looks before it is a miss [unit] (default 40 mean free paths)")
+    u.add_argument("--width", type=POSITIVE, default=None,
+                   help="unbounded grid: cell width in units of rho^(-1/3) (default 1.5)")
     if algorithm in ALGORITHMS:
         group = p.add_argument_group(f"{algorithm} options")
         for key, opt in ALGORITHMS[algorithm].all_options().items():
@@ -103,6 +111,10 @@ def cmd_measure(argv: list[str]) -> int:
     options = {k[4:]: v for k, v in vars(args).items() if k.startswith("opt_")}
     if args.proportions is not None and args.radii is None:
         fail(f"proportions need radii, got proportions={args.proportions!r} without radii")
+    if args.extent == "unbounded":
+        return _measure_unbounded(args, options)
+    if args.n is None:
+        fail("sweep.py measure: the following arguments are required: --n (for --extent finite)")
     try:
         spec = SceneSpec(kind="poisson", c=args.c, n=args.n, seed=args.seed, count=args.count,
                          radii=tuple(args.radii) if args.radii is not None else (args.radius,),
@@ -113,6 +125,46 @@ def cmd_measure(argv: list[str]) -> int:
                       eye=args.eye, target_ci=args.target_ci, **options)
         rec["free_eye"] = spec.free_eye
     except (ValueError, ImportError) as exc:
+        fail(str(exc))
+    if args.format == "json":
+        print(to_json(rec))
+    else:
+        width = max(len(k) for k in rec)
+        for key, value in rec.items():
+            print(f"{key.ljust(width)}  {value:.6g}" if isinstance(value, float) else f"{key.ljust(width)}  {value}")
+    return 0
+
+
+def _measure_unbounded(args, options: dict) -> int:
+    """``measure --extent unbounded``: the record, the theory's value where one exists, the horizon's misses."""
+    from raycomplex_addon.core.measure.unbounded import GRID_CELL, UnboundedError, check_algorithm, measure_unbounded, theory
+    from raycomplex_addon.core.model.spec import make_field
+    from raycomplex_addon.core.model.unbounded import unbounded_rays
+
+    for flag, value in (("--n", args.n), ("--target-ci", args.target_ci), ("--radii", args.radii), ("--eye", args.eye)):
+        if value is not None:
+            fail(f"{flag} is not used with --extent unbounded (no cube; each ray has its own eye), got {flag} {value}")
+    if args.count != "fixed" or args.free_eye:
+        fail("--count and --free-eye are not used with --extent unbounded (origins 'outside' are in free space)")
+    try:
+        check_algorithm(args.algorithm)
+        spec = SceneSpec(kind="poisson", c=args.c, extent="unbounded", horizon=args.horizon, seed=args.seed,
+                         radii=(args.radius,))
+        field = make_field(spec)
+        origins = args.origins or "outside"
+        rays = unbounded_rays(field, args.rays, origins=origins, seed=args.seed)
+        opts = {}
+        if args.algorithm == "grid":
+            opts = {"cell_test": options.get("cell_test", "exact"), "mailbox": options.get("mailbox", True),
+                    "cell": GRID_CELL if args.width is None else args.width}
+        elif args.width is not None:
+            fail(f"--width is the unbounded grid's cell width, not used by {args.algorithm}")
+        rec = {k: v for k, v in measure_unbounded(args.algorithm, field, rays, options=opts).items() if not k.startswith("_")}
+        rec["theory"] = theory(args.algorithm, field, rays.model, opts)
+        if rec["theory"] is not None:  # the theory has no horizon: with misses the comparison is off
+            rec["theory_in_ci95"] = (bool(abs(rec["N_I_mean"] - rec["theory"]) <= rec["N_I_ci95"])
+                                     if rec["horizon_misses"] == 0 else None)
+    except (UnboundedError, ValueError) as exc:
         fail(str(exc))
     if args.format == "json":
         print(to_json(rec))

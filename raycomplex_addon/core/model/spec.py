@@ -26,7 +26,7 @@ from .worst_case_scenes import WORST_CASES, worst_case_scene
 
 KINDS = ("poisson", "worst", "user")
 COUNTS = ("fixed", "poisson")
-EXTENTS = ("finite",)  # "unbounded" (a lazily generated Poisson scene) is the planned second one
+EXTENTS = ("finite", "unbounded")  # unbounded: the lazily generated Poisson field of model/unbounded.py
 EMBEDDED_CLUSTER_C = 5.0  # [%] occupancy of the embedded cluster's Poisson scene when none is given
 ORIGIN = (0.0, 0.0, 0.0)
 # fields always in the dict and key (today's sweep cells); the others only when not at their default
@@ -75,6 +75,7 @@ class SceneSpec:
     proportions: tuple[float, ...] | None = None
     count: str = "fixed"
     extent: str = "finite"
+    horizon: float | None = None  # unbounded: how far a ray looks [unit] (default: HORIZON_PATHS mean free paths)
     seed: int = 0
     free_eye: bool = False
     eye: tuple[float, float, float] | None = None
@@ -104,8 +105,8 @@ class SceneSpec:
         if self.count not in COUNTS:
             raise SceneSpecError("count", f"count must be 'fixed' or 'poisson', got count={self.count!r}")
         if self.extent not in EXTENTS:
-            raise SceneSpecError("extent", f"extent must be 'finite' (an unbounded, lazily generated Poisson scene "
-                                           f"is not supported yet), got extent={self.extent!r}")
+            raise SceneSpecError("extent", f"extent must be one of {', '.join(EXTENTS)}, got extent={self.extent!r}")
+        self._check_extent(put)
         put("seed", _check(lambda: (check_seed(self.seed), int(self.seed))[1], "seed"))
         if not isinstance(self.free_eye, (bool, np.bool_)):
             raise SceneSpecError("free_eye", f"free_eye must be true or false, got free_eye={self.free_eye!r}")
@@ -115,6 +116,27 @@ class SceneSpec:
             put("eye", tuple(x.item() if isinstance(x, np.generic) else x for x in self.eye))
         put("origin", tuple(float(x) for x in _check(lambda: as_finite_array(self.origin, "origin", shape=(3,)), "origin")))
         self._check_kind(put)
+
+    def _check_extent(self, put) -> None:
+        """An unbounded scene: the Poisson kind with one radius, no n, no count, no cube; a horizon > 0."""
+        if self.extent == "finite":
+            if self.horizon is not None:
+                raise SceneSpecError("horizon", f"horizon belongs to extent 'unbounded', got horizon={self.horizon!r}")
+            return
+        if self.kind != "poisson":
+            raise SceneSpecError("extent", f"extent 'unbounded' is a Poisson scene, got kind={self.kind!r}")
+        for name, default in (("n", 0), ("count", "fixed"), ("proportions", None), ("free_eye", False), ("eye", None),
+                              ("origin", ORIGIN)):
+            if getattr(self, name) != default:
+                raise SceneSpecError(name, f"{name} is not used by an unbounded scene (no cube, no count; rays choose "
+                                           f"their eyes), got {name}={getattr(self, name)!r}")
+        if len(self.radii) != 1:
+            raise SceneSpecError("radii", f"an unbounded scene has one radius, got radii={list(self.radii)!r}")
+        if self.horizon is not None:
+            h = self.horizon
+            if isinstance(h, bool) or not isinstance(h, (int, float, np.integer, np.floating)) or not math.isfinite(h) or h <= 0:
+                raise SceneSpecError("horizon", f"horizon must be a finite number > 0 (a length), got horizon={h!r}")
+            put("horizon", h.item() if isinstance(h, np.generic) else h)
 
     def _n(self) -> int:
         n, low = self.n, 1 if self.kind == "worst" else 0
@@ -200,9 +222,23 @@ class SceneSpec:
         return canonical(self.to_dict())
 
 
+def make_field(spec: SceneSpec):
+    """The :class:`~.unbounded.PoissonField` of an unbounded spec (the road make_scene is for finite ones)."""
+    from .scene import rho_from_c
+    from .unbounded import PoissonField
+
+    if spec.extent != "unbounded":
+        raise ValueError(f"make_field needs extent 'unbounded', got extent={spec.extent!r} (use make_scene)")
+    rho = spec.rho if spec.rho is not None else rho_from_c(spec.c, spec.radii[0])
+    return PoissonField(rho, spec.radii[0], spec.seed, spec.horizon)
+
+
 def make_scene(spec: SceneSpec) -> Scene:
     """The scene of ``spec``: the only road from a spec to a :class:`Scene` (free-eye conditioning
     included).  A user spec needs its spheres (``spec.spheres``)."""
+    if spec.extent == "unbounded":
+        raise ValueError("an unbounded scene has no finite list of spheres: use make_field (model/unbounded.py), "
+                         "or extent = 'finite'")
     if spec.kind == "poisson":
         scene = poisson_scene(n=spec.n, c=spec.c, rho=spec.rho, radii=spec.radii, proportions=spec.proportions,
                               count=spec.count, seed=spec.seed, origin=spec.origin)
@@ -259,4 +295,4 @@ def _proportions(proportions, k: int) -> tuple[float, ...]:
     return tuple(float(x) for x in p)
 
 
-__all__ = ["SceneSpec", "SceneSpecError", "make_scene", "canonical", "sphere_digest", "KINDS", "COUNTS", "EXTENTS"]
+__all__ = ["SceneSpec", "SceneSpecError", "make_scene", "make_field", "canonical", "sphere_digest", "KINDS", "COUNTS", "EXTENTS"]
