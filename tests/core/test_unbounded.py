@@ -193,3 +193,16 @@ def test_cli_measures_unbounded_and_refuses_in_one_line():
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "needs a finite scene" in p.stderr
     p = _cli("--algorithm", "naive", "--c", "50", "--rays", "5", "--extent", "unbounded", "--n", "100")
     assert p.returncode == 2 and "--n is not used with --extent unbounded" in p.stderr
+
+
+def test_records_name_the_effects_they_had_on():
+    from raycomplex_addon.core.measure.effects import EFFECTS, effects_on
+
+    f = PoissonField.from_c(50.0)
+    rays = unbounded_rays(f, 50, origins="volume", seed=1)
+    assert ub.measure_unbounded("grid", f, rays, options={"cell_test": "weak", "mailbox": False})["effects"] == \
+        ["cell_criterion", "mailbox", "origin_model"]
+    assert ub.measure_unbounded("grid", f, unbounded_rays(f, 50, seed=1))["effects"] == []
+    finite = {"algorithm": "grid", "origins": "volume", "options": {"resolution": "pow2", "dtype": "float32"}}
+    assert effects_on(finite) == ["finite_scene", "resolution_rule", "float32", "origin_model"]
+    assert set(effects_on(finite)) <= set(EFFECTS)

@@ -296,13 +296,17 @@ def measure_unbounded(algorithm: str, field: PoissonField, rays: Rays, *, cache_
     query_s = time.perf_counter() - start
     n, st, ms = np.concatenate(tests), np.concatenate(steps), np.concatenate(miss)
     mean, hw = mean_ci(n)
-    return {"algorithm": algorithm, "extent": "unbounded", "options": opts, "origins": rays.model, "c": field.c,
+    from .effects import effects_on
+
+    rec = {"algorithm": algorithm, "extent": "unbounded", "options": opts, "origins": rays.model, "c": field.c,
             "rho": field.rho, "r": field.r, "seed": field.seed, "horizon": field.horizon, "rays": int(n.size),
             "N_I_mean": mean, "N_I_ci95": hw, "steps_mean": float(st.mean()) if st.size else math.nan,
             "hit_rate": float(1.0 - ms.mean()) if ms.size else math.nan, "horizon_misses": int(ms.sum()),
             "cache_peak_bytes": int(cache.peak_bytes), "cache_blocks_drawn": int(cache.drawn),
             "query_s": query_s, "rays_per_s": n.size / query_s if query_s > 0 else math.inf,
             "_t": np.concatenate(tt), "_index": np.concatenate(idx), "_tests": n}
+    rec["effects"] = effects_on(rec)
+    return rec
 
 
 def theory(algorithm: str, field: PoissonField, origins: str, options: dict | None = None) -> float | None:
