@@ -324,3 +324,37 @@ def theory(algorithm: str, field: PoissonField, origins: str, options: dict | No
         return grid_expected_tests(field.rho, field.r, a, opts.get("cell_test", "exact"), bool(opts.get("mailbox", True)),
                                    origins.split("-")[1])["N_I"]
     return None
+
+
+# -- the paper report's column -------------------------------------------------------------------------
+def paper_column(rows: list[dict], *, rays: int = 20000, seed: int = 1) -> dict:
+    """Sets ``unbounded_N_I`` and ``unbounded_ci95`` on each row (a finite measure record) whose algorithm
+    runs unbounded: the same algorithm, cell criterion, mailbox and origin model (volume or outside; an
+    eye becomes a free eye per ray) at the row's c on the unbounded scene
+    (grid: width :data:`GRID_CELL` rho^(-1/3), so also without the resolution rule), ``rays`` rays from
+    free space (provocative: a tenth of them below c = 2 %, whose rays cost 10^4 to 10^5 field cells each).
+    One measurement per (algorithm, c, options), shared by the rows; returns them by that key."""
+    from ..model.spec import SceneSpec, make_field
+
+    done: dict = {}
+    for r in rows:
+        alg = r.get("algorithm")
+        if alg not in ALGORITHMS:
+            continue
+        so = r.get("set_options") or r.get("options") or {}
+        opts = {k: so[k] for k in ("cell_test", "mailbox") if k in so} if alg == "grid" else {}
+        origins = r.get("origins") if r.get("origins") in ("volume", "outside") else "outside"  # eye: a free eye
+        key = (alg, float(r["c"]), origins, tuple(sorted(opts.items())))
+        if key not in done:
+            field = make_field(SceneSpec(kind="poisson", c=float(r["c"]), extent="unbounded", seed=seed))
+            m = rays // 10 if alg == "provocative" and r["c"] < 2 else rays
+            rec = measure_unbounded(alg, field, unbounded_rays_for(field, m, seed, origins), options=opts)
+            done[key] = {k: v for k, v in rec.items() if not k.startswith("_")}
+        r["unbounded_N_I"], r["unbounded_ci95"] = done[key]["N_I_mean"], done[key]["N_I_ci95"]
+    return done
+
+
+def unbounded_rays_for(field: PoissonField, m: int, seed: int, origins: str = "outside") -> Rays:
+    from ..model.unbounded import unbounded_rays
+
+    return unbounded_rays(field, m, origins=origins, seed=seed)

@@ -47,10 +47,11 @@ def table_cells(tables, cs, ns, rays, target_ci, seed, notes, max_seconds=None) 
 
 
 def run_paper(out, *, tables=(3, 4, 5, 6), cs=None, ns=None, rays=None, target_ci=None, quick=False, workers=None,
-              seed=1, extras=True, progress=None, max_row_seconds=None) -> str:
+              seed=1, extras=True, progress=None, max_row_seconds=None, unbounded=True) -> str:
     """Run the reproduction into ``out``; returns the side-by-side text (also in report.md).
     ``max_row_seconds`` caps each cell's wall time (default 180 s, quick 10 s; 0: no cap): an
-    algorithm too slow for 10^6 rays gives a row with fewer rays, flagged ``time_capped``."""
+    algorithm too slow for 10^6 rays gives a row with fewer rays, flagged ``time_capped``.  ``unbounded``:
+    each row of an algorithm that runs on the unbounded scene gains its N_I there (column "unbounded")."""
     out = Path(out)
     cap = (10.0 if quick else 180.0) if max_row_seconds is None else float(max_row_seconds)
     notes: list[str] = []
@@ -65,6 +66,9 @@ def run_paper(out, *, tables=(3, 4, 5, 6), cs=None, ns=None, rays=None, target_c
     for r in rows:
         r["ratio_N_I"] = r["N_I_mean"] / r["paper_N_I"] if r.get("paper_N_I") else None
         r["ratio_M"] = r["memory_mb"] / r["paper_M_MB"] if r.get("paper_M_MB") else None
+    if unbounded:  # the finite-scene effect as a measured difference, row by row
+        from ..measure.unbounded import paper_column
+        paper_column(rows, rays=min(rays, 20000), seed=seed)
     Store(out).write_results(rows)
     tables_s = time.perf_counter() - t0
     sections = {}
@@ -87,6 +91,13 @@ def run_paper(out, *, tables=(3, 4, 5, 6), cs=None, ns=None, rays=None, target_c
                               f"report: {out / 'report.md'}"])
 
 
+def _unbounded(r: dict) -> str:
+    """The row's N_I on the unbounded scene (measure/unbounded.py), '-' for an algorithm that needs a finite one."""
+    if r.get("unbounded_N_I") is None:
+        return "-"
+    return f"{r['unbounded_N_I']:.4g} +- {r['unbounded_ci95']:.2g}"
+
+
 def side_by_side(rows: list[dict]) -> str:
     """Plain text: per table, paper N_I, ours +- 95 %, ratio, paper M, ours M, ratio."""
     from .report import fmt
@@ -96,13 +107,13 @@ def side_by_side(rows: list[dict]) -> str:
         lines.append(f"Table {k}: {rs[0]['algorithm']} ({', '.join(f'{a}={b}' for a, b in rs[0]['set_options'].items())}), "
                      f"origins {rs[0]['origins']}, {rs[0]['provenance']['rays']['count'] or rs[0]['provenance']['rays']['max_count']} rays per row")
         head = (f"{'c [%]':>6} {'n':>7} {'paper N_I':>9} {'ours N_I +- 95%':>19} {'ratio':>6} {'paper M':>8} {'ours M':>8} "
-                f"{'ratio':>6} {'rays':>8} {'wall [s]':>8}")
+                f"{'ratio':>6} {'rays':>8} {'wall [s]':>8} {'unbounded N_I +- 95%':>21}")
         lines += [head, "-" * len(head)]
         for r in rs:
             ours = f"{r['N_I_mean']:.4g} +- {r['N_I_ci95']:.2g}" + ("*" if r.get("time_capped") else "")
             lines.append(f"{r['c']:>6g} {r['n']:>7d} {fmt(r.get('paper_N_I'), '.4g'):>9} {ours:>19} "
                          f"{fmt(r.get('ratio_N_I'), '.3f'):>6} {fmt(r.get('paper_M_MB'), '.3g'):>8} "
                          f"{r['memory_mb']:>8.3g} {fmt(r.get('ratio_M'), '.3f'):>6} {r['rays']:>8d} "
-                         f"{r['provenance']['timings']['wall_s']:>8.1f}")
+                         f"{r['provenance']['timings']['wall_s']:>8.1f} {_unbounded(r):>21}")
         lines.append("")
     return "\n".join(lines)

@@ -111,6 +111,8 @@ def ablations(out, seed, small, workers, progress, max_seconds=None) -> dict:
                         scene=SceneSpec(kind="poisson", c=c, n=n_eye, free_eye=True, seed=seed))
              for c in (0.5, 5.0, 50.0)]
     rows = run_cells(out, "provocative", cells, workers, progress)
+    from ..measure.unbounded import paper_column
+    paper_column(rows, rays=rays // 4, seed=seed)  # the same c without walls: the finite-scene effect, measured
     all_rows += rows
     text += ["The same effect, measured against an exact prediction: the provocative algorithm from an eye in free "
              "space, whose Poisson-model E[N_I] = 8/a^2 + 8/a + 4 (a = rho pi r^3, core/theory). At low c the finite "
@@ -119,7 +121,9 @@ def ablations(out, seed, small, workers, progress, max_seconds=None) -> dict:
                              ("N_I_mean", "N_I", ".5g"), ("N_I_ci95", "+-", ".2g"),
                              ("theory_provocative_N_I", "Poisson model E[N_I]", ".5g"),
                              (lambda r: r["N_I_mean"] / r["theory_provocative_N_I"] if r.get("theory_provocative_N_I") else None,
-                              "measured / model", ".3f")]), ""]
+                              "measured / model", ".3f"),
+                             (lambda r: None if r.get("unbounded_N_I") is None else
+                              f"{r['unbounded_N_I']:.5g} +- {r['unbounded_ci95']:.2g}", "unbounded N_I", "s")]), ""]
     # 2. weak vs exact, 3. pow2 vs proportional, 4. mailbox: one effect at a time
     switches = []
     for k in (3, 6):

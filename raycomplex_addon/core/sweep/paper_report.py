@@ -10,7 +10,10 @@ COLUMNS = [("c", "c [%]", ".3g"), ("n", "n", "d"),
            (lambda r: None if r.get("paper_theory_lo") is None else f"[{r['paper_theory_lo']:g}, {r['paper_theory_hi']:g}]", "paper E[N_I] (theory)", "s"),
            ("paper_N_I", "paper N_I", ".4g"),
            (lambda r: f"{r['N_I_mean']:.4g} +- {r['N_I_ci95']:.2g}" + (" *" if r.get("time_capped") else ""), "ours N_I +- 95 %", "s"),
-           ("ratio_N_I", "ratio", ".3f"), ("paper_M_MB", "paper M [MB]", ".3g"), ("memory_mb", "ours M [MB]", ".3g"),
+           ("ratio_N_I", "ratio", ".3f"),
+           (lambda r: None if r.get("unbounded_N_I") is None else f"{r['unbounded_N_I']:.4g} +- {r['unbounded_ci95']:.2g}",
+            "unbounded N_I +- 95 %", "s"),
+           ("paper_M_MB", "paper M [MB]", ".3g"), ("memory_mb", "ours M [MB]", ".3g"),
            ("ratio_M", "ratio", ".3f"), ("hit_rate", "hit rate", ".3f"), ("build_s", "build [s]", ".3g"),
            ("query_s", "query [s]", ".3g"), ("rays", "rays", "d")]
 
