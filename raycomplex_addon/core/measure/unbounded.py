@@ -3,8 +3,8 @@
 ``naive``        the brute force within the horizon: a ray walks its path in steps of one field cell and
                  tests every sphere of the cells within r of the step (every sphere hitting before the
                  step's end is among them), until its best hit lies within the walked part or the horizon
-                 is reached (a miss, counted).  N_I: the spheres it tested (a finite brute force cannot
-                 test "all" of an infinite scene; the reference is for answers, not for N_I).
+                 is reached (a miss, counted).  N_I: the tests it made (a sphere near two steps twice; a
+                 brute force cannot test "all" of an infinite scene: the reference is for answers, not N_I).
 ``provocative``  section 5.1, each ray from its own eye (the theory's expectation over field and direction;
                  eyes far apart, so rays are independent).  The first hit t* comes from ``naive``; N_I is
                  the count of :mod:`..algorithms.provocative` exactly: the spheres j with
@@ -59,7 +59,7 @@ def check_algorithm(name: str) -> None:
 
 # -- the brute force within the horizon ---------------------------------------------------------------
 def first_hits(field: PoissonField, cache: BlockCache, rays: Rays):
-    """(t, sphere id, spheres tested, horizon miss) per ray; t = inf and id -1 for a miss (module doc)."""
+    """(t, sphere id, tests made, horizon miss) per ray; t = inf and id -1 for a miss (module doc)."""
     o, d = rays.origins, rays.directions
     m, b, r, H = len(rays), field.cell, field.r, field.horizon
     best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)

@@ -264,10 +264,12 @@ class BlockCache:
             self._draw(missing)
         pools_c, pools_i, starts, counts = [], [], np.zeros(cells.shape[0], np.int64), np.zeros(cells.shape[0], np.int64)
         base = 0
+        by_block = np.argsort(inv, kind="stable")
+        cut = np.searchsorted(inv[by_block], np.arange(len(keys) + 1))
         for u, key in enumerate(keys):
             self._lru.move_to_end(key)
             c, i, off = self._lru[key]
-            rows = np.nonzero(inv == u)[0] if len(keys) > 1 else np.arange(cells.shape[0])
+            rows = by_block[cut[u]:cut[u + 1]]
             starts[rows] = base + off[lidx[rows]]
             counts[rows] = off[lidx[rows] + 1] - off[lidx[rows]]
             pools_c.append(c)
