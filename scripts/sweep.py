@@ -83,9 +83,10 @@ def measure_parser(algorithm: str | None) -> Parser:
     u = p.add_argument_group("unbounded scene (--extent unbounded: no walls, no finite-scene effect)")
     u.add_argument("--extent", choices=("finite", "unbounded"), default="finite",
                    help="finite: n spheres in a cube; unbounded: the Poisson field generated where rays go")
-    u.add_argument("--horizon", type=POSITIVE, default=None,
+    # prefixed names: algorithm options become flags too (ray classification has a --horizon of its own)
+    u.add_argument("--unbounded-horizon", dest="horizon", type=POSITIVE, default=None,
                    help="unbounded: how far a ray looks before it is a miss [unit] (default 40 mean free paths)")
-    u.add_argument("--width", type=POSITIVE, default=None,
+    u.add_argument("--unbounded-width", dest="width", type=POSITIVE, default=None,
                    help="unbounded grid: cell width in units of rho^(-1/3) (default 1.5)")
     if algorithm in ALGORITHMS:
         group = p.add_argument_group(f"{algorithm} options")
@@ -158,7 +159,7 @@ def _measure_unbounded(args, options: dict) -> int:
             opts = {"cell_test": options.get("cell_test", "exact"), "mailbox": options.get("mailbox", True),
                     "cell": GRID_CELL if args.width is None else args.width}
         elif args.width is not None:
-            fail(f"--width is the unbounded grid's cell width, not used by {args.algorithm}")
+            fail(f"--unbounded-width is the unbounded grid's cell width, not used by {args.algorithm}")
         rec = {k: v for k, v in measure_unbounded(args.algorithm, field, rays, options=opts).items() if not k.startswith("_")}
         rec["theory"] = theory(args.algorithm, field, rays.model, opts)
         if rec["theory"] is not None:  # the theory has no horizon: with misses the comparison is off
