@@ -9,13 +9,8 @@ a zero component takes the origin's side); test the leaf's list less the own sph
 mailbox, the spheres tested before; stop when the best hit lies in the leaf (t_best <= t_exit) or the
 ray leaves the root, else go to the neighbour through the exit face (new_node: pop to the level of
 the highest bit where the coordinate on the exit axis changes, then descend).  A per-ray stack of
-the ancestors (pbrt's todo stack) makes the pop one read.
-
-Why it is arranged so: at n = 100,000 the lists and centres do not fit in a core's cache, and a ray
-waits on memory more than it computes.  So the next leaf is found before the current leaf's tests
-and its list is prefetched (its steps are counted only if the ray goes on), and the float32
-pre-filter of the NumPy path is left out (it only skips pairs the exact test misses, and reading its
-copies costs more than the exact test it saves).  Figures: docs/algorithms/octree.md.
+the ancestors (pbrt's todo stack) makes the pop one read; the next leaf's list is prefetched and the
+float32 pre-filter is left out (why, and figures: docs/algorithms/octree.md, "Compiled backend").
 """
 from __future__ import annotations
 

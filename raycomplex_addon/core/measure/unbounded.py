@@ -1,27 +1,12 @@
 """Algorithms on the unbounded Poisson scene (:mod:`..model.unbounded`): no walls, so no finite-scene effect.
 
-``naive``        the brute force within the horizon: a ray walks its path in steps of one field cell and
-                 tests every sphere of the cells within r of the step (every sphere hitting before the
-                 step's end is among them), until its best hit lies within the walked part or the horizon
-                 is reached (a miss, counted).  N_I: the tests it made (a sphere near two steps twice; a
-                 brute force cannot test "all" of an infinite scene: the reference is for answers, not N_I).
-``provocative``  section 5.1, each ray from its own eye (the theory's expectation over field and direction;
-                 eyes far apart, so rays are independent).  The first hit t* comes from ``naive``; N_I is
-                 the count of :mod:`..algorithms.provocative` exactly: the spheres j with
-                 |c_j - eye| - r <= t* (and every sphere not farther than the hit's own centre), counted in
-                 shells around the eye: field cells wholly inside by their drawn counts, cells on the
-                 shell's surface by their centres.  A miss tests every sphere within the horizon.
-``grid``         the uniform grid (FTK86 3DDDA, Amanatides and Woo 1987) on the infinite lattice of cells
-                 of width a (cells [i a, (i + 1) a)), each cell's list (criterion ``exact`` or ``weak``,
-                 :mod:`..algorithms.grid`) built on its first visit from the field's cached blocks; a ray
-                 stops in the cell holding its best hit (t_best <= t_exit); N_I counts every listed sphere
-                 of each visited cell (each once per ray with ``mailbox``), steps the cells visited.
-``octree`` and the finite structures  ``voronoi``, ``ray_coherence``, ``ray_classification``: refused
-                 (:data:`REFUSED`), they need a finite scene.
-
-Invariants: every hit is :func:`..geometry.kernel.pair_hits` on the field's own centres, folded by
-:func:`..geometry.kernel.nearest` (smallest t, then lowest sphere id), so every algorithm here returns the
-brute force's sphere and t bits; the field is the same for all of them.  Lengths in the scene's unit.
+``naive``: the brute force within the horizon, walking the ray one field cell at a time (a reference for
+answers, not for N_I).  ``provocative`` (section 5.1): each ray from its own eye; N_I is the count of
+:mod:`..algorithms.provocative` exactly (spheres with |c_j - eye| - r <= t*), counted in shells around the
+eye.  ``grid``: the 3DDDA (Amanatides and Woo 1987) on the infinite lattice, each cell's list built on
+first visit.  ``octree``, ``voronoi``, ``ray_coherence``, ``ray_classification``: refused (:data:`REFUSED`).
+Every hit is :func:`..geometry.kernel.pair_hits` folded by :func:`..geometry.kernel.nearest`, so answers are
+the brute force's sphere and t bits.  Counting rules in detail: docs/model.md.  Lengths in the scene's unit.
 """
 from __future__ import annotations
 

@@ -2,13 +2,10 @@
 
 Space is cut into cubic *field cells* of side ``b = (MEAN_PER_CELL / rho)^(1/3)`` (a property of the
 field, fixed by rho; never of a cache or an algorithm).  Cell (i, j, k) holds N ~ Poisson(rho b^3)
-centres uniform in it, drawn from Philox4x64-10 (Salmon et al., "Parallel random numbers: as easy as
-1, 2, 3", SC 2011) keyed by the scene seed with the cell coordinates as the counter: counts first
-(one 64-bit word per cell, four cells of a z-run per counter), positions only when asked (three words
-per centre).  A Poisson process restricted to disjoint cells is independent Poisson counts with
-uniform points, so this is the paper's model exactly (the count's inverse-CDF table is cut where
-its tail is below 1e-17).  :func:`philox4x64` is NumPy's own Philox, vectorised over keys and
-counters (checked bit for bit against ``numpy.random.Philox`` in the tests).
+centres uniform in it, drawn from Philox4x64-10 (Salmon et al., SC 2011) keyed by the scene seed
+with the cell coordinates as the counter: counts first, positions only when asked.  Disjoint cells
+of a Poisson process are independent Poisson counts with uniform points: the paper's model exactly
+(the draw's layout and tail cut: docs/model.md).
 
 Invariants: every centre is a pure function of (seed, rho, r, cell): the field is the same whatever
 the ray order, the cache's block size or the algorithm looking at it; sphere ids pack (cell, rank)
