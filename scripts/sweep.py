@@ -127,7 +127,12 @@ def cmd_measure(argv: list[str]) -> int:
         rec["free_eye"] = spec.free_eye
     except (ValueError, ImportError) as exc:
         fail(str(exc))
-    if args.format == "json":
+    return print_record(rec, args.format)
+
+
+def print_record(rec: dict, fmt: str) -> int:
+    """One record on stdout: a JSON line, or aligned "key  value" lines."""
+    if fmt == "json":
         print(to_json(rec))
     else:
         width = max(len(k) for k in rec)
@@ -167,13 +172,7 @@ def _measure_unbounded(args, options: dict) -> int:
                                      if rec["horizon_misses"] == 0 else None)
     except (UnboundedError, ValueError) as exc:
         fail(str(exc))
-    if args.format == "json":
-        print(to_json(rec))
-    else:
-        width = max(len(k) for k in rec)
-        for key, value in rec.items():
-            print(f"{key.ljust(width)}  {value:.6g}" if isinstance(value, float) else f"{key.ljust(width)}  {value}")
-    return 0
+    return print_record(rec, args.format)
 
 
 def cmd_demo(argv: list[str]) -> int:

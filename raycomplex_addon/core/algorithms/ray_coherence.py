@@ -243,12 +243,17 @@ class RayCoherence(Accelerator):
             if late.size:
                 if record is not None:
                     record.append(("fallback", None))
-                sub = Rays(rays.origins[late], rays.directions[late], rays.origin_sphere[late], rays.model)
-                h = self.fallback._intersect(sub)
-                best_t[late], best_i[late] = h.t, h.index
-                tests[late] += h.tests
-                steps[late] += h.steps
+                self._fall_back(rays, late, best_t, best_i, tests, steps)
         return Hits(best_t, best_i, tests, steps)
+
+    def _fall_back(self, rays: Rays, late: np.ndarray, best_t, best_i, tests, steps) -> None:
+        """Rays ``late`` (past their list's horizon) finished by the fallback grid, in place (its NumPy
+        path in both backends: its answers and counters are the reference's)."""
+        sub = Rays(rays.origins[late], rays.directions[late], rays.origin_sphere[late], rays.model)
+        h = self.fallback._intersect(sub)
+        best_t[late], best_i[late] = h.t, h.index
+        tests[late] += h.tests
+        steps[late] += h.steps
 
     def _eye_rays(self, rays, sel, best_t, best_i, tests, record=None) -> None:
         """Eye cube, in rounds over list positions: round k tests entry k of every active ray's
@@ -367,12 +372,8 @@ class RayCoherence(Accelerator):
                 best_t[sel], best_i[sel], tests[sel] = t, bi, tests[sel] + nt
                 h = self.horizon[i]
                 late = sel[(t >= h) & np.isfinite(h)]
-            if late.size:  # the fallback grid (NumPy: its answers and counters are the reference's)
-                sub = Rays(rays.origins[late], rays.directions[late], rays.origin_sphere[late], rays.model)
-                h = self.fallback._intersect(sub)
-                best_t[late], best_i[late] = h.t, h.index
-                tests[late] += h.tests
-                steps[late] += h.steps
+            if late.size:
+                self._fall_back(rays, late, best_t, best_i, tests, steps)
         return Hits(best_t, best_i, tests, steps)
 
     def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:
