@@ -90,6 +90,10 @@ def test_paper_subset_has_the_stable_row_keys(tmp_path):
     assert by_c[2.0]["paper_N_I"] is None and by_c[2.0]["paper_M_MB"] is None  # held out of the paper's copy
     assert "56.5" in p.stdout and "Table 3" in p.stdout
     assert "## Table 3" in (tmp_path / "report.md").read_text()
+    from raycomplex_addon.core.sweep.paper import side_by_side
+    assert "Table 3: grid (resolution=pow2" in side_by_side(rows)
+    bare = side_by_side([{**r, "set_options": {}} for r in rows])  # no options set: no "()" (Table 5 printed one)
+    assert "Table 3: grid, origins volume" in bare and "()" not in bare
 
 
 def test_paper_rejects_bad_arguments():

@@ -104,7 +104,8 @@ def side_by_side(rows: list[dict]) -> str:
     lines = []
     for k in sorted({r["table"] for r in rows}):
         rs = [r for r in rows if r["table"] == k]
-        lines.append(f"Table {k}: {rs[0]['algorithm']} ({', '.join(f'{a}={b}' for a, b in rs[0]['set_options'].items())}), "
+        opts = ", ".join(f"{a}={b}" for a, b in rs[0]["set_options"].items())
+        lines.append(f"Table {k}: {rs[0]['algorithm']}{f' ({opts})' if opts else ''}, "
                      f"origins {rs[0]['origins']}, {rs[0]['provenance']['rays']['count'] or rs[0]['provenance']['rays']['max_count']} rays per row")
         head = (f"{'c [%]':>6} {'n':>7} {'paper N_I':>9} {'ours N_I +- 95%':>19} {'ratio':>6} {'paper M':>8} {'ours M':>8} "
                 f"{'ratio':>6} {'rays':>8} {'wall [s]':>8} {'unbounded N_I +- 95%':>21}")
