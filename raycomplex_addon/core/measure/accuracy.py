@@ -23,20 +23,12 @@ import numpy as np
 
 from ..accelerator import ALGORITHMS, build
 from ..model.spec import SceneSpec, make_scene
-from .loop import eye_options, measure_steps, run
+from .loop import eye_options, label, measure_steps, run
 from .stats import mean_ci
 
 TARGETS = (0.1, 0.05, 0.02, 0.01)
 PAPER_RAYS = 1_000_000
 TRAJECTORY_CHECK = 1024  # finer than the loop's CHECK: a 0.1 target needs only a few hundred rays
-
-
-def label(algorithm: str, options: dict, origins: str) -> str:
-    """A readable series name: the algorithm, the options that differ from their defaults, the rays."""
-    spec = ALGORITHMS[algorithm].all_options()
-    changed = [f"{k}={v}" for k, v in sorted(options.items())
-               if k in spec and k not in ("eye", "workers", "block") and v != spec[k].default]
-    return " ".join([algorithm] + ([", ".join(changed)] if changed else []) + [f"({origins} rays)"])
 
 
 def scene_for(algorithm: str, c: float, n: int, seed: int):

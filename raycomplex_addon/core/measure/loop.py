@@ -203,6 +203,14 @@ def measure_structure(acc: Accelerator, scene: Scene, *, rays: int, origins: str
     return rec
 
 
+def label(algorithm: str, options: dict, origins: str) -> str:
+    """A readable series name: the algorithm, the options that differ from their defaults, the rays."""
+    spec = ALGORITHMS[algorithm].all_options()
+    changed = [f"{k}={v}" for k, v in sorted(options.items())
+               if k in spec and k not in ("eye", "workers", "block") and v != spec[k].default]
+    return " ".join([algorithm] + ([", ".join(changed)] if changed else []) + [f"({origins} rays)"])
+
+
 def check_target(target) -> None:
     """A target relative half-width is None or a number in (0, 1) (NaN fails too)."""
     if target is not None and (isinstance(target, bool) or not isinstance(target, (int, float, np.floating))

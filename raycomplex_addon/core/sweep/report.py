@@ -12,6 +12,7 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
+from ..measure.loop import label
 from .store import atomic_write_bytes, atomic_write_text
 
 
@@ -97,7 +98,6 @@ def _save(fig, path: Path) -> None:
 def series_key(r: dict) -> str:
     """A plot's series name: the algorithm, the options set away from their defaults, the rays
     ("grid mailbox=False (volume rays)"), as the accuracy report names them."""
-    from ..measure.accuracy import label
     return label(r["algorithm"], r.get("set_options", r.get("options")) or {}, r.get("origins") or "given")
 
 
