@@ -28,14 +28,10 @@ INSIDE = "/opt/rc-numba"  # in the rootfs; apart from run.sh's /opt/rc
 sys.path.insert(0, str(HERE))
 import extension_numba as inside  # noqa: E402  (the host-side checks)
 
-why_not = None
-if os.environ.get("RAYCOMPLEX_REALBLENDER", "1") == "0":
-    why_not = "RAYCOMPLEX_REALBLENDER=0"
-elif os.geteuid() != 0:
-    why_not = "the real-Blender lane needs root (debootstrap, unshare, chroot)"
-elif not (shutil.which("unshare") and shutil.which("chroot")):
-    why_not = "unshare or chroot missing"
-elif not BLENDER_PYTHON.is_file():
+from lane import why_not_here  # noqa: E402
+
+why_not = why_not_here()
+if why_not is None and not BLENDER_PYTHON.is_file():
     why_not = f"no Blender venv python at {BLENDER_PYTHON} to build the zip (bash tools/bootstrap.sh test makes it)"
 pytestmark = pytest.mark.skipif(why_not is not None, reason=str(why_not))
 

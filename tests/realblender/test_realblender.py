@@ -10,8 +10,8 @@ $RAYCOMPLEX_REALBLENDER_OUT). Needs root, unshare and chroot; RAYCOMPLEX_REALBLE
 
 import json
 import os
-import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,13 +21,10 @@ ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 OUT = Path(os.environ.get("RAYCOMPLEX_REALBLENDER_OUT") or ROOT / "build" / "realblender")
 
-why_not = None
-if os.environ.get("RAYCOMPLEX_REALBLENDER", "1") == "0":
-    why_not = "RAYCOMPLEX_REALBLENDER=0"
-elif os.geteuid() != 0:
-    why_not = "the real-Blender lane needs root (debootstrap, unshare, chroot)"
-elif not (shutil.which("unshare") and shutil.which("chroot")):
-    why_not = "unshare or chroot missing"
+sys.path.insert(0, str(HERE))
+from lane import why_not_here  # noqa: E402
+
+why_not = why_not_here()
 pytestmark = pytest.mark.skipif(why_not is not None, reason=str(why_not))
 
 
