@@ -15,6 +15,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..geometry.slab import GAMMA3
+from .slab import slab
 from .sphere import closer, pair_hit
 
 CHUNK = 1024  # rays per parallel work item (one path buffer each)
@@ -28,15 +29,7 @@ def slab_clip(ox, oy, oz, dx, dy, dz, lo, hi):
     for a in range(3):
         o = ox if a == 0 else (oy if a == 1 else oz)
         d = dx if a == 0 else (dy if a == 1 else dz)
-        if d == 0:  # parallel: the whole line or nothing
-            inside = o >= lo[a] and o <= hi[a]
-            n_a = -np.inf if inside else np.inf
-            f_a = np.inf if inside else -np.inf
-        else:
-            ta = (lo[a] - o) / d
-            tb = (hi[a] - o) / d
-            n_a = ta if ta <= tb else tb
-            f_a = ta if ta >= tb else tb
+        n_a, f_a = slab(o, d, lo[a], hi[a])
         near = n_a if n_a >= near else near
         far = f_a if f_a <= far else far
     t0 = near if near >= 0.0 else 0.0

@@ -20,6 +20,7 @@ from numba import njit, prange, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from .slab import slab as _slab
 from .sphere import closer, pair_hit
 
 
@@ -36,17 +37,6 @@ def prefetch(typingctx, arr, idx):
         builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])
         return context.get_dummy_value()
     return types.void(arr, types.intp), codegen
-
-
-@njit(inline="always", cache=True)
-def _slab(o, d, lo, hi):
-    """One axis of :func:`..geometry.slab.slab_axes`: (near, far) of the slab lo <= x <= hi."""
-    d = d + 0.0
-    if d == 0:
-        inside = o >= lo and o <= hi
-        return (-np.inf, np.inf) if inside else (np.inf, -np.inf)
-    ta, tb = (lo - o) / d, (hi - o) / d
-    return (ta, tb) if ta < tb else (tb, ta)
 
 
 @njit(inline="always", cache=True)
