@@ -20,6 +20,7 @@ float32 kernel sees inputs rounded by up to eps32 |x|).
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -32,6 +33,12 @@ from ..geometry.kernel import line_disc, nearest, pair_hits
 from ..geometry.slab import clip
 from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
+
+
+def _c_array(a, dtype) -> np.ndarray:
+    """``a`` as a C-ordered, writeable array of ``dtype`` (a copy only where needed): the compiled
+    kernel has one signature."""
+    return np.require(a, dtype, ("C", "W"))
 
 RESOLUTIONS = ("pow2", "proportional", "explicit")
 CELL_TESTS = ("exact", "weak")
@@ -580,38 +587,51 @@ class Grid(frame.WorldBox, Accelerator):
         if n == 0 or m == 0:
             return Hits(best_t, best_i, tests, steps)
 
-        def arr(a, dtype):  # one compiled signature: C order, writeable, fixed dtypes
-            return np.require(a, dtype, ("C", "W"))
-
-        o, d = arr(rays.origins, np.float64), arr(rays.directions, np.float64)
+        o, d = _c_array(rays.origins, np.float64), _c_array(rays.directions, np.float64)
         d_k = d + 0.0  # -0.0 -> +0.0, as _intersect's d_all
-        c_k, r_k = arr(self.scene.centres, np.float64), arr(self.scene.radii, np.float64)
-        single = np.dtype(dt) == np.float32  # the same kernel takes float32 copies for the exact test
+        k = self._kernel_structure
+        single = k["single"]
         if single:
-            o_s, d_s, c_s, r_s = o.astype(dt), d_k.astype(dt), c_k.astype(dt), r_k.astype(dt)
+            o_s, d_s = o.astype(dt), d_k.astype(dt)
         else:
-            o_s = d_s = c_s = np.zeros((1, 3), np.float32)
-            r_s = np.zeros(1, np.float32)
-        scale = self.scale
-        world_lim = 2.0 * (float(np.max(np.abs(self.ref))) + scale) if single else 0.0
-        mailbox, exact = bool(self.options["mailbox"]), self.options["cell_test"] == "exact"
-        resolve = self.ambiguous is not None
-        small = np.zeros(1, np.int32)
+            o_s = d_s = np.zeros((1, 3), np.float32)
         far = np.zeros(m, bool)
         self._kernels().intersect(
-            o, d, o, d_k, o_s, d_s, arr(rays.origin_sphere, np.int64), arr(self.ref, np.float64), frame.FAR * scale,
-            world_lim, self._lo, self._hi, self._lo - self.pad, self._hi + self.pad, arr(self.width, np.float64),
-            arr(self.cells, np.int64), self._planes, np.array([self._poff(a) for a in range(3)], np.int64),
-            arr(self.offsets, np.int64), arr(self.lists, np.int32), np.ascontiguousarray(self.entry.T),
-            np.float32(-self.margin), arr(self.skips, np.int32) if mailbox else small,
-            arr(self.ambiguous, np.int32) if resolve else small, arr(self.boxes, np.int32) if resolve else np.zeros((6, 1), np.int32),
-            mailbox, exact, resolve, arr(self._c, np.float64), r_k, float(self.pad), c_k, r_k, c_s, r_s, single,
-            best_t, best_i, tests, steps, far)
+            o, d, o, d_k, o_s, d_s, _c_array(rays.origin_sphere, np.int64), k["ref"], frame.FAR * self.scale,
+            k["world_lim"], self._lo, self._hi, self._lo - self.pad, self._hi + self.pad, k["width"], k["cells"],
+            self._planes, k["poff"], k["offsets"], k["lists"], k["entry"], np.float32(-self.margin), k["skips"],
+            k["ambiguous"], k["boxes"], k["mailbox"], k["exact"], k["resolve"], k["c_local"], k["r"], float(self.pad),
+            k["c"], k["r"], k["c_s"], k["r_s"], single, best_t, best_i, tests, steps, far)
         if far.any():  # beyond the pad's cover: the brute force, as in _intersect
             ids = np.flatnonzero(far)
             tests[ids] = frame.brute_force(rays.origins, d + 0.0, rays.origin_sphere, self.scene.centres,
                                            self.scene.radii, self.ref, dt, ids, best_t, best_i)
         return Hits(best_t, best_i, tests, steps)
+
+    @functools.cached_property
+    def _kernel_structure(self) -> dict:
+        """The structure's arrays in the compiled kernel's layout (C order, fixed dtypes: one compiled
+        signature; the filter entries interleaved row by row), made once on the first numba batch, not
+        per batch (a copy kept beside the structure, not counted in :attr:`memory_bytes`)."""
+        single = np.dtype(self.dtype) == np.float32  # the same kernel takes float32 copies for the exact test
+        mailbox, exact = bool(self.options["mailbox"]), self.options["cell_test"] == "exact"
+        resolve = self.ambiguous is not None
+        small = np.zeros(1, np.int32)
+        c, r = _c_array(self.scene.centres, np.float64), _c_array(self.scene.radii, np.float64)
+        return {
+            "single": single, "mailbox": mailbox, "exact": exact, "resolve": resolve,
+            "ref": _c_array(self.ref, np.float64), "width": _c_array(self.width, np.float64),
+            "world_lim": 2.0 * (float(np.max(np.abs(self.ref))) + self.scale) if single else 0.0,
+            "cells": _c_array(self.cells, np.int64), "poff": np.array([self._poff(a) for a in range(3)], np.int64),
+            "offsets": _c_array(self.offsets, np.int64), "lists": _c_array(self.lists, np.int32),
+            "entry": np.ascontiguousarray(self.entry.T),
+            "skips": _c_array(self.skips, np.int32) if mailbox else small,
+            "ambiguous": _c_array(self.ambiguous, np.int32) if resolve else small,
+            "boxes": _c_array(self.boxes, np.int32) if resolve else np.zeros((6, 1), np.int32),
+            "c_local": _c_array(self._c, np.float64), "c": c, "r": r,
+            "c_s": c.astype(np.float32) if single else np.zeros((1, 3), np.float32),
+            "r_s": r.astype(np.float32) if single else np.zeros(1, np.float32),
+        }
 
     def _enter(self, ray, it, o_local, d_all, t0, origin_sphere, own_any, planes) -> "GridRays":
         """The state of rays ``ray`` (sorted ids) in their first cell, entered at iteration ``it``."""
