@@ -14,6 +14,8 @@ docs/algorithms/provocative.md.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .._validate import as_finite_array
@@ -102,13 +104,19 @@ class Provocative(Accelerator):
         tests = np.maximum(np.searchsorted(self.suffix_min[:n], best_t, side="right"), best_k + 1).astype(np.int64)
         return Hits(best_t, best_i, tests, np.zeros(m, np.int64))
 
+    @functools.cached_property
+    def _axes(self) -> np.ndarray:
+        """The shifted centres as one array per axis (the compiled filter runs SIMD over them), made on
+        the first numba batch, not per batch."""
+        return np.ascontiguousarray(self._shifted.T)
+
     def _intersect_numba(self, rays: Rays) -> Hits:
         """The walk compiled (core/jit/provocative.py): the same answers and N_I as :meth:`_intersect`
         (its margin makes the stop point's granularity irrelevant)."""
         m, n, dt = len(rays), self.scene.n, self.dtype
         t, i, k = np.empty(m), np.empty(m, np.int64), np.empty(m, np.int64)
         w, b_min, margin = self._terms
-        cx, cy, cz = np.ascontiguousarray(self._shifted.T)  # one array per axis: the filter runs SIMD
+        cx, cy, cz = self._axes
         self._kernels().intersect(
             rays.origins.astype(dt), rays.directions.astype(dt), rays.directions, self._centres.astype(dt, copy=False),
             self._radii.astype(dt, copy=False), cx, cy, cz, w, b_min, float(margin), self.order,

@@ -347,7 +347,7 @@ class RayCoherence(Accelerator):
         m, sc, dt, jit = len(rays), self.scene, self.dtype, self._kernels()
         best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
         tests, steps = np.zeros(m, np.int64), np.ones(m, np.int64)
-        c, r = sc.centres.astype(dt), sc.radii.astype(dt)
+        c, r = sc.centres.astype(dt, copy=False), sc.radii.astype(dt, copy=False)
         from_eye = np.flatnonzero(rays.origin_sphere < 0)
         if from_eye.size and sc.n:
             if self.eye_lists is None:
