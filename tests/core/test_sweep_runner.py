@@ -112,7 +112,7 @@ def test_same_spec_and_seed_give_the_same_numbers_and_another_seed_does_not():
 def test_stepping_granularity_does_not_change_numbers_and_steps_are_short():
     cell = spec(SPEC.replace("count = 600", "count = 20000").replace("batch = 200", "batch = 20000")).cells[0]
     whole = Runner().measure(cell)
-    gen = Runner().cell_steps(cell, step_s=0.02)
+    gen = Runner().cell_steps(cell, step_s=0.001)  # short enough for a compiled grid: about one check block a step
     steps = 0
     while True:
         try:
