@@ -31,7 +31,7 @@ from typing import Callable
 from .. import ALGORITHMS
 from .runner import Progress, Runner, environment, order_cells
 from .spec import Cell, Spec
-from .store import Store, close_inherited_locks
+from .store import Store, close_inherited_locks, code_version
 
 _PROCESS_RUNNER: Runner | None = None
 
@@ -159,6 +159,8 @@ def _run_locked(spec, out, workers, scheduler, progress, runner, report, cells, 
     store.write_manifest({**context, "spec_text": spec.text, "environment": environment(),
                           "algorithms": sorted(ALGORITHMS), "skipped": spec.skipped, "cells": len(cells)})
     finished = store.finished()
+    if store.stale:
+        note(f"recomputing {store.stale} cells in {out} written by other code (code version {code_version()})")
     keys = [c.key for c in cells]
     # capped and failed (e.g. refused by the memory limit) cells are redone
     rows = {k: finished[k] for k in keys if k in finished and not finished[k].get("time_capped") and not finished[k].get("failed")}

@@ -12,10 +12,15 @@ would make them 0600).
 second run into the same DIR waits for it (or fails at once), so no cell is computed twice.  The
 kernel drops the lock when the process ends, however it ends, so a run killed with SIGKILL leaves
 no stale lock and a re-run resumes.
+
+Every cell row carries ``code``, a hash of the core's source (:func:`code_version`): a re-run resumes
+only rows the same code wrote, so a folder from an older checkout is recomputed, not reused.
 """
 from __future__ import annotations
 
 import csv
+import functools
+import hashlib
 import io
 import json
 import math
@@ -29,6 +34,17 @@ except ImportError:  # Windows: no advisory locks here; runs into one DIR are no
     fcntl = None
 
 LOCK_NAME = "sweep.lock"
+CORE = Path(__file__).resolve().parents[1]
+
+
+@functools.lru_cache(maxsize=1)
+def code_version() -> str:
+    """12 hex digits of SHA-256 over the core's ``.py`` and ``.toml`` files (relative path and bytes):
+    what decides a row's numbers, so rows written by other code are not resumed."""
+    h = hashlib.sha256()
+    for p in sorted(q for q in CORE.rglob("*") if q.suffix in (".py", ".toml") and "__pycache__" not in q.parts):
+        h.update(p.relative_to(CORE).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
 
 
 def clean(x):
@@ -90,6 +106,7 @@ class Store:
     def __init__(self, out):
         self.out = Path(out)
         self.cells_dir = self.out / "cells"
+        self.stale = 0  # rows :meth:`finished` set aside: written by other code
 
     def lock(self, wait: bool = True, note=None) -> "DirectoryLock":
         """Lock DIR for this run (see the module docstring); ``note`` gets the line saying which
@@ -97,9 +114,10 @@ class Store:
         return DirectoryLock(self.out, wait=wait, note=note)
 
     def finished(self) -> dict[str, dict]:
-        """Rows of the cells already finished (cell key -> row); unreadable files are ignored (and
-        recomputed), which only a foreign file can be, since cells are written atomically."""
-        rows = {}
+        """Rows of the cells already finished by this code (cell key -> row); rows of another
+        :func:`code_version` are counted in ``self.stale`` and recomputed; unreadable files are
+        ignored (and recomputed), which only a foreign file can be, since cells are written atomically."""
+        rows, self.stale = {}, 0
         if not self.cells_dir.is_dir():
             return rows
         for p in sorted(self.cells_dir.glob("*.json")):
@@ -108,10 +126,14 @@ class Store:
             except (OSError, ValueError):
                 continue
             if isinstance(row, dict) and row.get("cell") == p.stem:
-                rows[p.stem] = row
+                if row.get("code") == code_version():
+                    rows[p.stem] = row
+                else:
+                    self.stale += 1
         return rows
 
     def write_cell(self, row: dict) -> None:
+        row.setdefault("code", code_version())
         atomic_write_text(self.cells_dir / f"{row['cell']}.json", to_json(row, indent=1))
 
     def write_manifest(self, manifest: dict) -> None:
