@@ -162,7 +162,7 @@ def _measure_unbounded(args, options: dict) -> int:
         opts = {}
         if args.algorithm == "grid":
             opts = {"cell_test": options.get("cell_test", "exact"), "mailbox": options.get("mailbox", True),
-                    "cell": GRID_CELL if args.width is None else args.width}
+                    "width": GRID_CELL if args.width is None else args.width}
         elif args.width is not None:
             fail(f"--unbounded-width is the unbounded grid's cell width, not used by {args.algorithm}")
         rec = {k: v for k, v in measure_unbounded(args.algorithm, field, rays, options=opts).items() if not k.startswith("_")}

@@ -206,3 +206,121 @@ def test_records_name_the_effects_they_had_on():
     finite = {"algorithm": "grid", "origins": "volume", "options": {"resolution": "pow2", "dtype": "float32"}}
     assert effects_on(finite) == ["finite_scene", "resolution_rule", "float32", "origin_model"]
     assert set(effects_on(finite)) <= set(EFFECTS)
+
+
+RUN_SPEC = """\
+[sweep]
+seed = 4
+metrics = ["N_I", "steps", "hit_rate", "memory", "time", "theory"]
+[scene]
+c = 50.0
+extent = "unbounded"
+[rays]
+origins = "outside"
+count = 600
+[[algorithm]]
+name = "grid"
+[[algorithm]]
+name = "provocative"
+"""
+
+
+def test_a_sweep_runs_unbounded_cells_through_the_runner_and_the_store(tmp_path):
+    from raycomplex_addon.core.sweep import parse_text
+    from raycomplex_addon.core.sweep.execute import run_sweep
+
+    spec = parse_text(RUN_SPEC, "u.toml")
+    notes = []
+    rows = run_sweep(spec, tmp_path / "out", workers=1, note=notes.append)
+    assert [r["algorithm"] for r in rows] == ["grid", "provocative"]
+    for cell, row in zip(spec.cells, rows):
+        field = make_field(cell.scene)
+        ref = ub.measure_unbounded(cell.algorithm, field, unbounded_rays(field, 600, origins="outside", seed=4))
+        assert row["extent"] == "unbounded" and row["n"] is None and row["rays"] == 600 and row["effects_on"] == []
+        assert row["N_I_mean"] == ref["N_I_mean"] and row["N_I_ci95"] == ref["N_I_ci95"]
+        assert row["hit_rate"] == ref["hit_rate"] == 1.0 and row["horizon_misses"] == 0
+        assert row["memory_bytes"] == ref["cache_peak_bytes"] and row["effects"]["extent"] == "unbounded"
+        assert row["theory_N_I"] == ub.theory(cell.algorithm, field, "unbounded-outside", {})
+    stored = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert [r["N_I_mean"] for r in stored] == [r["N_I_mean"] for r in rows]
+    assert "unbounded" in (tmp_path / "out" / "report.md").read_text() or "| grid |" in (tmp_path / "out" / "report.md").read_text()
+    again = run_sweep(spec, tmp_path / "out", workers=1, note=notes.append)  # resumed: nothing measured twice
+    assert any("resuming: 2 of 2" in n for n in notes) and [r["N_I_mean"] for r in again] == [r["N_I_mean"] for r in rows]
+
+
+def test_target_ci_stops_an_unbounded_cell_at_a_check_and_its_rays_are_a_prefix():
+    from raycomplex_addon.core.sweep import parse_text
+    from raycomplex_addon.core.sweep.runner import Runner
+
+    text = RUN_SPEC.replace("count = 600", "target_ci = 0.06\nmax_count = 12000").replace('[[algorithm]]\nname = "provocative"\n', "")
+    cell = parse_text(text, "t.toml").cells[0]
+    row = Runner().measure(cell)
+    assert row["rays"] < 12000 and row["rays"] % 4096 == 0 and row["N_I_rel_hw"] <= 0.06
+    assert [t[0] for t in row["trajectory"]] == list(range(4096, row["rays"] + 1, 4096))
+    field = make_field(cell.scene)
+    prefix = unbounded_rays(field, 12000, origins="outside", seed=4)[:row["rays"]]
+    assert ub.measure_unbounded("grid", field, prefix)["N_I_mean"] == row["N_I_mean"]
+
+
+def test_options_on_the_field_are_checked_in_one_line_and_pow2_width_is_the_finite_rule():
+    f = PoissonField.from_c(10.0)
+    for bad, text in ((dict(resolution="pow2"), "option resolution is not used by grid"),
+                      (dict(cell_test="strong"), "cell_test must be exact or weak"),
+                      (dict(dtype="float16"), "dtype must be float64 or float32"),
+                      (dict(width=-1.0), "width must be a finite number > 0"),
+                      (dict(pow2_n=0), "pow2_n must be an integer >= 1")):
+        with pytest.raises(ub.UnboundedError, match=text):
+            ub.FieldStructure("grid", f, bad)
+    with pytest.raises(ub.UnboundedError, match="option mailbox is not used by provocative"):
+        ub.resolve_options("provocative", {"mailbox": False})
+    # the finite grid on a cube of n spheres: the same cells per axis, so the same width in [1, 2) rho^(-1/3)
+    for n in (1000, 4000, 8**4, 8**4 + 50, 50000):
+        w = ub.pow2_width(f, n)
+        scene = make_scene(SceneSpec(kind="poisson", c=10.0, n=n, seed=1))
+        acc = build("grid", scene, backend="numpy")
+        assert 0.9 < w < 2.1 and abs(w * f.rho ** (-1 / 3) - acc.width[0]) / acc.width[0] < 0.03
+    rec = ub.measure_unbounded("grid", f, unbounded_rays(f, 30, seed=1), options={"pow2_n": 8**4})
+    assert "resolution_rule" in rec["effects"]
+
+
+def test_float32_on_the_field_tests_the_same_spheres_and_keeps_almost_every_answer():
+    f = PoissonField.from_c(10.0, seed=3)
+    rays = unbounded_rays(f, 400, seed=5)
+    ref = ub.measure_unbounded("grid", f, rays)
+    low = ub.measure_unbounded("grid", f, rays, options={"dtype": "float32"})
+    assert np.array_equal(low["_tests"], ref["_tests"]) and low["effects"] == ["float32"]
+    same = low["_index"] == ref["_index"]
+    scale = np.max(np.abs(rays.origins)) + ref["_t"][same]  # float32 rounds every coordinate: error ~ eps32 |x|
+    assert same.mean() > 0.99 and np.all(np.abs(low["_t"][same] - ref["_t"][same]) < 64 * 2.0**-24 * scale)
+    assert not np.array_equal(_bits(low["_t"]), _bits(ref["_t"]))  # it did compute in float32
+
+
+def test_compiled_draws_give_the_numpy_paths_bits():
+    """core/jit/unbounded.py against the NumPy reference: Philox words, counts, centres and ids, shell run
+    counts, and whole answers (sphere, t bits, N_I, steps) of every algorithm, negative cells included."""
+    from raycomplex_addon.core.jit import runtime
+    from raycomplex_addon.core.model.unbounded import draws_on
+
+    if not runtime.available():
+        pytest.skip(f"numba not importable: {runtime.import_error()}")
+    rng = np.random.default_rng(3)
+    ctr = [rng.integers(0, 2**64 - 1, 500, dtype=np.uint64, endpoint=True) for _ in range(4)]
+    f = PoissonField.from_c(20.0, seed=2**63 + 9)
+    cells = rng.integers(-(1 << 16), 1 << 16, (3000, 3))
+    ix, iy, zlo = (rng.integers(-400, 400, 200) for _ in range(3))
+    zhi = zlo + rng.integers(-5, 30, 200)
+    rays = unbounded_rays(f, 150, origins="volume", seed=4)
+    got = {}
+    for backend in ("numpy", "numba"):
+        with draws_on(backend):
+            centres, ids, owner = f.spheres(cells)
+            got[backend] = [*philox4x64(*ctr, 2**64 - 3, 77), f.counts(cells), _bits(centres), ids, owner,
+                            ub._run_counts(f, ix, iy, zlo, zhi)]
+        for alg, opts in (("naive", {}), ("provocative", {}), ("grid", {"cell_test": "weak", "mailbox": False})):
+            h = ub.FieldStructure(alg, f, {**opts, "backend": backend}).intersect(rays)
+            got[backend] += [_bits(h.t), h.index, h.tests, h.steps]
+    assert len(got["numpy"]) == len(got["numba"]) == 21
+    for a, b in zip(got["numpy"], got["numba"]):
+        assert np.array_equal(a, b)
+    with pytest.raises(ub.UnboundedError, match="backend must be one of auto, numba, numpy"):
+        ub.FieldStructure("grid", f, {"backend": "gpu"})

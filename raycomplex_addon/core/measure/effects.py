@@ -28,9 +28,9 @@ def effects_on(record: dict) -> list[str]:
         on.append("finite_scene")
     if opts.get("cell_test") == "weak":
         on.append("cell_criterion")
-    if record.get("algorithm") in ("grid", "octree") and record.get("extent", "finite") != "unbounded" \
-            and opts.get("resolution", "pow2") == "pow2":
-        on.append("resolution_rule")
+    if record.get("algorithm") in ("grid", "octree") and (opts.get("pow2_n") is not None if record.get("extent") == "unbounded"
+                                                          else opts.get("resolution", "pow2") == "pow2"):
+        on.append("resolution_rule")  # unbounded: pow2_n, the rule's width for n spheres without their cube
     if "mailbox" in opts and not opts["mailbox"]:
         on.append("mailbox")
     if opts.get("dtype") == "float32":

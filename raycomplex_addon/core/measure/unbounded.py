@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from ..accelerator import Hits
 from ..geometry.kernel import nearest, pair_hits
 from ..model.rays import Rays
 from ..model.unbounded import BlockCache, PoissonField, philox4x64, _u64, _uniform, _KEY_COUNT
@@ -43,8 +44,9 @@ def check_algorithm(name: str) -> None:
 
 
 # -- the brute force within the horizon ---------------------------------------------------------------
-def first_hits(field: PoissonField, cache: BlockCache, rays: Rays):
-    """(t, sphere id, tests made, horizon miss) per ray; t = inf and id -1 for a miss (module doc)."""
+def first_hits(field: PoissonField, cache: BlockCache, rays: Rays, dtype=np.float64):
+    """(t, sphere id, tests made, horizon miss) per ray; t = inf and id -1 for a miss (module doc);
+    ``dtype`` the kernel's precision (:func:`..geometry.kernel.pair_hits`)."""
     o, d = rays.origins, rays.directions
     m, b, r, H = len(rays), field.cell, field.r, field.horizon
     best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
@@ -63,7 +65,7 @@ def first_hits(field: PoissonField, cache: BlockCache, rays: Rays):
         ray_of = np.broadcast_to(active[:, None], ok.shape)[ok]
         centres, ids, owner = cache.spheres(cells[ok])
         ray = ray_of[owner]
-        t = pair_hits(o[ray], d[ray], centres, np.full(ray.size, r))
+        t = pair_hits(o[ray], d[ray], centres, np.full(ray.size, r), dtype)
         tested += np.bincount(ray, minlength=m)
         nearest(ray, t, ids, best_t, best_i)
         t0[active] = t1
@@ -76,6 +78,15 @@ def first_hits(field: PoissonField, cache: BlockCache, rays: Rays):
 # -- provocative: shells around the eye ---------------------------------------------------------------
 def _run_counts(field: PoissonField, ix, iy, zlo, zhi) -> np.ndarray:
     """Centres in the z-runs of cells (ix, iy, zlo..zhi) (empty when zlo > zhi): four cells per counter."""
+    from ..model.unbounded import _jit, _launch
+
+    jit = _jit()
+    if jit is not None:
+        out = np.empty(ix.size, np.int64)
+        with _launch():
+            jit.run_counts(*(np.ascontiguousarray(x, np.int64) for x in (ix, iy, zlo, zhi)), np.uint64(field.seed),
+                           np.uint64(_KEY_COUNT), field._cdf, out)
+        return out
     q0, q1 = zlo >> 2, zhi >> 2
     nq = np.where(zhi >= zlo, q1 - q0 + 1, 0)
     run = np.repeat(np.arange(ix.size), nq)
@@ -155,9 +166,9 @@ def _shell_rows(field, eyes, t_star, d_hit, Tin, Tout, lo, hi, ncol, rows, out) 
         out += np.bincount(rr[near], minlength=out.size)
 
 
-def provocative(field: PoissonField, cache: BlockCache, rays: Rays):
+def provocative(field: PoissonField, cache: BlockCache, rays: Rays, dtype=np.float64):
     """(t, id, N_I, miss) of the provocative algorithm, each ray from its own origin as its eye."""
-    t, i, _, miss = first_hits(field, cache, rays)
+    t, i, _, miss = first_hits(field, cache, rays, dtype)
     t_star = np.where(miss, field.horizon, t)
     d_hit = np.zeros(len(rays))
     hit = ~miss
@@ -213,7 +224,7 @@ def _grid_lists(field, cache, gcells, a, cell_test):
 
 
 def grid(field: PoissonField, cache: BlockCache, rays: Rays, *, a: float, cell_test: str = "exact",
-         mailbox: bool = True):
+         mailbox: bool = True, dtype=np.float64):
     """(t, id, N_I, steps, miss) of the uniform grid of cell width ``a`` (module doc)."""
     if cell_test not in ("exact", "weak"):
         raise ValueError(f"cell_test must be exact or weak, got cell_test={cell_test!r}")
@@ -235,7 +246,7 @@ def grid(field: PoissonField, cache: BlockCache, rays: Rays, *, a: float, cell_t
         n = (offsets[1:] - offsets[:-1])[inv]
         ray = np.repeat(active, n)
         k = offsets[inv][np.repeat(np.arange(active.size), n)] + np.arange(ray.size) - np.repeat(np.cumsum(n) - n, n)
-        t = pair_hits(o[ray], d[ray], centres[k], np.full(ray.size, r))
+        t = pair_hits(o[ray], d[ray], centres[k], np.full(ray.size, r), dtype)
         nearest(ray, t, ids[k], best_t, best_i)
         steps[active] += 1
         total[active] += n
@@ -257,41 +268,202 @@ def grid(field: PoissonField, cache: BlockCache, rays: Rays, *, a: float, cell_t
 
 
 # -- the measurement -----------------------------------------------------------------------------------
+OPTIONS = {  # what each algorithm on the field takes, with its default (resolve_options checks them)
+    "naive": {"dtype": "float64"},
+    "provocative": {"dtype": "float64"},
+    "grid": {"cell_test": "exact", "mailbox": True, "dtype": "float64", "width": GRID_CELL, "pow2_n": None},
+}
+IGNORED = ("workers", "block", "max_memory")  # execution options of the finite road: no effect here
+
+
+def resolve_options(algorithm: str, options: dict | None) -> dict:
+    """The options of ``algorithm`` on the field, defaults filled in, each checked (one-line
+    :class:`UnboundedError` naming the bad one).  grid: ``width`` [rho^(-1/3)], or ``a`` [unit], or
+    ``pow2_n``: the width the finite grid's power-of-two rule gives a cube of that many spheres at
+    this rho (the resolution rule without the finite scene)."""
+    check_algorithm(algorithm)
+    known = OPTIONS[algorithm]
+    opts = dict(known)
+    for k, v in (options or {}).items():
+        if k in IGNORED:
+            continue
+        if k not in known and not (algorithm == "grid" and k == "a"):
+            raise UnboundedError(f"option {k} is not used by {algorithm} on an unbounded scene (it takes "
+                                 f"{', '.join(known)}), got {k}={v!r}")
+        opts[k] = v
+    if opts["dtype"] not in ("float64", "float32"):
+        raise UnboundedError(f"dtype must be float64 or float32, got dtype={opts['dtype']!r}")
+    if algorithm == "grid":
+        if opts["cell_test"] not in ("exact", "weak"):
+            raise UnboundedError(f"cell_test must be exact or weak, got cell_test={opts['cell_test']!r}")
+        if not isinstance(opts["mailbox"], (bool, np.bool_)):
+            raise UnboundedError(f"mailbox must be true or false, got mailbox={opts['mailbox']!r}")
+        for k in ("width", "a"):
+            v = opts.get(k)
+            if k in opts and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0):
+                raise UnboundedError(f"{k} must be a finite number > 0, got {k}={v!r}")
+        n = opts["pow2_n"]
+        if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1):
+            raise UnboundedError(f"pow2_n must be an integer >= 1 (the cube of spheres whose pow2 rule fixes the "
+                                 f"width), got pow2_n={n!r}")
+    return opts
+
+
+def pow2_width(field: PoissonField, n: int) -> float:
+    """The cell width [rho^(-1/3)] the finite grid's pow2 rule gives the cube of ``n`` spheres (side
+    (n / rho)^(1/3) + 2r, the box holding them whole) at this field's rho: in [1, 2), jumping at n = 8^k."""
+    from ..algorithms.grid import pow2_cells
+
+    side = (n / field.rho) ** (1.0 / 3.0) + 2 * field.r
+    return side / int(pow2_cells(np.array([side]), n / side**3)[0]) * field.rho ** (1.0 / 3.0)  # the rule's rho: n / box
+
+
+class FieldStructure:
+    """An algorithm on the field behind the accelerator's interface (``intersect(rays) -> Hits``,
+    ``options``, ``backend``, ``memory_bytes`` = the block cache's peak, ``build_s`` = 0: nothing is
+    built ahead), so the measure loop and the sweep runner take it as they take a finite structure.
+    Sphere indices are field ids; every miss is a horizon miss (``horizon_misses``)."""
+
+    build_s = 0.0
+
+    def __init__(self, algorithm: str, field: PoissonField, options: dict | None = None, *, cache_block: int = 2,
+                 cache_bytes: int = 64 << 20):
+        from ..jit import runtime
+
+        self.name, self.field = algorithm, field
+        options = dict(options or {})
+        requested = options.pop("backend", "auto")
+        if requested not in runtime.BACKENDS:
+            raise UnboundedError(f"backend must be one of {', '.join(runtime.BACKENDS)}, got backend={requested!r}")
+        try:  # the field's draws (core/jit/unbounded.py); the walks and hits stay NumPy
+            self.backend = runtime.resolve_backend(algorithm, requested, ("numpy", "numba"))
+        except ValueError as exc:
+            raise UnboundedError(str(exc)) from None
+        self.options = resolve_options(algorithm, options)
+        self.cache = BlockCache(field, block=cache_block, max_bytes=cache_bytes)
+        self.horizon_misses = 0
+        o = self.options
+        if algorithm == "grid":
+            w = pow2_width(field, o["pow2_n"]) if o["pow2_n"] is not None else float(o["width"])
+            self.a = float(o["a"]) if "a" in o else grid_width(field, w)
+
+    @property
+    def memory_bytes(self) -> int:
+        return int(self.cache.peak_bytes)
+
+    def intersect(self, rays: Rays) -> Hits:
+        from ..model.unbounded import draws_on
+
+        with draws_on(self.backend):
+            return self._intersect(rays)
+
+    def _intersect(self, rays: Rays) -> Hits:
+        o, dt = self.options, np.dtype(self.options["dtype"]).type
+        if self.name == "naive":
+            t, i, n, ms = first_hits(self.field, self.cache, rays, dt)
+            st = np.zeros_like(n)
+        elif self.name == "provocative":
+            t, i, n, ms = provocative(self.field, self.cache, rays, dt)
+            st = np.zeros_like(n)
+        else:
+            t, i, n, st, ms = grid(self.field, self.cache, rays, a=self.a, cell_test=o["cell_test"],
+                                   mailbox=bool(o["mailbox"]), dtype=dt)
+        self.horizon_misses += int(ms.sum())
+        return Hits(t, i, n, st)
+
+
 def measure_unbounded(algorithm: str, field: PoissonField, rays: Rays, *, cache_block: int = 2,
                       cache_bytes: int = 64 << 20, options: dict | None = None, batch: int = 4096) -> dict:
     """Shoot ``rays`` at the field with ``algorithm``: the record of :func:`.loop.measure` plus the
     horizon's misses (``horizon_misses``), the cache's peak bytes and the theory's value where one exists."""
-    check_algorithm(algorithm)
-    opts = dict(options or {})
-    cache = BlockCache(field, block=cache_block, max_bytes=cache_bytes)
-    tests, steps, miss, idx, tt = [], [], [], [], []
-    start = time.perf_counter()
-    for s in range(0, len(rays), batch):
-        part = rays[s:s + batch]
-        if algorithm == "naive":
-            t, i, n, ms = first_hits(field, cache, part)
-            st = np.zeros_like(n)
-        elif algorithm == "provocative":
-            t, i, n, ms = provocative(field, cache, part)
-            st = np.zeros_like(n)
-        else:
-            t, i, n, st, ms = grid(field, cache, part, a=float(opts.get("a", grid_width(field, opts.get("cell", GRID_CELL)))),
-                                   cell_test=opts.get("cell_test", "exact"), mailbox=bool(opts.get("mailbox", True)))
-        tests.append(n), steps.append(st), miss.append(ms), idx.append(i), tt.append(t)
-    query_s = time.perf_counter() - start
-    n, st, ms = np.concatenate(tests), np.concatenate(steps), np.concatenate(miss)
+    from .loop import measure_steps, run
+
+    acc = FieldStructure(algorithm, field, options, cache_block=cache_block, cache_bytes=cache_bytes)
+    tally = run(measure_steps(acc, None, origins=rays.model, seed=0, count=len(rays), batch=batch,
+                              source=lambda a, b: rays[a:b]))
+    n, st, ms = tally.tests, tally.steps, tally.index < 0
     mean, hw = mean_ci(n)
     from .effects import effects_on
 
-    rec = {"algorithm": algorithm, "extent": "unbounded", "options": opts, "origins": rays.model, "c": field.c,
-            "rho": field.rho, "r": field.r, "seed": field.seed, "horizon": field.horizon, "rays": int(n.size),
-            "N_I_mean": mean, "N_I_ci95": hw, "steps_mean": float(st.mean()) if st.size else math.nan,
-            "hit_rate": float(1.0 - ms.mean()) if ms.size else math.nan, "horizon_misses": int(ms.sum()),
-            "cache_peak_bytes": int(cache.peak_bytes), "cache_blocks_drawn": int(cache.drawn),
-            "query_s": query_s, "rays_per_s": n.size / query_s if query_s > 0 else math.inf,
-            "_t": np.concatenate(tt), "_index": np.concatenate(idx), "_tests": n}
+    rec = {"algorithm": algorithm, "extent": "unbounded", "options": acc.options, "origins": rays.model, "c": field.c,
+           "rho": field.rho, "r": field.r, "seed": field.seed, "horizon": field.horizon, "rays": int(n.size),
+           "N_I_mean": mean, "N_I_ci95": hw, "steps_mean": float(st.mean()) if st.size else math.nan,
+           "hit_rate": float(1.0 - ms.mean()) if ms.size else math.nan, "horizon_misses": int(ms.sum()),
+           "cache_peak_bytes": acc.memory_bytes, "cache_blocks_drawn": int(acc.cache.drawn),
+           "query_s": tally.query_s, "rays_per_s": n.size / tally.query_s if tally.query_s > 0 else math.inf,
+           "_t": tally.t, "_index": tally.index, "_tests": n}
     rec["effects"] = effects_on(rec)
     return rec
+
+
+def cell_steps(runner, cell, step_s: float | None = None):
+    """A sweep cell on an unbounded scene (``cell.scene.extent == "unbounded"``): the generator of
+    :meth:`..sweep.runner.Runner.cell_steps` (fractions done; its value the row), the same loop
+    (:func:`.loop.measure_steps`: count or target_ci, max_seconds, trajectory) and the same row
+    (``runner._row``), plus ``extent``, ``horizon``, ``horizon_misses``, ``effects_on`` and, with the
+    ``theory`` metric, the Poisson model's E[N_I].  Rays: :func:`..model.unbounded.unbounded_rays`
+    of the cell's seed, drawn once for the most the cell may shoot (so a prefix does not depend on
+    where it stops)."""
+    from datetime import datetime, timezone
+    from types import SimpleNamespace
+
+    from ..model.spec import make_field
+    from ..model.unbounded import unbounded_rays
+    from .effects import effects_on
+    from .loop import CHECK, measure_steps
+
+    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    wall0 = time.perf_counter()
+    before = runner.counters()
+    sc, ry = cell.scene, cell.rays
+    field = make_field(sc)
+    acc = FieldStructure(cell.algorithm, field, cell.options)
+    total = int(ry["max_count"] if ry.get("target_ci") else ry["count"])
+    rays = unbounded_rays(field, total, origins=ry["origins"], seed=sc.seed)
+    yield 0.0
+    gen = measure_steps(acc, None, origins=ry["origins"], seed=sc.seed, count=ry.get("count"),
+                        target_ci=ry.get("target_ci"), max_count=ry.get("max_count"), batch=ry.get("batch"),
+                        max_seconds=ry.get("max_seconds"), step_s=step_s, started=wall0,
+                        source=lambda a, b: rays[a:b], check=ry.get("check", CHECK))
+    while True:
+        try:
+            yield next(gen).fraction
+        except StopIteration as stop:
+            tally = stop.value
+            break
+    runner.shoots[cell.algorithm] += tally.shoots
+    runner.rays_shot[cell.algorithm] += tally.rays
+    view = SimpleNamespace(model={"c": sc.c if sc.c is not None else field.c}, rho=field.rho, n=None, c=field.c)
+    row = runner._row(cell, view, acc, acc.options, True, before, started, wall0, tally.rays, tally.tests,
+                      tally.steps if "steps" in cell.metrics else None, tally.index, tally.query_s, tally.shoots,
+                      tally.trajectory)
+    row.update(n=None, spheres=None, extent="unbounded", horizon=field.horizon, horizon_misses=int((tally.index < 0).sum()),
+               time_capped=tally.time_capped)
+    row["effects_on"] = effects_on(row)
+    if "t_error" in cell.metrics:
+        row.update(_t_error(field, acc, rays[:tally.rays], tally))
+    if "theory" in cell.metrics:
+        th = theory(cell.algorithm, field, rays.model, acc.options)
+        row["theory_N_I"] = th
+        row["theory_provocative_N_I"] = th if cell.algorithm == "provocative" else None
+    row["counters"]["after"] = runner.counters()
+    return row
+
+
+def _t_error(field, acc, rays, tally) -> dict:
+    """As the runner's t_error metric: against the same algorithm in float64 on the same rays."""
+    if acc.options["dtype"] == "float64":
+        return {"t_error_max": 0.0, "t_error_rel_max": 0.0, "index_mismatches": 0, "reference_rays_per_s": None}
+    ref = FieldStructure(acc.name, field, dict(acc.options, dtype="float64"))
+    t0 = time.perf_counter()
+    h = ref.intersect(rays)
+    ref_s = time.perf_counter() - t0
+    same = (h.index == tally.index) & np.isfinite(h.t) & np.isfinite(tally.t)
+    err = np.abs(tally.t[same] - h.t[same])
+    return {"t_error_max": float(err.max()) if err.size else 0.0,
+            "t_error_rel_max": float((err / np.maximum(h.t[same], 1e-300)).max()) if err.size else 0.0,
+            "index_mismatches": int((h.index != tally.index).sum()),
+            "reference_rays_per_s": len(rays) / ref_s if ref_s > 0 else None}
 
 
 def theory(algorithm: str, field: PoissonField, origins: str, options: dict | None = None) -> float | None:
@@ -305,7 +477,7 @@ def theory(algorithm: str, field: PoissonField, origins: str, options: dict | No
     if algorithm == "grid" and origins in ("unbounded-outside", "unbounded-volume"):
         from ..theory.grid import grid_expected_tests
 
-        a = float(opts.get("a", grid_width(field, opts.get("cell", GRID_CELL))))
+        a = FieldStructure("grid", field, opts).a
         return grid_expected_tests(field.rho, field.r, a, opts.get("cell_test", "exact"), bool(opts.get("mailbox", True)),
                                    origins.split("-")[1])["N_I"]
     return None

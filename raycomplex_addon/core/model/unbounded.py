@@ -16,6 +16,7 @@ Lengths in the scene's unit, rho in 1/unit^3.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -39,6 +40,35 @@ _M0L, _M0H, _M1L, _M1H = _M0 & _LO32, _M0 >> _S32, _M1 & _LO32, _M1 >> _S32
 
 
 PHILOX_CHUNK = 16384  # counters per pass (arrays stay in cache; in-place arithmetic)
+_BACKEND = ["auto"]  # the draws' backend: core/jit/unbounded.py (the same bits) where numba is, else NumPy
+
+
+@contextlib.contextmanager
+def draws_on(backend: str):
+    """Draw the field with ``backend`` (auto, numba or numpy) inside the block: the same bits either way."""
+    from ..jit import runtime
+
+    resolved = runtime.resolve_backend("the unbounded field", backend, ("numpy", "numba"))
+    old, _BACKEND[0] = _BACKEND[0], resolved
+    try:
+        yield resolved
+    finally:
+        _BACKEND[0] = old
+
+
+def _jit():
+    """The compiled draws, or None for the NumPy path."""
+    from ..jit import runtime
+
+    if _BACKEND[0] == "numpy" or (_BACKEND[0] == "auto" and not runtime.available()):
+        return None
+    return runtime.kernels("unbounded")
+
+
+def _launch():
+    from ..jit import runtime
+
+    return runtime.launch(0)
 
 
 def _mulhilo(a, m: np.uint64, m_lo: np.uint64, m_hi: np.uint64, t1, t2, lo, hi) -> None:
@@ -65,6 +95,12 @@ def philox4x64(c0, c1, c2, c3, k0: int, k1: int):
     The same function as NumPy's ``Philox`` bit generator (whose n-th block is this of counter + n)."""
     cs = [np.asarray(x, dtype=np.uint64).ravel() for x in (c0, c1, c2, c3)]
     n = cs[0].size
+    jit = _jit()
+    if jit is not None:
+        out = np.empty((4, n), np.uint64)
+        with _launch():
+            jit.philox4x64(*cs, np.uint64(int(k0) & _MASK64), np.uint64(int(k1) & _MASK64), out)
+        return tuple(out)
     out = [np.empty(n, np.uint64) for _ in range(4)]
     tmp = [np.empty(min(n, PHILOX_CHUNK), np.uint64) for _ in range(8)]
     for s in range(0, n, PHILOX_CHUNK):
@@ -166,6 +202,12 @@ class PoissonField:
         cells = np.asarray(cells, np.int64).reshape(-1, 3)
         if cells.shape[0] == 0:
             return np.zeros(0, np.int64)
+        jit = _jit()
+        if jit is not None:
+            out = np.empty(cells.shape[0], np.int64)
+            with _launch():
+                jit.counts(np.ascontiguousarray(cells), np.uint64(self.seed), np.uint64(_KEY_COUNT), self._cdf, out)
+            return out
         zq = cells[:, 2] >> 2
         w = philox4x64(_u64(cells[:, 0]), _u64(cells[:, 1]), _u64(zq), np.zeros(cells.shape[0], np.uint64),
                        self.seed, _KEY_COUNT)
@@ -178,6 +220,18 @@ class PoissonField:
         Centre q of a cell is words 3q..3q+2 of the words of counters (i, j, k, 1), (i, j, k, 2), ..."""
         cells = np.asarray(cells, np.int64).reshape(-1, 3)
         n = self.counts(cells) if counts is None else np.asarray(counts, np.int64)
+        if n.size and int(n.max(initial=0)) >= 1 << RANK_BITS:
+            raise ValueError(f"a field cell holds {int(n.max())} centres, more than the id's {1 << RANK_BITS}")
+        jit = _jit()
+        if jit is not None:
+            start = np.cumsum(n) - n
+            centres = np.empty((int(n.sum()), 3))
+            with _launch():
+                jit.centres(np.ascontiguousarray(cells), n, start, np.uint64(self.seed), np.uint64(_KEY_POSITION),
+                            float(self.cell), centres)
+            owner = np.repeat(np.arange(cells.shape[0]), n)
+            rank = np.arange(owner.size) - start[owner]
+            return centres, sphere_ids(cells[owner], rank) if with_ids else None, owner
         blocks = (3 * n + 3) // 4
         owner_b = np.repeat(np.arange(cells.shape[0]), blocks)
         start_b = np.cumsum(blocks) - blocks
@@ -191,8 +245,6 @@ class PoissonField:
         flat = words.ravel()
         u = np.stack([_uniform(flat[first + a]) for a in range(3)], axis=1)
         centres = (cells[owner] + u) * self.cell
-        if n.size and int(n.max(initial=0)) >= 1 << RANK_BITS:
-            raise ValueError(f"a field cell holds {int(n.max())} centres, more than the id's {1 << RANK_BITS}")
         return centres, sphere_ids(cells[owner], rank) if with_ids else None, owner
 
     def free(self, p: np.ndarray) -> np.ndarray:
@@ -326,4 +378,4 @@ def unbounded_rays(field: PoissonField, m: int, *, origins: str = "outside", see
     return make_rays(o, d, model=f"unbounded-{origins}")
 
 
-__all__ = ["PoissonField", "BlockCache", "philox4x64", "sphere_ids", "unbounded_rays", "MEAN_PER_CELL", "HORIZON_PATHS"]
+__all__ = ["PoissonField", "BlockCache", "philox4x64", "draws_on", "sphere_ids", "unbounded_rays", "MEAN_PER_CELL", "HORIZON_PATHS"]

@@ -149,6 +149,9 @@ class Runner:
         most the target (at ``max_count`` rays at most), or after the sub-batch passing ``max_seconds`` of
         wall time (``time_capped``).  The row holds N_I, steps, hit rate, memory [bytes], build and query [s],
         the trajectory (rays, relative half-width, query seconds) and the build/shoot counters before and after."""
+        if cell.scene.extent == "unbounded":  # the lazily generated field: its own loop, the same row
+            from ..measure.unbounded import cell_steps
+            return (yield from cell_steps(self, cell, step_s))
         started = datetime.now(timezone.utc).isoformat(timespec="seconds")
         wall0 = time.perf_counter()
         before = self.counters()

@@ -74,7 +74,8 @@ class Cell:
         s = self.scene
         dens = f"c={s.c:g}" if s.c is not None else (f"rho={s.rho:g}" if s.rho is not None else (s.case or ""))
         opts = ",".join(f"{k}={v}" for k, v in self.options.items() if k not in EXECUTION_OPTIONS)
-        return f"{self.algorithm}[{opts}] {dens} n={s.n} {self.rays['origins']} seed={s.seed}"
+        size = "unbounded" if s.extent == "unbounded" else f"n={s.n}"
+        return f"{self.algorithm}[{opts}] {dens} {size} {self.rays['origins']} seed={s.seed}"
 
 
 @dataclass
@@ -171,12 +172,16 @@ SCHEMA = {
     "sweep": {"name": "str", "description": "str", "seed": "int>=0", "replicates": "int>=1", "metrics": "metrics"},
     "scene": {"kind": "kind", "c": "c", "rho": "num>0", "n": "int>=1", "r": "num>0", "radii": "radii",
               "proportions": "proportions", "count": "count", "free_eye": "bool", "eye": "point",
-              "extent": "extent", "case": "case"},
+              "extent": "extent", "horizon": "num>0", "width": "num>0", "case": "case"},
     "rays": {"origins": "origins", "count": "int>=1", "target_ci": "frac", "max_count": "int>=1", "batch": "int>=1",
              "max_seconds": "num>0"},
 }
 AXES = {("scene", "c"), ("scene", "rho"), ("scene", "n"), ("scene", "count"), ("scene", "free_eye"),
-        ("scene", "case"), ("rays", "origins"), ("rays", "count"), ("rays", "target_ci")}
+        ("scene", "case"), ("scene", "extent"), ("rays", "origins"), ("rays", "count"), ("rays", "target_ci")}
+UNBOUNDED_ORIGINS = ("outside", "volume", "eye")  # model/unbounded.py's origin models
+# [scene] keys of the finite cube only; under extent = "unbounded" they are an error, and the unbounded
+# cells of an extent axis leave them out (so do they the finite-only algorithms, options and origins)
+FINITE_ONLY = ("n", "count", "free_eye", "eye")
 
 
 def _check_value(where: _Where, key: str, kind: str, v) -> None:
@@ -220,11 +225,8 @@ def _check_value(where: _Where, key: str, kind: str, v) -> None:
         if v not in ("poisson", "worst"):
             raise bad("must be 'poisson' or 'worst'")
     elif kind == "extent":
-        if v == "unbounded":
-            raise where.error(key, "an unbounded, lazily generated Poisson scene is not supported by this "
-                                   "runner; use extent = 'finite' (and larger n to approach the unbounded model)")
-        if v != "finite":
-            raise bad("must be 'finite'")
+        if v not in ("finite", "unbounded"):
+            raise bad("must be 'finite' or 'unbounded'")
     elif kind == "case":
         if v not in WORST_CASES:
             raise bad(f"must be one of {', '.join(WORST_CASES)}")
@@ -320,8 +322,16 @@ def parse_text(text: str, path: str = "<spec>") -> Spec:
         for key in ("c", "rho", "radii", "proportions", "count", "r"):
             if key in scene and key != "c":
                 raise where.error(f"scene.{key}", "not used by kind = 'worst' (the worst-case scenes fix their radii)")
-    if "n" not in scene:
+    extents = _axis(scene.get("extent", "finite"))
+    finite, unbounded = "finite" in extents, "unbounded" in extents
+    if "n" not in scene and finite:
         raise where.error("scene.n", "required: the number of spheres (or an array of them)")
+    for key in ("horizon", "width"):
+        if key in scene and not unbounded:
+            raise where.error(f"scene.{key}", f"belongs to extent = 'unbounded' (the field's horizon, the unbounded "
+                                              f"grid's cell width), got {key} = {scene[key]!r} with extent = 'finite'")
+    if "width" in scene and not any(isinstance(a, dict) and a.get("name") == "grid" for a in algs):
+        raise where.error("scene.width", "is the unbounded grid's cell width [rho^(-1/3)]; the spec has no grid")
     if "r" in scene and "radii" in scene:
         raise where.error("scene.radii", "give r or radii, not both")
     if "proportions" in scene and "radii" not in scene:
@@ -374,7 +384,7 @@ def parse_text(text: str, path: str = "<spec>") -> Spec:
             axes[key] = [_coerce_option(where, full, name, spec_opts[key], x) for x in values]
         origins = _axis(entry["origins"]) if "origins" in entry else None
         cls = ALGORITHMS[name]
-        for o in origins or _axis(rays.get("origins", "volume")):
+        for o in (origins or _axis(rays.get("origins", "volume"))) if finite else ():
             if o not in cls.ORIGINS:
                 key = f"{base}.origins" if origins else "rays.origins"
                 raise where.error(key, f"{name} answers rays of origin model(s) {', '.join(cls.ORIGINS)} only, "
@@ -386,21 +396,37 @@ def parse_text(text: str, path: str = "<spec>") -> Spec:
             except OptionError as exc:
                 bad = next((k for k in opts if k in str(exc)), None)
                 raise where.error(f"{base}.options.{bad}" if bad else f"{base}.options", str(exc)) from None
-            alg_axes.append((name, opts, origins))
+            unb = _unbounded_entry(where, base, name, opts, origins or _axis(rays.get("origins", "volume")),
+                                   f"{base}.origins" if origins else "rays.origins", finite, skipped) if unbounded else None
+            alg_axes.append((name, opts, origins, unb))
 
     cells = []
     scene_axes = dict(
+        extent=extents,
         density=[("c", x) for x in _axis(scene["c"])] if "c" in scene else ([("rho", x) for x in _axis(scene["rho"])] if "rho" in scene else [("c", None)]),
-        n=_axis(scene["n"]), count=_axis(scene.get("count", "fixed")), free_eye=_axis(scene.get("free_eye", False)),
+        n=_axis(scene.get("n", 0)), count=_axis(scene.get("count", "fixed")), free_eye=_axis(scene.get("free_eye", False)),
         case=_axis(scene.get("case")), mix=list(zip(radii_axis, props_axis)), seed=list(range(seed, seed + reps)),
     )
     ray_axes = dict(origins=_axis(rays.get("origins", "volume")), count=_axis(rays.get("count")),
                     target=_axis(rays.get("target_ci")))
-    for d, n, count, free_eye, case, (rr, pp), s in itertools.product(*scene_axes.values()):
+    for ext, d, n, count, free_eye, case, (rr, pp), s in itertools.product(*scene_axes.values()):
+        extra = {"eye": scene.get("eye")}
+        if ext == "unbounded":
+            extra = {"horizon": scene.get("horizon")}
+            if finite:  # an extent axis: the unbounded cells leave the cube's keys out (duplicates dropped below)
+                n, count, free_eye = 0, "fixed", False
+            else:
+                extra["eye"] = scene.get("eye")  # refused by the scene spec, naming scene.eye
         sc = _scene_spec(where, "r" in scene, kind=kind, **{d[0]: d[1]}, n=n, count=count, free_eye=free_eye,
                          radii=rr if rr is not None else [float(scene.get("r", 1.0))], proportions=pp,
-                         eye=scene.get("eye"), case=case, seed=s, extent=scene.get("extent", "finite"))
-        for name, opts, own_origins in alg_axes:
+                         case=case, seed=s, extent=ext, **extra)
+        for name, opts, own_origins, unb in alg_axes:
+            if ext == "unbounded":
+                if unb is None:
+                    continue
+                opts, own_origins = unb
+                if name == "grid" and "width" in scene:
+                    opts = dict(opts, width=scene["width"])
             for origins, m, target in itertools.product(own_origins or ray_axes["origins"], ray_axes["count"],
                                                         ray_axes["target"]):
                 ry = {"origins": origins, "count": m, "target_ci": target,
@@ -411,7 +437,52 @@ def parse_text(text: str, path: str = "<spec>") -> Spec:
                 if "max_seconds" in rays:
                     ry["max_seconds"] = float(rays["max_seconds"])
                 cells.append(Cell(sc, ry, name, opts, metrics))
-    return Spec(data, path, text, cells, skipped)
+    unique = {}
+    for c in cells:
+        unique.setdefault(c.key, c)
+    return Spec(data, path, text, list(unique.values()), skipped)
+
+
+def _unbounded_entry(where: _Where, base: str, name: str, opts: dict, origins: list, origins_key: str,
+                     finite: bool, skipped: list) -> tuple[dict, list] | None:
+    """The options and origins of an [[algorithm]] entry's unbounded cells (:mod:`..measure.unbounded`),
+    or None when it does not run there.  What the field cannot take is an error naming the key under
+    ``extent = "unbounded"`` alone; with an extent axis (``finite`` too) it is left out of the unbounded
+    cells, a line in ``skipped`` saying so."""
+    from ..measure.unbounded import IGNORED, OPTIONS, UnboundedError, check_algorithm, resolve_options
+
+    def refuse(key: str, message: str):
+        if not finite:
+            raise where.error(key, message)
+        line = f"{name}: left out of the unbounded cells: {message}"
+        if line not in skipped:
+            skipped.append(line)
+
+    try:
+        check_algorithm(name)
+    except UnboundedError as exc:
+        refuse(f"{base}.name", str(exc))
+        return None
+    keep = [o for o in origins if o in UNBOUNDED_ORIGINS]
+    for o in origins:
+        if o not in UNBOUNDED_ORIGINS:
+            refuse(origins_key,
+                   f"origins {o!r} do not exist on an unbounded scene (no cube, no surfaces): use "
+                   f"{', '.join(UNBOUNDED_ORIGINS)}")
+    if not keep:
+        return None
+    own = {}
+    for k, v in opts.items():
+        if k in OPTIONS[name] or k in IGNORED:
+            own[k] = v
+        else:
+            refuse(f"{base}.options.{k}", f"option {k} is not used by {name} on an unbounded scene (it takes "
+                                          f"{', '.join(OPTIONS[name])}; no n, no resolution rule)")
+    try:
+        resolve_options(name, own)
+    except UnboundedError as exc:
+        raise where.error(f"{base}.options", str(exc)) from None
+    return own, keep
 
 
 def _scene_spec(where: _Where, spelled_r: bool, **fields) -> SceneSpec:
