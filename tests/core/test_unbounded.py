@@ -324,3 +324,25 @@ def test_compiled_draws_give_the_numpy_paths_bits():
         assert np.array_equal(a, b)
     with pytest.raises(ub.UnboundedError, match="backend must be one of auto, numba, numpy"):
         ub.FieldStructure("grid", f, {"backend": "gpu"})
+
+
+def test_the_ablation_table_switches_one_effect_at_a_time_against_the_unbounded_reference(tmp_path):
+    from raycomplex_addon.core.measure.effects import EFFECTS
+    from raycomplex_addon.core.sweep.paper_extras import ablations
+
+    sec = ablations(tmp_path, 1, True, 1, None)
+    rows = sec["rows"]
+    assert {r["ablation"] for r in rows} == {"reference", *EFFECTS}
+    for r in rows:  # exactly the switched effect is on, and the row says so
+        assert r["effects_on"] == ([] if r["ablation"] == "reference" else [r["ablation"]]), r["ablation"]
+        assert (r.get("extent") == "unbounded") == (r["ablation"] != "finite_scene")
+    grid = {(r["ablation"], r["set_options"].get("pow2_n")): r for r in rows if r["algorithm"] == "grid"}
+    ref = grid[("reference", None)]
+    assert ref["hit_rate"] == 1.0 and grid[("finite_scene", None)]["hit_rate"] < 1.0
+    assert grid[("mailbox", None)]["N_I_mean"] > ref["N_I_mean"]  # a sphere in several cells tested once per cell
+    assert grid[("cell_criterion", None)]["N_I_mean"] >= ref["N_I_mean"]  # the weak lists hold the exact ones
+    assert grid[("float32", None)]["N_I_mean"] == ref["N_I_mean"]  # the same lists; only the kernel's precision
+    wide, narrow = (grid[k] for k in sorted(k for k in grid if k[0] == "resolution_rule"))
+    assert wide["N_I_mean"] > ref["N_I_mean"] > narrow["N_I_mean"]  # width about 2 and 1 rho^(-1/3) around 1.5
+    assert "| grid | cell_criterion | cell_criterion | unbounded |" in sec["text"]
+    assert "none (reference)" in sec["text"] and "| provocative | finite_scene | finite_scene | n = 2000 |" in sec["text"]

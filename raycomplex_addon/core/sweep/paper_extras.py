@@ -79,80 +79,90 @@ def protocol(out, table_rows, seed, small, workers, progress, max_seconds=None) 
 
 
 def ablations(out, seed, small, workers, progress, max_seconds=None) -> dict:
-    """One effect switched at a time, all else equal, into ``out``/ablations subfolders.
+    """One effect of :data:`..measure.effects.EFFECTS` switched on at a time against the reference
+    (the unbounded scene, exact cell criterion, width fixed in rho^(-1/3), mailbox, float64, origins
+    in free space), into ``out``/ablations: for the grid of Table 3 at each c, the reference and one
+    row per effect (the finite scene: the grid of n spheres with the width of the reference; the
+    resolution rule: the pow2 rule's width for n = 8^k and just below, without the cube); for the
+    provocative algorithm, the reference against the finite scene (free eye) and eq. 11's value.
+    Every row names the effects it had on (``effects_on``).  ``small``: c = 10 %, 400 grid rays and
+    100 provocative rays per row (each under a second); else c = 1, 10, 50 % and 50,000 / 2,000 rays.
+    Returns {title, text, rows}."""
+    from ..measure.effects import EFFECTS, effects_on
+    from ..measure.unbounded import GRID_CELL
 
-    The finite scene (the grid's hit rate and N_I against n at c = 0.5 and 50 %, and the provocative
-    algorithm from a free eye against its Poisson-model E[N_I] = 8/a^2 + 8/a + 4), the cell criterion
-    (weak / exact, Tables 3 and 6), the grid's resolution rule (pow2 / proportional with k = 0.35) and its
-    mailbox.  ``small``: 5000 rays and small n; else 200,000 rays.  Returns {title, text, rows}."""
-    rays = 5000 if small else 200000
+    cs = (10.0,) if small else (1.0, 10.0, 50.0)
+    rays, prov_rays = (400, 100) if small else (50000, 2000)
+    n = 2000 if small else 100000
+    low, high = (8**4 - 200, 8**4) if small else (8**6 - 20000, 8**6)  # the pow2 rule's widest and narrowest cells
+    ref = {"cell_test": "exact", "mailbox": True, "dtype": "float64"}
+    metrics = ("N_I", "steps", "hit_rate", "memory", "time", "theory", "t_error")
     text, all_rows = [], []
-    grid = _opts_of(3)
-    # 1. finite scene: at fixed c, larger n approaches the unbounded model
-    if grid:
-        alg, opts = grid
-        ns = [2000, 20000] if small else [10000, 100000, 1000000]
-        cells = [paper_cell(alg, opts, c, n, seed, "volume", rays, meta={"ablation": "finite"}, max_seconds=max_seconds)
-                 for c in (0.5, 50.0) for n in ns]
-        # each study's section has one shape (run its cells, then heading, prose, table); the tables'
-        # columns differ, so they stay parallel (e.g. the float32 study below)
-        rows = run_cells(out, "finite", cells, workers, progress)
+
+    def unb(c):
+        return SceneSpec(kind="poisson", c=c, extent="unbounded", seed=seed)
+
+    for c in cs:
+        variants = [("reference", unb(c), ref, "outside"),
+                    ("finite_scene", SceneSpec(kind="poisson", c=c, n=n, seed=seed),
+                     {**ref, "resolution": "proportional", "k": 1.0 / GRID_CELL**3}, "outside"),
+                    ("cell_criterion", unb(c), {**ref, "cell_test": "weak"}, "outside"),
+                    ("resolution_rule", unb(c), {**ref, "pow2_n": low}, "outside"),
+                    ("resolution_rule", unb(c), {**ref, "pow2_n": high}, "outside"),
+                    ("mailbox", unb(c), {**ref, "mailbox": False}, "outside"),
+                    ("float32", unb(c), {**ref, "dtype": "float32"}, "outside"),
+                    ("origin_model", unb(c), ref, "volume")]
+        cells = [paper_cell("grid", opts, c, sc.n, seed, origins, rays, meta={"ablation": name}, metrics=metrics,
+                            scene=sc, max_seconds=max_seconds) for name, sc, opts, origins in variants]
+        cells += [paper_cell("provocative", {}, c, 0, seed, "outside", prov_rays, meta={"ablation": "reference"},
+                             metrics=metrics, scene=unb(c), max_seconds=max_seconds),
+                  paper_cell("provocative", {}, c, n, seed, "eye", prov_rays, meta={"ablation": "finite_scene"},
+                             metrics=metrics, max_seconds=max_seconds,
+                             scene=SceneSpec(kind="poisson", c=c, n=n, free_eye=True, seed=seed))]
+        rows = run_cells(out, f"one-effect-c{c:g}", cells, workers, progress)
+        for r in rows:
+            r["effects_on"] = effects_on({**r, "extent": r.get("extent", "finite")})
+            base = next((q for q in rows if q["algorithm"] == r["algorithm"] and q["ablation"] == "reference"), None)
+            r["vs_reference"] = r["N_I_mean"] / base["N_I_mean"] if base and base.get("N_I_mean") else None
+            # the model has no walls: a finite row is read against its reference's value
+            r["model_N_I"] = (base or {}).get("theory_N_I") if r.get("extent") != "unbounded" and r["algorithm"] == "grid" \
+                else r.get("theory_N_I", r.get("theory_provocative_N_I"))
         all_rows += rows
-        text += ["### Finite scene (first deviation: low occupancy)", "",
-                 "The grid of Table 3 at fixed c, n growing (the side grows as n^(1/3)): the hit rate and N_I rise "
-                 "towards the unbounded model's, in which every ray hits; N_I of the rays that hit is far above "
-                 "that of the rays that leave the scene.", "",
-                 md_table(rows, [("c", "c [%]", ".3g"), ("n", "n", "d"), ("hit_rate", "hit rate", ".3f"),
-                                 ("N_I_mean", "N_I", ".4g"), ("N_I_ci95", "+-", ".2g"),
-                                 ("N_I_hit_mean", "N_I (hits)", ".4g"), ("N_I_miss_mean", "N_I (misses)", ".4g")]), ""]
-    n_eye = 20000 if not small else 5000
-    cells = [paper_cell("provocative", {}, c, n_eye, seed, "eye", rays // 4, meta={"ablation": "provocative"},
-                        metrics=("N_I", "hit_rate", "memory", "time", "theory"), max_seconds=max_seconds,
-                        scene=SceneSpec(kind="poisson", c=c, n=n_eye, free_eye=True, seed=seed))
-             for c in (0.5, 5.0, 50.0)]
-    rows = run_cells(out, "provocative", cells, workers, progress)
-    from ..measure.unbounded import paper_column
-    paper_column(rows, rays=rays // 4, seed=seed)  # the same c without walls: the finite-scene effect, measured
-    all_rows += rows
-    text += ["The same effect, measured against an exact prediction: the provocative algorithm from an eye in free "
-             "space, whose Poisson-model E[N_I] = 8/a^2 + 8/a + 4 (a = rho pi r^3, core/theory). At low c the finite "
-             "scene caps N_I at n and most rays leave it unhit.", "",
-             md_table(rows, [("c", "c [%]", ".3g"), ("n", "n", "d"), ("hit_rate", "hit rate", ".3f"),
-                             ("N_I_mean", "N_I", ".5g"), ("N_I_ci95", "+-", ".2g"),
-                             ("theory_provocative_N_I", "Poisson model E[N_I]", ".5g"),
-                             (lambda r: r["N_I_mean"] / r["theory_provocative_N_I"] if r.get("theory_provocative_N_I") else None,
-                              "measured / model", ".3f"),
-                             (lambda r: None if r.get("unbounded_N_I") is None else
-                              f"{r['unbounded_N_I']:.5g} +- {r['unbounded_ci95']:.2g}", "unbounded N_I", "s")]), ""]
-    # 2. weak vs exact, 3. pow2 vs proportional, 4. mailbox: one effect at a time
-    switches = []
-    for k in (3, 6):
-        got = _opts_of(k)
-        if got and "cell_test" in ALGORITHMS[got[0]].all_options():
-            switches.append(("cell_test", got, [("weak",), ("exact",)], [(10.0, 50000 if not small else 10000),
-                                                                          (50.0, 50000 if not small else 10000)]))
-    if grid:
-        ns = [20000, 50000] if small else [20000, 50000, 100000, 200000, 500000]
-        switches.append(("resolution", grid, [("pow2",), ("proportional",)], [(10.0, n) for n in ns]))
-        switches.append(("mailbox", grid, [(False,), (True,)], [(50.0, 50000 if not small else 10000)]))
-    for key, (alg, opts), values, pts in switches:
-        extra = {"k": 0.35} if key == "resolution" else {}
-        cells = [paper_cell(alg, {**opts, **extra, key: v[0]}, c, n, seed, "volume", rays, meta={"ablation": key},
-                            max_seconds=max_seconds)
-                 for c, n in pts for v in values]
-        rows = run_cells(out, f"{alg}-{key}", cells, workers, progress)
-        all_rows += rows
-        text += [f"### {alg}: {key} switched ({', '.join(str(v[0]) for v in values)}), all else equal", ""]
-        if key == "resolution":
-            text += ["proportional: cells = k n with k = 0.35 (about the mean of the pow2 rule's cells per sphere, "
-                     "which ranges over (1/8, 1]); pow2 jumps 8-fold at n = 8^k: the sawtooth of Table 3.", ""]
-        if key == "cell_test":
-            text += ["The second deviation (high occupancy): the weak criterion puts a sphere on every cell its "
-                     "bounding box meets. Cost of exactness: build time; gain: N_I saved.", ""]
-        text += [md_table(rows, [("c", "c [%]", ".3g"), ("n", "n", "d"), (lambda r: r["set_options"][key], key, "s"),
-                                 ("N_I_mean", "N_I", ".4g"), ("N_I_ci95", "+-", ".2g"), ("memory_mb", "M [MB]", ".3g"),
-                                 ("build_s", "build [s]", ".3g"), ("rays_per_s", "rays/s", ".3g")]), ""]
+        text += [f"### c = {c:g} %: one effect at a time against the unbounded reference", "",
+                 md_table(rows, [("algorithm", "algorithm", "s"), ("ablation", "switched", "s"),
+                                 (lambda r: ", ".join(r["effects_on"]) or "none (reference)", "effects on", "s"),
+                                 (lambda r: "unbounded" if r.get("extent") == "unbounded" else f"n = {r['n']}", "scene", "s"),
+                                 ("origins", "origins", "s"),
+                                 (lambda r: _ablation_setting(r), "setting", "s"),
+                                 ("rays", "rays", "d"), ("N_I_mean", "N_I", ".4g"), ("N_I_ci95", "+-", ".2g"),
+                                 ("vs_reference", "/ reference", ".3f"), ("model_N_I", "Poisson model", ".4g"),
+                                 ("hit_rate", "hit rate", ".3f"), ("index_mismatches", "other sphere", "d"),
+                                 ("t_error_rel_max", "max |dt|/t", ".2g"),
+                                 ("rays_per_s", "rays/s", ".3g")]), ""]
+    text = ["Each row switches one effect on (column 'effects on', from core/measure/effects.py) and keeps the "
+            "others at the reference: the unbounded scene (every ray hits; its horizon misses would be counted), "
+            f"the exact cell criterion, a grid width of {GRID_CELL} rho^(-1/3), the mailbox, float64 and origins in "
+            "free space. '/ reference' is N_I over the reference row's; 'Poisson model' the core's prediction "
+            "(core/theory: the grid's E[N_I] for its width, criterion and mailbox; eq. 11 for provocative), "
+            "which has no finite scene; 'other sphere' the rays whose sphere differs from float64's.", "",
+            *[f"- **{k}**: {v}" for k, v in EFFECTS.items()], "",
+            f"The resolution rule's rows use the pow2 rule's width for n = {low} and n = {high} spheres (about "
+            "2 and 1 rho^(-1/3): the two ends of Table 3's sawtooth) on the unbounded scene, so the rule is "
+            f"measured without the finite scene; the finite scene's row has n = {n} spheres and the reference's width "
+            "(the proportional rule, k = 1/1.5^3).", ""] + text
     return {"title": "Deviations explained: one effect at a time", "text": "\n".join(text), "rows": all_rows}
+
+
+def _ablation_setting(r: dict) -> str:
+    o = r.get("set_options") or {}
+    parts = [f"{k}={o[k]}" for k in ("cell_test", "mailbox", "dtype", "pow2_n") if k in o and r["algorithm"] == "grid"
+             and (k == "pow2_n" or o[k] != {"cell_test": "exact", "mailbox": True, "dtype": "float64"}[k])]
+    if "pow2_n" in o:
+        from ..measure.unbounded import pow2_width
+        from ..model.spec import make_field
+
+        parts.append(f"width {pow2_width(make_field(SceneSpec(kind='poisson', c=r['c'], extent='unbounded')), o['pow2_n']):.3f}")
+    return ", ".join(parts) or "-"
 
 
 MEMORY_BUDGET = 1e9  # bytes of a structure above which growth() stops increasing n (24 GB machines)
