@@ -297,7 +297,8 @@ def test_float32_on_the_field_tests_the_same_spheres_and_keeps_almost_every_answ
 
 def test_compiled_draws_give_the_numpy_paths_bits():
     """core/jit/unbounded.py against the NumPy reference: Philox words, counts, centres and ids, shell run
-    counts, and whole answers (sphere, t bits, N_I, steps) of every algorithm, negative cells included."""
+    counts, and whole answers (sphere, t bits, N_I, steps) of every algorithm in float64 and float32 (the
+    compiled first-hit walk and shell count), negative cells included."""
     from raycomplex_addon.core.jit import runtime
     from raycomplex_addon.core.model.unbounded import draws_on
 
@@ -316,10 +317,11 @@ def test_compiled_draws_give_the_numpy_paths_bits():
             centres, ids, owner = f.spheres(cells)
             got[backend] = [*philox4x64(*ctr, 2**64 - 3, 77), f.counts(cells), _bits(centres), ids, owner,
                             ub._run_counts(f, ix, iy, zlo, zhi)]
-        for alg, opts in (("naive", {}), ("provocative", {}), ("grid", {"cell_test": "weak", "mailbox": False})):
+        for alg, opts in (("naive", {}), ("naive", {"dtype": "float32"}), ("provocative", {}),
+                          ("provocative", {"dtype": "float32"}), ("grid", {"cell_test": "weak", "mailbox": False})):
             h = ub.FieldStructure(alg, f, {**opts, "backend": backend}).intersect(rays)
             got[backend] += [_bits(h.t), h.index, h.tests, h.steps]
-    assert len(got["numpy"]) == len(got["numba"]) == 21
+    assert len(got["numpy"]) == len(got["numba"]) == 29
     for a, b in zip(got["numpy"], got["numba"]):
         assert np.array_equal(a, b)
     with pytest.raises(ub.UnboundedError, match="backend must be one of auto, numba, numpy"):

@@ -8,10 +8,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .sphere import closer, pair_hit
+
 _M0, _M1 = np.uint64(0xD2E7470EE14C6C93), np.uint64(0xCA5A826395121157)
 _W0, _W1 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBB67AE8584CAA73B)
 _LO32, _S32, _S11 = np.uint64(0xFFFFFFFF), np.uint64(32), np.uint64(11)
 _TWO53 = 2.0**-53
+_COORD_BITS, _RANK_BITS, _COORD_LIMIT = 18, 9, 1 << 17  # model/unbounded.py's sphere id layout
 
 
 @njit(inline="always", cache=True)
@@ -31,7 +34,7 @@ def _mulhi(a, m):
     return hi
 
 
-@njit(inline="always", cache=True)
+@njit(cache=True)  # not inlined at numba's level: one body for its nine call sites keeps the compile short
 def philox(x0, x1, x2, x3, k0, k1):
     """Philox4x64-10 of one counter under key (k0, k1) (all uint64): four words."""
     for _ in range(10):
@@ -104,3 +107,120 @@ def run_counts(ix, iy, zlo, zhi, k0, k1, cdf, out):
                     if zlo[i] <= z <= zhi[i]:
                         total += _count(w[lane], cdf)
         out[i] = total
+
+
+@njit(cache=True)
+def _near(ix, iy, iz, e0, e1, e2, ts, dh, r, b, k0c, k0p, k1c, k1p, cdf):
+    """Centres of cell (ix, iy, iz) with |c - eye| - r <= t* or |c - eye| <= d_hit (as _shell_rows)."""
+    n = _cell_count(ix, iy, iz, k0c, k1c, cdf)
+    words = 3 * n
+    found = 0
+    cx = cy = 0.0
+    for q in range((words + 3) // 4):
+        w = philox(np.uint64(ix), np.uint64(iy), np.uint64(iz), np.uint64(q + 1), k0p, k1p)
+        for lane in range(4):
+            f = 4 * q + lane
+            if f < words:
+                a = f - 3 * (f // 3)
+                u = np.float64(w[lane] >> _S11) * _TWO53
+                if a == 0:
+                    cx = (np.float64(ix) + u) * b
+                elif a == 1:
+                    cy = (np.float64(iy) + u) * b
+                else:
+                    cz = (np.float64(iz) + u) * b
+                    dx, dy, dz = cx - e0, cy - e1, cz - e2
+                    dist = np.sqrt(dx * dx + dy * dy + dz * dz)  # numpy's row sum: ((x + y) + z)
+                    if dist - r <= ts or dist <= dh:
+                        found += 1
+    return found
+
+
+@njit(parallel=True, cache=True)
+def shell_counts(eyes, t_star, d_hit, t_in, t_out, lo, hi, b, r, k0, k1c, k1p, cdf, out):
+    """measure/unbounded._shell_rows for every ray at once: per column (ix, iy) of the eye's disc, the
+    cells wholly inside the shell by their counts, those on its surface by their centres; the same
+    operations, so the same count."""
+    for k in prange(eyes.shape[0]):
+        e0, e1, e2 = eyes[k, 0], eyes[k, 1], eyes[k, 2]
+        tout2, tin2 = t_out[k] ** 2, t_in[k] ** 2
+        total = 0
+        for ix in range(lo[k, 0], hi[k, 0] + 1):
+            gx0, gx1 = ix * b - e0, (ix + 1) * b - e0
+            for iy in range(lo[k, 1], hi[k, 1] + 1):
+                gy0, gy1 = iy * b - e1, (iy + 1) * b - e1
+                dmin = max(0.0, max(gx0, -gx1)) ** 2 + max(0.0, max(gy0, -gy1)) ** 2
+                if not dmin <= tout2:
+                    continue
+                dmax = max(gx0 * gx0, gx1 * gx1) + max(gy0 * gy0, gy1 * gy1)
+                h = np.sqrt(tout2 - dmin)
+                zlo, zhi = np.int64(np.floor((e2 - h) / b)), np.int64(np.floor((e2 + h) / b))
+                ilo, ihi = np.int64(0), np.int64(-1)
+                if tin2 > dmax:
+                    hin = np.sqrt(max(tin2 - dmax, 0.0))
+                    ilo, ihi = np.int64(np.ceil((e2 - hin) / b)), np.int64(np.floor((e2 + hin) / b)) - 1
+                if ilo <= ihi:
+                    for q in range(ilo >> 2, (ihi >> 2) + 1):  # the inside run's counts, four cells per counter
+                        w = philox(np.uint64(ix), np.uint64(iy), np.uint64(q), np.uint64(0), k0, k1c)
+                        for lane in range(4):
+                            if ilo <= 4 * q + lane <= ihi:
+                                total += _count(w[lane], cdf)
+                for iz in range(zlo, zhi + 1):  # the surface: the touching run less the inside run
+                    if ilo <= iz <= ihi:
+                        continue
+                    total += _near(ix, iy, iz, e0, e1, e2, t_star[k], d_hit[k], r, b, k0, k0, k1c, k1p, cdf)
+        out[k] = total
+
+
+@njit(parallel=True, cache=True)
+def first_hits(o, d, b, r, horizon, k0, k1c, k1p, cdf, f32, t_out, i_out, n_out):
+    """measure/unbounded.first_hits per ray: steps of one field cell along the ray, every sphere of the
+    cells within r of the step tested (counted), the nearest kept (smaller t, then lower id), until the
+    best hit lies within the walked part or the horizon is reached; a hit beyond the horizon is a miss."""
+    for k in prange(o.shape[0]):
+        best_t, best_i, tested, t0 = np.inf, np.int64(-1), 0, 0.0
+        while True:
+            t1 = min(t0 + b, horizon)
+            lo = np.empty(3, np.int64)
+            hi = np.empty(3, np.int64)
+            for a in range(3):
+                p0, p1 = o[k, a] + t0 * d[k, a], o[k, a] + t1 * d[k, a]
+                lo[a] = np.int64(np.floor((min(p0, p1) - r) / b))
+                hi[a] = np.int64(np.floor((max(p0, p1) + r) / b))
+            for ix in range(lo[0], hi[0] + 1):
+                for iy in range(lo[1], hi[1] + 1):
+                    for iz in range(lo[2], hi[2] + 1):
+                        n = _cell_count(ix, iy, iz, k0, k1c, cdf)
+                        base = ((((ix + _COORD_LIMIT) << _COORD_BITS | (iy + _COORD_LIMIT)) << _COORD_BITS
+                                 | (iz + _COORD_LIMIT)) << _RANK_BITS)
+                        cx = cy = 0.0
+                        for q in range((3 * n + 3) // 4):
+                            w = philox(np.uint64(ix), np.uint64(iy), np.uint64(iz), np.uint64(q + 1), k0, k1p)
+                            for lane in range(4):
+                                f = 4 * q + lane
+                                if f < 3 * n:
+                                    a = f - 3 * (f // 3)
+                                    u = np.float64(w[lane] >> _S11) * _TWO53
+                                    if a == 0:
+                                        cx = (np.float64(ix) + u) * b
+                                    elif a == 1:
+                                        cy = (np.float64(iy) + u) * b
+                                    else:
+                                        cz = (np.float64(iz) + u) * b
+                                        if f32:
+                                            t = pair_hit(np.float32(o[k, 0]), np.float32(o[k, 1]), np.float32(o[k, 2]),
+                                                         np.float32(d[k, 0]), np.float32(d[k, 1]), np.float32(d[k, 2]),
+                                                         np.float32(cx), np.float32(cy), np.float32(cz), np.float32(r))
+                                        else:
+                                            t = pair_hit(o[k, 0], o[k, 1], o[k, 2], d[k, 0], d[k, 1], d[k, 2],
+                                                         cx, cy, cz, r)
+                                        tested += 1
+                                        sid = base | (f // 3)
+                                        if closer(t, sid, best_t, best_i):
+                                            best_t, best_i = t, sid
+            t0 = t1
+            if not (best_t > t1 and t1 < horizon):
+                break
+        if best_t > horizon:
+            best_t, best_i = np.inf, np.int64(-1)
+        t_out[k], i_out[k], n_out[k] = best_t, best_i, tested

@@ -51,6 +51,15 @@ def first_hits(field: PoissonField, cache: BlockCache, rays: Rays, dtype=np.floa
     m, b, r, H = len(rays), field.cell, field.r, field.horizon
     best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
     tested = np.zeros(m, np.int64)
+    from ..model.unbounded import _KEY_POSITION, _jit, _launch
+
+    jit = _jit()
+    if jit is not None:  # the same walk per ray, cells drawn where the ray is (no cache needed)
+        with _launch():
+            jit.first_hits(np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64), float(b), float(r),
+                           float(H), np.uint64(field.seed), np.uint64(_KEY_COUNT), np.uint64(_KEY_POSITION), field._cdf,
+                           np.dtype(dtype) == np.float32, best_t, best_i, tested)
+        return best_t, best_i, tested, ~np.isfinite(best_t)
     K = int(math.ceil((b + 2 * r) / b)) + 1  # field cells per axis the grown box of one step can touch
     offs = np.stack(np.meshgrid(*[np.arange(K)] * 3, indexing="ij"), -1).reshape(-1, 3)
     active, t0 = np.arange(m), np.zeros(m)
@@ -112,6 +121,15 @@ def shell_counts(field: PoissonField, eyes: np.ndarray, t_star: np.ndarray, d_hi
     out = np.zeros(m, np.int64)
     lo = np.floor((eyes[:, :2] - Tout[:, None]) / b).astype(np.int64)
     hi = np.floor((eyes[:, :2] + Tout[:, None]) / b).astype(np.int64)
+    from ..model.unbounded import _KEY_POSITION, _jit, _launch
+
+    jit = _jit()
+    if jit is not None:  # the same count per ray, no (ray, column) arrays (core/jit/unbounded.py)
+        with _launch():
+            jit.shell_counts(np.ascontiguousarray(eyes, np.float64), *(np.ascontiguousarray(x, np.float64) for x in
+                             (t_star, d_hit, Tin, Tout)), lo, hi, float(b), float(r), np.uint64(field.seed),
+                             np.uint64(_KEY_COUNT), np.uint64(_KEY_POSITION), field._cdf, out)
+        return out
     ncol = np.prod(hi - lo + 1, axis=1)
     # columns in chunks of rays so that the (ray, column) arrays stay small
     bounds = np.searchsorted(np.cumsum(ncol), np.arange(0, int(ncol.sum()) + CHUNK, CHUNK), side="right")
