@@ -143,7 +143,9 @@ def test_unbounded_extent_makes_field_cells_with_their_horizon_and_width():
 @pytest.mark.parametrize("text, key, line, message", [
     (UNBOUNDED.replace('name = "provocative"', 'name = "voronoi"'), "algorithm[1].name", 15,
      "voronoi cannot run on an unbounded scene: .*needs a finite scene"),
-    (UNBOUNDED.replace('name = "provocative"', 'name = "octree"'), "algorithm[1].name", 15, "octree cannot run on an unbounded"),
+    (UNBOUNDED.replace('name = "provocative"', 'name = "ray_coherence"'), "algorithm[1].name", 15,
+     "ray_coherence cannot run on an unbounded"),
+    (UNBOUNDED.replace('name = "provocative"', 'name = "octree"'), "rays.origins", 8, "octree on an unbounded scene answers origins 'eye' only"),
     (UNBOUNDED.replace('cell_test = ["weak", "exact"]', 'resolution = "pow2"'), "algorithm[0].options.resolution", 13,
      "option resolution is not used by grid on an unbounded scene"),
     (UNBOUNDED.replace('origins = "outside"', 'origins = "surface"'), "rays.origins", 8,

@@ -130,7 +130,7 @@ def test_horizon_misses_are_counted_and_are_exactly_the_rays_beyond_it():
         PoissonField(0.01, horizon=-1.0)
 
 
-@pytest.mark.parametrize("name", ["voronoi", "ray_coherence", "ray_classification", "octree"])
+@pytest.mark.parametrize("name", ["voronoi", "ray_coherence", "ray_classification"])
 def test_finite_structures_are_refused_in_one_line(name):
     with pytest.raises(ub.UnboundedError, match=f"^{name} cannot run on an unbounded scene: .*needs a finite scene"):
         ub.check_algorithm(name)
@@ -348,3 +348,25 @@ def test_the_ablation_table_switches_one_effect_at_a_time_against_the_unbounded_
     assert wide["N_I_mean"] > ref["N_I_mean"] > narrow["N_I_mean"]  # width about 2 and 1 rho^(-1/3) around 1.5
     assert "| grid | cell_criterion | cell_criterion | unbounded |" in sec["text"]
     assert "none (reference)" in sec["text"] and "| provocative | finite_scene | finite_scene | n = 2000 |" in sec["text"]
+
+
+def test_the_octree_runs_over_one_eyes_horizon_ball_where_it_fits():
+    """Rays from one eye: the finite octree over the spheres within horizon + r of it answers as the brute
+    force on the field (sphere ids, t bits), with fewer tests; where the ball holds too many spheres, or the
+    rays have many eyes, one line says why."""
+    f = PoissonField.from_c(30.0, seed=2, horizon=40.0)
+    rays = unbounded_rays(f, 1500, origins="eye", seed=3)
+    acc = ub.FieldStructure("octree", f, {"leaf_size": 4})
+    h = acc.intersect(rays)
+    t, i, n, miss = ub.first_hits(f, BlockCache(f), rays)
+    assert np.array_equal(h.index, i) and np.array_equal(_bits(h.t), _bits(t)) and not miss.any()
+    assert h.tests.mean() < 0.5 * n.mean() and acc.build_s > 0 and h.steps.min() >= 1
+    near = PoissonField.from_c(30.0, seed=2, horizon=3.0)  # hits beyond the horizon are misses, as the brute force's
+    hn, (tn, i_n, _, mn) = ub.FieldStructure("octree", near).intersect(rays), ub.first_hits(near, BlockCache(near), rays)
+    assert mn.any() and np.array_equal(hn.index, i_n) and np.array_equal(_bits(hn.t), _bits(tn))
+    with pytest.raises(ub.UnboundedError, match=r"horizon ball holds about 1.5\de\+07 spheres, more than 200000.*horizon <= 12"):
+        ub.FieldStructure("octree", PoissonField.from_c(10.0)).intersect(unbounded_rays(PoissonField.from_c(10.0), 5, origins="eye"))
+    with pytest.raises(ub.UnboundedError, match="answers rays from one eye"):
+        acc.intersect(unbounded_rays(f, 5, origins="outside", seed=1))
+    assert ub.measure_unbounded("octree", f, rays[:200])["effects"] == ["mailbox"]  # the octree's default: off
+    assert ub.measure_unbounded("octree", f, rays[:200], options={"mailbox": True})["effects"] == []

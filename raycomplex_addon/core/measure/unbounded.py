@@ -4,7 +4,9 @@
 answers, not for N_I).  ``provocative`` (section 5.1): each ray from its own eye; N_I is the count of
 :mod:`..algorithms.provocative` exactly (spheres with |c_j - eye| - r <= t*), counted in shells around the
 eye.  ``grid``: the 3DDDA (Amanatides and Woo 1987) on the infinite lattice, each cell's list built on
-first visit.  ``octree``, ``voronoi``, ``ray_coherence``, ``ray_classification``: refused (:data:`REFUSED`).
+first visit.  ``octree`` where it fits: rays from one eye, the finite octree built over the spheres of
+the horizon ball around it (at most :data:`OCTREE_SPHERES`).  ``voronoi``, ``ray_coherence``,
+``ray_classification``: refused (:data:`REFUSED`).
 Every hit is :func:`..geometry.kernel.pair_hits` folded by :func:`..geometry.kernel.nearest`, so answers are
 the brute force's sphere and t bits.  Counting rules in detail: docs/model.md.  Lengths in the scene's unit.
 """
@@ -21,12 +23,12 @@ from ..model.rays import Rays
 from ..model.unbounded import BlockCache, PoissonField, philox4x64, _u64, _uniform, _KEY_COUNT
 from .stats import mean_ci
 
-ALGORITHMS = ("naive", "provocative", "grid")
+ALGORITHMS = ("naive", "provocative", "grid", "octree")
+OCTREE_SPHERES = 200_000  # the most spheres an octree over one eye's horizon ball may hold (expected count)
 REFUSED = {
     "voronoi": "the Voronoi diagram needs a finite scene (its cells are built from every site at once)",
     "ray_coherence": "ray coherence needs a finite scene (a direction cube per object over all objects)",
     "ray_classification": "ray classification needs a finite scene (its root hypercubes hold every object)",
-    "octree": "the octree needs a finite scene (its root cell bounds every sphere); use the grid",
 }
 GRID_CELL = 1.5  # default grid cell width in units of rho^(-1/3) (the middle of the paper's [1, 2))
 CHUNK = 1 << 20  # field cells (or centres) handled at once by a shell count
@@ -290,6 +292,7 @@ OPTIONS = {  # what each algorithm on the field takes, with its default (resolve
     "naive": {"dtype": "float64"},
     "provocative": {"dtype": "float64"},
     "grid": {"cell_test": "exact", "mailbox": True, "dtype": "float64", "width": GRID_CELL, "pow2_n": None},
+    "octree": {"cell_test": "exact", "mailbox": False, "dtype": "float64", "leaf_size": 8, "max_depth": 12},
 }
 IGNORED = ("workers", "block", "max_memory")  # execution options of the finite road: no effect here
 
@@ -311,11 +314,12 @@ def resolve_options(algorithm: str, options: dict | None) -> dict:
         opts[k] = v
     if opts["dtype"] not in ("float64", "float32"):
         raise UnboundedError(f"dtype must be float64 or float32, got dtype={opts['dtype']!r}")
-    if algorithm == "grid":
+    if algorithm in ("grid", "octree"):
         if opts["cell_test"] not in ("exact", "weak"):
             raise UnboundedError(f"cell_test must be exact or weak, got cell_test={opts['cell_test']!r}")
         if not isinstance(opts["mailbox"], (bool, np.bool_)):
             raise UnboundedError(f"mailbox must be true or false, got mailbox={opts['mailbox']!r}")
+    if algorithm == "grid":
         for k in ("width", "a"):
             v = opts.get(k)
             if k in opts and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0):
@@ -365,9 +369,11 @@ class FieldStructure:
             w = pow2_width(field, o["pow2_n"]) if o["pow2_n"] is not None else float(o["width"])
             self.a = float(o["a"]) if "a" in o else grid_width(field, w)
 
+        self._octree = None  # (eye, structure, sphere ids) once the first rays name their eye
+
     @property
     def memory_bytes(self) -> int:
-        return int(self.cache.peak_bytes)
+        return int(self.cache.peak_bytes) + (self._octree[1].memory_bytes if self._octree else 0)
 
     def intersect(self, rays: Rays) -> Hits:
         from ..model.unbounded import draws_on
@@ -380,6 +386,8 @@ class FieldStructure:
         if self.name == "naive":
             t, i, n, ms = first_hits(self.field, self.cache, rays, dt)
             st = np.zeros_like(n)
+        elif self.name == "octree":
+            t, i, n, st, ms = self._octree_hits(rays)
         elif self.name == "provocative":
             t, i, n, ms = provocative(self.field, self.cache, rays, dt)
             st = np.zeros_like(n)
@@ -388,6 +396,44 @@ class FieldStructure:
                                    mailbox=bool(o["mailbox"]), dtype=dt)
         self.horizon_misses += int(ms.sum())
         return Hits(t, i, n, st)
+
+    def _octree_hits(self, rays: Rays):
+        """The finite octree over the spheres whose centres lie within horizon + r of the rays' one eye
+        (every sphere a ray can hit before the horizon), its indices mapped to field ids (sorted, so the
+        lowest index is the lowest id); a hit beyond the horizon is a miss."""
+        from ..accelerator import build
+        from ..model.scene import user_scene
+
+        eye = rays.origins[0] if len(rays) else np.zeros(3)
+        if len(rays) and not np.all(rays.origins == eye):
+            raise UnboundedError("octree on an unbounded scene answers rays from one eye (origins = 'eye'): "
+                                 "it is built over that eye's horizon ball")
+        if self._octree is None or not np.array_equal(self._octree[0], eye):
+            f, reach = self.field, self.field.horizon + self.field.r
+            expected = f.rho * 4.0 / 3.0 * math.pi * reach**3
+            if expected > OCTREE_SPHERES:
+                most = (OCTREE_SPHERES / (f.rho * 4.0 / 3.0 * math.pi)) ** (1.0 / 3.0) - f.r
+                raise UnboundedError(f"octree on an unbounded scene: the horizon ball holds about {expected:.3g} spheres, "
+                                     f"more than {OCTREE_SPHERES} (an octree over every sphere a ray can reach); give a "
+                                     f"horizon <= {most:.4g} ({most / f.mean_free_path:.3g} mean free paths) or use the grid")
+            lo, hi = f.cells_of(eye - reach), f.cells_of(eye + reach)
+            axes = [np.arange(a, z + 1) for a, z in zip(lo, hi)]
+            cells = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+            centres, ids, _ = self.cache.spheres(cells)
+            keep = np.sqrt(np.sum((centres - eye) ** 2, axis=1)) <= reach
+            order = np.argsort(ids[keep])
+            centres, ids = centres[keep][order], ids[keep][order]
+            o = self.options
+            acc = build("octree", user_scene(centres, np.full(ids.size, f.r)), cell_test=o["cell_test"],
+                        mailbox=bool(o["mailbox"]), dtype=o["dtype"], leaf_size=int(o["leaf_size"]),
+                        max_depth=int(o["max_depth"]), backend=self.backend)
+            self.build_s = acc.build_s
+            self._octree = (eye.copy(), acc, ids)
+        _, acc, ids = self._octree
+        h = acc.intersect(rays)
+        miss = ~(h.t <= self.field.horizon)
+        t = np.where(miss, np.inf, h.t)
+        return t, np.where(miss, -1, ids[np.maximum(h.index, 0)]), h.tests, h.steps, miss
 
 
 def measure_unbounded(algorithm: str, field: PoissonField, rays: Rays, *, cache_block: int = 2,
@@ -514,7 +560,7 @@ def paper_column(rows: list[dict], *, rays: int = 20000, seed: int = 1) -> dict:
     done: dict = {}
     for r in rows:
         alg = r.get("algorithm")
-        if alg not in ALGORITHMS:
+        if alg not in ("provocative", "grid"):  # the paper's tables' algorithms that run without walls at any c
             continue
         so = r.get("set_options") or r.get("options") or {}
         opts = {k: so[k] for k in ("cell_test", "mailbox") if k in so} if alg == "grid" else {}

@@ -346,11 +346,21 @@ class BlockCache:
         return len(self._lru)
 
 
+def free_eye(field: PoissonField, seed: int = 0) -> np.ndarray:
+    """0 if it lies in free space, else the first free point of a seeded stream uniform within a mean
+    free path of 0 (a default eye that exists for every seed and occupancy)."""
+    e = np.zeros(3)
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(1, 0xE7))))
+    while not bool(field.free(e[None])[0]):
+        e = (rng.random(3) - 0.5) * 2.0 * field.mean_free_path
+    return e
+
+
 def unbounded_rays(field: PoissonField, m: int, *, origins: str = "outside", seed: int = 0, region: float | None = None,
                    eye=None):
     """m rays in the unbounded field: directions uniform; origins ``outside`` (uniform in a cube of side
     ``region`` centred at 0, in free space: rejection), ``volume`` (uniform in it) or ``eye`` (all from
-    ``eye``, default 0, which must be free).  Depends on (field, m, model, seed, region) only; one
+    ``eye``, which must be free; default :func:`free_eye`).  Depends on (field, m, model, seed, region) only; one
     stream per purpose, independent of the field's."""
     from .rays import make_rays
 
@@ -363,7 +373,7 @@ def unbounded_rays(field: PoissonField, m: int, *, origins: str = "outside", see
     d = rng.normal(size=(m, 3))
     d /= np.linalg.norm(d, axis=1)[:, None]
     if origins == "eye":
-        e = np.zeros(3) if eye is None else np.asarray(eye, float).reshape(3)
+        e = free_eye(field, seed) if eye is None else np.asarray(eye, float).reshape(3)
         if not bool(field.free(e[None])[0]):
             raise ValueError(f"the eye {e.tolist()} lies inside a sphere of the field; pick a free point")
         o = np.broadcast_to(e, (m, 3)).copy()
@@ -378,4 +388,4 @@ def unbounded_rays(field: PoissonField, m: int, *, origins: str = "outside", see
     return make_rays(o, d, model=f"unbounded-{origins}")
 
 
-__all__ = ["PoissonField", "BlockCache", "philox4x64", "draws_on", "sphere_ids", "unbounded_rays", "MEAN_PER_CELL", "HORIZON_PATHS"]
+__all__ = ["PoissonField", "BlockCache", "philox4x64", "draws_on", "free_eye", "sphere_ids", "unbounded_rays", "MEAN_PER_CELL", "HORIZON_PATHS"]

@@ -463,9 +463,13 @@ def _unbounded_entry(where: _Where, base: str, name: str, opts: dict, origins: l
     except UnboundedError as exc:
         refuse(f"{base}.name", str(exc))
         return None
-    keep = [o for o in origins if o in UNBOUNDED_ORIGINS]
+    allowed = ("eye",) if name == "octree" else UNBOUNDED_ORIGINS  # the octree: over one eye's horizon ball
+    keep = [o for o in origins if o in allowed]
     for o in origins:
-        if o not in UNBOUNDED_ORIGINS:
+        if name == "octree" and o != "eye":
+            refuse(origins_key, f"octree on an unbounded scene answers origins 'eye' only (one octree over the eye's "
+                                f"horizon ball), got {o!r}")
+        elif o not in UNBOUNDED_ORIGINS:
             refuse(origins_key,
                    f"origins {o!r} do not exist on an unbounded scene (no cube, no surfaces): use "
                    f"{', '.join(UNBOUNDED_ORIGINS)}")
