@@ -106,9 +106,12 @@ def test_provocative_count_is_the_finite_algorithms_count_on_the_materialised_sp
 def test_cache_memory_stays_bounded_and_changes_no_answer():
     f = PoissonField.from_c(20.0, seed=1)
     rays = unbounded_rays(f, 400, origins="outside", seed=2, region=200 * f.mean_free_path)
+    from raycomplex_addon.core.model.unbounded import draws_on
+
     big = BlockCache(f, block=2)
     small = BlockCache(f, block=2, max_bytes=200_000)
-    a, b = ub.grid(f, big, rays, a=ub.grid_width(f)), ub.grid(f, small, rays, a=ub.grid_width(f))
+    with draws_on("numpy"):  # the block cache is the NumPy path's (compiled draws skip it: cheaper to redraw)
+        a, b = ub.grid(f, big, rays, a=ub.grid_width(f)), ub.grid(f, small, rays, a=ub.grid_width(f))
     for x, y in zip(a, b):
         assert np.array_equal(np.asarray(x), np.asarray(y))
     assert small.evicted > 0 and small.bytes <= small.max_bytes and big.bytes > 4 * small.max_bytes

@@ -228,7 +228,10 @@ def _grid_lists(field, cache, gcells, a, cell_test):
     cells = clo[:, None, :] + offs[None]
     ok = np.all(cells <= chi[:, None, :], axis=2)
     g_of = np.broadcast_to(np.arange(gcells.shape[0])[:, None], ok.shape)[ok]
-    centres, ids, owner = cache.spheres(cells[ok])
+    from ..model.unbounded import _jit
+
+    # compiled draws are cheaper than the block cache's bookkeeping: draw the cells again (the same spheres)
+    centres, ids, owner = (field if _jit() is not None else cache).spheres(cells[ok])
     g = g_of[owner]
     blo, bhi = gcells[g] * a, (gcells[g] + 1) * a
     if cell_test == "weak":
