@@ -144,7 +144,9 @@ def ablations(out, seed, small, workers, progress, max_seconds=None) -> dict:
             f"the exact cell criterion, a grid width of {GRID_CELL} rho^(-1/3), the mailbox, float64 and origins in "
             "free space. '/ reference' is N_I over the reference row's; 'Poisson model' the core's prediction "
             "(core/theory: the grid's E[N_I] for its width, criterion and mailbox; eq. 11 for provocative), "
-            "which has no finite scene; 'other sphere' the rays whose sphere differs from float64's.", "",
+            "which has no finite scene; 'other sphere' the rays whose sphere differs from float64's (float32 rounds "
+            "every coordinate, and free eyes lie up to 500 mean free paths from 0: its largest |dt|/t is that "
+            "rounding over a short t).", "",
             *[f"- **{k}**: {v}" for k, v in EFFECTS.items()], "",
             f"The resolution rule's rows use the pow2 rule's width for n = {low} and n = {high} spheres (about "
             "2 and 1 rho^(-1/3): the two ends of Table 3's sawtooth) on the unbounded scene, so the rule is "
