@@ -368,8 +368,23 @@ def test_the_octree_runs_over_one_eyes_horizon_ball_where_it_fits():
     hn, (tn, i_n, _, mn) = ub.FieldStructure("octree", near).intersect(rays), ub.first_hits(near, BlockCache(near), rays)
     assert mn.any() and np.array_equal(hn.index, i_n) and np.array_equal(_bits(hn.t), _bits(tn))
     with pytest.raises(ub.UnboundedError, match=r"horizon ball holds about 1.5\de\+07 spheres, more than 200000.*horizon <= 12"):
-        ub.FieldStructure("octree", PoissonField.from_c(10.0)).intersect(unbounded_rays(PoissonField.from_c(10.0), 5, origins="eye"))
+        ub.FieldStructure("octree", PoissonField.from_c(10.0))
     with pytest.raises(ub.UnboundedError, match="answers rays from one eye"):
         acc.intersect(unbounded_rays(f, 5, origins="outside", seed=1))
     assert ub.measure_unbounded("octree", f, rays[:200])["effects"] == ["mailbox"]  # the octree's default: off
     assert ub.measure_unbounded("octree", f, rays[:200], options={"mailbox": True})["effects"] == []
+
+
+def test_a_cell_the_field_cannot_answer_is_a_failed_row_and_the_sweep_goes_on(tmp_path):
+    from raycomplex_addon.core.sweep import parse_text
+    from raycomplex_addon.core.sweep.execute import run_sweep
+
+    text = RUN_SPEC.replace('c = 50.0', 'c = [10.0, 50.0]\nhorizon = 30.0').replace(
+        'name = "provocative"', 'name = "octree"\norigins = "eye"')
+    rows = run_sweep(parse_text(text, "f.toml"), tmp_path / "out", workers=1, note=lambda s: None)
+    octree = {r["c"]: r for r in rows if r["algorithm"] == "octree"}
+    assert len(rows) == 4 and not any(r.get("failed") for r in rows)  # 30 units: balls of ~3,000 and ~15,000 spheres
+    assert octree[10.0]["rays"] == octree[50.0]["rays"] == 600 and octree[50.0]["steps_mean"] >= 1
+    big = parse_text(RUN_SPEC.replace('name = "provocative"', 'name = "octree"\norigins = "eye"'), "b.toml")
+    row = run_sweep(big, tmp_path / "big", workers=1, note=lambda s: None)[1]
+    assert row["failed"] and row["error"].startswith("octree on an unbounded scene: the horizon ball holds about")

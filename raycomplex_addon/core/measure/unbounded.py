@@ -373,6 +373,15 @@ class FieldStructure:
             self.a = float(o["a"]) if "a" in o else grid_width(field, w)
 
         self._octree = None  # (eye, structure, sphere ids) once the first rays name their eye
+        if algorithm == "octree":  # refused before any ray when the horizon ball cannot fit
+            reach = field.horizon + field.r
+            expected = field.rho * 4.0 / 3.0 * math.pi * reach**3
+            if expected > OCTREE_SPHERES:
+                most = (OCTREE_SPHERES / (field.rho * 4.0 / 3.0 * math.pi)) ** (1.0 / 3.0) - field.r
+                raise UnboundedError(f"octree on an unbounded scene: the horizon ball holds about {expected:.3g} spheres, "
+                                     f"more than {OCTREE_SPHERES} (an octree over every sphere a ray can reach); give a "
+                                     f"horizon <= {most:.4g} ({most / field.mean_free_path:.3g} mean free paths) or use "
+                                     f"the grid")
 
     @property
     def memory_bytes(self) -> int:
@@ -413,12 +422,6 @@ class FieldStructure:
                                  "it is built over that eye's horizon ball")
         if self._octree is None or not np.array_equal(self._octree[0], eye):
             f, reach = self.field, self.field.horizon + self.field.r
-            expected = f.rho * 4.0 / 3.0 * math.pi * reach**3
-            if expected > OCTREE_SPHERES:
-                most = (OCTREE_SPHERES / (f.rho * 4.0 / 3.0 * math.pi)) ** (1.0 / 3.0) - f.r
-                raise UnboundedError(f"octree on an unbounded scene: the horizon ball holds about {expected:.3g} spheres, "
-                                     f"more than {OCTREE_SPHERES} (an octree over every sphere a ray can reach); give a "
-                                     f"horizon <= {most:.4g} ({most / f.mean_free_path:.3g} mean free paths) or use the grid")
             lo, hi = f.cells_of(eye - reach), f.cells_of(eye + reach)
             axes = [np.arange(a, z + 1) for a, z in zip(lo, hi)]
             cells = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
@@ -484,7 +487,12 @@ def cell_steps(runner, cell, step_s: float | None = None):
     before = runner.counters()
     sc, ry = cell.scene, cell.rays
     field = make_field(sc)
-    acc = FieldStructure(cell.algorithm, field, cell.options)
+    try:
+        acc = FieldStructure(cell.algorithm, field, cell.options)
+    except UnboundedError as exc:  # e.g. an octree whose horizon ball cannot fit: a failed row, the sweep goes on
+        from ..sweep.runner import failed_row
+
+        return failed_row(cell, str(exc), started, runner.context)
     total = int(ry["max_count"] if ry.get("target_ci") else ry["count"])
     rays = unbounded_rays(field, total, origins=ry["origins"], seed=sc.seed)
     yield 0.0
