@@ -301,7 +301,7 @@ def test_float32_on_the_field_tests_the_same_spheres_and_keeps_almost_every_answ
 def test_compiled_draws_give_the_numpy_paths_bits():
     """core/jit/unbounded.py against the NumPy reference: Philox words, counts, centres and ids, shell run
     counts, and whole answers (sphere, t bits, N_I, steps) of every algorithm in float64 and float32 (the
-    compiled first-hit walk and shell count), negative cells included."""
+    compiled first-hit walk, shell count and grid walk, with and without the mailbox), negative cells included."""
     from raycomplex_addon.core.jit import runtime
     from raycomplex_addon.core.model.unbounded import draws_on
 
@@ -321,10 +321,11 @@ def test_compiled_draws_give_the_numpy_paths_bits():
             got[backend] = [*philox4x64(*ctr, 2**64 - 3, 77), f.counts(cells), _bits(centres), ids, owner,
                             ub._run_counts(f, ix, iy, zlo, zhi)]
         for alg, opts in (("naive", {}), ("naive", {"dtype": "float32"}), ("provocative", {}),
-                          ("provocative", {"dtype": "float32"}), ("grid", {"cell_test": "weak", "mailbox": False})):
+                          ("provocative", {"dtype": "float32"}), ("grid", {"cell_test": "weak", "mailbox": False}),
+                          ("grid", {}), ("grid", {"mailbox": True, "cell_test": "weak", "dtype": "float32"})):
             h = ub.FieldStructure(alg, f, {**opts, "backend": backend}).intersect(rays)
             got[backend] += [_bits(h.t), h.index, h.tests, h.steps]
-    assert len(got["numpy"]) == len(got["numba"]) == 29
+    assert len(got["numpy"]) == len(got["numba"]) == 37
     for a, b in zip(got["numpy"], got["numba"]):
         assert np.array_equal(a, b)
     with pytest.raises(ub.UnboundedError, match="backend must be one of auto, numba, numpy"):

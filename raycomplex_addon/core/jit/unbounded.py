@@ -224,3 +224,124 @@ def first_hits(o, d, b, r, horizon, k0, k1c, k1p, cdf, f32, t_out, i_out, n_out)
         if best_t > horizon:
             best_t, best_i = np.inf, np.int64(-1)
         t_out[k], i_out[k], n_out[k] = best_t, best_i, tested
+
+
+@njit(cache=True)
+def _test_cell(gx, gy, gz, a, b, r, weak, f32, k0, k1c, k1p, cdf, ox, oy, oz, dx, dy, dz, best, seen, n_seen):
+    """One grid cell's list on the field (measure/unbounded._grid_lists: the field cells within its padded
+    box, the exact or weak criterion), each listed sphere tested: (best t, best id, listed, new, seen, n_seen)
+    with ``new`` the listed spheres not yet in ``seen`` (the mailbox's count; ``seen`` None-like when n_seen < 0)."""
+    best_t, best_i = best
+    m = max(abs(gx), max(abs(gy), abs(gz)))
+    pad = r + 2.0**-30 * (m * a + a + r)
+    g = (gx, gy, gz)
+    listed, new = 0, 0
+    lo = np.empty(3, np.int64)
+    hi = np.empty(3, np.int64)
+    blo = np.empty(3)
+    bhi = np.empty(3)
+    for ax in range(3):
+        blo[ax], bhi[ax] = g[ax] * a, (g[ax] + 1) * a
+        lo[ax] = np.int64(np.floor((blo[ax] - pad) / b))
+        hi[ax] = np.int64(np.floor((bhi[ax] + pad) / b))
+    c = np.empty(3)
+    for ix in range(lo[0], hi[0] + 1):
+        for iy in range(lo[1], hi[1] + 1):
+            for iz in range(lo[2], hi[2] + 1):
+                n = _cell_count(ix, iy, iz, k0, k1c, cdf)
+                base = ((((ix + _COORD_LIMIT) << _COORD_BITS | (iy + _COORD_LIMIT)) << _COORD_BITS
+                         | (iz + _COORD_LIMIT)) << _RANK_BITS)
+                cell = (ix, iy, iz)
+                for q in range((3 * n + 3) // 4):
+                    w = philox(np.uint64(ix), np.uint64(iy), np.uint64(iz), np.uint64(q + 1), k0, k1p)
+                    for lane in range(4):
+                        f = 4 * q + lane
+                        if f >= 3 * n:
+                            continue
+                        ax = f - 3 * (f // 3)
+                        c[ax] = (np.float64(cell[ax]) + np.float64(w[lane] >> _S11) * _TWO53) * b
+                        if ax < 2:
+                            continue
+                        if weak:
+                            keep = True
+                            for e in range(3):
+                                if not (c[e] >= blo[e] - pad and c[e] <= bhi[e] + pad):
+                                    keep = False
+                        else:
+                            s2 = 0.0
+                            for e in range(3):
+                                gap = max(0.0, max(blo[e] - c[e], c[e] - bhi[e]))
+                                s2 += gap * gap
+                            keep = s2 <= pad * pad
+                        if not keep:
+                            continue
+                        listed += 1
+                        sid = base | (f // 3)
+                        if n_seen >= 0:
+                            fresh = True
+                            for j in range(n_seen):
+                                if seen[j] == sid:
+                                    fresh = False
+                                    break
+                            if fresh:
+                                if n_seen == seen.size:
+                                    grown = np.empty(2 * seen.size, np.int64)
+                                    grown[:n_seen] = seen[:n_seen]
+                                    seen = grown
+                                seen[n_seen] = sid
+                                n_seen += 1
+                                new += 1
+                        if f32:
+                            t = pair_hit(np.float32(ox), np.float32(oy), np.float32(oz), np.float32(dx),
+                                         np.float32(dy), np.float32(dz), np.float32(c[0]), np.float32(c[1]),
+                                         np.float32(c[2]), np.float32(r))
+                        else:
+                            t = pair_hit(ox, oy, oz, dx, dy, dz, c[0], c[1], c[2], r)
+                        if closer(t, sid, best_t, best_i):
+                            best_t, best_i = t, sid
+    return best_t, best_i, listed, new, seen, n_seen
+
+
+@njit(parallel=True, cache=True)
+def grid_walk(o, d, a, b, r, horizon, weak, mailbox, f32, k0, k1c, k1p, cdf, t_out, i_out, n_out, s_out):
+    """measure/unbounded.grid per ray: the 3DDDA on the lattice of width a, each visited cell's list tested,
+    until the best hit lies in the cell just left or the horizon; N_I the listed spheres (each once with the
+    mailbox), steps the cells visited; a hit beyond the horizon is a miss."""
+    for k in prange(o.shape[0]):
+        cell = np.empty(3, np.int64)
+        step = np.empty(3, np.int64)
+        tmax = np.empty(3)
+        tdelta = np.empty(3)
+        for ax in range(3):
+            cell[ax] = np.int64(np.floor(o[k, ax] / a))
+            dd = d[k, ax]
+            step[ax] = 1 if dd > 0 else (-1 if dd < 0 else 0)
+            if dd > 0:
+                tmax[ax] = ((cell[ax] + 1) * a - o[k, ax]) / dd
+            elif dd < 0:
+                tmax[ax] = (cell[ax] * a - o[k, ax]) / dd
+            else:
+                tmax[ax] = np.inf
+            tdelta[ax] = a / abs(dd) if dd != 0 else np.inf
+        best_t, best_i, total, steps = np.inf, np.int64(-1), 0, 0
+        seen = np.empty(64, np.int64)
+        n_seen = 0 if mailbox else -1
+        while True:
+            best_t, best_i, listed, new, seen, n_seen = _test_cell(
+                cell[0], cell[1], cell[2], a, b, r, weak, f32, k0, k1c, k1p, cdf, o[k, 0], o[k, 1], o[k, 2],
+                d[k, 0], d[k, 1], d[k, 2], (best_t, best_i), seen, n_seen)
+            steps += 1
+            total += new if mailbox else listed
+            t_exit = min(tmax[0], min(tmax[1], tmax[2]))
+            if not (best_t > t_exit and t_exit < horizon):
+                break
+            ax = 0
+            if tmax[1] < tmax[ax]:
+                ax = 1
+            if tmax[2] < tmax[ax]:
+                ax = 2
+            cell[ax] += step[ax]
+            tmax[ax] += tdelta[ax]
+        if best_t > horizon:
+            best_t, best_i = np.inf, np.int64(-1)
+        t_out[k], i_out[k], n_out[k], s_out[k] = best_t, best_i, total, steps

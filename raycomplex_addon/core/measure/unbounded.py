@@ -220,10 +220,11 @@ def grid_width(field: PoissonField, cell: float = GRID_CELL) -> float:
 def _grid_lists(field, cache, gcells, a, cell_test):
     """CSR lists (offsets (G + 1,), ids, centres) of the grid cells ``gcells`` (G, 3), in id order."""
     b, r = field.cell, field.r
-    pad = r + 2.0**-30 * (float(np.max(np.abs(gcells), initial=0)) * a + a + r)  # as the finite grid's list pad
-    lo, hi = gcells * a - pad, (gcells + 1) * a + pad
+    # the finite grid's list pad, scaled by each cell's own coordinates (so a list never depends on the batch)
+    pad = r + 2.0**-30 * (np.max(np.abs(gcells), axis=1) * a + a + r)
+    lo, hi = gcells * a - pad[:, None], (gcells + 1) * a + pad[:, None]
     clo, chi = np.floor(lo / b).astype(np.int64), np.floor(hi / b).astype(np.int64)
-    K = int(math.ceil((a + 2 * pad) / b)) + 1
+    K = int(math.ceil((a + 2 * float(pad.max(initial=0.0))) / b)) + 1
     offs = np.stack(np.meshgrid(*[np.arange(K)] * 3, indexing="ij"), -1).reshape(-1, 3)
     cells = clo[:, None, :] + offs[None]
     ok = np.all(cells <= chi[:, None, :], axis=2)
@@ -234,11 +235,12 @@ def _grid_lists(field, cache, gcells, a, cell_test):
     centres, ids, owner = (field if _jit() is not None else cache).spheres(cells[ok])
     g = g_of[owner]
     blo, bhi = gcells[g] * a, (gcells[g] + 1) * a
+    pg = pad[g]
     if cell_test == "weak":
-        keep = np.all((centres >= blo - pad) & (centres <= bhi + pad), axis=1)
+        keep = np.all((centres >= blo - pg[:, None]) & (centres <= bhi + pg[:, None]), axis=1)
     else:
         gap = np.maximum(0.0, np.maximum(blo - centres, centres - bhi))
-        keep = np.sum(gap * gap, axis=1) <= pad * pad
+        keep = np.sum(gap * gap, axis=1) <= pg * pg
     g, ids, centres = g[keep], ids[keep], centres[keep]
     order = np.lexsort((ids, g))
     g, ids, centres = g[order], ids[order], centres[order]
@@ -255,6 +257,16 @@ def grid(field: PoissonField, cache: BlockCache, rays: Rays, *, a: float, cell_t
     m, r, H = len(rays), field.r, field.horizon
     best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
     steps, total = np.zeros(m, np.int64), np.zeros(m, np.int64)
+    from ..model.unbounded import _KEY_POSITION, _jit, _launch
+
+    jit = _jit()
+    if jit is not None:  # the same walk and lists per ray, each cell's list made where the ray is
+        with _launch():
+            jit.grid_walk(np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64), float(a),
+                          float(field.cell), float(r), float(H), cell_test == "weak", bool(mailbox),
+                          np.dtype(dtype) == np.float32, np.uint64(field.seed), np.uint64(_KEY_COUNT),
+                          np.uint64(_KEY_POSITION), field._cdf, best_t, best_i, total, steps)
+        return best_t, best_i, total, steps, ~np.isfinite(best_t)
     cell = np.floor(o / a).astype(np.int64)
     with np.errstate(divide="ignore", invalid="ignore"):
         step = np.where(d > 0, 1, np.where(d < 0, -1, 0)).astype(np.int64)
