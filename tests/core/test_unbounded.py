@@ -347,7 +347,8 @@ def test_the_ablation_table_switches_one_effect_at_a_time_against_the_unbounded_
     assert ref["hit_rate"] == 1.0 and grid[("finite_scene", None)]["hit_rate"] < 1.0
     assert grid[("mailbox", None)]["N_I_mean"] > ref["N_I_mean"]  # a sphere in several cells tested once per cell
     assert grid[("cell_criterion", None)]["N_I_mean"] >= ref["N_I_mean"]  # the weak lists hold the exact ones
-    assert grid[("float32", None)]["N_I_mean"] == ref["N_I_mean"]  # the same lists; only the kernel's precision
+    low = grid[("float32", None)]  # the same lists; a float32 t can move the stopping cell of a rare ray
+    assert abs(low["N_I_mean"] - ref["N_I_mean"]) < 0.02 * ref["N_I_mean"] and low["index_mismatches"] <= 5
     wide, narrow = (grid[k] for k in sorted(k for k in grid if k[0] == "resolution_rule"))
     assert wide["N_I_mean"] > ref["N_I_mean"] > narrow["N_I_mean"]  # width about 2 and 1 rho^(-1/3) around 1.5
     assert "| grid | cell_criterion | cell_criterion | unbounded |" in sec["text"]
@@ -389,3 +390,20 @@ def test_a_cell_the_field_cannot_answer_is_a_failed_row_and_the_sweep_goes_on(tm
     big = parse_text(RUN_SPEC.replace('name = "provocative"', 'name = "octree"\norigins = "eye"'), "b.toml")
     row = run_sweep(big, tmp_path / "big", workers=1, note=lambda s: None)[1]
     assert row["failed"] and row["error"].startswith("octree on an unbounded scene: the horizon ball holds about")
+
+
+def test_a_grid_rays_lists_do_not_depend_on_the_other_rays_of_its_batch():
+    """The list pad grows with a cell's coordinates; it was scaled by the largest cell of the whole step,
+    so a far ray in the batch widened the near rays' lists (their N_I changed).  Now each cell's own."""
+    from raycomplex_addon.core.model.rays import make_rays
+    from raycomplex_addon.core.model.unbounded import draws_on
+
+    f = PoissonField.from_c(1.0, seed=6)
+    near = unbounded_rays(f, 3000, origins="volume", seed=7, region=50 * f.mean_free_path)
+    far = make_rays(np.array([[0.5 * f.reach - f.horizon - 10.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    both = make_rays(np.concatenate([near.origins, far.origins]), np.concatenate([near.directions, far.directions]))
+    a = ub.grid_width(f)
+    with draws_on("numpy"):
+        alone = ub.grid(f, BlockCache(f), near, a=a, cell_test="weak", mailbox=False)
+        batch = ub.grid(f, BlockCache(f), both, a=a, cell_test="weak", mailbox=False)
+    assert np.array_equal(alone[2], batch[2][:-1]) and np.array_equal(alone[1], batch[1][:-1])

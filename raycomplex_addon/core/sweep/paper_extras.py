@@ -85,14 +85,14 @@ def ablations(out, seed, small, workers, progress, max_seconds=None) -> dict:
     row per effect (the finite scene: the grid of n spheres with the width of the reference; the
     resolution rule: the pow2 rule's width for n = 8^k and just below, without the cube); for the
     provocative algorithm, the reference against the finite scene (free eye) and eq. 11's value.
-    Every row names the effects it had on (``effects_on``).  ``small``: c = 10 %, 400 grid rays and
-    100 provocative rays per row (each under a second); else c = 1, 10, 50 % and 50,000 / 2,000 rays.
+    Every row names the effects it had on (``effects_on``).  ``small``: c = 10 %, 1,000 grid rays and
+    300 provocative rays per row (each about 0.2 s on the compiled backend, loaded); else c = 1, 10, 50 % and 50,000 / 2,000 rays.
     Returns {title, text, rows}."""
     from ..measure.effects import EFFECTS, effects_on
     from ..measure.unbounded import GRID_CELL
 
     cs = (10.0,) if small else (1.0, 10.0, 50.0)
-    rays, prov_rays = (400, 100) if small else (50000, 2000)
+    rays, prov_rays = (1000, 300) if small else (50000, 2000)
     n = 2000 if small else 100000
     low, high = (8**4 - 200, 8**4) if small else (8**6 - 20000, 8**6)  # the pow2 rule's widest and narrowest cells
     ref = {"cell_test": "exact", "mailbox": True, "dtype": "float64"}
