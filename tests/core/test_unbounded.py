@@ -106,9 +106,12 @@ def test_provocative_count_is_the_finite_algorithms_count_on_the_materialised_sp
 def test_cache_memory_stays_bounded_and_changes_no_answer():
     f = PoissonField.from_c(20.0, seed=1)
     rays = unbounded_rays(f, 400, origins="outside", seed=2, region=200 * f.mean_free_path)
+    from raycomplex_addon.core.model.unbounded import draws_on
+
     big = BlockCache(f, block=2)
     small = BlockCache(f, block=2, max_bytes=200_000)
-    a, b = ub.grid(f, big, rays, a=ub.grid_width(f)), ub.grid(f, small, rays, a=ub.grid_width(f))
+    with draws_on("numpy"):  # the block cache is the NumPy path's (compiled draws skip it: cheaper to redraw)
+        a, b = ub.grid(f, big, rays, a=ub.grid_width(f)), ub.grid(f, small, rays, a=ub.grid_width(f))
     for x, y in zip(a, b):
         assert np.array_equal(np.asarray(x), np.asarray(y))
     assert small.evicted > 0 and small.bytes <= small.max_bytes and big.bytes > 4 * small.max_bytes
@@ -130,7 +133,7 @@ def test_horizon_misses_are_counted_and_are_exactly_the_rays_beyond_it():
         PoissonField(0.01, horizon=-1.0)
 
 
-@pytest.mark.parametrize("name", ["voronoi", "ray_coherence", "ray_classification", "octree"])
+@pytest.mark.parametrize("name", ["voronoi", "ray_coherence", "ray_classification"])
 def test_finite_structures_are_refused_in_one_line(name):
     with pytest.raises(ub.UnboundedError, match=f"^{name} cannot run on an unbounded scene: .*needs a finite scene"):
         ub.check_algorithm(name)
@@ -206,3 +209,201 @@ def test_records_name_the_effects_they_had_on():
     finite = {"algorithm": "grid", "origins": "volume", "options": {"resolution": "pow2", "dtype": "float32"}}
     assert effects_on(finite) == ["finite_scene", "resolution_rule", "float32", "origin_model"]
     assert set(effects_on(finite)) <= set(EFFECTS)
+
+
+RUN_SPEC = """\
+[sweep]
+seed = 4
+metrics = ["N_I", "steps", "hit_rate", "memory", "time", "theory"]
+[scene]
+c = 50.0
+extent = "unbounded"
+[rays]
+origins = "outside"
+count = 600
+[[algorithm]]
+name = "grid"
+[[algorithm]]
+name = "provocative"
+"""
+
+
+def test_a_sweep_runs_unbounded_cells_through_the_runner_and_the_store(tmp_path):
+    from raycomplex_addon.core.sweep import parse_text
+    from raycomplex_addon.core.sweep.execute import run_sweep
+
+    spec = parse_text(RUN_SPEC, "u.toml")
+    notes = []
+    rows = run_sweep(spec, tmp_path / "out", workers=1, note=notes.append)
+    assert [r["algorithm"] for r in rows] == ["grid", "provocative"]
+    for cell, row in zip(spec.cells, rows):
+        field = make_field(cell.scene)
+        ref = ub.measure_unbounded(cell.algorithm, field, unbounded_rays(field, 600, origins="outside", seed=4))
+        assert row["extent"] == "unbounded" and row["n"] is None and row["rays"] == 600 and row["effects_on"] == []
+        assert row["N_I_mean"] == ref["N_I_mean"] and row["N_I_ci95"] == ref["N_I_ci95"]
+        assert row["hit_rate"] == ref["hit_rate"] == 1.0 and row["horizon_misses"] == 0
+        assert row["memory_bytes"] == ref["cache_peak_bytes"] and row["effects"]["extent"] == "unbounded"
+        assert row["theory_N_I"] == ub.theory(cell.algorithm, field, "unbounded-outside", {})
+    stored = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert [r["N_I_mean"] for r in stored] == [r["N_I_mean"] for r in rows]
+    assert "unbounded" in (tmp_path / "out" / "report.md").read_text() or "| grid |" in (tmp_path / "out" / "report.md").read_text()
+    again = run_sweep(spec, tmp_path / "out", workers=1, note=notes.append)  # resumed: nothing measured twice
+    assert any("resuming: 2 of 2" in n for n in notes) and [r["N_I_mean"] for r in again] == [r["N_I_mean"] for r in rows]
+
+
+def test_target_ci_stops_an_unbounded_cell_at_a_check_and_its_rays_are_a_prefix():
+    from raycomplex_addon.core.sweep import parse_text
+    from raycomplex_addon.core.sweep.runner import Runner
+
+    text = RUN_SPEC.replace("count = 600", "target_ci = 0.06\nmax_count = 12000").replace('[[algorithm]]\nname = "provocative"\n', "")
+    cell = parse_text(text, "t.toml").cells[0]
+    row = Runner().measure(cell)
+    assert row["rays"] < 12000 and row["rays"] % 4096 == 0 and row["N_I_rel_hw"] <= 0.06
+    assert [t[0] for t in row["trajectory"]] == list(range(4096, row["rays"] + 1, 4096))
+    field = make_field(cell.scene)
+    prefix = unbounded_rays(field, 12000, origins="outside", seed=4)[:row["rays"]]
+    assert ub.measure_unbounded("grid", field, prefix)["N_I_mean"] == row["N_I_mean"]
+
+
+def test_options_on_the_field_are_checked_in_one_line_and_pow2_width_is_the_finite_rule():
+    f = PoissonField.from_c(10.0)
+    for bad, text in ((dict(resolution="pow2"), "option resolution is not used by grid"),
+                      (dict(cell_test="strong"), "cell_test must be exact or weak"),
+                      (dict(dtype="float16"), "dtype must be float64 or float32"),
+                      (dict(width=-1.0), "width must be a finite number > 0"),
+                      (dict(pow2_n=0), "pow2_n must be an integer >= 1")):
+        with pytest.raises(ub.UnboundedError, match=text):
+            ub.FieldStructure("grid", f, bad)
+    with pytest.raises(ub.UnboundedError, match="option mailbox is not used by provocative"):
+        ub.resolve_options("provocative", {"mailbox": False})
+    # the finite grid on a cube of n spheres: the same cells per axis, so the same width in [1, 2) rho^(-1/3)
+    for n in (1000, 4000, 8**4, 8**4 + 50, 50000):
+        w = ub.pow2_width(f, n)
+        scene = make_scene(SceneSpec(kind="poisson", c=10.0, n=n, seed=1))
+        acc = build("grid", scene, backend="numpy")
+        assert 0.9 < w < 2.1 and abs(w * f.rho ** (-1 / 3) - acc.width[0]) / acc.width[0] < 0.03
+    rec = ub.measure_unbounded("grid", f, unbounded_rays(f, 30, seed=1), options={"pow2_n": 8**4})
+    assert "resolution_rule" in rec["effects"]
+
+
+def test_float32_on_the_field_tests_the_same_spheres_and_keeps_almost_every_answer():
+    f = PoissonField.from_c(10.0, seed=3)
+    rays = unbounded_rays(f, 400, seed=5)
+    ref = ub.measure_unbounded("grid", f, rays)
+    low = ub.measure_unbounded("grid", f, rays, options={"dtype": "float32"})
+    assert np.array_equal(low["_tests"], ref["_tests"]) and low["effects"] == ["float32"]
+    same = low["_index"] == ref["_index"]
+    scale = np.max(np.abs(rays.origins)) + ref["_t"][same]  # float32 rounds every coordinate: error ~ eps32 |x|
+    assert same.mean() > 0.99 and np.all(np.abs(low["_t"][same] - ref["_t"][same]) < 64 * 2.0**-24 * scale)
+    assert not np.array_equal(_bits(low["_t"]), _bits(ref["_t"]))  # it did compute in float32
+
+
+def test_compiled_draws_give_the_numpy_paths_bits():
+    """core/jit/unbounded.py against the NumPy reference: Philox words, counts, centres and ids, shell run
+    counts, and whole answers (sphere, t bits, N_I, steps) of every algorithm in float64 and float32 (the
+    compiled first-hit walk, shell count and grid walk, with and without the mailbox), negative cells included."""
+    from raycomplex_addon.core.jit import runtime
+    from raycomplex_addon.core.model.unbounded import draws_on
+
+    if not runtime.available():
+        pytest.skip(f"numba not importable: {runtime.import_error()}")
+    rng = np.random.default_rng(3)
+    ctr = [rng.integers(0, 2**64 - 1, 500, dtype=np.uint64, endpoint=True) for _ in range(4)]
+    f = PoissonField.from_c(20.0, seed=2**63 + 9)
+    cells = rng.integers(-(1 << 16), 1 << 16, (3000, 3))
+    ix, iy, zlo = (rng.integers(-400, 400, 200) for _ in range(3))
+    zhi = zlo + rng.integers(-5, 30, 200)
+    rays = unbounded_rays(f, 150, origins="volume", seed=4)
+    got = {}
+    for backend in ("numpy", "numba"):
+        with draws_on(backend):
+            centres, ids, owner = f.spheres(cells)
+            got[backend] = [*philox4x64(*ctr, 2**64 - 3, 77), f.counts(cells), _bits(centres), ids, owner,
+                            ub._run_counts(f, ix, iy, zlo, zhi)]
+        for alg, opts in (("naive", {}), ("naive", {"dtype": "float32"}), ("provocative", {}),
+                          ("provocative", {"dtype": "float32"}), ("grid", {"cell_test": "weak", "mailbox": False}),
+                          ("grid", {}), ("grid", {"mailbox": True, "cell_test": "weak", "dtype": "float32"})):
+            h = ub.FieldStructure(alg, f, {**opts, "backend": backend}).intersect(rays)
+            got[backend] += [_bits(h.t), h.index, h.tests, h.steps]
+    assert len(got["numpy"]) == len(got["numba"]) == 37
+    for a, b in zip(got["numpy"], got["numba"]):
+        assert np.array_equal(a, b)
+    with pytest.raises(ub.UnboundedError, match="backend must be one of auto, numba, numpy"):
+        ub.FieldStructure("grid", f, {"backend": "gpu"})
+
+
+def test_the_ablation_table_switches_one_effect_at_a_time_against_the_unbounded_reference(tmp_path):
+    from raycomplex_addon.core.measure.effects import EFFECTS
+    from raycomplex_addon.core.sweep.paper_extras import ablations
+
+    sec = ablations(tmp_path, 1, True, 1, None)
+    rows = sec["rows"]
+    assert {r["ablation"] for r in rows} == {"reference", *EFFECTS}
+    for r in rows:  # exactly the switched effect is on, and the row says so
+        assert r["effects_on"] == ([] if r["ablation"] == "reference" else [r["ablation"]]), r["ablation"]
+        assert (r.get("extent") == "unbounded") == (r["ablation"] != "finite_scene")
+    grid = {(r["ablation"], r["set_options"].get("pow2_n")): r for r in rows if r["algorithm"] == "grid"}
+    ref = grid[("reference", None)]
+    assert ref["hit_rate"] == 1.0 and grid[("finite_scene", None)]["hit_rate"] < 1.0
+    assert grid[("mailbox", None)]["N_I_mean"] > ref["N_I_mean"]  # a sphere in several cells tested once per cell
+    assert grid[("cell_criterion", None)]["N_I_mean"] >= ref["N_I_mean"]  # the weak lists hold the exact ones
+    low = grid[("float32", None)]  # the same lists; a float32 t can move the stopping cell of a rare ray
+    assert abs(low["N_I_mean"] - ref["N_I_mean"]) < 0.02 * ref["N_I_mean"] and low["index_mismatches"] <= 5
+    wide, narrow = (grid[k] for k in sorted(k for k in grid if k[0] == "resolution_rule"))
+    assert wide["N_I_mean"] > ref["N_I_mean"] > narrow["N_I_mean"]  # width about 2 and 1 rho^(-1/3) around 1.5
+    assert "| grid | cell_criterion | cell_criterion | unbounded |" in sec["text"]
+    assert "none (reference)" in sec["text"] and "| provocative | finite_scene | finite_scene | n = 2000 |" in sec["text"]
+
+
+def test_the_octree_runs_over_one_eyes_horizon_ball_where_it_fits():
+    """Rays from one eye: the finite octree over the spheres within horizon + r of it answers as the brute
+    force on the field (sphere ids, t bits), with fewer tests; where the ball holds too many spheres, or the
+    rays have many eyes, one line says why."""
+    f = PoissonField.from_c(30.0, seed=2, horizon=40.0)
+    rays = unbounded_rays(f, 1500, origins="eye", seed=3)
+    acc = ub.FieldStructure("octree", f, {"leaf_size": 4})
+    h = acc.intersect(rays)
+    t, i, n, miss = ub.first_hits(f, BlockCache(f), rays)
+    assert np.array_equal(h.index, i) and np.array_equal(_bits(h.t), _bits(t)) and not miss.any()
+    assert h.tests.mean() < 0.5 * n.mean() and acc.build_s > 0 and h.steps.min() >= 1
+    near = PoissonField.from_c(30.0, seed=2, horizon=3.0)  # hits beyond the horizon are misses, as the brute force's
+    hn, (tn, i_n, _, mn) = ub.FieldStructure("octree", near).intersect(rays), ub.first_hits(near, BlockCache(near), rays)
+    assert mn.any() and np.array_equal(hn.index, i_n) and np.array_equal(_bits(hn.t), _bits(tn))
+    with pytest.raises(ub.UnboundedError, match=r"horizon ball holds about 1.5\de\+07 spheres, more than 200000.*horizon <= 12"):
+        ub.FieldStructure("octree", PoissonField.from_c(10.0))
+    with pytest.raises(ub.UnboundedError, match="answers rays from one eye"):
+        acc.intersect(unbounded_rays(f, 5, origins="outside", seed=1))
+    assert ub.measure_unbounded("octree", f, rays[:200])["effects"] == ["mailbox"]  # the octree's default: off
+    assert ub.measure_unbounded("octree", f, rays[:200], options={"mailbox": True})["effects"] == []
+
+
+def test_a_cell_the_field_cannot_answer_is_a_failed_row_and_the_sweep_goes_on(tmp_path):
+    from raycomplex_addon.core.sweep import parse_text
+    from raycomplex_addon.core.sweep.execute import run_sweep
+
+    text = RUN_SPEC.replace('c = 50.0', 'c = [10.0, 50.0]\nhorizon = 30.0').replace(
+        'name = "provocative"', 'name = "octree"\norigins = "eye"')
+    rows = run_sweep(parse_text(text, "f.toml"), tmp_path / "out", workers=1, note=lambda s: None)
+    octree = {r["c"]: r for r in rows if r["algorithm"] == "octree"}
+    assert len(rows) == 4 and not any(r.get("failed") for r in rows)  # 30 units: balls of ~3,000 and ~15,000 spheres
+    assert octree[10.0]["rays"] == octree[50.0]["rays"] == 600 and octree[50.0]["steps_mean"] >= 1
+    big = parse_text(RUN_SPEC.replace('name = "provocative"', 'name = "octree"\norigins = "eye"'), "b.toml")
+    row = run_sweep(big, tmp_path / "big", workers=1, note=lambda s: None)[1]
+    assert row["failed"] and row["error"].startswith("octree on an unbounded scene: the horizon ball holds about")
+
+
+def test_a_grid_rays_lists_do_not_depend_on_the_other_rays_of_its_batch():
+    """The list pad grows with a cell's coordinates; it was scaled by the largest cell of the whole step,
+    so a far ray in the batch widened the near rays' lists (their N_I changed).  Now each cell's own."""
+    from raycomplex_addon.core.model.rays import make_rays
+    from raycomplex_addon.core.model.unbounded import draws_on
+
+    f = PoissonField.from_c(1.0, seed=6)
+    near = unbounded_rays(f, 3000, origins="volume", seed=7, region=50 * f.mean_free_path)
+    far = make_rays(np.array([[0.5 * f.reach - f.horizon - 10.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    both = make_rays(np.concatenate([near.origins, far.origins]), np.concatenate([near.directions, far.directions]))
+    a = ub.grid_width(f)
+    with draws_on("numpy"):
+        alone = ub.grid(f, BlockCache(f), near, a=a, cell_test="weak", mailbox=False)
+        batch = ub.grid(f, BlockCache(f), both, a=a, cell_test="weak", mailbox=False)
+    assert np.array_equal(alone[2], batch[2][:-1]) and np.array_equal(alone[1], batch[1][:-1])
