@@ -24,7 +24,7 @@ import numpy as np
 
 from . import voronoi_cells as vc
 from .. import _optional
-from ..accelerator import Accelerator, Hits, Option, Trace, choice, parse_bool, positive_int, register
+from ..accelerator import Accelerator, Hits, Option, Trace, choice, parse_bool, parse_point, positive_int, register
 from ..geometry import frame
 from ..geometry.kernel import candidate_pairs, filter_coordinates, nearest, pair_hits
 from ..geometry.slab import clip
@@ -32,6 +32,8 @@ from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
 
 CELL_TESTS = ("exact", "weak")
+STOPS = ("early", "walk")
+BOUNDARIES = ("cube", "simplex")
 SITE_BYTES = 9000  # [bytes per sphere] the build's peak (calibrated in a test)
 PAD = 2.0**-30  # list padding, relative to the scene's local scale (frame.local_scale)
 SENTINEL = 4.0  # sentinel cube half-side in half-diagonals of the spheres' box
@@ -54,6 +56,20 @@ def unique_rows(c: np.ndarray):
     inverse = np.empty(len(c), dtype=np.int32)
     inverse[order] = np.cumsum(new) - 1
     return cs[new], inverse
+
+
+def oopov_simplex(sites: np.ndarray) -> np.ndarray:
+    """The four vertices of OOPOV's bounding simplex (Graphics Gems V ch. 5.5, ``VORONOI<3>::bound``)
+    around ``sites``: face normals (1, 1, 1), (-1, 1, 1), (0, -1, 1), (0, 0, -1) (normalised), each face
+    pushed out beyond the farthest site by half the sites' extent along its normal; vertex i is where
+    faces i, i + 1, i + 2 (mod 4) meet."""
+    nrm = np.array([[1.0, 1.0, 1.0], [-1.0, 1.0, 1.0], [0.0, -1.0, 1.0], [0.0, 0.0, -1.0]])
+    nrm /= np.sqrt(np.sum(nrm * nrm, axis=1))[:, None]
+    proj = sites @ nrm.T
+    dmax, dmin = proj.max(axis=0), proj.min(axis=0)
+    dmax = dmax + (dmax - dmin) * 0.5
+    rows = [[(i + j) % 4 for j in range(3)] for i in range(4)]
+    return np.array([np.linalg.solve(nrm[r], dmax[r]) for r in rows])
 
 
 def bisector_planes(points: np.ndarray, i: np.ndarray, k: np.ndarray):
@@ -89,6 +105,11 @@ class Voronoi(frame.WorldBox, Accelerator):
     OPTIONS = {
         "cell_test": Option("exact", choice(*CELL_TESTS), "sphere on a cell's list: exact (meets the cell) or weak (no bisector plane separates them)"),
         "mailbox": Option(True, parse_bool, "test a sphere at most once per ray"),
+        "stop": Option("early", choice(*STOPS), "early: stop in the cell holding the best hit or at the box exit; "
+                                                "walk: test every visited cell's list until the ray leaves the diagram (Marton's OOPOV)"),
+        "eye_site": Option(None, parse_point, "an extra Voronoi site at x,y,z (OOPOV: the eye and its lights are sites; default none)"),
+        "boundary": Option("cube", choice(*BOUNDARIES), "closing sites: cube (8 corners, 4 half-diagonals out) or "
+                                                        "simplex (OOPOV's bounding tetrahedron, VORONOI<3>::bound)"),
     }
     COMMON = {**Accelerator.COMMON, "block": Option(65536, positive_int(), "rays per block")}
 
@@ -140,11 +161,9 @@ class Voronoi(frame.WorldBox, Accelerator):
             self.pad = max(self.pad, frame.float32_pad(self.scale, self.ref))
         self._lo, self._hi = lo - self.pad, hi + self.pad
         sites, self.site_of = unique_rows(c)
-        S = self.S = sites.shape[0]
-        rel = sites
-        h = 0.5 * float(np.sqrt(np.sum((self._hi - self._lo) ** 2)))
-        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
-        self._set_points(np.vstack([rel, (self._lo + self._hi) * 0.5 + SENTINEL * h * corners]))
+        rel = np.vstack([sites, self._extra_sites(sites)])  # the eye site last (OOPOV's sites)
+        S = self.S = rel.shape[0]
+        self._set_points(np.vstack([rel, self._sentinels(rel)]))
         try:
             tri = spatial.Delaunay(self.points)
         except (spatial.QhullError, ValueError):
@@ -157,7 +176,7 @@ class Voronoi(frame.WorldBox, Accelerator):
             return
         row = np.repeat(np.arange(S), cnt)
         nb = indices[:indptr[S]].astype(np.int64)
-        order = np.argsort(row * (S + 8) + nb)  # rows in neighbour order (the walk's tie rule)
+        order = np.argsort(row * len(self.points) + nb)  # rows in neighbour order (the walk's tie rule)
         row, nb = row[order], nb[order]
         self.nbr_off = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)
         self.nbr = nb.astype(np.int32)
@@ -171,7 +190,29 @@ class Voronoi(frame.WorldBox, Accelerator):
         self._tri = tri
         self._build_lists()
         del self._tri, self._unit, self._w
-        self.tree = spatial.cKDTree(rel)
+        self.tree = spatial.cKDTree(rel)  # the real sites (centres and the eye site)
+
+    def _extra_sites(self, sites: np.ndarray) -> np.ndarray:
+        """Option ``eye_site`` in local coordinates, (1, 3), or (0, 3) when unset or equal to a centre
+        (OOPOV merges coinciding sites; its lights at the eye merge with it)."""
+        eye = self.options.get("eye_site")
+        if eye is None:
+            return np.zeros((0, 3))
+        e = np.asarray(eye, dtype=float) - self.ref
+        if np.any(np.all(sites == e, axis=1)):
+            return np.zeros((0, 3))
+        return e[None, :]
+
+    def _sentinels(self, rel: np.ndarray) -> np.ndarray:
+        """The closing sites (option ``boundary``): ``cube``, the corners of a cube of half-side SENTINEL h
+        about the centre of the box of the spheres and the extra sites (h its half-diagonal), or ``simplex``,
+        OOPOV's bounding tetrahedron of the sites (:func:`oopov_simplex`)."""
+        if self.options.get("boundary", "cube") == "simplex":
+            return oopov_simplex(rel)
+        lo, hi = np.minimum(self._lo, rel.min(axis=0)), np.maximum(self._hi, rel.max(axis=0))
+        h = 0.5 * float(np.sqrt(np.sum((hi - lo) ** 2)))
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+        return (lo + hi) * 0.5 + SENTINEL * h * corners
 
     def _set_points(self, pts: np.ndarray) -> None:
         """Sites (and sentinels) relative to ``ref``: coordinates as separate arrays, |s|^2 (for the walk)."""
@@ -411,6 +452,7 @@ class Voronoi(frame.WorldBox, Accelerator):
                                            self.ref, self.dtype, ids, best_t, best_i)
             inside &= ~far
         mailbox = bool(self.options["mailbox"])
+        walk_all = self.options["stop"] == "walk"
         seen = np.zeros(0, np.int64)
         centres, radii, S = self.scene.centres, self.scene.radii, self.S
         cap = self.MAX_STEPS[0] * S + self.MAX_STEPS[1]
@@ -456,7 +498,9 @@ class Voronoi(frame.WorldBox, Accelerator):
                 go = np.zeros(ray.size, dtype=bool)
             else:
                 t_exit, nxt = self._exit(cell, W.o, W.d, W.t_cur)
-                go = (best_t[ray] > t_exit) & (t_exit < W.t_out) & (nxt < S)
+                go = nxt < S
+                if not walk_all:  # early: stop in the cell holding the best hit, or past the box
+                    go &= (best_t[ray] > t_exit) & (t_exit < W.t_out)
                 capped = go & (steps[ray] >= cap)
                 if capped.any():
                     self._brute(rays, ray[capped], best_t, best_i, tests)
@@ -507,7 +551,8 @@ class Voronoi(frame.WorldBox, Accelerator):
         K.walk(order, o_local, d_all, rays.origins.astype(dt), d_all.astype(dt), hit[0], hit[1],
                              rays.origin_sphere.astype(np.int64), t0, t1, mode, start, self.nbr_off, self._nbr64,
                              self.planes, self.px, self.py, self.pz, self.list_off, self.lists, self.S, cap,
-                             bool(self.options["mailbox"]), bool(self.fallback), best_t, best_i, tests, steps)
+                             bool(self.options["mailbox"]), self.options["stop"] == "walk", bool(self.fallback),
+                             best_t, best_i, tests, steps)
         return Hits(best_t, best_i, tests, steps)
 
     def _hit_arrays(self):
