@@ -67,7 +67,7 @@ def test_eye_site_is_a_cell(boundary):
     assert same.S == plain.S
 
 
-@pytest.mark.parametrize("bad", [{"stop": "never"}, {"boundary": "sphere"}, {"eye_site": "1,2"}, {"eye_site": (0, 0, np.nan)}])
+@pytest.mark.parametrize("bad", [{"cell_test": "loose"}, {"stop": "never"}, {"boundary": "sphere"}, {"eye_site": "1,2"}, {"eye_site": (0, 0, np.nan)}])
 def test_bad_protocol_options(bad):
     key = next(iter(bad))
     with pytest.raises(OptionError, match=key):
@@ -128,9 +128,33 @@ def test_default_options_unchanged():
     assert np.array_equal(acc.lists, explicit.lists) and np.array_equal(acc.planes, explicit.planes)
 
 
+def pairs(acc):
+    return set(zip(np.repeat(np.arange(acc.S), np.diff(acc.list_off)).tolist(), acc.lists.tolist()))
+
+
+def test_oopov_cell_test_is_the_published_predicate():
+    """cell_test="oopov" lists (cell, sphere) pairs passing, for every plane of the cell, the weak
+    test or OOPOV's as published: (n . c - w - r - pad) n_y^2 <= 1e-4 (componentwise product read as
+    its y component); a superset of weak, strictly larger at high occupancy, and still exact."""
+    scene = oopov_scene(n=400, c=50.0)
+    weak = build("voronoi", scene, backend="numpy", **OOPOV)
+    pub = build("voronoi", scene, backend="numpy", **{**OOPOV, "cell_test": "oopov"})
+    pw, pp = pairs(weak), pairs(pub)
+    assert pw < pp
+    rp = scene.radii + pub.pad
+    for cell, j in pp - pw:
+        unit, w = pub.cell_planes(cell)
+        sd = unit @ (scene.centres[j] - pub.ref) - w
+        assert np.any(sd > rp[j])  # the weak test fails ...
+        assert np.all((sd <= rp[j]) | ((sd - rp[j]) * unit[:, 1] ** 2 <= vmod.OOPOV_EPS))  # ... the published one passes
+    rays = make_rays(np.concatenate([frustum_rays().origins, random_rays(scene, 500, "volume", seed=1).origins]),
+                     np.concatenate([frustum_rays().directions, random_rays(scene, 500, "volume", seed=1).directions]))
+    assert_same_hits(scene, rays, "voronoi", backend="numpy", **{**OOPOV, "cell_test": "oopov"})
+
+
 @pytest.mark.skipif(not runtime.available(), reason="numba cannot be imported")
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
-@pytest.mark.parametrize("options", [OOPOV, {**OOPOV, "eye_site": (0.0, 0.0, 0.0)}, {**OOPOV, "mailbox": True},
+@pytest.mark.parametrize("options", [OOPOV, {**OOPOV, "cell_test": "oopov"}, {**OOPOV, "eye_site": (0.0, 0.0, 0.0)}, {**OOPOV, "mailbox": True},
                                      {"stop": "walk"}, {"boundary": "simplex", "eye_site": (1.0, -2.0, 0.5)}])
 def test_backends_identical(options, dtype):
     scene = oopov_scene()

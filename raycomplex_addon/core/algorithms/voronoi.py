@@ -31,7 +31,8 @@ from ..geometry.slab import clip
 from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
 
-CELL_TESTS = ("exact", "weak")
+CELL_TESTS = ("exact", "weak", "oopov")
+OOPOV_EPS = 1e-4  # [unit] global.h's EPS, the tolerance of OOPOV's sphere/half-space test
 STOPS = ("early", "walk")
 BOUNDARIES = ("cube", "simplex")
 SITE_BYTES = 9000  # [bytes per sphere] the build's peak (calibrated in a test)
@@ -103,7 +104,8 @@ class Voronoi(frame.WorldBox, Accelerator):
     name = "voronoi"
     BACKENDS = ("numpy", "numba")
     OPTIONS = {
-        "cell_test": Option("exact", choice(*CELL_TESTS), "sphere on a cell's list: exact (meets the cell) or weak (no bisector plane separates them)"),
+        "cell_test": Option("exact", choice(*CELL_TESTS), "sphere on a cell's list: exact (meets the cell), weak (no bisector plane separates them) "
+                                                         "or oopov (weak with OOPOV's test as published, see _weak)"),
         "mailbox": Option(True, parse_bool, "test a sphere at most once per ray"),
         "stop": Option("early", choice(*STOPS), "early: stop in the cell holding the best hit or at the box exit; "
                                                 "walk: test every visited cell's list until the ray leaves the diagram (Marton's OOPOV)"),
@@ -244,13 +246,29 @@ class Voronoi(frame.WorldBox, Accelerator):
         return np.concatenate([fn(sph[a:a + step], cell[a:a + step], *rest) for a in range(0, sph.size, step)])
 
     def _weak(self, sph, cell, c_rel):
-        """Weak criterion for pairs: max over the cell's planes of n . c - w <= r + pad."""
+        """Weak criterion for pairs: max over the cell's planes of n . c - w <= r + pad.
+
+        ``cell_test="oopov"``: a plane also passes when (n . c - w - r - pad) n_y^2 <= OOPOV_EPS, the test
+        of OOPOV's code as published (global.h, ``sphere::operator&``: ``(c - n (r + d)) * n <= EPS``
+        with ``*`` the componentwise product, which the vector's ``operator double()`` reads as its y
+        component): planes nearly parallel to the y axis hardly separate; a superset of ``weak``."""
         return self._pairwise(self._weak_part, sph, cell, c_rel)
+
+    def _oopov_eps(self) -> float:
+        """OOPOV_EPS for ``cell_test="oopov"``, else -1 (off)."""
+        return OOPOV_EPS if self.options["cell_test"] == "oopov" else -1.0
 
     def _weak_part(self, sph, cell, c_rel):
         item, ent, cnt = vc.row_expand(cell, self.nbr_off)
         sd = vc.dot3(self._unit[ent], c_rel[sph[item]]) - self._w[ent]
-        return np.maximum.reduceat(sd, np.cumsum(cnt) - cnt) <= self.scene.radii[sph] + self.pad
+        first = np.cumsum(cnt) - cnt
+        eps = self._oopov_eps()
+        if eps < 0:
+            return np.maximum.reduceat(sd, first) <= self.scene.radii[sph] + self.pad
+        rp = (self.scene.radii + self.pad)[sph[item]]
+        ny = self._unit[ent, 1]
+        ok = (sd <= rp) | ((sd - rp) * (ny * ny) <= eps)
+        return np.minimum.reduceat(ok.astype(np.int8), first) > 0
 
     def _build_lists(self) -> None:
         """Cell lists (``list_off``, ``lists``) by the backend's build: :meth:`_build_lists_numpy`, or
@@ -272,7 +290,8 @@ class Voronoi(frame.WorldBox, Accelerator):
         rp = sc.radii + self.pad
         site_of = self.site_of.astype(np.int64)
         nbr = self.nbr.astype(np.int64)
-        args = (c_rel, rp, site_of, self.nbr_off, nbr, self._unit, self._w, self.points, S)
+        eps = self._oopov_eps()
+        args = (c_rel, rp, site_of, self.nbr_off, nbr, self._unit, self._w, self.points, S, eps)
         counts, used = np.zeros(n, np.int64), np.zeros(S, dtype=bool)
         K.list_counts(*args, counts, used)
         exact = self.options["cell_test"] == "exact"
@@ -290,7 +309,7 @@ class Voronoi(frame.WorldBox, Accelerator):
             total = int(ends[hi - 1] - base)
             cells, keep = np.empty(total, np.int64), np.empty(total, dtype=bool)
             K.list_fill(lo, hi, off, c_rel, rp, self.pad, site_of, self.nbr_off, nbr, self._unit, self._w, self.points,
-                        S, exact, edge_off, P, Q, cells, keep)
+                        S, eps, exact, edge_off, P, Q, cells, keep)
             acc_j.append(np.repeat(np.arange(lo, hi, dtype=np.int32), counts[lo:hi])[keep])
             acc_c.append(cells[keep].astype(np.int32))
             del cells, keep
@@ -329,7 +348,7 @@ class Voronoi(frame.WorldBox, Accelerator):
             pj = fj[item]
             real = pk < S
             pj, pk = pj[real], pk[real]
-            if first:  # k neighbours the sphere's own site (see the module docstring)
+            if first and self._oopov_eps() < 0:  # k neighbours the sphere's own site (module docstring)
                 g = self.points[pk] - c_rel[pj]
                 near = vc.dot3(g, g) <= (2.0 * rp[pj]) ** 2 * (1.0 + 1e-9)
                 pj, pk = pj[near], pk[near]

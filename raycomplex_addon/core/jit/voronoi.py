@@ -203,16 +203,18 @@ def morton(p, lo, inv, out):
 
 # -- the cell lists ------------------------------------------------------------------------------
 @njit(inline="always", cache=True, error_model="numpy")
-def _weak(j, cell, c, rp, nbr_off, unit, w):
-    """No bisector plane of ``cell`` separates the padded sphere j from it (``Voronoi._weak``)."""
+def _weak(j, cell, c, rp, nbr_off, unit, w, eps):
+    """No bisector plane of ``cell`` separates the padded sphere j from it (``Voronoi._weak``; with
+    eps >= 0 OOPOV's published test passes a plane too: (sd - r) n_y^2 <= eps)."""
     for e in range(nbr_off[cell], nbr_off[cell + 1]):
-        if (unit[e, 0] * c[j, 0] + unit[e, 1] * c[j, 1]) + unit[e, 2] * c[j, 2] - w[e] > rp[j]:
+        sd = (unit[e, 0] * c[j, 0] + unit[e, 1] * c[j, 1]) + unit[e, 2] * c[j, 2] - w[e]
+        if sd > rp[j] and not (eps >= 0 and (sd - rp[j]) * (unit[e, 1] * unit[e, 1]) <= eps):
             return False
     return True
 
 
 @njit(inline="always", cache=True, error_model="numpy")
-def _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue):
+def _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, mark, queue):
     """The cells of sphere j's list under the weak test: its own cell, then a breadth-first search
     through weakly passing cells (``Voronoi._build_lists``).  Fills ``queue[:count]``; returns count."""
     home = site_of[j]
@@ -228,37 +230,37 @@ def _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue):
             k = nbr[e]
             if k >= S or mark[k] == j:
                 continue
-            if x == home:  # the first round: k within 2 (r + pad) of the sphere's own site
+            if x == home and eps < 0:  # the first round: k within 2 (r + pad) of the sphere's own site
                 gx, gy, gz = points[k, 0] - c[j, 0], points[k, 1] - c[j, 1], points[k, 2] - c[j, 2]
                 if not (gx * gx + gy * gy) + gz * gz <= lim:
                     continue
             mark[k] = j
-            if _weak(j, k, c, rp, nbr_off, unit, w):
+            if _weak(j, k, c, rp, nbr_off, unit, w, eps):
                 queue[count] = k
                 count += 1
     return count
 
 
 @njit(cache=True, error_model="numpy")
-def _count_block(lo, hi, c, rp, site_of, nbr_off, nbr, unit, w, points, S, counts, used):
+def _count_block(lo, hi, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, counts, used):
     mark = np.full(S, -1, np.int64)
     queue = np.empty(S, np.int64)
     for j in range(lo, hi):
-        cnt = _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue)
+        cnt = _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, mark, queue)
         counts[j] = cnt
         for q in range(1, cnt):
             used[queue[q]] = True
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def list_counts(c, rp, site_of, nbr_off, nbr, unit, w, points, S, counts, used):
+def list_counts(c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, counts, used):
     """Per sphere the number of weakly reached cells (``counts``); ``used`` marks every cell reached
     by some sphere other than its own (the cells the exact test needs edges of)."""
     n = c.shape[0]
     blocks = (n + SPHERE_BLOCK - 1) // SPHERE_BLOCK
     for blk in prange(blocks):
         _count_block(blk * SPHERE_BLOCK, min(n, (blk + 1) * SPHERE_BLOCK), c, rp, site_of, nbr_off, nbr, unit, w,
-                     points, S, counts, used)
+                     points, S, eps, counts, used)
 
 
 @njit(inline="always", cache=True, error_model="numpy")
@@ -296,12 +298,12 @@ def _exact(j, cell, c, rp, pad, nbr_off, unit, w, edge_off, P, Q):
 
 
 @njit(cache=True, error_model="numpy")
-def _fill_block(lo, hi, base, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, exact, edge_off, P, Q,
+def _fill_block(lo, hi, base, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, eps, exact, edge_off, P, Q,
                 cells, keep):
     mark = np.full(S, -1, np.int64)
     queue = np.empty(S, np.int64)
     for j in range(lo, hi):
-        cnt = _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, mark, queue)
+        cnt = _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, mark, queue)
         at = off[j - base]
         for q in range(cnt):
             cells[at + q] = queue[q]
@@ -309,14 +311,15 @@ def _fill_block(lo, hi, base, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, p
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def list_fill(lo, hi, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, exact, edge_off, P, Q, cells, keep):
+def list_fill(lo, hi, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, eps, exact, edge_off, P, Q, cells,
+              keep):
     """Spheres lo..hi-1: their weakly reached cells into ``cells[off[j - lo]:...]`` (as counted by
     :func:`list_counts`) and whether each stays on the list (own cell, or weak; with ``exact`` the
     exact test)."""
     blocks = (hi - lo + SPHERE_BLOCK - 1) // SPHERE_BLOCK
     for blk in prange(blocks):
         a = lo + blk * SPHERE_BLOCK
-        _fill_block(a, min(hi, a + SPHERE_BLOCK), lo, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, exact,
+        _fill_block(a, min(hi, a + SPHERE_BLOCK), lo, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, eps, exact,
                     edge_off, P, Q, cells, keep)
 
 

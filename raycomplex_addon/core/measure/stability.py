@@ -36,7 +36,7 @@ OPTION_SETS = {
     "grid": _MAILBOX,
     "octree": _MAILBOX,
     "voronoi": [{"cell_test": "exact"}, {"cell_test": "weak"},
-                {"cell_test": "weak", "mailbox": False, "stop": "walk", "boundary": "simplex"}],  # Marton's OOPOV
+                {"cell_test": "oopov", "mailbox": False, "stop": "walk", "boundary": "simplex"}],  # Marton's OOPOV as published
     "ray_coherence": [{}, {"N": 8, "list_size": 4}],  # the paper's cube, and a coarse one with short lists
     "ray_classification": [{}, {"M": 6, "horizon": 0.5}],  # the default, and short legs (many restarts)
 }
