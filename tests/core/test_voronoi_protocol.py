@@ -109,14 +109,30 @@ def test_walk_visits_every_cell_the_ray_crosses():
         assert sum(len(x) for x in tr.tested) == sizes.sum()
 
 
-def test_walk_tests_at_least_the_early_stop():
+def test_stops_nest():
+    """early <= box <= walk, ray by ray, in tests and steps, with the same answers; box walks every
+    cell up to the box exit (the cells of a miss are those of early) and no further."""
     scene = oopov_scene()
     rays = random_rays(scene, 1500, "volume", seed=2)
-    early = build("voronoi", scene, backend="numpy", cell_test="weak", mailbox=False).intersect(rays)
-    walk = build("voronoi", scene, backend="numpy", cell_test="weak", mailbox=False, stop="walk").intersect(rays)
-    assert np.array_equal(early.index, walk.index)
-    assert np.all(walk.tests >= early.tests) and np.all(walk.steps >= early.steps)
-    assert walk.tests.mean() > 1.5 * early.tests.mean()
+    got = {stop: build("voronoi", scene, backend="numpy", cell_test="weak", mailbox=False, stop=stop).intersect(rays)
+           for stop in ("early", "box", "walk")}
+    early, box, walk = got["early"], got["box"], got["walk"]
+    assert np.array_equal(early.index, walk.index) and np.array_equal(early.index, box.index)
+    for lo, hi in ((early, box), (box, walk)):
+        assert np.all(hi.tests >= lo.tests) and np.all(hi.steps >= lo.steps)
+    miss = early.index < 0
+    assert np.array_equal(box.steps[miss], early.steps[miss]) and np.any(box.steps[~miss] > early.steps[~miss])
+    assert walk.tests.mean() > 1.2 * box.tests.mean() > 1.2 * early.tests.mean()
+    acc = build("voronoi", scene, backend="numpy", cell_test="weak", mailbox=False, stop="box")
+    k = int(np.flatnonzero(~miss)[0])
+    tr = acc.trace(rays.origins[k], rays.directions[k])
+    t0, t1, _ = vmod.clip(rays.origins[k:k + 1] - acc.ref, rays.directions[k:k + 1], acc._lo, acc._hi)
+    t_in = t0
+    for cell in tr.regions[:-1]:  # every cell but the last is left before the box exit
+        t_in, _ = acc._exit(np.array([cell]), rays.origins[k:k + 1] - acc.ref, rays.directions[k:k + 1], t_in)
+        assert t_in[0] < t1[0]
+    t_last, _ = acc._exit(np.array([tr.regions[-1]]), rays.origins[k:k + 1] - acc.ref, rays.directions[k:k + 1], t_in)
+    assert t_last[0] >= t1[0]
 
 
 def test_default_options_unchanged():
@@ -155,7 +171,8 @@ def test_oopov_cell_test_is_the_published_predicate():
 @pytest.mark.skipif(not runtime.available(), reason="numba cannot be imported")
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("options", [OOPOV, {**OOPOV, "cell_test": "oopov"}, {**OOPOV, "eye_site": (0.0, 0.0, 0.0)}, {**OOPOV, "mailbox": True},
-                                     {"stop": "walk"}, {"boundary": "simplex", "eye_site": (1.0, -2.0, 0.5)}])
+                                     {"stop": "walk"}, {"stop": "box", "mailbox": False},
+                                     {"boundary": "simplex", "eye_site": (1.0, -2.0, 0.5)}])
 def test_backends_identical(options, dtype):
     scene = oopov_scene()
     parts = [frustum_rays(), random_rays(scene, 1000, "volume", seed=4), random_rays(scene, 500, "outside", seed=4)]

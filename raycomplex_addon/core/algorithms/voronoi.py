@@ -33,7 +33,7 @@ from ..traversal import RayState, WorkingSet
 
 CELL_TESTS = ("exact", "weak", "oopov")
 OOPOV_EPS = 1e-4  # [unit] global.h's EPS, the tolerance of OOPOV's sphere/half-space test
-STOPS = ("early", "walk")
+STOPS = ("early", "box", "walk")  # the walk kernel takes their index
 BOUNDARIES = ("cube", "simplex")
 SITE_BYTES = 9000  # [bytes per sphere] the build's peak (calibrated in a test)
 PAD = 2.0**-30  # list padding, relative to the scene's local scale (frame.local_scale)
@@ -107,8 +107,8 @@ class Voronoi(frame.WorldBox, Accelerator):
         "cell_test": Option("exact", choice(*CELL_TESTS), "sphere on a cell's list: exact (meets the cell), weak (no bisector plane separates them) "
                                                          "or oopov (weak with OOPOV's test as published, see _weak)"),
         "mailbox": Option(True, parse_bool, "test a sphere at most once per ray"),
-        "stop": Option("early", choice(*STOPS), "early: stop in the cell holding the best hit or at the box exit; "
-                                                "walk: test every visited cell's list until the ray leaves the diagram (Marton's OOPOV)"),
+        "stop": Option("early", choice(*STOPS), "early: stop in the cell holding the best hit or at the box exit; box: test every "
+                                                "visited list until the box exit; walk: until the ray leaves the diagram (Marton's OOPOV)"),
         "eye_site": Option(None, parse_point, "an extra Voronoi site at x,y,z (OOPOV: the eye and its lights are sites; default none)"),
         "boundary": Option("cube", choice(*BOUNDARIES), "closing sites: cube (8 corners, 4 half-diagonals out) or "
                                                         "simplex (OOPOV's bounding tetrahedron, VORONOI<3>::bound)"),
@@ -471,7 +471,7 @@ class Voronoi(frame.WorldBox, Accelerator):
                                            self.ref, self.dtype, ids, best_t, best_i)
             inside &= ~far
         mailbox = bool(self.options["mailbox"])
-        walk_all = self.options["stop"] == "walk"
+        stop = self.options["stop"]
         seen = np.zeros(0, np.int64)
         centres, radii, S = self.scene.centres, self.scene.radii, self.S
         cap = self.MAX_STEPS[0] * S + self.MAX_STEPS[1]
@@ -518,8 +518,10 @@ class Voronoi(frame.WorldBox, Accelerator):
             else:
                 t_exit, nxt = self._exit(cell, W.o, W.d, W.t_cur)
                 go = nxt < S
-                if not walk_all:  # early: stop in the cell holding the best hit, or past the box
-                    go &= (best_t[ray] > t_exit) & (t_exit < W.t_out)
+                if stop != "walk":  # box: stop past the box; early: also in the cell holding the best hit
+                    go &= t_exit < W.t_out
+                if stop == "early":
+                    go &= best_t[ray] > t_exit
                 capped = go & (steps[ray] >= cap)
                 if capped.any():
                     self._brute(rays, ray[capped], best_t, best_i, tests)
@@ -570,7 +572,7 @@ class Voronoi(frame.WorldBox, Accelerator):
         K.walk(order, o_local, d_all, rays.origins.astype(dt), d_all.astype(dt), hit[0], hit[1],
                              rays.origin_sphere.astype(np.int64), t0, t1, mode, start, self.nbr_off, self._nbr64,
                              self.planes, self.px, self.py, self.pz, self.list_off, self.lists, self.S, cap,
-                             bool(self.options["mailbox"]), self.options["stop"] == "walk", bool(self.fallback),
+                             bool(self.options["mailbox"]), STOPS.index(self.options["stop"]), bool(self.fallback),
                              best_t, best_i, tests, steps)
         return Hits(best_t, best_i, tests, steps)
 

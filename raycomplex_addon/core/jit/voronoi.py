@@ -54,7 +54,7 @@ def _exit(cell, ox, oy, oz, dx, dy, dz, t_in, nbr_off, nbr, planes, px, py, pz):
 
 @njit(cache=True, error_model="numpy")
 def _walk_block(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, nbr_off, nbr, planes,
-                px, py, pz, list_off, lists, S, cap, mailbox, walk_all, single, t_out, i_out, tests_out, steps_out):
+                px, py, pz, list_off, lists, S, cap, mailbox, stop, single, t_out, i_out, tests_out, steps_out):
     """Rays order[lo..hi-1] of :func:`walk` (a plain function: the parallel kernel stays small to compile)."""
     n = c_hit.shape[0]
     # the mailbox: each ray's tested spheres in a short buffer (scanned; in L1), and past MAILBOX of
@@ -110,7 +110,7 @@ def _walk_block(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1
                 if single:
                     break
                 t_exit, nxt = _exit(cell, ox, oy, oz, dx, dy, dz, t_cur, nbr_off, nbr, planes, px, py, pz)
-                if not (nxt < S and (walk_all or (best_t > t_exit and t_exit < t1[k]))):
+                if not (nxt < S and (stop == 2 or (t_exit < t1[k] and (stop == 1 or best_t > t_exit)))):
                     break
                 if ns >= cap:  # the step cap: the brute force keeps the answer exact
                     best_t, best_i = _brute(k, o_hit, d_hit, c_hit, r_hit, mine, best_t, best_i)
@@ -122,14 +122,14 @@ def _walk_block(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1
 
 @njit(parallel=True, cache=True, error_model="numpy")
 def walk(order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, nbr_off, nbr, planes, px, py, pz,
-         list_off, lists, S, cap, mailbox, walk_all, single, t_out, i_out, tests_out, steps_out):
+         list_off, lists, S, cap, mailbox, stop, single, t_out, i_out, tests_out, steps_out):
     """First hits by the Voronoi walk (``Voronoi._intersect``), one ray per iteration, blocks of
     RAY_BLOCK rays in parallel.
 
     ``o_loc``, ``d`` (float64, local coordinates) drive the walk; ``o_hit``, ``d_hit``, ``c_hit``,
     ``r_hit`` (the kernel's dtype, world coordinates) the ray-sphere tests.  ``mode``: 0 the ray misses
-    the box, 1 it walks from cell ``start`` over [t0, t1] (``walk_all``: on to the diagram's end,
-    option stop=walk), 2 the brute force (far origin).  ``single``:
+    the box, 1 it walks from cell ``start`` over [t0, t1] (``stop`` 0 early: stop in the cell
+    holding the best hit; 1 box: every cell to t1; 2 walk: on to the diagram's end), 2 the brute force (far origin).  ``single``:
     the one-cell fallback structure.  Rays go in ``order`` (spatially sorted: neighbouring rays share
     cells in cache); each ray's answer depends on that ray only.  Outputs t, sphere index, N_I and
     cells visited per ray."""
@@ -137,7 +137,7 @@ def walk(order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, 
     blocks = (m + RAY_BLOCK - 1) // RAY_BLOCK
     for blk in prange(blocks):
         _walk_block(blk * RAY_BLOCK, min(m, (blk + 1) * RAY_BLOCK), order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1,
-                    mode, start, nbr_off, nbr, planes, px, py, pz, list_off, lists, S, cap, mailbox, walk_all, single,
+                    mode, start, nbr_off, nbr, planes, px, py, pz, list_off, lists, S, cap, mailbox, stop, single,
                     t_out, i_out, tests_out, steps_out)
 
 
