@@ -9,7 +9,10 @@ cell to cell through the first bisector plane it crosses outward.
 
 Invariants: lists use a radius padded by 2^-30 of the scene's scale; adjacent cells compute the same
 crossing (plane ki is bit for bit minus plane ik) and zero-length steps cannot cycle, so no cell is
-skipped; answers bit-identical to the brute force; a ray stops in the cell holding its best hit;
+skipped; answers bit-identical to the brute force; a ray stops in the cell holding its best hit
+(``stop="early"``; ``walk`` tests every visited list until the ray leaves the diagram, as Marton's OOPOV
+code does, ``box`` until the box exit; with ``eye_site``, ``boundary="simplex"`` and ``cell_test="oopov"``
+the structure is OOPOV's: docs/algorithms/voronoi.md, "Marton's OOPOV protocol");
 N_I counts every sphere on each visited cell's list (once per ray with ``mailbox``, the default),
 ``steps`` the cells visited.  Lengths in the scene's unit, memory in bytes.  Design choices, the walk's
 tie rules and the exactness limits: docs/algorithms/voronoi.md.
@@ -24,14 +27,17 @@ import numpy as np
 
 from . import voronoi_cells as vc
 from .. import _optional
-from ..accelerator import Accelerator, Hits, Option, Trace, choice, parse_bool, positive_int, register
+from ..accelerator import Accelerator, Hits, Option, Trace, choice, parse_bool, parse_point, positive_int, register
 from ..geometry import frame
 from ..geometry.kernel import candidate_pairs, filter_coordinates, nearest, pair_hits
 from ..geometry.slab import clip
 from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
 
-CELL_TESTS = ("exact", "weak")
+CELL_TESTS = ("exact", "weak", "oopov")
+OOPOV_EPS = 1e-4  # [unit] global.h's EPS, the tolerance of OOPOV's sphere/half-space test
+STOPS = ("early", "box", "walk")  # the walk kernel takes their index
+BOUNDARIES = ("cube", "simplex")
 SITE_BYTES = 9000  # [bytes per sphere] the build's peak (calibrated in a test)
 PAD = 2.0**-30  # list padding, relative to the scene's local scale (frame.local_scale)
 SENTINEL = 4.0  # sentinel cube half-side in half-diagonals of the spheres' box
@@ -54,6 +60,38 @@ def unique_rows(c: np.ndarray):
     inverse = np.empty(len(c), dtype=np.int32)
     inverse[order] = np.cumsum(new) - 1
     return cs[new], inverse
+
+
+def morton_order(sites: np.ndarray, site_of: np.ndarray):
+    """Sites renumbered along a Morton curve (10 bits per axis of their box; ties keep their order) and
+    ``site_of`` remapped: cells near in space are near in memory, so a walk's consecutive cells (their
+    planes, neighbours and lists) share cache lines (the walk is memory-bound: 1.4x faster at n = 10^5)."""
+    if len(sites) < 2:
+        return sites, site_of
+    lo, hi = sites.min(axis=0), sites.max(axis=0)
+    q = np.clip(((sites - lo) / np.maximum(hi - lo, 1e-300) * 1024.0).astype(np.int64), 0, 1023)
+    code = np.zeros(len(sites), np.int64)
+    for b in range(10):
+        for a in range(3):
+            code |= ((q[:, a] >> b) & 1) << (3 * b + a)
+    perm = np.argsort(code, kind="stable")
+    rank = np.empty_like(perm)
+    rank[perm] = np.arange(perm.size)
+    return sites[perm], rank[site_of].astype(np.int32)
+
+
+def oopov_simplex(sites: np.ndarray) -> np.ndarray:
+    """The four vertices of OOPOV's bounding simplex (Graphics Gems V ch. 5.5, ``VORONOI<3>::bound``)
+    around ``sites``: face normals (1, 1, 1), (-1, 1, 1), (0, -1, 1), (0, 0, -1) (normalised), each face
+    pushed out beyond the farthest site by half the sites' extent along its normal; vertex i is where
+    faces i, i + 1, i + 2 (mod 4) meet."""
+    nrm = np.array([[1.0, 1.0, 1.0], [-1.0, 1.0, 1.0], [0.0, -1.0, 1.0], [0.0, 0.0, -1.0]])
+    nrm /= np.sqrt(np.sum(nrm * nrm, axis=1))[:, None]
+    proj = sites @ nrm.T
+    dmax, dmin = proj.max(axis=0), proj.min(axis=0)
+    dmax = dmax + (dmax - dmin) * 0.5
+    rows = [[(i + j) % 4 for j in range(3)] for i in range(4)]
+    return np.array([np.linalg.solve(nrm[r], dmax[r]) for r in rows])
 
 
 def bisector_planes(points: np.ndarray, i: np.ndarray, k: np.ndarray):
@@ -87,8 +125,14 @@ class Voronoi(frame.WorldBox, Accelerator):
     name = "voronoi"
     BACKENDS = ("numpy", "numba")
     OPTIONS = {
-        "cell_test": Option("exact", choice(*CELL_TESTS), "sphere on a cell's list: exact (meets the cell) or weak (no bisector plane separates them)"),
+        "cell_test": Option("exact", choice(*CELL_TESTS), "sphere on a cell's list: exact (meets the cell), weak (no bisector plane separates them) "
+                                                         "or oopov (weak with OOPOV's test as published, see _weak)"),
         "mailbox": Option(True, parse_bool, "test a sphere at most once per ray"),
+        "stop": Option("early", choice(*STOPS), "early: stop in the cell holding the best hit or at the box exit; box: test every "
+                                                "visited list until the box exit; walk: until the ray leaves the diagram (Marton's OOPOV)"),
+        "eye_site": Option(None, parse_point, "an extra Voronoi site at x,y,z (OOPOV: the eye and its lights are sites; default none)"),
+        "boundary": Option("cube", choice(*BOUNDARIES), "closing sites: cube (8 corners, 4 half-diagonals out) or "
+                                                        "simplex (OOPOV's bounding tetrahedron, VORONOI<3>::bound)"),
     }
     COMMON = {**Accelerator.COMMON, "block": Option(65536, positive_int(), "rays per block")}
 
@@ -139,12 +183,10 @@ class Voronoi(frame.WorldBox, Accelerator):
         if self.dtype == np.float32:  # the float32 kernel sees every coordinate rounded (eps32 |x|)
             self.pad = max(self.pad, frame.float32_pad(self.scale, self.ref))
         self._lo, self._hi = lo - self.pad, hi + self.pad
-        sites, self.site_of = unique_rows(c)
-        S = self.S = sites.shape[0]
-        rel = sites
-        h = 0.5 * float(np.sqrt(np.sum((self._hi - self._lo) ** 2)))
-        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
-        self._set_points(np.vstack([rel, (self._lo + self._hi) * 0.5 + SENTINEL * h * corners]))
+        sites, self.site_of = morton_order(*unique_rows(c))
+        rel = np.vstack([sites, self._extra_sites(sites)])  # the eye site last (OOPOV's sites)
+        S = self.S = rel.shape[0]
+        self._set_points(np.vstack([rel, self._sentinels(rel)]))
         try:
             tri = spatial.Delaunay(self.points)
         except (spatial.QhullError, ValueError):
@@ -157,7 +199,7 @@ class Voronoi(frame.WorldBox, Accelerator):
             return
         row = np.repeat(np.arange(S), cnt)
         nb = indices[:indptr[S]].astype(np.int64)
-        order = np.argsort(row * (S + 8) + nb)  # rows in neighbour order (the walk's tie rule)
+        order = np.argsort(row * len(self.points) + nb)  # rows in neighbour order (the walk's tie rule)
         row, nb = row[order], nb[order]
         self.nbr_off = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)
         self.nbr = nb.astype(np.int32)
@@ -171,7 +213,29 @@ class Voronoi(frame.WorldBox, Accelerator):
         self._tri = tri
         self._build_lists()
         del self._tri, self._unit, self._w
-        self.tree = spatial.cKDTree(rel)
+        self.tree = spatial.cKDTree(rel)  # the real sites (centres and the eye site)
+
+    def _extra_sites(self, sites: np.ndarray) -> np.ndarray:
+        """Option ``eye_site`` in local coordinates, (1, 3), or (0, 3) when unset or equal to a centre
+        (OOPOV merges coinciding sites; its lights at the eye merge with it)."""
+        eye = self.options.get("eye_site")
+        if eye is None:
+            return np.zeros((0, 3))
+        e = np.asarray(eye, dtype=float) - self.ref
+        if np.any(np.all(sites == e, axis=1)):
+            return np.zeros((0, 3))
+        return e[None, :]
+
+    def _sentinels(self, rel: np.ndarray) -> np.ndarray:
+        """The closing sites (option ``boundary``): ``cube``, the corners of a cube of half-side SENTINEL h
+        about the centre of the box of the spheres and the extra sites (h its half-diagonal), or ``simplex``,
+        OOPOV's bounding tetrahedron of the sites (:func:`oopov_simplex`)."""
+        if self.options.get("boundary", "cube") == "simplex":
+            return oopov_simplex(rel)
+        lo, hi = np.minimum(self._lo, rel.min(axis=0)), np.maximum(self._hi, rel.max(axis=0))
+        h = 0.5 * float(np.sqrt(np.sum((hi - lo) ** 2)))
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+        return (lo + hi) * 0.5 + SENTINEL * h * corners
 
     def _set_points(self, pts: np.ndarray) -> None:
         """Sites (and sentinels) relative to ``ref``: coordinates as separate arrays, |s|^2 (for the walk)."""
@@ -203,13 +267,29 @@ class Voronoi(frame.WorldBox, Accelerator):
         return np.concatenate([fn(sph[a:a + step], cell[a:a + step], *rest) for a in range(0, sph.size, step)])
 
     def _weak(self, sph, cell, c_rel):
-        """Weak criterion for pairs: max over the cell's planes of n . c - w <= r + pad."""
+        """Weak criterion for pairs: max over the cell's planes of n . c - w <= r + pad.
+
+        ``cell_test="oopov"``: a plane also passes when (n . c - w - r - pad) n_y^2 <= OOPOV_EPS, the test
+        of OOPOV's code as published (global.h, ``sphere::operator&``: ``(c - n (r + d)) * n <= EPS``
+        with ``*`` the componentwise product, which the vector's ``operator double()`` reads as its y
+        component): planes nearly parallel to the y axis hardly separate; a superset of ``weak``."""
         return self._pairwise(self._weak_part, sph, cell, c_rel)
+
+    def _oopov_eps(self) -> float:
+        """OOPOV_EPS for ``cell_test="oopov"``, else -1 (off)."""
+        return OOPOV_EPS if self.options["cell_test"] == "oopov" else -1.0
 
     def _weak_part(self, sph, cell, c_rel):
         item, ent, cnt = vc.row_expand(cell, self.nbr_off)
         sd = vc.dot3(self._unit[ent], c_rel[sph[item]]) - self._w[ent]
-        return np.maximum.reduceat(sd, np.cumsum(cnt) - cnt) <= self.scene.radii[sph] + self.pad
+        first = np.cumsum(cnt) - cnt
+        eps = self._oopov_eps()
+        if eps < 0:
+            return np.maximum.reduceat(sd, first) <= self.scene.radii[sph] + self.pad
+        rp = (self.scene.radii + self.pad)[sph[item]]
+        ny = self._unit[ent, 1]
+        ok = (sd <= rp) | ((sd - rp) * (ny * ny) <= eps)
+        return np.minimum.reduceat(ok.astype(np.int8), first) > 0
 
     def _build_lists(self) -> None:
         """Cell lists (``list_off``, ``lists``) by the backend's build: :meth:`_build_lists_numpy`, or
@@ -231,7 +311,8 @@ class Voronoi(frame.WorldBox, Accelerator):
         rp = sc.radii + self.pad
         site_of = self.site_of.astype(np.int64)
         nbr = self.nbr.astype(np.int64)
-        args = (c_rel, rp, site_of, self.nbr_off, nbr, self._unit, self._w, self.points, S)
+        eps = self._oopov_eps()
+        args = (c_rel, rp, site_of, self.nbr_off, nbr, self._unit, self._w, self.points, S, eps)
         counts, used = np.zeros(n, np.int64), np.zeros(S, dtype=bool)
         K.list_counts(*args, counts, used)
         exact = self.options["cell_test"] == "exact"
@@ -249,7 +330,7 @@ class Voronoi(frame.WorldBox, Accelerator):
             total = int(ends[hi - 1] - base)
             cells, keep = np.empty(total, np.int64), np.empty(total, dtype=bool)
             K.list_fill(lo, hi, off, c_rel, rp, self.pad, site_of, self.nbr_off, nbr, self._unit, self._w, self.points,
-                        S, exact, edge_off, P, Q, cells, keep)
+                        S, eps, exact, edge_off, P, Q, cells, keep)
             acc_j.append(np.repeat(np.arange(lo, hi, dtype=np.int32), counts[lo:hi])[keep])
             acc_c.append(cells[keep].astype(np.int32))
             del cells, keep
@@ -288,7 +369,7 @@ class Voronoi(frame.WorldBox, Accelerator):
             pj = fj[item]
             real = pk < S
             pj, pk = pj[real], pk[real]
-            if first:  # k neighbours the sphere's own site (see the module docstring)
+            if first and self._oopov_eps() < 0:  # k neighbours the sphere's own site (module docstring)
                 g = self.points[pk] - c_rel[pj]
                 near = vc.dot3(g, g) <= (2.0 * rp[pj]) ** 2 * (1.0 + 1e-9)
                 pj, pk = pj[near], pk[near]
@@ -411,6 +492,7 @@ class Voronoi(frame.WorldBox, Accelerator):
                                            self.ref, self.dtype, ids, best_t, best_i)
             inside &= ~far
         mailbox = bool(self.options["mailbox"])
+        stop = self.options["stop"]
         seen = np.zeros(0, np.int64)
         centres, radii, S = self.scene.centres, self.scene.radii, self.S
         cap = self.MAX_STEPS[0] * S + self.MAX_STEPS[1]
@@ -456,7 +538,11 @@ class Voronoi(frame.WorldBox, Accelerator):
                 go = np.zeros(ray.size, dtype=bool)
             else:
                 t_exit, nxt = self._exit(cell, W.o, W.d, W.t_cur)
-                go = (best_t[ray] > t_exit) & (t_exit < W.t_out) & (nxt < S)
+                go = nxt < S
+                if stop != "walk":  # box: stop past the box; early: also in the cell holding the best hit
+                    go &= t_exit < W.t_out
+                if stop == "early":
+                    go &= best_t[ray] > t_exit
                 capped = go & (steps[ray] >= cap)
                 if capped.any():
                     self._brute(rays, ray[capped], best_t, best_i, tests)
@@ -507,7 +593,8 @@ class Voronoi(frame.WorldBox, Accelerator):
         K.walk(order, o_local, d_all, rays.origins.astype(dt), d_all.astype(dt), hit[0], hit[1],
                              rays.origin_sphere.astype(np.int64), t0, t1, mode, start, self.nbr_off, self._nbr64,
                              self.planes, self.px, self.py, self.pz, self.list_off, self.lists, self.S, cap,
-                             bool(self.options["mailbox"]), bool(self.fallback), best_t, best_i, tests, steps)
+                             bool(self.options["mailbox"]), STOPS.index(self.options["stop"]), bool(self.fallback),
+                             best_t, best_i, tests, steps)
         return Hits(best_t, best_i, tests, steps)
 
     def _hit_arrays(self):
