@@ -17,8 +17,8 @@ from .cache import CACHE, key
 
 # roles of the ray's objects and of each visualisation (all in the visuals collection)
 RAY_ROLES = ("ray", "hit_point", "hit_sphere")
-VISUAL_ROLES = {"grid_cells": ("grid_cells", "grid_heat"), "voronoi": ("voronoi_cells",),
-                "test_order": ("test_order",)}
+VISUAL_ROLES = {"grid_cells": ("grid_cells", "grid_heat", "grid_heat_all"), "voronoi": ("voronoi_cells",),
+                "test_order": ("test_order", "counter", "label")}
 
 
 class UserError(ValueError):
@@ -87,13 +87,36 @@ def read_ray(context) -> tuple[np.ndarray, np.ndarray, int]:
         s.ray_origin = tuple(m.translation)
         s.ray_direction = tuple(-m.col[2].xyz)
     elif s.ray_source == "CAMERA":
-        cam = scene.camera
+        cam = ray_camera(scene)
         if cam is None:
             raise UserError("the scene has no active camera")
         m = cam.matrix_world
         s.ray_origin = tuple(m.translation)
         s.ray_direction = tuple(-m.col[2].xyz.normalized())
     return stored_ray(scene)
+
+
+def ray_camera(scene):
+    """The camera 'Camera' rays come from: the settings' ray camera, else the active camera."""
+    cam = scene.raycomplex.ray_camera
+    return cam if cam is not None and cam.name in scene.objects else scene.camera
+
+
+def camera(scene, location, direction, name: str = "RayComplex Camera", role: str = "camera"):
+    """The camera ``name`` (found by ``role``, else made) at ``location`` looking along ``direction``."""
+    import bpy
+    from mathutils import Vector
+
+    found = sb.objects_with_role(role)
+    if found:
+        cam = found[0]
+    else:
+        cam = sb.new_object(scene, name, bpy.data.cameras.new(name), role, sb.SPHERES_COLLECTION)
+    cam.location = tuple(float(v) for v in location)
+    d = Vector(tuple(float(v) for v in np.asarray(direction) / np.linalg.norm(direction)))
+    cam.rotation_euler = d.to_track_quat("-Z", "Y").to_euler()
+    bpy.context.view_layer.update()  # matrix_world follows location and rotation only after an update
+    return cam
 
 
 def stored_ray(scene):
@@ -214,7 +237,40 @@ def show_grid_cells(context) -> dict:
     wire["cells"] = len(cells)
     wire["steps"] = int(steps)
     heat_obj["counts"] = counts.tolist()[:10000]
-    return {"cells": cells, "counts": counts, "tested": tested, "steps": steps, "tests": tests}
+    out = {"cells": cells, "counts": counts, "tested": tested, "steps": steps, "tests": tests}
+    if scene.raycomplex.heat_all:
+        out["all_counts"] = show_grid_heat_all(scene, grid)
+    return out
+
+
+def show_grid_heat_all(scene, grid) -> np.ndarray:
+    """The whole grid's heat: one point per cell at its centre, its colour and size the spheres the
+    cell lists (the grid's ``cell_counts``; the cells from its planes, x-major as the grid numbers them)."""
+    spec = current_spec(scene)
+
+    def compute():
+        counts = grid.cell_counts()
+        planes, cells = grid.planes, np.asarray(grid.cells, np.int64)
+        off = np.concatenate([[0], np.cumsum(cells + 1)])
+        mids = [(planes[off[a]:off[a + 1]][:-1] + planes[off[a]:off[a + 1]][1:]) / 2.0 for a in range(3)]
+        widths = [np.diff(planes[off[a]:off[a + 1]]).min() for a in range(3)]
+        i, j, k = np.unravel_index(np.arange(counts.size), tuple(cells))
+        centres = np.stack([mids[0][i], mids[1][j], mids[2][k]], axis=1)
+        top = max(int(counts.max(initial=0)), 1)
+        size = min(widths) * (0.08 + 0.3 * np.sqrt(counts / top))
+        return centres, size, counts
+
+    k = key({"visual": "grid_heat_all", "scene": spec, "options": grid.options})
+    centres, size, counts = CACHE.get("visual", k, compute, "visual:grid_heat_all")
+    sb.replace_role(scene, "grid_heat_all")
+    mesh = sb.points_mesh("RayComplex Grid Heat (all cells)", centres,
+                          {"radius": size, "rc_color": geometry.heat(counts), "spheres_per_cell": counts.astype(np.int32)})
+    obj = sb.new_object(scene, "RayComplex Grid Heat (all cells)", mesh, "grid_heat_all")
+    mat = sb.emission_material("RayComplex Heat Points", (1, 1, 1), attribute="rc_color", attribute_type="INSTANCER")
+    sb.add_instancer(obj, mat, subdivisions=1)
+    obj["cells"] = int(counts.size)
+    obj["max_per_cell"] = int(counts.max(initial=0))
+    return counts
 
 
 def show_test_order(context) -> dict:
@@ -252,7 +308,22 @@ def show_test_order(context) -> dict:
         sb.set_attribute(spheres.data, "test_order", full)
     scene.frame_start, scene.frame_end = 0, max(int(tested.size) - 1, 0)
     scene.frame_current = scene.frame_end
-    return {"tested": tested, "passes": passes, "hit_rank": hit_rank, "tests": tests}
+    eq18 = _eq18(sc)
+    sb.counter_objects(scene, int(tested.size), "Provocative order: N_I so far",
+                       f"of {int(tested.size)} for this ray" + (f";  eq. 18: E[N_I] = {eq18:.1f}" if eq18 else ""))
+    if scene.camera is not None:
+        sb.attach_labels(scene, scene.camera)
+    return {"tested": tested, "passes": passes, "hit_rank": hit_rank, "tests": tests, "eq18": eq18}
+
+
+def _eq18(sc):
+    """Eq. 18's exact E[N_I] (eye in free space) for a Poisson scene of one radius, else None."""
+    from ..core.theory import provocative_expected_tests
+
+    radii = sc.model.get("radii") or ()
+    if sc.model.get("kind") != "poisson" or len(radii) != 1:
+        return None
+    return float(provocative_expected_tests(sc.rho, float(radii[0])))
 
 
 def show_voronoi_regions(context) -> dict:
@@ -376,17 +447,22 @@ def exact_stage(context, rays: int, seed: int = 0) -> dict:
 
 
 # --------------------------------------------------------------------------- measurements
-def measure(context, rays: int, seed: int = 0, label: str = "", names=None, origins: str | None = None) -> list[dict]:
+def measure(context, rays: int, seed: int = 0, label: str = "", names=None, origins: str | None = None,
+            target_ci: float | None = None) -> list[dict]:
     """Each algorithm (``names``, default the selected ones) on the current scene with ``rays`` rays
     of ``origins`` (default: each algorithm's own model), one results row each: the record of
-    ``scripts/sweep.py -- measure`` (:func:`.engine.measure`, structures from the cache); a
-    ``label`` is put in the rows' records too."""
+    ``scripts/sweep.py -- measure`` (:func:`.engine.measure`, structures from the cache), labelled
+    with its scene, options and origins (or ``label``); with ``target_ci``, at most ``rays`` rays,
+    stopping at that relative half-width.  The settings' ``last_measure`` says the rays and seconds."""
     scene = context.scene
     s = scene.raycomplex
     spec = current_spec(scene)
-    recs = engine.measure(spec, s, rays, seed, names, origins, rebuild_user(scene, spec))
+    recs = engine.measure(spec, s, rays, seed, names, origins, rebuild_user(scene, spec), target_ci or None)
     for rec in recs:
-        add_row(s, dict(rec, label=label) if label else rec, label or spec.get("kind", ""))
+        add_row(s, dict(rec, label=label) if label else rec, label or rec.get("label", ""))
+    s.last_measure = "; ".join(f"{r['algorithm']}: {r['rays']} rays, {r['wall_s']:.2f} s"
+                               + (f" (half-width {r['N_I_ci95'] / r['N_I_mean']:.3f})" if r["N_I_mean"] else "")
+                               for r in recs)
     return recs
 
 
@@ -403,6 +479,9 @@ def add_row(settings, rec: dict, label: str = "") -> None:
     row.steps = float(rec.get("steps_mean", 0.0) or 0.0)
     row.hit_rate = float(rec.get("hit_rate", float("nan")))
     row.ms = 1000.0 * float(rec.get("query_s", 0.0) or 0.0)
+    theory = rec.get("theory_N_I")
+    row.theory = float("nan") if theory is None else float(theory)
+    row.target = float(rec.get("target_ci") or 0.0)
     row.extra = json.dumps(rec, default=_plain, sort_keys=True)
 
 

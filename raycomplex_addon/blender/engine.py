@@ -116,31 +116,96 @@ def structure(spec: dict, name: str, options: dict, rebuild=None):
 
 # --------------------------------------------------------------------------- measurements
 def measure_steps(spec: dict, settings, rays: int, seed: int = 0, names=None, origins: str | None = None,
-                  rebuild=None):
+                  rebuild=None, target_ci: float | None = None):
     """Each algorithm (``names``, default the settings' selection) on the spec's scene with ``rays``
     rays of ``origins`` (each algorithm's default when None), the structure from the cache: a
     generator yielding (algorithm, :class:`..core.measure.loop.Step`) per sub-batch, returning the
-    records of ``scripts/sweep.py -- measure`` (same numbers)."""
+    records of ``scripts/sweep.py -- measure`` (same numbers).  With ``target_ci`` (a relative
+    half-width in (0, 1)), at most ``rays`` rays, stopping at the first check meeting it (the core's
+    rule; the record's ``rays`` are the rays it took).  Each record also gets ``wall_s`` (its
+    seconds, build excluded), ``label`` (:func:`row_label`) and ``theory_N_I`` (:func:`theory_value`)."""
     scene = scene_from_spec(spec, rebuild)
     check_count(rays)
+    loop.check_target(target_ci)
     out = []
     for name in (algorithm_names(settings) if names is None else names):
         model, eye, options = eye_options(name, scene, origins, None, algorithm_options(settings, name))
         acc = structure(spec, name, options, rebuild)
-        gen = loop.measure_steps(acc, scene, origins=model, seed=seed, count=rays, batch=max(rays, 1), eye=eye)
+        t0 = time.perf_counter()
+        gen = loop.measure_steps(acc, scene, origins=model, seed=seed, count=rays, batch=max(rays, 1), eye=eye,
+                                 target_ci=target_ci, max_count=rays)
         while True:
             try:
                 yield name, next(gen)
             except StopIteration as stop:
-                out.append(loop.record(acc, scene, model, seed, stop.value))
+                rec = loop.record(acc, scene, model, seed, stop.value)
+                if target_ci:
+                    rec["target_ci"] = target_ci
+                rec["wall_s"] = time.perf_counter() - t0
+                rec["label"] = row_label(spec, rec)
+                rec["theory_N_I"] = theory_value(spec, acc, rec)
+                out.append(rec)
                 break
     return out
 
 
 def measure(spec: dict, settings, rays: int, seed: int = 0, names=None, origins: str | None = None,
-            rebuild=None) -> list[dict]:
+            rebuild=None, target_ci: float | None = None) -> list[dict]:
     """:func:`measure_steps` run to its end: one record per algorithm."""
-    return loop.run(measure_steps(spec, settings, rays, seed, names, origins, rebuild))
+    return loop.run(measure_steps(spec, settings, rays, seed, names, origins, rebuild, target_ci))
+
+
+def scene_label(spec: dict) -> str:
+    """What a row's scene is, in a few words: "Poisson n=1000 c=10%", "packed n=1000", a collection."""
+    kind = spec.get("kind")
+    if kind == "poisson":
+        dens = f"c={spec['c']:g}%" if spec.get("c") is not None else f"rho={spec.get('rho'):g}"
+        radii = spec.get("radii") or (1.0,)
+        mix = "" if len(radii) == 1 and float(radii[0]) == 1.0 else " r=" + "/".join(f"{float(r):g}" for r in radii)
+        return f"Poisson n={spec['n']} {dens}{mix}"
+    if kind == "worst":
+        return f"{spec.get('case')} n={spec['n']}"
+    return f"{spec.get('collection') or kind} n={spec.get('n', '?')}"
+
+
+def row_label(spec: dict, rec: dict) -> str:
+    """A row's label: the scene, the options that change N_I (the grid's cell test, mailbox and
+    resolution) and the ray origins: e.g. "Poisson n=1000 c=10% · weak, no mailbox · volume rays"."""
+    parts = [scene_label(spec)]
+    opts = rec.get("options") or {}
+    if rec.get("algorithm") == "grid":
+        g = [str(opts.get("cell_test", "exact")), "mailbox" if opts.get("mailbox", True) else "no mailbox"]
+        if opts.get("resolution", "pow2") != "pow2":
+            g.append(str(opts.get("resolution")))
+        parts.append(", ".join(g))
+    if rec.get("origins"):
+        parts.append(f"{rec['origins']} rays")
+    return " · ".join(parts)
+
+
+def theory_value(spec: dict, acc, rec: dict) -> float:
+    """The Poisson model's E[N_I] for a record, from :mod:`..core.theory`, where one is derived:
+    the provocative algorithm from an eye (eq. 18's exact value), the grid (its cell width, test and
+    mailbox; volume or outside origins) and the Voronoi method (volume origins, approximate); NaN
+    otherwise (worst cases, radius mixes, other algorithms or origins)."""
+    from ..core import theory
+
+    radii = spec.get("radii") or (1.0,)
+    if spec.get("kind") != "poisson" or len(radii) != 1:
+        return float("nan")
+    rho, r, origins = float(rec["rho"]), float(radii[0]), rec.get("origins")
+    try:
+        if acc.name == "provocative" and origins == "eye":
+            return float(theory.provocative_expected_tests(rho, r))
+        if acc.name == "grid" and origins in ("volume", "outside"):
+            a = float(np.prod(acc.width)) ** (1.0 / 3.0)  # cubic cells in a cubic scene: the cell width
+            o = acc.options
+            return float(theory.grid_expected_tests(rho, r, a, o["cell_test"], bool(o["mailbox"]), origins)["N_I"])
+        if acc.name == "voronoi" and origins == "volume":
+            return float(theory.voronoi_expected_tests(rho, r, origins)["N_I"])
+    except ValueError:  # outside the formula's range (e.g. cells narrower than a sphere)
+        return float("nan")
+    return float("nan")
 
 
 # --------------------------------------------------------------------------- rays and shots

@@ -14,17 +14,19 @@ _last = {"key": None}
 
 
 def state_key(context):
+    from . import actions
+
     scene = context.scene
     s = getattr(scene, "raycomplex", None)
     if s is None or not s.live or not s.has_ray:
         return None
     if s.ray_source == "CURSOR":
         ray = tuple(round(v, 6) for row in scene.cursor.matrix for v in row)
-    elif s.ray_source == "CAMERA" and scene.camera is not None:
-        ray = tuple(round(v, 6) for row in scene.camera.matrix_world for v in row)
+    elif s.ray_source == "CAMERA" and actions.ray_camera(scene) is not None:
+        ray = tuple(round(v, 6) for row in actions.ray_camera(scene).matrix_world for v in row)
     else:
         ray = (tuple(s.ray_origin), tuple(s.ray_direction), s.ray_model, s.ray_seed)
-    opts = (s.ray_source, s.algorithms, s.grid_resolution, s.grid_k, s.grid_cells, s.grid_cell_test, s.grid_mailbox)
+    opts = (s.ray_source, s.algorithms, s.coherent, s.grid_resolution, s.grid_k, s.grid_cells, s.grid_cell_test, s.grid_mailbox)
     return (scene.name, ray, opts)
 
 

@@ -17,11 +17,14 @@ RAY_SOURCES = (
     ("RANDOM", "Random", "A random ray of the origin model below, drawn from the ray seed"),
     ("GIVEN", "Given", "The origin and direction typed below"),
 )
+# the lessons (:mod:`.lessons`; the former presets, same ids): (id, name, description)
 PRESETS = (
-    ("AVERAGE_VS_WORST", "Average vs worst case", "Each algorithm on a Poisson scene and on a worst-case scene (section 2)"),
-    ("FINITE_SCENE", "Finite-scene effect", "Low occupancy: rays leave a finite scene before hitting (section 5)"),
+    ("AVERAGE_VS_WORST", "Average vs worst case", "The same n, Poisson against packed: N_I constant against N_I = n (section 2)"),
+    ("PROVOCATIVE_CAMERA", "Provocative from the camera", "Spheres tested in order of distance from the eye, one per frame (section 5.1, eq. 18)"),
     ("SAWTOOTH", "Power-of-two sawtooth", "Grid N_I against n with the paper's power-of-two resolution (Table 3)"),
-    ("PROVOCATIVE_CAMERA", "Provocative from the camera", "Spheres tested in order of distance from the eye (section 5.1)"),
+    ("FINITE_SCENE", "Finite-scene effect", "Low occupancy: rays leave a finite scene before hitting (section 5)"),
+    ("WEAK_MAILBOX", "Weak criterion and mailbox", "What the grid's weak cell test and its mailbox change in N_I"),
+    ("VORONOI_WALK", "Voronoi cells walked", "The Voronoi cells a ray walks through, and the spheres each lists"),
 )
 
 
@@ -41,6 +44,9 @@ class RAYCOMPLEX_PG_result(bpy.types.PropertyGroup):
     t: FloatProperty(name="t", description="Distance to the first hit (scene units; inf for a miss)")
     hit_rate: FloatProperty(name="Hit rate")
     ms: FloatProperty(name="Time (ms)", description="Query time in milliseconds")
+    theory: FloatProperty(name="Theory", default=float("nan"),
+                          description="The Poisson model's E[N_I] for this row (core/theory; NaN: no formula applies)")
+    target: FloatProperty(name="Target", default=0.0, description="The target relative half-width the rays were drawn for (0: none)")
     extra: StringProperty(name="Extra", description="JSON of the record's other fields")
 
 
@@ -94,6 +100,8 @@ class RAYCOMPLEX_PG_settings(bpy.types.PropertyGroup):
     ray_model: EnumProperty(name="Origin model", default="volume",
                             items=[(m, m, f"random rays of the '{m}' origin model") for m in
                                    ("volume", "outside", "surface", "boundary", "eye")])
+    ray_camera: PointerProperty(name="Ray camera", type=bpy.types.Object,
+                                description="The camera the 'Camera' rays come from (empty: the active camera)")
     ray_seed: IntProperty(name="Ray seed", description="Seed of the random ray", default=0, min=0)
     ray_origin: FloatVectorProperty(name="Ray origin", size=3, subtype="TRANSLATION")
     ray_direction: FloatVectorProperty(name="Ray direction", size=3, default=(0.0, 0.0, 1.0), subtype="DIRECTION")
@@ -116,7 +124,12 @@ class RAYCOMPLEX_PG_settings(bpy.types.PropertyGroup):
     grid_mailbox: BoolProperty(name="Mailbox", default=True, description="Test a sphere at most once per ray")
 
     # -- measurement, sweep, export --------------------------------------------------------------
-    measure_rays: IntProperty(name="Rays", description="Rays per measurement", default=1000, min=1, soft_max=1_000_000)
+    measure_rays: IntProperty(name="Rays", description="Rays per measurement (the cap when a target is set)", default=1000,
+                              min=1, soft_max=1_000_000)
+    target_ci: FloatProperty(name="Target half-width", default=0.0, min=0.0, max=0.5, precision=3,
+                             description=("Relative 95 % half-width of N_I to stop at (0: exactly 'Rays' rays; "
+                                          "else at most 'Rays' rays, the core's target_ci)"))
+    last_measure: StringProperty(name="Last measure", default="", description="Rays and seconds the last measure took")
     exact_rays: IntProperty(name="Rays (mesh stage)", default=200, min=1, soft_max=100_000,
                             description="Rays of the exact mesh stage of 'Use my scene'")
     exact_hit_fraction: FloatProperty(name="Real hits", default=-1.0,
@@ -127,8 +140,14 @@ class RAYCOMPLEX_PG_settings(bpy.types.PropertyGroup):
     sweep_progress: FloatProperty(name="Progress", subtype="PERCENTAGE", min=0.0, max=100.0, default=0.0)
     sweep_status: StringProperty(name="Status", default="")
     export_dir: StringProperty(name="Export folder", subtype="DIR_PATH", default="")
-    preset: EnumProperty(name="Preset", items=PRESETS, default="AVERAGE_VS_WORST")
+    preset: EnumProperty(name="Lesson", items=PRESETS, default="AVERAGE_VS_WORST")
+    lesson_step: IntProperty(name="Step", default=-1, min=-1, description="The lesson's current step (-1: not started)")
+    lesson_title: StringProperty(name="Step title", default="")
     explanation: StringProperty(name="Explanation", default="")
+    heat_all: BoolProperty(name="Whole-grid heat", default=False,
+                           description="Show every grid cell's sphere count as a point cloud (with the grid cells)")
+    coherent: BoolProperty(name="Ray coherence and classification", default=True,
+                           description="Shoot ray coherence and ray classification too (structures built once, on the first shot)")
 
     results: CollectionProperty(type=RAYCOMPLEX_PG_result)
     rows: CollectionProperty(type=RAYCOMPLEX_PG_result)

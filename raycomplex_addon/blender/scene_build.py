@@ -302,3 +302,95 @@ def spheres_object(scene, centres: np.ndarray, radii: np.ndarray, spec_json: str
 def spheres_of_scene(scene):
     found = objects_with_role(SPHERES_ROLE, scene)
     return found[0] if found else None
+
+
+# --------------------------------------------------------------------------- counters and labels
+COUNTER = "RayComplex Counter"
+LABEL_COLOUR = (1.0, 1.0, 1.0)
+
+
+def counter_group(name: str = COUNTER):
+    """Geometry Nodes group drawing the number min(frame + 1, Total) as filled text: the tests done
+    by frame f when frame f shows test f (no Python runs per frame: it renders as it plays)."""
+    ng = bpy.data.node_groups.get(name)
+    if ng is not None:
+        return ng
+    ng = bpy.data.node_groups.new(name, "GeometryNodeTree")
+    ng.interface.new_socket(name="Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    total = ng.interface.new_socket(name="Total", in_out="INPUT", socket_type="NodeSocketInt")
+    total.default_value = 1
+    ng.interface.new_socket(name="Material", in_out="INPUT", socket_type="NodeSocketMaterial")
+    ng.interface.new_socket(name="Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    nodes, links = ng.nodes, ng.links
+    gin, gout = nodes.new("NodeGroupInput"), nodes.new("NodeGroupOutput")
+    frame = nodes.new("GeometryNodeInputSceneTime")
+    add = nodes.new("ShaderNodeMath")
+    add.operation = "ADD"
+    add.inputs[1].default_value = 1.0
+    links.new(frame.outputs["Frame"], add.inputs[0])
+    low = nodes.new("ShaderNodeMath")
+    low.operation = "MINIMUM"
+    links.new(add.outputs["Value"], low.inputs[0])
+    links.new(gin.outputs["Total"], low.inputs[1])
+    pos = nodes.new("ShaderNodeMath")
+    pos.operation = "MAXIMUM"
+    pos.inputs[1].default_value = 0.0
+    links.new(low.outputs["Value"], pos.inputs[0])
+    text = nodes.new("FunctionNodeValueToString")
+    links.new(pos.outputs["Value"], text.inputs["Value"])
+    curves = nodes.new("GeometryNodeStringToCurves")
+    links.new(text.outputs["String"], curves.inputs["String"])
+    real = nodes.new("GeometryNodeRealizeInstances")
+    links.new(curves.outputs["Curve Instances"], real.inputs["Geometry"])
+    fill = nodes.new("GeometryNodeFillCurve")
+    links.new(real.outputs["Geometry"], fill.inputs["Curve"])
+    setmat = nodes.new("GeometryNodeSetMaterial")
+    links.new(fill.outputs["Mesh"], setmat.inputs["Geometry"])
+    links.new(gin.outputs["Material"], setmat.inputs["Material"])
+    links.new(setmat.outputs["Geometry"], gout.inputs["Geometry"])
+    return ng
+
+
+def _font(scene, name: str, body: str, role: str):
+    curve = bpy.data.curves.new(name, "FONT")
+    curve.body = body
+    obj = new_object(scene, name, curve, role)
+    curve.materials.append(emission_material("RayComplex Label", LABEL_COLOUR, strength=1.0))
+    return obj
+
+
+def counter_objects(scene, total: int, before: str, after: str):
+    """The running counter: a text ``before``, the number (min(frame + 1, total), Geometry Nodes) and
+    a text ``after``, one line each; placed in front of a camera by :func:`attach_labels`."""
+    for role in ("counter", "label"):
+        replace_role(scene, role)
+    head = _font(scene, "RayComplex Counter Label", before, "label")
+    tail = _font(scene, "RayComplex Counter Note", after, "label")
+    mesh = bpy.data.meshes.new(COUNTER)
+    num = new_object(scene, COUNTER, mesh, "counter")
+    mod = num.modifiers.new("RayComplex", "NODES")
+    mod.node_group = counter_group()
+    _set_input(mod, "Total", int(total))
+    _set_input(mod, "Material", emission_material("RayComplex Counter", (1.0, 0.85, 0.0), strength=1.5))
+    num["total"] = int(total)
+    head["line"], num["line"], tail["line"] = 0, 1, 2
+    return head, num, tail
+
+
+def attach_labels(scene, cam) -> None:
+    """Put the counter and label objects in the top left of ``cam``'s view (children of it, at ten
+    times its clip start), one line each, so they stay in the picture whatever the camera does."""
+    objs = objects_with_role("label", scene) + objects_with_role("counter", scene)
+    if not objs:
+        return
+    d = max(10.0 * float(cam.data.clip_start), 1e-3)
+    half_w = d * np.tan(cam.data.angle_x / 2.0)
+    aspect = scene.render.resolution_y / max(scene.render.resolution_x, 1)
+    size = 0.06 * half_w
+    for obj in objs:
+        line = int(obj.get("line", 0))
+        obj.parent = cam
+        obj.matrix_parent_inverse.identity()
+        obj.location = (-0.92 * half_w, (0.80 * aspect - 0.13 * line) * half_w, -d)
+        obj.rotation_euler = (0.0, 0.0, 0.0)
+        obj.scale = (size,) * 3

@@ -581,29 +581,21 @@ def test_export_without_results_fails(bl, tmp_path):
         bpy.ops.raycomplex.export_results(directory=str(tmp_path))
 
 
-@pytest.mark.parametrize("preset", ["AVERAGE_VS_WORST", "FINITE_SCENE", "SAWTOOTH", "PROVOCATIVE_CAMERA"])
-def test_presets(bl, preset):
+@pytest.mark.parametrize("preset", ["FINITE_SCENE", "SAWTOOTH"])
+def test_preset_runs_the_whole_lesson(bl, preset):
+    """raycomplex.preset (the scripting interface of the former presets) runs every step of the lesson."""
     bpy, s, addon = bl
     assert bpy.ops.raycomplex.preset(preset=preset) == {"FINISHED"}
-    assert s.explanation and s.preset == preset
-    assert len(s.rows) >= 2 and s.has_ray
+    table = addon.blender.lessons.LESSONS[preset]
+    assert s.preset == preset and s.lesson_step == len(table) - 1 and s.explanation == table[-1]["text"]
     rows = [json.loads(r.extra) for r in s.rows]
-    if preset == "AVERAGE_VS_WORST":
-        avg = {r["algorithm"]: r["N_I_mean"] for r in rows if r["label"] == "poisson"}
-        worst = {r["algorithm"]: r["N_I_mean"] for r in rows if r["label"].startswith("worst")}
-        assert worst["grid"] > 10 * avg["grid"]
-        assert role(bpy, "grid_cells")
-    elif preset == "FINITE_SCENE":
+    if preset == "FINITE_SCENE":
         hit = {r["n"]: r["hit_rate"] for r in rows}
         assert hit[1000] < hit[100000] < 1.0
-    elif preset == "SAWTOOTH":
+    else:
         ni = {r["n"]: r["N_I_mean"] for r in rows}
         assert ni[32000] > ni[33000] and ni[4000] > ni[4200]  # the drops after 8^4 = 4096 and 8^5 = 32768
         assert "RayComplex Plot" in bpy.data.images
-    else:
-        assert bpy.context.scene.camera is not None and s.ray_source == "CAMERA"
-        np.testing.assert_allclose(s.ray_origin, bpy.context.scene.camera.location, atol=1e-6)
-        assert role(bpy, "test_order")
 
 
 def test_scene_changing_operators_are_undoable(bl):

@@ -1,17 +1,15 @@
 """Operators that make the current scene: Poisson spheres (section 5), a collection's objects as
-bounding spheres (section 5.4) with the exact mesh stage, and the teaching presets.
+bounding spheres (section 5.4) with the exact mesh stage.
 
 raycomplex.scatter: Poisson spheres as one points object with a Geometry Nodes instancer.
 raycomplex.use_collection: a collection's objects as bounding spheres, plus the exact mesh stage
 (BVH tree of the real mesh after a bounding-sphere hit).
-raycomplex.preset: a teaching preset (a scene, a ray, a view and a table making one point).
 """
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, StringProperty
+from bpy.props import BoolProperty, StringProperty
 
-from .. import actions, presets
-from ..props import PRESETS
+from .. import actions
 from ._base import RayComplexOperator
 
 
@@ -54,21 +52,4 @@ class RAYCOMPLEX_OT_use_collection(RayComplexOperator):
         return line
 
 
-class RAYCOMPLEX_OT_preset(RayComplexOperator):
-    """Set up a scene and view that shows one point of the paper"""
-
-    bl_idname = "raycomplex.preset"
-    bl_label = "Apply Preset"
-
-    preset: EnumProperty(name="Preset", items=PRESETS)
-
-    def invoke(self, context, event):
-        self.preset = context.scene.raycomplex.preset
-        return self.execute(context)
-
-    def run(self, context):
-        res = presets.apply(context, self.preset)
-        return f"{self.preset}: {res['rows']} rows"
-
-
-classes = (RAYCOMPLEX_OT_scatter, RAYCOMPLEX_OT_use_collection, RAYCOMPLEX_OT_preset)
+classes = (RAYCOMPLEX_OT_scatter, RAYCOMPLEX_OT_use_collection)

@@ -156,9 +156,9 @@ class RAYCOMPLEX_OT_measure(RayComplexOperator):
         s = context.scene.raycomplex
         if not self.keep:
             s.rows.clear()
-        recs = actions.measure(context, self.rays or s.measure_rays, s.seed)
+        recs = actions.measure(context, self.rays or s.measure_rays, s.seed, target_ci=round(s.target_ci, 6) or None)  # float32 property
         plots.update_plot(s)
-        return "; ".join(f"{r['algorithm']}: N_I {r['N_I_mean']:.2f}" for r in recs)
+        return "; ".join(f"{r['algorithm']}: N_I {r['N_I_mean']:.2f} ({r['rays']} rays, {r['wall_s']:.2f} s)" for r in recs)
 
 
 class RAYCOMPLEX_OT_export_results(RayComplexOperator):

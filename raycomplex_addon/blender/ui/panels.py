@@ -31,10 +31,25 @@ class _Panel:
 
 
 class RAYCOMPLEX_PT_main(_Panel, bpy.types.Panel):
-    """Scene model: Poisson spheres (section 5) or a collection's bounding spheres."""
+    """The tab's parent panel: what the scene is; the sub-panels below (lesson first)."""
 
     bl_idname = "RAYCOMPLEX_PT_main"
     bl_label = "RayComplex"
+
+    def draw(self, context):
+        s = context.scene.raycomplex
+        obj = next((o for o in context.scene.objects if o.get("raycomplex_role") == "spheres"), None)
+        self.layout.label(text=f"{len(obj.data.vertices)} spheres ({s.source.lower()})" if obj else "No scene yet",
+                          icon="SPHERE")
+
+
+class RAYCOMPLEX_PT_scene(_Panel, bpy.types.Panel):
+    """Scene model: Poisson spheres (section 5) or a collection's bounding spheres."""
+
+    bl_idname = "RAYCOMPLEX_PT_scene"
+    bl_label = "Scene"
+    bl_parent_id = "RAYCOMPLEX_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         s = context.scene.raycomplex
@@ -64,6 +79,49 @@ class RAYCOMPLEX_PT_main(_Panel, bpy.types.Panel):
             box.label(text=f"Real hits: {100 * s.exact_hit_fraction:.1f} % of bounding-sphere hits")
 
 
+def fmt(x, spec=".2f") -> str:
+    return format(x, spec) if math.isfinite(x) else "-"
+
+
+def result_rows(layout, rows, limit=40):
+    """Labelled rows: per row the algorithm (and backend) with its label (scene, options, origins),
+    then N_I with its 95 % half-width, steps, hit rate, ms and the theory's E[N_I] where one exists."""
+    box = layout.box()
+    table(box, ("", "N_I", "steps", "hit", "ms", "theory"), [])
+    for r in list(rows)[:limit]:
+        col = box.column(align=True)
+        col.label(text=f"{named(r)}  —  {r.label}" if r.label else named(r), icon="DOT")
+        table(col, ("", f"{fmt(r.n_i)} ± {fmt(r.n_i_ci)}" if r.rays > 1 else fmt(r.n_i, ".0f"), fmt(r.steps, ".1f"),
+                    (fmt(r.hit_rate) if r.rays > 1 else (str(r.hit) if r.hit >= 0 else "miss")), fmt(r.ms),
+                    fmt(r.theory)), [])
+    if len(rows) > limit:
+        layout.label(text=f"... {len(rows) - limit} more rows (export for all)")
+
+
+def paragraph(layout, context, text):
+    width = max(int(context.region.width / 7), 20) if context.region else 40
+    col = layout.column(align=True)
+    for line in textwrap.wrap(text, width):
+        col.label(text=line)
+
+
+class RAYCOMPLEX_PT_lesson(_Panel, bpy.types.Panel):
+    bl_idname = "RAYCOMPLEX_PT_lesson"
+    bl_label = "Lesson"
+    bl_parent_id = "RAYCOMPLEX_PT_main"
+
+    def draw(self, context):
+        s = context.scene.raycomplex
+        layout = self.layout
+        row = layout.row(align=True)
+        row.prop(s, "preset", text="")
+        row.operator("raycomplex.lesson_start", text="Start", icon="PLAY")
+        if s.lesson_step >= 0 and s.explanation:
+            layout.label(text=f"Step {s.lesson_title}", icon="INFO")
+            paragraph(layout, context, s.explanation)
+            layout.operator("raycomplex.lesson_next", icon="FORWARD")
+
+
 class RAYCOMPLEX_PT_ray(_Panel, bpy.types.Panel):
     bl_idname = "RAYCOMPLEX_PT_ray"
     bl_label = "Shoot a Ray"
@@ -80,22 +138,38 @@ class RAYCOMPLEX_PT_ray(_Panel, bpy.types.Panel):
         elif s.ray_source == "GIVEN":
             layout.prop(s, "ray_origin")
             layout.prop(s, "ray_direction")
+        elif s.ray_source == "CAMERA":
+            layout.prop(s, "ray_camera")
         layout.prop(s, "algorithms")
+        layout.prop(s, "coherent")
         row = layout.row(align=True)
         row.operator("raycomplex.shoot_ray", icon="LIGHT_SUN")
         row.prop(s, "live", toggle=True)
-        if s.results:
-            table(layout.box(), ("Algorithm", "N_I", "Steps", "Hit", "ms"),
-                  [(named(r), str(int(r.n_i)), str(int(r.steps)), str(r.hit) if r.hit >= 0 else "miss",
-                    f"{r.ms:.2f}") for r in s.results])
+
+
+class RAYCOMPLEX_PT_shot(_Panel, bpy.types.Panel):
+    bl_idname = "RAYCOMPLEX_PT_shot"
+    bl_label = "Shot Results"
+    bl_parent_id = "RAYCOMPLEX_PT_main"
+
+    @classmethod
+    def poll(cls, context):
+        return bool(context.scene.raycomplex.results)
+
+    def draw(self, context):
+        s = context.scene.raycomplex
+        table(self.layout.box(), ("Algorithm", "N_I", "Steps", "Hit", "ms"),
+              [(named(r), str(int(r.n_i)), str(int(r.steps)), str(r.hit) if r.hit >= 0 else "miss",
+                f"{r.ms:.2f}") for r in s.results])
 
 
 # Deliberately parallel: every panel here has Blender's skeleton (ids, label, parent, a draw of its own
-# rows); what they share is in _Panel, the rows differ (e.g. RAYCOMPLEX_PT_results below).
+# rows); what they share is in _Panel, the rows differ.
 class RAYCOMPLEX_PT_visualise(_Panel, bpy.types.Panel):
     bl_idname = "RAYCOMPLEX_PT_visualise"
     bl_label = "Visualise"
     bl_parent_id = "RAYCOMPLEX_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         s = context.scene.raycomplex
@@ -108,6 +182,7 @@ class RAYCOMPLEX_PT_visualise(_Panel, bpy.types.Panel):
             col.prop(s, "grid_cells")
         col.prop(s, "grid_cell_test")
         col.prop(s, "grid_mailbox")
+        col.prop(s, "heat_all")
         col = layout.column(align=True)
         col.operator("raycomplex.show_grid_cells", icon="MESH_GRID")
         col.operator("raycomplex.show_voronoi_regions", icon="MOD_EXPLODE")
@@ -115,28 +190,9 @@ class RAYCOMPLEX_PT_visualise(_Panel, bpy.types.Panel):
         col.operator("raycomplex.clear_visuals", icon="TRASH")
 
 
-class RAYCOMPLEX_PT_presets(_Panel, bpy.types.Panel):
-    bl_idname = "RAYCOMPLEX_PT_presets"
-    bl_label = "Teaching Presets"
-    bl_parent_id = "RAYCOMPLEX_PT_main"
-
-    def draw(self, context):
-        s = context.scene.raycomplex
-        layout = self.layout
-        row = layout.row(align=True)
-        row.prop(s, "preset", text="")
-        row.operator("raycomplex.preset", text="Apply")
-        if s.explanation:
-            width = max(int(context.region.width / 7), 20) if context.region else 40
-            col = layout.column(align=True)
-            for line in textwrap.wrap(s.explanation, width):
-                col.label(text=line)
-
-
-# parallel to RAYCOMPLEX_PT_visualise above (Blender's panel skeleton; its own rows)
-class RAYCOMPLEX_PT_results(_Panel, bpy.types.Panel):
-    bl_idname = "RAYCOMPLEX_PT_results"
-    bl_label = "Measure and Sweep"
+class RAYCOMPLEX_PT_measure(_Panel, bpy.types.Panel):
+    bl_idname = "RAYCOMPLEX_PT_measure"
+    bl_label = "Measure"
     bl_parent_id = "RAYCOMPLEX_PT_main"
 
     def draw(self, context):
@@ -144,19 +200,29 @@ class RAYCOMPLEX_PT_results(_Panel, bpy.types.Panel):
         layout = self.layout
         row = layout.row(align=True)
         row.prop(s, "measure_rays")
-        row.operator("raycomplex.measure")
+        row.prop(s, "target_ci")
+        layout.operator("raycomplex.measure", icon="SORTTIME")
+        if s.last_measure:
+            paragraph(layout, context, s.last_measure)
+        if s.rows:
+            result_rows(layout, s.rows)
+
+
+class RAYCOMPLEX_PT_sweep(_Panel, bpy.types.Panel):
+    bl_idname = "RAYCOMPLEX_PT_sweep"
+    bl_label = "Sweep and Export"
+    bl_parent_id = "RAYCOMPLEX_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.raycomplex
+        layout = self.layout
         layout.prop(s, "spec_text")
         layout.prop(s, "spec_path")
         layout.operator("raycomplex.run_sweep", icon="PLAY")
         if s.sweep_status:
             layout.prop(s, "sweep_progress", slider=True)
             layout.label(text=s.sweep_status)
-        if s.rows:
-            table(layout.box(), ("Algorithm", "n", "c", "N_I", "Hit rate"),
-                  [(named(r), str(r.n), f"{r.c:g}", f"{r.n_i:.2f}" if math.isfinite(r.n_i) else "-",
-                    f"{r.hit_rate:.2f}" if math.isfinite(r.hit_rate) else "-") for r in list(s.rows)[:40]])
-            if len(s.rows) > 40:
-                layout.label(text=f"... {len(s.rows) - 40} more rows (export for all)")
         img = bpy.data.images.get("RayComplex Plot")
         if img is not None and img.preview is not None:
             layout.template_icon(icon_value=img.preview.icon_id, scale=8)
@@ -164,5 +230,5 @@ class RAYCOMPLEX_PT_results(_Panel, bpy.types.Panel):
         layout.operator("raycomplex.export_results", icon="EXPORT")
 
 
-classes = (RAYCOMPLEX_PT_main, RAYCOMPLEX_PT_ray, RAYCOMPLEX_PT_visualise, RAYCOMPLEX_PT_presets,
-           RAYCOMPLEX_PT_results)
+classes = (RAYCOMPLEX_PT_main, RAYCOMPLEX_PT_lesson, RAYCOMPLEX_PT_scene, RAYCOMPLEX_PT_ray, RAYCOMPLEX_PT_shot, RAYCOMPLEX_PT_visualise,
+           RAYCOMPLEX_PT_measure, RAYCOMPLEX_PT_sweep)
