@@ -199,7 +199,14 @@ def _visual_trace(scene, name: str, visual: str, compute):
         return compute(acc, acc.trace(o, d, own))
 
     k = key({"visual": visual, "scene": spec, "options": opts, "ray": [o.tolist(), d.tolist(), own]})
-    return sc, acc, CACHE.get("visual", k, run, f"visual:{visual}")
+    return sc, acc, CACHE.get("visual", k, run, f"visual:{visual}"), k
+
+
+def _drawn(scene, role: str, k: str) -> bool:
+    """Whether the object of ``role`` already draws the visual of key ``k`` (then it is kept: a shot
+    refreshes the shown visuals and the visual's own operator need not draw it twice)."""
+    found = sb.objects_with_role(role, scene)
+    return len(found) == 1 and found[0].get("visual_key") == k
 
 
 # --------------------------------------------------------------------------- visualisations
@@ -216,8 +223,15 @@ def show_grid_cells(context) -> dict:
         counts = np.where(cells >= 0, grid.cell_counts()[np.maximum(cells, 0)], tested) if cells.size else tested
         return cells, counts, tested, boxes[:, 0], boxes[:, 1], trace.steps, trace.tests
 
-    _, grid, (cells, counts, tested, lo, hi, steps, tests) = _visual_trace(scene, "grid", "grid_cells", compute)
-    for role in VISUAL_ROLES["grid_cells"]:
+    _, grid, (cells, counts, tested, lo, hi, steps, tests), k = _visual_trace(scene, "grid", "grid_cells", compute)
+    out = {"cells": cells, "counts": counts, "tested": tested, "steps": steps, "tests": tests}
+    if scene.raycomplex.heat_all:
+        out["all_counts"] = show_grid_heat_all(scene, grid)
+    else:
+        sb.replace_role(scene, "grid_heat_all")
+    if _drawn(scene, "grid_cells", k):
+        return out
+    for role in ("grid_cells", "grid_heat"):
         sb.replace_role(scene, role)
     verts, faces = geometry.box_mesh(lo, hi)
     wire = sb.new_object(scene, "RayComplex Grid Cells", sb.faces_mesh("RayComplex Grid Cells", verts, faces), "grid_cells")
@@ -236,10 +250,8 @@ def show_grid_cells(context) -> dict:
                                                     attribute_type="GEOMETRY"))
     wire["cells"] = len(cells)
     wire["steps"] = int(steps)
+    wire["visual_key"] = k
     heat_obj["counts"] = counts.tolist()[:10000]
-    out = {"cells": cells, "counts": counts, "tested": tested, "steps": steps, "tests": tests}
-    if scene.raycomplex.heat_all:
-        out["all_counts"] = show_grid_heat_all(scene, grid)
     return out
 
 
@@ -262,6 +274,8 @@ def show_grid_heat_all(scene, grid) -> np.ndarray:
 
     k = key({"visual": "grid_heat_all", "scene": spec, "options": grid.options})
     centres, size, counts = CACHE.get("visual", k, compute, "visual:grid_heat_all")
+    if _drawn(scene, "grid_heat_all", k):  # the whole grid does not change with the ray
+        return counts
     sb.replace_role(scene, "grid_heat_all")
     mesh = sb.points_mesh("RayComplex Grid Heat (all cells)", centres,
                           {"radius": size, "rc_color": geometry.heat(counts), "spheres_per_cell": counts.astype(np.int32)})
@@ -270,6 +284,7 @@ def show_grid_heat_all(scene, grid) -> np.ndarray:
     sb.add_instancer(obj, mat, subdivisions=1)
     obj["cells"] = int(counts.size)
     obj["max_per_cell"] = int(counts.max(initial=0))
+    obj["visual_key"] = k
     return counts
 
 
@@ -285,10 +300,14 @@ def show_test_order(context) -> dict:
         passes = np.isfinite(np.array([x[0] for x in trace.hit_t], float))
         return tested, passes, trace.index, trace.tests
 
-    sc, _, (tested, passes, hit, tests) = _visual_trace(scene, "provocative", "test_order", compute)
-    sb.replace_role(scene, "test_order")
+    sc, _, (tested, passes, hit, tests), k = _visual_trace(scene, "provocative", "test_order", compute)
     rank = np.flatnonzero(tested == hit)
     hit_rank = int(rank[0]) if rank.size else -1
+    eq18 = _eq18(sc)
+    out = {"tested": tested, "passes": passes, "hit_rank": hit_rank, "tests": tests, "eq18": eq18}
+    if _drawn(scene, "test_order", k):
+        return out
+    sb.replace_role(scene, "test_order")
     order = np.arange(tested.size)
     colours = geometry.order_colours(order, passes, hit_rank)
     mesh = sb.points_mesh("RayComplex Test Order", sc.centres[tested],
@@ -300,6 +319,7 @@ def show_test_order(context) -> dict:
     sb.add_instancer(obj, mat, reveal=True)
     obj["tests"] = int(tested.size)
     obj["hit_rank"] = hit_rank
+    obj["visual_key"] = k
     # the order also goes on the spheres object (-1: not tested)
     spheres = sb.spheres_of_scene(scene)
     if spheres is not None and len(spheres.data.vertices) == sc.n:
@@ -308,12 +328,11 @@ def show_test_order(context) -> dict:
         sb.set_attribute(spheres.data, "test_order", full)
     scene.frame_start, scene.frame_end = 0, max(int(tested.size) - 1, 0)
     scene.frame_current = scene.frame_end
-    eq18 = _eq18(sc)
     sb.counter_objects(scene, int(tested.size), "Provocative order: N_I so far",
                        f"of {int(tested.size)} for this ray" + (f";  eq. 18: E[N_I] = {eq18:.1f}" if eq18 else ""))
     if scene.camera is not None:
         sb.attach_labels(scene, scene.camera)
-    return {"tested": tested, "passes": passes, "hit_rank": hit_rank, "tests": tests, "eq18": eq18}
+    return out
 
 
 def _eq18(sc):
@@ -347,13 +366,16 @@ def show_voronoi_regions(context) -> dict:
         tris = np.concatenate(tris) if tris else np.zeros((0, 3), np.int64)
         return cells, verts, tris, trace.steps, trace.tests
 
-    _, _, (cells, verts, tris, steps, tests) = _visual_trace(scene, "voronoi", "voronoi", compute)
+    _, _, (cells, verts, tris, steps, tests), k = _visual_trace(scene, "voronoi", "voronoi", compute)
+    if _drawn(scene, "voronoi_cells", k):
+        return {"cells": cells, "steps": steps, "tests": tests}
     sb.replace_role(scene, "voronoi_cells")
     mesh = sb.faces_mesh("RayComplex Voronoi Cells", verts, tris)
     obj = sb.new_object(scene, "RayComplex Voronoi Cells", mesh, "voronoi_cells")
     mesh.materials.append(sb.emission_material("RayComplex Voronoi", geometry.COLOURS["voronoi"], alpha=0.3))
     obj["cells"] = len(cells)
     obj["steps"] = int(steps)
+    obj["visual_key"] = k
     return {"cells": cells, "steps": steps, "tests": tests}
 
 

@@ -17,7 +17,7 @@ from ..core import ALGORITHMS, make_rays, random_rays
 from ..core.measure import loop
 from ..core.measure.loop import check_count, eye_options
 from ..core.model.spec import SceneSpec, make_scene
-from .cache import CACHE, key
+from .cache import CACHE, key, structure_key as cache_structure_key
 
 
 def _numbers(text: str, name: str) -> list[float]:
@@ -74,17 +74,28 @@ def scene_from_spec(spec: dict, rebuild=None):
 
 
 # --------------------------------------------------------------------------- algorithms
-# Algorithms declaring BATCH_ONLY answer bundles of coherent rays; one ray at a time takes them
-# 0.05 to 0.4 s: shot when listed.
+# Algorithms declaring BATCH_ONLY (ray coherence, ray classification) answer bundles of coherent rays
+# best; in a shot they take part when the settings' ``coherent`` is on: ray classification for any
+# ray (its lists are built lazily per origin cell, so a shot after the first costs milliseconds), ray
+# coherence for rays from the camera (its eye: the eye cube is built once per eye position, on the
+# first shot from it; a ray from anywhere else has no origin object, see the module's docstring).
 SHOT_CHUNK = 1 << 17  # naive's spheres per chunk for a single ray (one dense pass up to 131072 spheres)
 
 
-def algorithm_names(settings) -> list[str]:
+NOTIFY = None  # the Blender layer's status-bar reporter (text -> None), for structures built on a first shot
+
+
+def algorithm_names(settings, shot: bool = False) -> list[str]:
     """The algorithms to run: the settings' comma-separated list, or every registered one except
-    the bundle algorithms (``BATCH_ONLY`` declared; name them in the list to include them)."""
+    the bundle algorithms (``BATCH_ONLY`` declared; name them in the list to include them); a shot
+    (``shot``) includes them when the settings' ``coherent`` is on (ray coherence for camera rays only)."""
     text = settings.algorithms.strip()
     if not text:
-        return [a for a in sorted(ALGORITHMS) if not ALGORITHMS[a].BATCH_ONLY]
+        names = [a for a in sorted(ALGORITHMS) if not ALGORITHMS[a].BATCH_ONLY]
+        if shot and getattr(settings, "coherent", False):
+            names += [a for a in sorted(ALGORITHMS) if ALGORITHMS[a].BATCH_ONLY
+                      and (not ALGORITHMS[a].NEEDS_EYE or getattr(settings, "ray_source", "") == "CAMERA")]
+        return names
     names = [x.strip() for x in text.split(",") if x.strip()]
     unknown = [x for x in names if x not in ALGORITHMS]
     if unknown:
@@ -109,8 +120,12 @@ def algorithm_options(settings, name: str, eye=None) -> dict:
 
 
 def structure(spec: dict, name: str, options: dict, rebuild=None):
-    """The built algorithm (cached by scene spec, algorithm and options)."""
+    """The built algorithm (cached by scene spec, algorithm and options); a build that takes a while
+    (a bundle algorithm's) is announced through :data:`NOTIFY` first."""
     scene = scene_from_spec(spec, rebuild)
+    if NOTIFY is not None and ALGORITHMS[name].BATCH_ONLY and not CACHE.contains(
+            "structure", cache_structure_key(key(spec), name, options)):
+        NOTIFY(f"building the {name} structure for {scene.n} spheres (once) ...")
     return CACHE.structure(key(spec), name, scene, options)[0]
 
 
@@ -222,7 +237,7 @@ def shoot(spec: dict, settings, origin, direction, origin_sphere: int = -1, rebu
     rays = make_rays(np.asarray(origin, float)[None], np.asarray(direction, float)[None], [origin_sphere])
     o, d = rays.origins[0].tolist(), rays.directions[0].tolist()
     out = []
-    for name in algorithm_names(settings):
+    for name in algorithm_names(settings, shot=True):
         options = algorithm_options(settings, name, eye=o)
         if name == "naive":  # one ray: the whole scene in one chunk (how, never what, it answers)
             options["chunk"] = SHOT_CHUNK

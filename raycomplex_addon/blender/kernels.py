@@ -76,6 +76,15 @@ def report(text: str) -> None:
         _QUEUE.put(text)
 
 
+def notify(text: str) -> None:
+    """A structure about to be built on the UI thread (a first shot): stderr and the status bar."""
+    print(text, file=sys.stderr, flush=True)
+    if threading.current_thread() is threading.main_thread():
+        _show(text, redraw=True)
+    else:
+        _QUEUE.put(text)
+
+
 def tick():
     """The UI-thread timer: show queued messages, clear an expired one."""
     text = None
@@ -97,11 +106,17 @@ def register():
     if path is not None and not os.environ.get("NUMBA_CACHE_DIR"):
         os.environ.setdefault("RAYCOMPLEX_CACHE_DIR", path)
     runtime.set_reporter(report)
+    from . import engine
+
+    engine.NOTIFY = notify  # a first shot's structure build, in the status bar too
     if not bpy.app.timers.is_registered(tick):
         bpy.app.timers.register(tick, first_interval=INTERVAL, persistent=True)
 
 
 def unregister():
+    from . import engine
+
+    engine.NOTIFY = None
     runtime.set_reporter(None)
     if bpy.app.timers.is_registered(tick):
         bpy.app.timers.unregister(tick)

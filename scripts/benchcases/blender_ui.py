@@ -4,9 +4,13 @@
 
 blender-scatter        scatter of 10^6 spheres, from the operator call to the evaluated scene
                        (depsgraph evaluated, Geometry Nodes instancer included); target <= 1.5 s
-blender-shoot-visuals  at 10^5 spheres, a new ray: shoot with every default algorithm plus the grid
-                       cells, test order and Voronoi regions (structures built once before, as in a
-                       session); target <= 100 ms
+blender-shoot-visuals  at 10^5 spheres, a new ray: shoot with every default algorithm (ray
+                       classification included: the panel's "coherent" on) plus the grid cells, the whole
+                       grid's heat, test order and Voronoi regions (structures built once before, as in a
+                       session); target <= 100 ms for every ray of 20 (the max); per algorithm the max
+                       shot ms (target <= 20 ms for ray classification)
+blender-lessons        each lesson's first step set up (scene, structures, view, first shot) from an
+                       empty file and a cold structure cache; target <= 2 s each
 blender-sweep-poll     a sweep run as the modal operator runs it (worker thread, UI-thread polls every
                        50 ms): the longest poll is the longest the UI is blocked; target <= 100 ms.
                        Also the longest inline step of the runner's generator (the alternative).
@@ -97,6 +101,8 @@ def shoot_visuals(args):
     rng = np.random.default_rng(5)
     have_vor = "voronoi" in addon.core.ALGORITHMS
 
+    s.coherent, s.heat_all = True, True
+
     def one():
         s.ray_origin = tuple(sc.box_lo + rng.random(3) * (sc.box_hi - sc.box_lo))
         s.ray_direction = tuple(rng.normal(size=3))
@@ -107,17 +113,33 @@ def shoot_visuals(args):
         bpy.ops.raycomplex.show_test_order()
         if have_vor:
             bpy.ops.raycomplex.show_voronoi_regions()
-        return time.perf_counter() - t, t_shoot
+        return time.perf_counter() - t, t_shoot, {r.algorithm: r.ms for r in s.results}
 
     t0 = time.perf_counter()
-    first, _ = one()  # builds every structure once (grid, octree, Voronoi, ...)
+    one()  # builds every structure once (grid, octree, Voronoi, ray classification, ...)
     cold = time.perf_counter() - t0
-    times = [one() for _ in range(10)]
-    total = [a for a, _ in times]
+    times = [one() for _ in range(20)]
+    total = [a for a, _, _ in times]
+    per_alg = {a: max(ms[a] for _, _, ms in times) for a in times[0][2]}
     return [_record("blender-shoot-visuals", n, max(total), median_s=statistics.median(total), max_s=max(total),
-                    shoot_median_s=statistics.median(b for _, b in times), cold_first_ray_s=cold,
-                    algorithms=",".join(r.algorithm for r in s.results), voronoi=have_vor, rays=len(times),
+                    shoot_median_s=statistics.median(b for _, b, _ in times), cold_first_ray_s=cold,
+                    shot_max_ms=per_alg, algorithms=",".join(per_alg), voronoi=have_vor, rays=len(times),
                     target_s=0.1)]
+
+
+def lessons(args):
+    """Each lesson's first step from an empty file and an empty structure cache (target <= 2 s)."""
+    if not HAVE_BPY:
+        return _skip("blender-lessons")
+    out = []
+    bpy, addon = _bpy()
+    for name in addon.blender.lessons.LESSONS:
+        bpy, addon = _bpy()  # empty file, empty cache
+        t = time.perf_counter()
+        bpy.ops.raycomplex.lesson_start(lesson=name)
+        out.append(_record("blender-lessons", bpy.context.scene.raycomplex.n, time.perf_counter() - t, lesson=name,
+                           target_s=2.0))
+    return out
 
 
 # A sweep spec of the same shape as the Blender tests' (tests/blender/test_ui_operators.py, test_blender_sweep_parity.py):
@@ -173,12 +195,14 @@ def sweep_poll(args):
                     wall_s=wall, inline_longest_step_s=longest, target_s=0.1)]
 
 
-CASES = {"blender-scatter": scatter, "blender-shoot-visuals": shoot_visuals, "blender-sweep-poll": sweep_poll}
+CASES = {"blender-scatter": scatter, "blender-shoot-visuals": shoot_visuals, "blender-sweep-poll": sweep_poll,
+         "blender-lessons": lessons}
 COLUMNS = {
     "blender-scatter": [("n", "n", "d"), ("seconds", "click->evaluated s", ".3f"), ("operator_s", "operator s", ".3f"),
                         ("depsgraph_s", "depsgraph s", ".3f")],
     "blender-shoot-visuals": [("n", "n", "d"), ("median_s", "median s", ".4f"), ("max_s", "max s", ".4f"),
                               ("shoot_median_s", "shoot s", ".4f"), ("cold_first_ray_s", "cold s", ".2f")],
+    "blender-lessons": [("lesson", "lesson", "s"), ("n", "n", "d"), ("seconds", "setup s", ".2f")],
     "blender-sweep-poll": [("cells", "cells", "d"), ("longest_poll_s", "longest poll s", ".4f"),
                            ("timer_lateness_max_s", "timer late s", ".4f"), ("inline_longest_step_s", "inline step s", ".3f"),
                            ("wall_s", "wall s", ".1f")],
