@@ -185,7 +185,7 @@ def scene_label(spec: dict) -> str:
 
 def row_label(spec: dict, rec: dict) -> str:
     """A row's label: the scene, the options that change N_I (the grid's cell test, mailbox and
-    resolution) and the ray origins: e.g. "Poisson n=1000 c=10% · weak, no mailbox · volume rays"."""
+    resolution) and the ray origins: e.g. "Poisson n=1000 c=10% · weak, no mailbox · 1000 volume rays"."""
     parts = [scene_label(spec)]
     opts = rec.get("options") or {}
     if rec.get("algorithm") == "grid":
@@ -194,7 +194,7 @@ def row_label(spec: dict, rec: dict) -> str:
             g.append(str(opts.get("resolution")))
         parts.append(", ".join(g))
     if rec.get("origins"):
-        parts.append(f"{rec['origins']} rays")
+        parts.append(f"{rec.get('rays', '')} {rec['origins']} rays".strip())
     return " · ".join(parts)
 
 

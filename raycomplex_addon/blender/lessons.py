@@ -49,19 +49,21 @@ LESSONS = {
                   "Worst-case complexity (Theta(n)) says nothing of what a random scene costs: the paper's point.")},
     ),
     "PROVOCATIVE_CAMERA": (
-        {"title": "Sorted by distance from the eye", "scene": ("poisson", 2000, 10.0), "eye": (0.3, 0.35, 0.4),
+        {"title": "Sorted by distance from the eye", "scene": ("poisson", 2000, 10.0), "eye": (0.15, 0.2, 0.25),
          "ray": ("camera",), "shoot": "provocative,naive", "measure": [("provocative,naive", 2000, "eye")],
-         "visuals": ("test_order",), "spheres": "hide", "view": ("test_order", "ray", "eye"), "frame": "first",
+         "visuals": ("test_order",), "spheres": "hide", "view": ("test_order", "ray", "eye"), "frame": "hit",
          "text": ("The provocative algorithm sorts the spheres once by distance from the eye (the camera 'RayComplex "
                   "Eye') and tests them in that order (section 5.1). Shown are the spheres it tests for the eye's "
                   "ray, blue from first to last, orange where the ray passes through, magenta the first hit. Play "
-                  "the animation: frame f shows test f, with N_I so far beside eq. 18's value.")},
-        {"title": "The count at the hit", "frame": "hit", "view": ("test_order", "ray", "eye"),
+                  "the animation from frame 0: frame f shows test f, with N_I so far beside eq. 18's value.")},
+        {"title": "The count at the hit", "frame": "hit", "measure": [("provocative", 20000, "eye")],
+         "view": ("test_order", "ray", "eye"),
          "text": ("At the last frame the first hit is found and no farther sphere can be nearer: N_I is the rank of "
-                  "the hit sphere plus the spheres up to the hit distance plus 2r. Its mean over eye rays is "
-                  "eq. 18's 8/alpha^2 + 8/alpha + 4 with alpha = rho pi r^3 (the table's theory column): constant "
-                  "in n.")},
-        {"title": "Denser scenes, fewer tests", "scene": ("poisson", 2000, 30.0), "eye": (0.3, 0.35, 0.4),
+                  "the hit sphere plus the spheres up to the hit distance plus 2r. Eq. 18 gives its mean in the unbounded "
+                  "model, 8/alpha^2 + 8/alpha + 4 with alpha = rho pi r^3 (the theory column), constant in n. The "
+                  "measured mean (the new row: 20,000 eye rays) is far below it here: N_I has a long tail, and in a "
+                  "finite scene a ray tests at most n spheres, so the tail is cut off.")},
+        {"title": "Denser scenes, fewer tests", "scene": ("poisson", 2000, 30.0), "eye": (0.15, 0.2, 0.25),
          "ray": ("camera",), "shoot": "provocative,naive", "measure": [("provocative", 2000, "eye")],
          "visuals": ("test_order",), "spheres": "hide", "view": ("test_order", "ray", "eye"), "frame": "hit",
          "text": ("At c = 30 % the first hit is nearer, so fewer spheres come before it in the order: N_I drops, "
@@ -121,12 +123,12 @@ LESSONS = {
     ),
     "VORONOI_WALK": (
         {"title": "The cells a ray walks", "scene": ("poisson", 1000, 10.0), "measure": [("voronoi,grid", 1000, None)],
-         "ray": ("centre", (0.7, 0.6, -0.4)), "shoot": "voronoi,grid,naive", "visuals": ("voronoi",),
+         "ray": ("random", "volume", 7), "shoot": "voronoi,grid,naive", "visuals": ("voronoi",),
          "spheres": "hide", "view": ("ray", "voronoi_cells"),
          "text": ("The Voronoi method walks the cells of the sphere centres along the ray (translucent blue, the "
                   "walk the core reports) and tests the spheres each cell lists, those meeting it.")},
         {"title": "A denser scene", "scene": ("poisson", 1000, 30.0), "measure": [("voronoi,grid", 1000, None)],
-         "ray": ("centre", (0.7, 0.6, -0.4)), "shoot": "voronoi,grid,naive", "visuals": ("voronoi",),
+         "ray": ("random", "volume", 7), "shoot": "voronoi,grid,naive", "visuals": ("voronoi",),
          "spheres": "hide", "view": ("ray", "voronoi_cells"),
          "text": ("At c = 30 % the first hit is nearer: fewer cells walked, but each cell is met by more spheres; "
                   "N_I against the grid's in the table.")},
@@ -181,6 +183,9 @@ def run_step(context, name: str, k: int) -> dict:
     if k == 0:
         s.rows.clear()
         sb.clear_visuals(scene)
+        s.ray_camera = None
+        for obj in sb.objects_with_role("eye", scene):  # a former lesson's eye
+            sb.remove_object(obj)
         s.algorithms, s.grid_resolution, s.grid_cell_test, s.grid_mailbox, s.heat_all = "", "pow2", "exact", True, False
     for key_, value in step.get("settings", {}).items():
         setattr(s, key_, value)

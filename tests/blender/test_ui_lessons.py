@@ -102,7 +102,8 @@ def test_provocative_lesson_camera_is_not_the_eye_and_the_counter_plays(bl):
     np.testing.assert_allclose(s.ray_origin, eye.location, atol=1e-6)  # the ray comes from the eye
     order = role(bpy, "test_order")[0]
     total = int(order["tests"])
-    assert scene.frame_start == 0 and scene.frame_end == total - 1 and scene.frame_current == 0
+    assert order["hit_rank"] >= 0  # the eye's ray hits (the lesson's eye is placed so)
+    assert scene.frame_start == 0 and scene.frame_end == total - 1 and scene.frame_current == order["hit_rank"]
     # frame f shows test f: f + 1 spheres instanced, the counter reads f + 1 (its mesh changes with the digits)
     counter = role(bpy, "counter")[0]
     for f in sorted({0, total // 2, total - 1}):
@@ -147,8 +148,8 @@ def test_rows_are_labelled_with_scene_options_and_origins(bl):
     s.algorithms, s.grid_cell_test, s.grid_mailbox = "grid,naive", "weak", False
     bpy.ops.raycomplex.measure(rays=300)
     labels = {r.algorithm: r.label for r in s.rows}
-    assert labels["grid"] == "Poisson n=1500 c=10% · weak, no mailbox · volume rays"
-    assert labels["naive"] == "Poisson n=1500 c=10% · volume rays"
+    assert labels["grid"] == "Poisson n=1500 c=10% · weak, no mailbox · 300 volume rays"
+    assert labels["naive"] == "Poisson n=1500 c=10% · 300 volume rays"
     assert math.isnan(s.rows[1].theory) and math.isfinite(s.rows[0].theory)
 
 

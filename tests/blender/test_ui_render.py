@@ -88,3 +88,39 @@ def test_test_order_shows_the_misses_and_the_hit(renders, bpy_module):
     assert near(order, col["hit_sphere"]) > 30
     blue = np.sum((order[:, 2] > 0.8) & (order[:, 0] < 0.7) & (order[:, 1] > 0.2))
     assert blue > 50 * max(info["tests_provocative"] - 1, 1) / 4
+
+
+def heatish(px):  # the heat colours: red through yellow (dark blue is too close to the background)
+    return int(np.sum((px[:, 0] > 0.6) & (px[:, 2] < 0.35)))
+
+
+def test_whole_grid_heat_shows_cells_beyond_the_rays(renders, bpy_module):
+    out, info = renders
+    heat, cells = pixels(bpy_module, out / "grid_heat_all.png"), pixels(bpy_module, out / "grid_cells.png")
+    assert heatish(heat) > 200
+    assert heatish(heat) > 3 * heatish(cells)
+
+
+@pytest.mark.parametrize("lesson, colours", [
+    ("AVERAGE_VS_WORST", ()),  # the scene is the point: its spheres hide most of the ray
+    ("PROVOCATIVE_CAMERA", ("hit_sphere", "ray")),
+    ("SAWTOOTH", ()),
+    ("FINITE_SCENE", ("cells",)),
+    ("WEAK_MAILBOX", ("cells", "ray")),
+    ("VORONOI_WALK", ()),  # the ray and hit sphere inside translucent cells: blended colours
+])
+def test_each_lesson_still_shows_its_point(renders, bpy_module, lesson, colours):
+    """Each lesson's first step, rendered from its own framed camera: its colours are in the picture
+    (so the camera is not inside the ray or a visual: that picture is one colour)."""
+    out, info = renders
+    px = pixels(bpy_module, out / f"lesson_{lesson}.png")
+    for name in colours:
+        assert near(px, info["colours"][name], 0.2) > 20, name
+    top = np.max(np.unique(np.round(px, 1), axis=0, return_counts=True)[1]) / len(px)
+    assert top < 0.97  # not one flat colour (a camera inside a tube sees only the tube)
+    if lesson == "SAWTOOTH":
+        assert heatish(px) > 200
+    if lesson == "VORONOI_WALK":
+        assert bluish(px) > 1000
+    if lesson == "AVERAGE_VS_WORST":  # the spheres (lit grey-white) fill a good part of the frame
+        assert np.sum(px.min(axis=1) > 0.6) > 0.02 * len(px)

@@ -4,8 +4,11 @@
     blender -b --python-exit-code 1 -P tests/blender/render/render_visuals.py -- --out DIR
 
 Cycles on the CPU, a few samples, the 'Standard' view transform (so emission colours land in the
-image as given); writes scatter.png, shoot.png, grid_cells.png, voronoi.png, test_order.png and
-render.json (the colours to look for and what each image should show). Default DIR: docs/images.
+image as given); writes scatter.png, shoot.png, grid_cells.png, grid_heat_all.png, voronoi.png,
+test_order.png, one still per lesson (lesson_<ID>.png: the lesson's first step from its own framed
+view camera; ``--lessons all`` every step, lesson_<ID>_<k>.png) and render.json (the colours to look for
+and what each image should show). Default DIR: docs/images; the README's 1280 x 720 images:
+``--out docs/img --size 1280 720 --samples 16``.
 Instanced spheres (Geometry Nodes) render in Cycles, and their per-point ``rc_color`` reaches the
 shader through the Attribute node in instancer mode.
 """
@@ -25,6 +28,8 @@ def args():
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "images")
     p.add_argument("--samples", type=int, default=8)
     p.add_argument("--size", type=int, nargs=2, default=(400, 300))
+    p.add_argument("--lessons", choices=("first", "all", "none"), default="first",
+                   help="render each lesson's first step, every step, or none")
     return p.parse_args(argv)
 
 
@@ -104,8 +109,31 @@ def main():
     spheres = actions.sb.spheres_of_scene(scene)
     spheres.hide_render = True  # the tested spheres alone, coloured by order
     render("test_order", ["test_order", "ray", "hit_sphere", "miss"])
-    info = {"colours": geometry.COLOURS, "images": shots, "n": sc.n,
-            "hit": int(s.results[0].hit), "tests_provocative": int(next(r.n_i for r in s.results if r.algorithm == "provocative"))}
+    shot = {"hit": int(s.results[0].hit),
+            "tests_provocative": int(next(r.n_i for r in s.results if r.algorithm == "provocative"))}
+    spheres.hide_render = False
+    bpy.ops.raycomplex.clear_visuals()
+    s.heat_all = True
+    bpy.ops.raycomplex.shoot_ray()
+    bpy.ops.raycomplex.show_grid_cells()
+    spheres.hide_render = True  # the whole grid's heat alone (with the ray's cells)
+    render("grid_heat_all", ["grid_heat_all", "ray", "cells"])
+    s.heat_all = False
+    lessons = {}
+    if a.lessons != "none":
+        from raycomplex_addon.blender import lessons as lesson_table
+
+        for name, table in lesson_table.LESSONS.items():
+            for k in range(len(table) if a.lessons == "all" else 1):
+                t = time.perf_counter()
+                lesson_table.run_step(bpy.context, name, k)
+                still = f"lesson_{name}" + (f"_{k + 1}" if a.lessons == "all" else "")
+                lessons[still] = {"lesson": name, "step": k, "setup_s": round(time.perf_counter() - t, 2),
+                                  "title": s.lesson_title, "camera": list(scene.camera.location),
+                                  "roles": sorted({o.get("raycomplex_role") for o in scene.objects
+                                                   if o.get("raycomplex_role") and not o.hide_render})}
+                render(still, lessons[still]["roles"])
+    info = {"colours": geometry.COLOURS, "images": shots, "n": sc.n, "lessons": lessons, **shot}
     (a.out / "render.json").write_text(json.dumps(info, indent=1))
     print(json.dumps({k: v["seconds"] for k, v in shots.items()}))
     if not registered:
