@@ -40,12 +40,12 @@ LESSONS = {
          "text": ("The same 1000 spheres packed round one point (section 2's worst case). No grid or octree "
                   "resolution separates them: every cell near the point lists all of them, and a ray from there "
                   "tests every sphere, N_I = n, as the brute force does (Table 2: Q(n) = O(n)).")},
-        {"title": "N_I against n", "scene": ("poisson", 8000, 10.0),
-         "measure": [("grid,octree", 1000, None)], "then": ("worst", "packed", 8000),
+        {"title": "N_I against n", "scene": ("poisson", 125, 10.0),
+         "measure": [("grid,octree", 1000, None)], "then": ("worst", "packed", 125),
          "then_measure": [("grid,octree", 1000, None)], "ray": ("centre", (0.8, 0.5, 0.33)), "shoot": "grid,octree",
          "visuals": ("grid_cells",), "spheres": "show", "view": ("spheres", "ray"), "plot": True,
-         "text": ("Eight times n (so the grid has eight times the cells, the same spheres per cell): on the Poisson "
-                  "rows N_I stays where it was; on the packed rows it grows eightfold with n. "
+         "text": ("An eighth of n, 125 spheres (so the grid has an eighth of the cells, the same spheres per cell): "
+                  "on the Poisson rows N_I stays where it was; on the packed rows it falls eightfold with n. "
                   "Worst-case complexity (Theta(n)) says nothing of what a random scene costs: the paper's point.")},
     ),
     "PROVOCATIVE_CAMERA": (

@@ -68,9 +68,9 @@ def test_average_vs_worst_same_n_constant_against_n(bl):
     rs = [r for r in rows(s) if r["algorithm"] == "grid"]
     poisson = {r["n"]: r["N_I_mean"] for r in rs if r["row_label"].startswith("Poisson")}
     packed = {r["n"]: r["N_I_mean"] for r in rs if r["row_label"].startswith("packed")}
-    assert set(poisson) == set(packed) == {1000, 8000}
-    assert packed[1000] == pytest.approx(1000, rel=0.02) and packed[8000] == pytest.approx(8000, rel=0.02)  # N_I = n
-    assert poisson[8000] < 1.3 * poisson[1000] and poisson[1000] < 20  # constant in n
+    assert set(poisson) == set(packed) == {125, 1000}
+    assert packed[1000] == pytest.approx(1000, rel=0.02) and packed[125] == pytest.approx(125, rel=0.02)  # N_I = n
+    assert 0.7 * poisson[1000] < poisson[125] < 1.3 * poisson[1000] and poisson[1000] < 20  # constant in n
     assert all(math.isfinite(r["theory"]) for r in rs if r["row_label"].startswith("Poisson"))
     assert not any(math.isfinite(r["theory"]) for r in rs if r["row_label"].startswith("packed"))
 
