@@ -78,23 +78,28 @@ def scene_from_spec(spec: dict, rebuild=None):
 # best; in a shot they take part when the settings' ``coherent`` is on: ray classification for any
 # ray (its lists are built lazily per origin cell, so a shot after the first costs milliseconds), ray
 # coherence for rays from the camera (its eye: the eye cube is built once per eye position, on the
-# first shot from it; a ray from anywhere else has no origin object, see the module's docstring).
+# first shot from it; a ray from anywhere else has no origin object, see the module's docstring), and
+# only up to COHERENCE_SHOT_MAX_N spheres: its build takes about 4 s at 10^5 spheres and each camera
+# move is a new eye, which would freeze a live session; name it in ``algorithms`` to shoot it anyway.
+COHERENCE_SHOT_MAX_N = 20_000
 SHOT_CHUNK = 1 << 17  # naive's spheres per chunk for a single ray (one dense pass up to 131072 spheres)
 
 
 NOTIFY = None  # the Blender layer's status-bar reporter (text -> None), for structures built on a first shot
 
 
-def algorithm_names(settings, shot: bool = False) -> list[str]:
+def algorithm_names(settings, shot: bool = False, n: int = 0) -> list[str]:
     """The algorithms to run: the settings' comma-separated list, or every registered one except
     the bundle algorithms (``BATCH_ONLY`` declared; name them in the list to include them); a shot
-    (``shot``) includes them when the settings' ``coherent`` is on (ray coherence for camera rays only)."""
+    (``shot``) includes them when the settings' ``coherent`` is on (ray coherence for camera rays only,
+    in scenes of at most :data:`COHERENCE_SHOT_MAX_N` spheres ``n``)."""
     text = settings.algorithms.strip()
     if not text:
         names = [a for a in sorted(ALGORITHMS) if not ALGORITHMS[a].BATCH_ONLY]
         if shot and getattr(settings, "coherent", False):
             names += [a for a in sorted(ALGORITHMS) if ALGORITHMS[a].BATCH_ONLY
-                      and (not ALGORITHMS[a].NEEDS_EYE or getattr(settings, "ray_source", "") == "CAMERA")]
+                      and (not ALGORITHMS[a].NEEDS_EYE or (getattr(settings, "ray_source", "") == "CAMERA"
+                                                           and n <= COHERENCE_SHOT_MAX_N))]
         return names
     names = [x.strip() for x in text.split(",") if x.strip()]
     unknown = [x for x in names if x not in ALGORITHMS]
@@ -237,7 +242,8 @@ def shoot(spec: dict, settings, origin, direction, origin_sphere: int = -1, rebu
     rays = make_rays(np.asarray(origin, float)[None], np.asarray(direction, float)[None], [origin_sphere])
     o, d = rays.origins[0].tolist(), rays.directions[0].tolist()
     out = []
-    for name in algorithm_names(settings, shot=True):
+    n = scene_from_spec(spec, rebuild).n
+    for name in algorithm_names(settings, shot=True, n=n):
         options = algorithm_options(settings, name, eye=o)
         if name == "naive":  # one ray: the whole scene in one chunk (how, never what, it answers)
             options["chunk"] = SHOT_CHUNK

@@ -38,7 +38,7 @@ def test_default_shot_includes_ray_classification_and_builds_it_once(bl, monkeyp
     assert "ray_classification" not in {r.algorithm for r in s.results}
 
 
-def test_camera_shot_includes_ray_coherence_from_the_camera_as_its_eye(bl):
+def test_camera_shot_includes_ray_coherence_from_the_camera_as_its_eye(bl, monkeypatch):
     bpy, s, addon = bl
     bpy.ops.raycomplex.scatter()
     _, sc = addon.blender.actions.core_scene(bpy.context.scene)
@@ -54,6 +54,10 @@ def test_camera_shot_includes_ray_coherence_from_the_camera_as_its_eye(bl):
     bpy.context.view_layer.update()
     bpy.ops.raycomplex.shoot_ray()
     assert addon.blender.cache.counters()["build:ray_coherence"] == 1
+    # above COHERENCE_SHOT_MAX_N spheres a camera move (a new eye, seconds of build) leaves it out
+    monkeypatch.setattr(addon.blender.engine, "COHERENCE_SHOT_MAX_N", sc.n - 1)
+    bpy.ops.raycomplex.shoot_ray()
+    assert "ray_coherence" not in {r.algorithm for r in s.results}
 
 
 def test_a_visual_shown_by_the_shot_is_not_drawn_twice(bl):
