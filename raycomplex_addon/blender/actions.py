@@ -17,8 +17,8 @@ from .cache import CACHE, key
 
 # roles of the ray's objects and of each visualisation (all in the visuals collection)
 RAY_ROLES = ("ray", "hit_point", "hit_sphere")
-VISUAL_ROLES = {"grid_cells": ("grid_cells", "grid_heat"), "voronoi": ("voronoi_cells",),
-                "test_order": ("test_order",)}
+VISUAL_ROLES = {"grid_cells": ("grid_cells", "grid_heat", "grid_heat_all"), "voronoi": ("voronoi_cells",),
+                "test_order": ("test_order", "counter", "label")}
 
 
 class UserError(ValueError):
@@ -87,13 +87,36 @@ def read_ray(context) -> tuple[np.ndarray, np.ndarray, int]:
         s.ray_origin = tuple(m.translation)
         s.ray_direction = tuple(-m.col[2].xyz)
     elif s.ray_source == "CAMERA":
-        cam = scene.camera
+        cam = ray_camera(scene)
         if cam is None:
             raise UserError("the scene has no active camera")
         m = cam.matrix_world
         s.ray_origin = tuple(m.translation)
         s.ray_direction = tuple(-m.col[2].xyz.normalized())
     return stored_ray(scene)
+
+
+def ray_camera(scene):
+    """The camera 'Camera' rays come from: the settings' ray camera, else the active camera."""
+    cam = scene.raycomplex.ray_camera
+    return cam if cam is not None and cam.name in scene.objects else scene.camera
+
+
+def camera(scene, location, direction, name: str = "RayComplex Camera", role: str = "camera"):
+    """The camera ``name`` (found by ``role``, else made) at ``location`` looking along ``direction``."""
+    import bpy
+    from mathutils import Vector
+
+    found = sb.objects_with_role(role)
+    if found:
+        cam = found[0]
+    else:
+        cam = sb.new_object(scene, name, bpy.data.cameras.new(name), role, sb.SPHERES_COLLECTION)
+    cam.location = tuple(float(v) for v in location)
+    d = Vector(tuple(float(v) for v in np.asarray(direction) / np.linalg.norm(direction)))
+    cam.rotation_euler = d.to_track_quat("-Z", "Y").to_euler()
+    bpy.context.view_layer.update()  # matrix_world follows location and rotation only after an update
+    return cam
 
 
 def stored_ray(scene):
@@ -176,7 +199,14 @@ def _visual_trace(scene, name: str, visual: str, compute):
         return compute(acc, acc.trace(o, d, own))
 
     k = key({"visual": visual, "scene": spec, "options": opts, "ray": [o.tolist(), d.tolist(), own]})
-    return sc, acc, CACHE.get("visual", k, run, f"visual:{visual}")
+    return sc, acc, CACHE.get("visual", k, run, f"visual:{visual}"), k
+
+
+def _drawn(scene, role: str, k: str) -> bool:
+    """Whether the object of ``role`` already draws the visual of key ``k`` (then it is kept: a shot
+    refreshes the shown visuals and the visual's own operator need not draw it twice)."""
+    found = sb.objects_with_role(role, scene)
+    return len(found) == 1 and found[0].get("visual_key") == k
 
 
 # --------------------------------------------------------------------------- visualisations
@@ -193,8 +223,15 @@ def show_grid_cells(context) -> dict:
         counts = np.where(cells >= 0, grid.cell_counts()[np.maximum(cells, 0)], tested) if cells.size else tested
         return cells, counts, tested, boxes[:, 0], boxes[:, 1], trace.steps, trace.tests
 
-    _, grid, (cells, counts, tested, lo, hi, steps, tests) = _visual_trace(scene, "grid", "grid_cells", compute)
-    for role in VISUAL_ROLES["grid_cells"]:
+    _, grid, (cells, counts, tested, lo, hi, steps, tests), k = _visual_trace(scene, "grid", "grid_cells", compute)
+    out = {"cells": cells, "counts": counts, "tested": tested, "steps": steps, "tests": tests}
+    if scene.raycomplex.heat_all:
+        out["all_counts"] = show_grid_heat_all(scene, grid)
+    else:
+        sb.replace_role(scene, "grid_heat_all")
+    if _drawn(scene, "grid_cells", k):
+        return out
+    for role in ("grid_cells", "grid_heat"):
         sb.replace_role(scene, role)
     verts, faces = geometry.box_mesh(lo, hi)
     wire = sb.new_object(scene, "RayComplex Grid Cells", sb.faces_mesh("RayComplex Grid Cells", verts, faces), "grid_cells")
@@ -213,8 +250,42 @@ def show_grid_cells(context) -> dict:
                                                     attribute_type="GEOMETRY"))
     wire["cells"] = len(cells)
     wire["steps"] = int(steps)
+    wire["visual_key"] = k
     heat_obj["counts"] = counts.tolist()[:10000]
-    return {"cells": cells, "counts": counts, "tested": tested, "steps": steps, "tests": tests}
+    return out
+
+
+def show_grid_heat_all(scene, grid) -> np.ndarray:
+    """The whole grid's heat: one point per cell at its centre, its colour and size the spheres the
+    cell lists (the grid's ``cell_counts``; the cells from its planes, x-major as the grid numbers them)."""
+    spec = current_spec(scene)
+
+    def compute():
+        counts = grid.cell_counts()
+        planes, cells = grid.planes, np.asarray(grid.cells, np.int64)
+        off = np.concatenate([[0], np.cumsum(cells + 1)])
+        mids = [(planes[off[a]:off[a + 1]][:-1] + planes[off[a]:off[a + 1]][1:]) / 2.0 for a in range(3)]
+        widths = [np.diff(planes[off[a]:off[a + 1]]).min() for a in range(3)]
+        i, j, k = np.unravel_index(np.arange(counts.size), tuple(cells))
+        centres = np.stack([mids[0][i], mids[1][j], mids[2][k]], axis=1)
+        top = max(int(counts.max(initial=0)), 1)
+        size = min(widths) * (0.08 + 0.3 * np.sqrt(counts / top))
+        return centres, size, counts
+
+    k = key({"visual": "grid_heat_all", "scene": spec, "options": grid.options})
+    centres, size, counts = CACHE.get("visual", k, compute, "visual:grid_heat_all")
+    if _drawn(scene, "grid_heat_all", k):  # the whole grid does not change with the ray
+        return counts
+    sb.replace_role(scene, "grid_heat_all")
+    mesh = sb.points_mesh("RayComplex Grid Heat (all cells)", centres,
+                          {"radius": size, "rc_color": geometry.heat(counts), "spheres_per_cell": counts.astype(np.int32)})
+    obj = sb.new_object(scene, "RayComplex Grid Heat (all cells)", mesh, "grid_heat_all")
+    mat = sb.emission_material("RayComplex Heat Points", (1, 1, 1), attribute="rc_color", attribute_type="INSTANCER")
+    sb.add_instancer(obj, mat, subdivisions=1)
+    obj["cells"] = int(counts.size)
+    obj["max_per_cell"] = int(counts.max(initial=0))
+    obj["visual_key"] = k
+    return counts
 
 
 def show_test_order(context) -> dict:
@@ -229,10 +300,14 @@ def show_test_order(context) -> dict:
         passes = np.isfinite(np.array([x[0] for x in trace.hit_t], float))
         return tested, passes, trace.index, trace.tests
 
-    sc, _, (tested, passes, hit, tests) = _visual_trace(scene, "provocative", "test_order", compute)
-    sb.replace_role(scene, "test_order")
+    sc, _, (tested, passes, hit, tests), k = _visual_trace(scene, "provocative", "test_order", compute)
     rank = np.flatnonzero(tested == hit)
     hit_rank = int(rank[0]) if rank.size else -1
+    eq18 = _eq18(sc)
+    out = {"tested": tested, "passes": passes, "hit_rank": hit_rank, "tests": tests, "eq18": eq18}
+    if _drawn(scene, "test_order", k):
+        return out
+    sb.replace_role(scene, "test_order")
     order = np.arange(tested.size)
     colours = geometry.order_colours(order, passes, hit_rank)
     mesh = sb.points_mesh("RayComplex Test Order", sc.centres[tested],
@@ -244,6 +319,7 @@ def show_test_order(context) -> dict:
     sb.add_instancer(obj, mat, reveal=True)
     obj["tests"] = int(tested.size)
     obj["hit_rank"] = hit_rank
+    obj["visual_key"] = k
     # the order also goes on the spheres object (-1: not tested)
     spheres = sb.spheres_of_scene(scene)
     if spheres is not None and len(spheres.data.vertices) == sc.n:
@@ -252,7 +328,21 @@ def show_test_order(context) -> dict:
         sb.set_attribute(spheres.data, "test_order", full)
     scene.frame_start, scene.frame_end = 0, max(int(tested.size) - 1, 0)
     scene.frame_current = scene.frame_end
-    return {"tested": tested, "passes": passes, "hit_rank": hit_rank, "tests": tests}
+    sb.counter_objects(scene, int(tested.size), "Provocative order: N_I so far",
+                       f"of {int(tested.size)} for this ray" + (f";  eq. 18: E[N_I] = {eq18:.1f}" if eq18 else ""))
+    if scene.camera is not None:
+        sb.attach_labels(scene, scene.camera)
+    return out
+
+
+def _eq18(sc):
+    """Eq. 18's exact E[N_I] (eye in free space) for a Poisson scene of one radius, else None."""
+    from ..core.theory import provocative_expected_tests
+
+    radii = sc.model.get("radii") or ()
+    if sc.model.get("kind") != "poisson" or len(radii) != 1:
+        return None
+    return float(provocative_expected_tests(sc.rho, float(radii[0])))
 
 
 def show_voronoi_regions(context) -> dict:
@@ -276,13 +366,16 @@ def show_voronoi_regions(context) -> dict:
         tris = np.concatenate(tris) if tris else np.zeros((0, 3), np.int64)
         return cells, verts, tris, trace.steps, trace.tests
 
-    _, _, (cells, verts, tris, steps, tests) = _visual_trace(scene, "voronoi", "voronoi", compute)
+    _, _, (cells, verts, tris, steps, tests), k = _visual_trace(scene, "voronoi", "voronoi", compute)
+    if _drawn(scene, "voronoi_cells", k):
+        return {"cells": cells, "steps": steps, "tests": tests}
     sb.replace_role(scene, "voronoi_cells")
     mesh = sb.faces_mesh("RayComplex Voronoi Cells", verts, tris)
     obj = sb.new_object(scene, "RayComplex Voronoi Cells", mesh, "voronoi_cells")
     mesh.materials.append(sb.emission_material("RayComplex Voronoi", geometry.COLOURS["voronoi"], alpha=0.3))
     obj["cells"] = len(cells)
     obj["steps"] = int(steps)
+    obj["visual_key"] = k
     return {"cells": cells, "steps": steps, "tests": tests}
 
 
@@ -376,17 +469,22 @@ def exact_stage(context, rays: int, seed: int = 0) -> dict:
 
 
 # --------------------------------------------------------------------------- measurements
-def measure(context, rays: int, seed: int = 0, label: str = "", names=None, origins: str | None = None) -> list[dict]:
+def measure(context, rays: int, seed: int = 0, label: str = "", names=None, origins: str | None = None,
+            target_ci: float | None = None) -> list[dict]:
     """Each algorithm (``names``, default the selected ones) on the current scene with ``rays`` rays
     of ``origins`` (default: each algorithm's own model), one results row each: the record of
-    ``scripts/sweep.py -- measure`` (:func:`.engine.measure`, structures from the cache); a
-    ``label`` is put in the rows' records too."""
+    ``scripts/sweep.py -- measure`` (:func:`.engine.measure`, structures from the cache), labelled
+    with its scene, options and origins (or ``label``); with ``target_ci``, at most ``rays`` rays,
+    stopping at that relative half-width.  The settings' ``last_measure`` says the rays and seconds."""
     scene = context.scene
     s = scene.raycomplex
     spec = current_spec(scene)
-    recs = engine.measure(spec, s, rays, seed, names, origins, rebuild_user(scene, spec))
+    recs = engine.measure(spec, s, rays, seed, names, origins, rebuild_user(scene, spec), target_ci or None)
     for rec in recs:
-        add_row(s, dict(rec, label=label) if label else rec, label or spec.get("kind", ""))
+        add_row(s, dict(rec, label=label) if label else rec, label or rec.get("label", ""))
+    s.last_measure = "; ".join(f"{r['algorithm']}: {r['rays']} rays, {r['wall_s']:.2f} s"
+                               + (f" (half-width {r['N_I_ci95'] / r['N_I_mean']:.3f})" if r["N_I_mean"] else "")
+                               for r in recs)
     return recs
 
 
@@ -403,6 +501,9 @@ def add_row(settings, rec: dict, label: str = "") -> None:
     row.steps = float(rec.get("steps_mean", 0.0) or 0.0)
     row.hit_rate = float(rec.get("hit_rate", float("nan")))
     row.ms = 1000.0 * float(rec.get("query_s", 0.0) or 0.0)
+    theory = rec.get("theory_N_I")
+    row.theory = float("nan") if theory is None else float(theory)
+    row.target = float(rec.get("target_ci") or 0.0)
     row.extra = json.dumps(rec, default=_plain, sort_keys=True)
 
 

@@ -17,7 +17,7 @@ from ..core import ALGORITHMS, make_rays, random_rays
 from ..core.measure import loop
 from ..core.measure.loop import check_count, eye_options
 from ..core.model.spec import SceneSpec, make_scene
-from .cache import CACHE, key
+from .cache import CACHE, key, structure_key as cache_structure_key
 
 
 def _numbers(text: str, name: str) -> list[float]:
@@ -74,17 +74,33 @@ def scene_from_spec(spec: dict, rebuild=None):
 
 
 # --------------------------------------------------------------------------- algorithms
-# Algorithms declaring BATCH_ONLY answer bundles of coherent rays; one ray at a time takes them
-# 0.05 to 0.4 s: shot when listed.
+# Algorithms declaring BATCH_ONLY (ray coherence, ray classification) answer bundles of coherent rays
+# best; in a shot they take part when the settings' ``coherent`` is on: ray classification for any
+# ray (its lists are built lazily per origin cell, so a shot after the first costs milliseconds), ray
+# coherence for rays from the camera (its eye: the eye cube is built once per eye position, on the
+# first shot from it; a ray from anywhere else has no origin object, see the module's docstring), and
+# only up to COHERENCE_SHOT_MAX_N spheres: its build takes about 4 s at 10^5 spheres and each camera
+# move is a new eye, which would freeze a live session; name it in ``algorithms`` to shoot it anyway.
+COHERENCE_SHOT_MAX_N = 20_000
 SHOT_CHUNK = 1 << 17  # naive's spheres per chunk for a single ray (one dense pass up to 131072 spheres)
 
 
-def algorithm_names(settings) -> list[str]:
+NOTIFY = None  # the Blender layer's status-bar reporter (text -> None), for structures built on a first shot
+
+
+def algorithm_names(settings, shot: bool = False, n: int = 0) -> list[str]:
     """The algorithms to run: the settings' comma-separated list, or every registered one except
-    the bundle algorithms (``BATCH_ONLY`` declared; name them in the list to include them)."""
+    the bundle algorithms (``BATCH_ONLY`` declared; name them in the list to include them); a shot
+    (``shot``) includes them when the settings' ``coherent`` is on (ray coherence for camera rays only,
+    in scenes of at most :data:`COHERENCE_SHOT_MAX_N` spheres ``n``)."""
     text = settings.algorithms.strip()
     if not text:
-        return [a for a in sorted(ALGORITHMS) if not ALGORITHMS[a].BATCH_ONLY]
+        names = [a for a in sorted(ALGORITHMS) if not ALGORITHMS[a].BATCH_ONLY]
+        if shot and getattr(settings, "coherent", False):
+            names += [a for a in sorted(ALGORITHMS) if ALGORITHMS[a].BATCH_ONLY
+                      and (not ALGORITHMS[a].NEEDS_EYE or (getattr(settings, "ray_source", "") == "CAMERA"
+                                                           and n <= COHERENCE_SHOT_MAX_N))]
+        return names
     names = [x.strip() for x in text.split(",") if x.strip()]
     unknown = [x for x in names if x not in ALGORITHMS]
     if unknown:
@@ -109,38 +125,107 @@ def algorithm_options(settings, name: str, eye=None) -> dict:
 
 
 def structure(spec: dict, name: str, options: dict, rebuild=None):
-    """The built algorithm (cached by scene spec, algorithm and options)."""
+    """The built algorithm (cached by scene spec, algorithm and options); a build that takes a while
+    (a bundle algorithm's) is announced through :data:`NOTIFY` first."""
     scene = scene_from_spec(spec, rebuild)
+    if NOTIFY is not None and ALGORITHMS[name].BATCH_ONLY and not CACHE.contains(
+            "structure", cache_structure_key(key(spec), name, options)):
+        NOTIFY(f"building the {name} structure for {scene.n} spheres (once) ...")
     return CACHE.structure(key(spec), name, scene, options)[0]
 
 
 # --------------------------------------------------------------------------- measurements
 def measure_steps(spec: dict, settings, rays: int, seed: int = 0, names=None, origins: str | None = None,
-                  rebuild=None):
+                  rebuild=None, target_ci: float | None = None):
     """Each algorithm (``names``, default the settings' selection) on the spec's scene with ``rays``
     rays of ``origins`` (each algorithm's default when None), the structure from the cache: a
     generator yielding (algorithm, :class:`..core.measure.loop.Step`) per sub-batch, returning the
-    records of ``scripts/sweep.py -- measure`` (same numbers)."""
+    records of ``scripts/sweep.py -- measure`` (same numbers).  With ``target_ci`` (a relative
+    half-width in (0, 1)), at most ``rays`` rays, stopping at the first check meeting it (the core's
+    rule; the record's ``rays`` are the rays it took).  Each record also gets ``wall_s`` (its
+    seconds, build excluded), ``label`` (:func:`row_label`) and ``theory_N_I`` (:func:`theory_value`)."""
     scene = scene_from_spec(spec, rebuild)
     check_count(rays)
+    loop.check_target(target_ci)
     out = []
     for name in (algorithm_names(settings) if names is None else names):
         model, eye, options = eye_options(name, scene, origins, None, algorithm_options(settings, name))
         acc = structure(spec, name, options, rebuild)
-        gen = loop.measure_steps(acc, scene, origins=model, seed=seed, count=rays, batch=max(rays, 1), eye=eye)
+        t0 = time.perf_counter()
+        gen = loop.measure_steps(acc, scene, origins=model, seed=seed, count=rays, batch=max(rays, 1), eye=eye,
+                                 target_ci=target_ci, max_count=rays)
         while True:
             try:
                 yield name, next(gen)
             except StopIteration as stop:
-                out.append(loop.record(acc, scene, model, seed, stop.value))
+                rec = loop.record(acc, scene, model, seed, stop.value)
+                if target_ci:
+                    rec["target_ci"] = target_ci
+                rec["wall_s"] = time.perf_counter() - t0
+                rec["label"] = row_label(spec, rec)
+                rec["theory_N_I"] = theory_value(spec, acc, rec)
+                out.append(rec)
                 break
     return out
 
 
 def measure(spec: dict, settings, rays: int, seed: int = 0, names=None, origins: str | None = None,
-            rebuild=None) -> list[dict]:
+            rebuild=None, target_ci: float | None = None) -> list[dict]:
     """:func:`measure_steps` run to its end: one record per algorithm."""
-    return loop.run(measure_steps(spec, settings, rays, seed, names, origins, rebuild))
+    return loop.run(measure_steps(spec, settings, rays, seed, names, origins, rebuild, target_ci))
+
+
+def scene_label(spec: dict) -> str:
+    """What a row's scene is, in a few words: "Poisson n=1000 c=10%", "packed n=1000", a collection."""
+    kind = spec.get("kind")
+    if kind == "poisson":
+        dens = f"c={spec['c']:g}%" if spec.get("c") is not None else f"rho={spec.get('rho'):g}"
+        radii = spec.get("radii") or (1.0,)
+        mix = "" if len(radii) == 1 and float(radii[0]) == 1.0 else " r=" + "/".join(f"{float(r):g}" for r in radii)
+        return f"Poisson n={spec['n']} {dens}{mix}"
+    if kind == "worst":
+        return f"{spec.get('case')} n={spec['n']}"
+    return f"{spec.get('collection') or kind} n={spec.get('n', '?')}"
+
+
+def row_label(spec: dict, rec: dict) -> str:
+    """A row's label: the scene, the options that change N_I (the grid's cell test, mailbox and
+    resolution) and the ray origins: e.g. "Poisson n=1000 c=10% · weak, no mailbox · 1000 volume rays"."""
+    parts = [scene_label(spec)]
+    opts = rec.get("options") or {}
+    if rec.get("algorithm") == "grid":
+        g = [str(opts.get("cell_test", "exact")), "mailbox" if opts.get("mailbox", True) else "no mailbox"]
+        if opts.get("resolution", "pow2") != "pow2":
+            g.append(str(opts.get("resolution")))
+        parts.append(", ".join(g))
+    if rec.get("origins"):
+        parts.append(f"{rec.get('rays', '')} {rec['origins']} rays".strip())
+    return " · ".join(parts)
+
+
+def theory_value(spec: dict, acc, rec: dict) -> float:
+    """The Poisson model's E[N_I] for a record, from :mod:`..core.theory`, where one is derived:
+    the provocative algorithm from an eye (eq. 18's exact value), the grid (its cell width, test and
+    mailbox; volume or outside origins) and the Voronoi method (volume origins, approximate); NaN
+    otherwise (worst cases, radius mixes, other algorithms or origins)."""
+    from ..core import theory
+
+    radii = spec.get("radii") or (1.0,)
+    if spec.get("kind") != "poisson" or len(radii) != 1:
+        return float("nan")
+    rho, r, origins = float(rec["rho"]), float(radii[0]), rec.get("origins")
+    try:
+        if acc.name == "provocative" and origins == "eye":
+            return float(theory.provocative_expected_tests(rho, r))
+        if acc.name == "grid" and origins in ("volume", "outside"):
+            a = float(np.prod(acc.width)) ** (1.0 / 3.0)  # cubic cells in a cubic scene: the cell width
+            o = acc.options
+            return float(theory.grid_expected_tests(rho, r, a, o["cell_test"], bool(o["mailbox"]), origins)["N_I"])
+        if acc.name == "voronoi" and origins == "volume":
+            return float(theory.voronoi_expected_tests(rho, r, origins)["N_I"])
+    except ValueError:  # outside the formula's range (e.g. cells narrower than a sphere)
+        return float("nan")
+    return float("nan")
 
 
 # --------------------------------------------------------------------------- rays and shots
@@ -157,7 +242,8 @@ def shoot(spec: dict, settings, origin, direction, origin_sphere: int = -1, rebu
     rays = make_rays(np.asarray(origin, float)[None], np.asarray(direction, float)[None], [origin_sphere])
     o, d = rays.origins[0].tolist(), rays.directions[0].tolist()
     out = []
-    for name in algorithm_names(settings):
+    n = scene_from_spec(spec, rebuild).n
+    for name in algorithm_names(settings, shot=True, n=n):
         options = algorithm_options(settings, name, eye=o)
         if name == "naive":  # one ray: the whole scene in one chunk (how, never what, it answers)
             options["chunk"] = SHOT_CHUNK
