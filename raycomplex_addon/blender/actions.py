@@ -297,7 +297,7 @@ def show_test_order(context) -> dict:
 
     def compute(prov, trace):
         tested = np.asarray(trace.regions, np.int64)
-        passes = np.isfinite(np.array([x[0] for x in trace.hit_t], float))
+        passes = np.isfinite(np.asarray(trace.hit_t, float).reshape(len(tested)))
         return tested, passes, trace.index, trace.tests
 
     sc, _, (tested, passes, hit, tests), k = _visual_trace(scene, "provocative", "test_order", compute)

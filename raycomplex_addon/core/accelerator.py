@@ -258,7 +258,8 @@ class Trace:
     ``regions[k]`` is the k-th region visited and ``tested[k]`` the spheres tested there, counted as
     N_I; ``boxes`` (k, 2, 3) the regions' [lo, hi] corners in world coordinates where regions are
     boxes (grid, octree), else None; ``hit_t`` where reported (provocative), parallel to ``tested``,
-    the hit distance of each tested sphere (inf: missed).  Invariants, tested per algorithm: ``tests``
+    the hit distance of each tested sphere (inf: missed).  ``"order"`` reports them as arrays (regions
+    (K,), tested and hit_t (K, 1)), since a miss tests every sphere.  Invariants, tested per algorithm: ``tests``
     and ``steps`` equal the ray's :class:`Hits` counters, and ``index``/``t`` its answer."""
 
     kind: str
@@ -273,6 +274,8 @@ class Trace:
     @property
     def tests(self) -> int:
         """N_I: the spheres tested over all regions."""
+        if isinstance(self.tested, np.ndarray):
+            return int(self.tested.size)
         return int(sum(len(x) for x in self.tested))
 
 

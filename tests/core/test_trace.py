@@ -53,8 +53,8 @@ def check_provocative(acc, raw):
     trs, _ = traces(acc, raw)
     sc = acc.scene
     for k, tr in enumerate(trs):
-        assert tr.kind == "order" and tr.regions == acc.order[:tr.tests].tolist()
-        assert tr.tested == [[j] for j in tr.regions]
+        assert tr.kind == "order" and np.array_equal(tr.regions, acc.order[:tr.tests])
+        assert np.array_equal(tr.tested, np.asarray(tr.regions)[:, None])
         dist = np.linalg.norm(sc.centres[tr.regions] - acc.eye, axis=1)
         assert np.all(np.diff(dist) >= 0)  # the test order: by centre distance from the eye
         # the hit distances are the kernel's for each tested sphere (inf where the filter said miss)
@@ -88,7 +88,7 @@ def test_provocative_hard_cases():
                       make_rays(np.broadcast_to((0.5, 0.0, 0.0), dirs.shape), dirs))
     empty = user_scene(np.zeros((0, 3)), np.zeros(0))
     tr = build("provocative", empty, eye=(0, 0, 0)).trace([0, 0, 0], [1, 0, 0])
-    assert (tr.tests, tr.regions, tr.index) == (0, [], -1)
+    assert (tr.tests, len(tr.regions), tr.index) == (0, 0, -1)
     with pytest.raises(ValueError, match="from its eye"):
         build("provocative", lat, eye=(1.5, 1.5, 1.5)).trace([0, 0, 0], [1, 0, 0])
 

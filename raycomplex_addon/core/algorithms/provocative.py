@@ -137,6 +137,6 @@ class Provocative(Accelerator):
         for k, t in calls:  # every position < K was in a chunk the ray took part in (rule above)
             first = k < K
             dist[k[first]] = t[first]
-        spheres = self.order[:K].tolist()
-        return Trace("order", spheres, [[j] for j in spheres], int(h.index[0]), float(h.t[0]), int(h.steps[0]),
-                     hit_t=[[float(x)] for x in dist])
+        spheres = self.order[:K].astype(np.int64)  # arrays, not lists: a miss at n = 10^5 tests every sphere
+        return Trace("order", spheres, spheres[:, None], int(h.index[0]), float(h.t[0]), int(h.steps[0]),
+                     hit_t=dist[:, None])
