@@ -19,22 +19,18 @@ float32 kernel sees inputs rounded by up to eps32 |x|).
 """
 from __future__ import annotations
 
-import itertools
-import math
 import threading
 
 import numpy as np
 
-from .._optional import scipy_spatial
 from ..accelerator import Accelerator, Hits, Option, Trace, parse_bytes, positive_float, positive_int, register
-from ..geometry.direction_cube import all_cells, cell_cones, cell_of
+from ..geometry.direction_cube import all_cells, cell_cones, cell_of, rect_cones
 from .grid import PAD, index_dtype, pow2_cells, stable_argsort
 from ..geometry import frame
 from ..geometry.kernel import pair_hits
 from ..model.rays import Rays
 from ..geometry.slab import clip
 
-FACE_REACH = math.acos(1.0 / math.sqrt(3.0))  # [rad] largest angle from a face's axis to its directions
 CHUNK_PAIRS = 1 << 19  # (ray, entry) pairs per query chunk
 MIN_HORIZON, MAX_HORIZON = 0.1, 64.0  # [origin-cell widths] see the ``horizon`` option
 MAX_M = 64  # 6 M^2 = 24576 direction cells per origin cell at most
@@ -42,7 +38,6 @@ LB_STEPS = 65000  # lb quantum q = H / LB_STEPS
 KEY_MAX = 0xFFFF  # sort keys 0 .. KEY_MAX: one 16-bit radix pass
 BUDGET_PER_SPHERE, MIN_BUDGET = 4096, 64 << 20  # [bytes] the default list budget (Table 5: ~2.4 KB per sphere)
 BUILD_GROUP = 256  # origin cells built per vectorised pass (bounds the build's temporaries)
-PREFILTER = False  # numba: the pre-filter only skips pairs the exact test misses (tests/core/test_backends.py)
 EVICT_TO = 0.75  # an eviction frees the least recently used cells down to this share of the budget
 
 
@@ -62,6 +57,59 @@ def _box_lb(cx, cy, cz, r, lo, hi, tol, q):
     d2 += g * g
     key = np.minimum(np.floor(np.maximum(np.sqrt(d2) - r, 0.0) / q), KEY_MAX)
     return key, key * q - tol
+
+
+def _bounding_ball(blo, bhi):
+    """Centre m (k, 3) and radius rb (k,) of the balls around boxes [blo, bhi], rb padded by 1e-12
+    relative; the sum of squares in a fixed order (the compiled build's)."""
+    e = bhi - blo
+    rb = np.sqrt((e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]) + e[:, 2] * e[:, 2]) / 2 * (1 + 1e-12)
+    return (blo + bhi) / 2, rb
+
+
+def beam_passes(axis, cos_d, sin_d, wx, wy, wz, dist, sa, ca):
+    """The beam test (the ray coherence theorem's cone, section 4): may a ray leaving the ball
+    (m, rb) with direction in the cone (unit ``axis`` (k, 3), half-angle delta given by cos_d, sin_d)
+    hit the ball (m + w, r)?  sa = sin alpha = (r + rb) / |w| (< 1: the balls are apart), ca = cos
+    alpha, dist = |w|: kept iff angle(axis, w) <= alpha + delta, compared as cosines with
+    cos(alpha + delta) = ca cos_d - sa sin_d (alpha < pi / 2 and delta < pi / 2) and a margin 1e-9.
+    Correctly rounded operations only, in a fixed order (the compiled build's)."""
+    cosb = (axis[..., 0] * wx + axis[..., 1] * wy) + axis[..., 2] * wz
+    thr = ca * cos_d - sa * sin_d
+    return cosb >= dist * (thr - 1e-9)
+
+
+def beam_deep(axis, cos_d, sin_d, wx, wy, wz, dist, sa, ca):
+    """Whether the cap (axis w, half-angle alpha; as :func:`beam_passes`) holds the whole cone (axis,
+    delta): alpha >= delta and angle(axis, w) <= alpha - delta, cos(alpha - delta) = ca cos_d + sa
+    sin_d, with the margin 1e-9 on the strict side.  Then the direction cell is on the list without
+    asking its quarters (every direction of it meets the sphere's ball)."""
+    cosb = (axis[..., 0] * wx + axis[..., 1] * wy) + axis[..., 2] * wz
+    return (sa >= sin_d) & (cosb >= dist * ((ca * cos_d + sa * sin_d) + 1e-9))
+
+
+def _direction_tables(M: int):
+    """The beam test's cone tables, made once with NumPy's trigonometry and then only read: per direction
+    cell its bounding cone, the cones of its 2 x 2 quarters and of the 2 x 2 sub-rectangles of each
+    quarter (the cell's 4 x 4 grid): axes (D, 3), (D, 4, 3), (D, 4, 4, 3) and the cos and sin of each
+    half-angle plus 1e-9 ((D,), (D, 4), (D, 4, 4)).  The cones of a level cover the cell."""
+    face, iu, iv = all_cells(M)
+    axis, delta = cell_cones(face, iu, iv, M)
+    D, h = axis.shape[0], 2.0 / M
+    q_axis, q_delta = np.empty((D, 4, 3)), np.empty((D, 4))
+    s_axis, s_delta = np.empty((D, 4, 4, 3)), np.empty((D, 4, 4))
+    for qa in range(2):
+        for qb in range(2):
+            u0, v0 = -1.0 + h * iu + qa * (h / 2), -1.0 + h * iv + qb * (h / 2)
+            q_axis[:, 2 * qa + qb], q_delta[:, 2 * qa + qb] = rect_cones(face, u0, v0, u0 + h / 2, v0 + h / 2)
+            for sa in range(2):
+                for sb in range(2):
+                    u1, v1 = u0 + sa * (h / 4), v0 + sb * (h / 4)
+                    s_axis[:, 2 * qa + qb, 2 * sa + sb], s_delta[:, 2 * qa + qb, 2 * sa + sb] = rect_cones(
+                        face, u1, v1, u1 + h / 4, v1 + h / 4)
+    return tuple(np.ascontiguousarray(x) for x in (axis, np.cos(delta + 1e-9), np.sin(delta + 1e-9),
+                                                    q_axis, np.cos(q_delta + 1e-9), np.sin(q_delta + 1e-9),
+                                                    s_axis, np.cos(s_delta + 1e-9), np.sin(s_delta + 1e-9)))
 
 
 @register
@@ -90,8 +138,9 @@ class RayClassification(Accelerator):
 
     @classmethod
     def estimate_memory_bytes(cls, scene, opt) -> int:
-        """The KD tree (about 40 bytes per sphere), the centres (24 n), the row of every origin cell
-        (4 each; about n cells, the paper's resolution) and, for the hypercubes built on demand, the
+        """The sphere buckets and the centres' copies (28 bytes per sphere, counted as 64), per origin
+        cell its row, stamp, flag and bucket start (21 bytes each, counted as 12 per sphere: about n / 2
+        cells or fewer, the paper's resolution) and, for the hypercubes built on demand, the
         offsets of D = 6 M^2 lists per origin cell, counted for about n / 2 built cells (a volume
         ray batch meets most cells; the lists then hold about a sphere each)."""
         n = scene.n
@@ -100,9 +149,6 @@ class RayClassification(Accelerator):
         built = cells / 2.0 + 1.0
         lists = built * D * (8 + 2 * min(n, (float(opt["horizon"]) + 2) ** 3))
         return int(64 * n + 12 * cells + min(lists, cls.list_budget(scene, opt)))
-
-    def _load_libraries(self) -> None:
-        scipy_spatial("ray classification")
 
     def _build(self) -> None:
         M, h = self.options["M"], self.options["horizon"]
@@ -132,17 +178,20 @@ class RayClassification(Accelerator):
         self.q = self.H / LB_STEPS  # lb quantum: lists are sorted by lb rounded down to a multiple of q
         self.cx, self.cy, self.cz = (np.ascontiguousarray(c_local[:, k]) for k in range(3))
         self.rmax = float(sc.radii.max()) if sc.n else 0.0
-        self.dir_axis, self.dir_delta = cell_cones(*all_cells(self.M), self.M)
-        self.dir_cos, self.dir_sin = np.cos(self.dir_delta + 1e-9), np.sin(self.dir_delta + 1e-9)
+        self.cones = _direction_tables(self.M)  # the beam test's cone tables (cell, quarters, sixteenths)
         self._lock = threading.Lock()
-        self._tree = None
-        if sc.n:
-            cKDTree = scipy_spatial("ray classification").cKDTree
-            self._tree = cKDTree(c_local)
+        # the candidates' search reach beyond a cell's padded box: lb <= H needs box distance - r
+        # < H + tol + q (the key's floor), so a centre within H + r_max + tol + 2 q, padded
+        self.reach = (self.H + self.rmax + self.tol + 2 * self.q) * (1 + 1e-9) + self.tol
+        # the spheres bucketed by the origin cell holding their centre (in index order per cell):
+        # ``border`` the sphere ids, ``bstart`` (cells + 1) each cell's first
+        ncells = int(np.prod(self.cells))
+        bucket = self._cell_of_points(c_local) if sc.n else np.zeros(0, np.int64)
+        self.border = np.argsort(bucket, kind="stable").astype(np.int32)
+        self.bstart = np.r_[0, np.cumsum(np.bincount(bucket, minlength=ncells))].astype(np.int64)
         # built origin cells: ``row`` per origin cell (-1: not built), per built cell the D + 1 list
         # offsets of its hypercubes into ``pool`` (the lists, sorted by (lb, index)); one tuple, swapped
         # whole, so a reader's snapshot is consistent; ``stamp`` the last use of each cell (the LRU order)
-        ncells = int(np.prod(self.cells))
         self._lists = (np.full(ncells, -1, np.int32), np.zeros((0, self.D + 1), np.int64),
                        np.zeros(0, index_dtype(max(sc.n - 1, 0)) if sc.n < 2**16 else np.int32), np.zeros(0, np.uint16))
         self.stamp = np.zeros(ncells, np.int64)
@@ -182,118 +231,119 @@ class RayClassification(Accelerator):
         ijk = np.clip(ijk, 0, self.cells - 1)
         return (ijk[:, 0] * self.cells[1] + ijk[:, 1]) * self.cells[2] + ijk[:, 2]
 
-    def _cap_cells(self, w, dist, reach):
-        """(pair, direction cell) candidates: the direction cells that may hold a direction of the cap
-        {angle(d, w) <= alpha}, alpha = arcsin(reach / dist) (everything if dist <= reach).
+    def _candidate_range(self, blo, bhi):
+        """Per axis the first and last bucket (origin cell) whose centres may lie within the search
+        reach R of boxes [blo, bhi] (k, 3): the bucket formula of :meth:`_cell_of_points` applied to
+        blo - R and bhi + R, so (the formula being monotone) every centre within R is in range."""
+        first = np.clip(np.floor((blo - self.reach - self.lo) / self.width).astype(np.int64), 0, self.cells - 1)
+        last = np.clip(np.floor((bhi + self.reach - self.lo) / self.width).astype(np.int64), 0, self.cells - 1)
+        return first, last
 
-        ``w`` (k, 3) is the vector from the origin cell's centre to each sphere's centre, ``dist`` its length
-        and ``reach`` = r_j + rb [unit].  Per face of the direction cube the cap's (u, v) ranges are the
-        longitude extents arcsin(sin alpha / sin theta) about the two other axes (the whole face range when
-        the cap holds a pole).  Returns two int64 arrays (pair index, direction cell); the list is
-        conservative: every direction cell meeting the cap is in it (the beam test refines it)."""
-        M, k = self.M, w.shape[0]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            sa = np.where(dist > reach, reach / np.where(dist > 0, dist, 1.0), 1.0)
-            wu = np.where(dist[:, None] > 0, w / np.where(dist > 0, dist, 1.0)[:, None], 0.0)
-        alpha = np.arcsin(np.minimum(sa, 1.0)) + 1e-9
-        every = (dist <= reach) | (alpha >= 0.5 * np.pi)
-        pairs, cells = [], []
-        if every.any():
-            e = np.flatnonzero(every)
-            pairs.append(np.repeat(e, self.D))
-            cells.append(np.tile(np.arange(self.D), e.size))
-        rest = np.flatnonzero(~every)
-        wu, alpha = wu[rest], alpha[rest]
-        sin_a, cos_reach = np.sin(alpha), np.cos(np.minimum(alpha + FACE_REACH + 1e-9, np.pi))
-        q = np.pi / 4
-        for face in range(6):
-            ax, s = face % 3, (-1.0 if face >= 3 else 1.0)
-            a1, a2 = [i for i in range(3) if i != ax]
-            sel = np.flatnonzero(s * wu[:, ax] >= cos_reach)  # the cap reaches the face's pyramid
-            w_f, sin_f, cos_f = wu[sel], sin_a[sel], np.cos(alpha[sel])
-            ranges = []
-            for other, third in ((a1, a2), (a2, a1)):  # u = d_a1 / |d_k|: longitude about a2; v: about a1
-                rho = np.hypot(w_f[:, ax], w_f[:, other])
-                phi = np.arctan2(w_f[:, other], s * w_f[:, ax])
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    beta = np.arcsin(np.minimum(sin_f / np.where(rho > 0, rho, 1.0), 1.0)) + 1e-9
-                full = (sin_f >= rho) | (np.abs(w_f[:, third]) >= cos_f)  # the cap holds a pole
-                lo_c = np.full(sel.size, np.inf)
-                hi_c = np.full(sel.size, -np.inf)
-                for shift in (0.0, 2 * np.pi, -2 * np.pi):
-                    lo_s = np.maximum(phi - beta + shift, -q)
-                    hi_s = np.minimum(phi + beta + shift, q)
-                    ok = lo_s <= hi_s
-                    lo_c = np.where(ok, np.minimum(lo_c, lo_s), lo_c)
-                    hi_c = np.where(ok, np.maximum(hi_c, hi_s), hi_c)
-                lo_c = np.where(full, -q, lo_c)
-                hi_c = np.where(full, q, hi_c)
-                ranges.append((lo_c, hi_c))
-            hit = (ranges[0][0] <= ranges[0][1]) & (ranges[1][0] <= ranges[1][1])
-            if not hit.any():
-                continue
-            sel = sel[hit]
-            cols = []
-            for lo_c, hi_c in ranges:
-                lo_u = np.tan(lo_c[hit]) - 1e-9
-                hi_u = np.tan(hi_c[hit]) + 1e-9
-                cols.append(np.clip(np.floor((lo_u + 1.0) * (M / 2.0)), 0, M - 1).astype(np.int64))
-                cols.append(np.clip(np.floor((hi_u + 1.0) * (M / 2.0)), 0, M - 1).astype(np.int64))
-            u0, u1, v0, v1 = cols
-            nu, nv = u1 - u0 + 1, v1 - v0 + 1
-            cnt = nu * nv
-            pr = np.repeat(sel, cnt)
-            local = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-            nvr = np.repeat(nv, cnt)
-            iu = np.repeat(u0, cnt) + local // nvr
-            iv = np.repeat(v0, cnt) + local % nvr
-            pairs.append(rest[pr])
-            cells.append((face * M + iu) * M + iv)
-        if not pairs:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        return np.concatenate(pairs), np.concatenate(cells)
+    def _candidates(self, blo, bhi):
+        """(box, sphere) pairs: every sphere whose centre's bucket lies in the boxes' candidate range
+        (:meth:`_candidate_range`), per box in bucket order; a superset of the spheres with lb <= H."""
+        first, last = self._candidate_range(blo, bhi)
+        span = last - first + 1
+        cnt = span.prod(axis=1)
+        box = np.repeat(np.arange(blo.shape[0]), cnt)
+        local = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        sy, sz = span[box, 1], span[box, 2]
+        bi = first[box, 0] + local // (sy * sz)
+        bj = first[box, 1] + (local // sz) % sy
+        bk = first[box, 2] + local % sz
+        bucket = (bi * self.cells[1] + bj) * self.cells[2] + bk
+        start = self.bstart[bucket]
+        size = self.bstart[bucket + 1] - start
+        pair_box = np.repeat(box, size)
+        at = np.repeat(start - (np.cumsum(size) - size), size) + np.arange(int(size.sum()))
+        return pair_box, self.border[at].astype(np.int64)
 
     # -- lazy construction -----------------------------------------------------------------------
     def _build_cells(self, oc: np.ndarray):
         """The hypercube lists of origin cells ``oc`` (unique, none built), all their 6 M^2 direction
         cells at once, in one vectorised pass: (offsets (k, D + 1) into entries, entries, their lb keys).
 
-        One KD-tree ball query per origin cell (radius H + rb + r_max) gives the nearby spheres; those with
-        lb <= H get their direction cells from :meth:`_cap_cells` and the beam test (the cell's bounding cone
-        meets the cap: angle(a, w) <= alpha + delta, margin 1e-9).  Lists are sorted by (lb key, index), the
-        lb key quantised to ``q`` = H / LB_STEPS (:meth:`_store` appends them)."""
+        The candidates (:meth:`_candidates`) with lb <= H (:func:`_box_lb`) enter a direction cell's
+        list when the beam test passes (:func:`beam_passes`: the cap of directions from the cell's
+        bounding ball meets the direction cell's bounding cone, and either holds it whole
+        (:func:`beam_deep`) or meets a quarter's cone and a sixteenth's in that quarter).  Lists
+        are sorted by (lb key, index), the key quantised to ``q`` = H / LB_STEPS (:meth:`_store`
+        appends them).  Only + - * / sqrt, floor and comparisons on the precomputed cone tables: the
+        compiled build (core/jit/ray_classification.py) makes the same lists bit for bit."""
         sc, D = self.scene, self.D
         blo, bhi = self._cell_boxes(oc)
-        m = (blo + bhi) / 2
-        rb = np.linalg.norm(bhi - blo, axis=1) / 2 * (1 + 1e-12)
-        found = self._tree.query_ball_point(m, self.H + rb + self.rmax + 2 * self.tol, workers=2)
-        counts = np.fromiter(map(len, found), np.int64, count=len(found))
-        k = np.repeat(np.arange(oc.size), counts)
-        sph = np.fromiter(itertools.chain.from_iterable(found), np.int64, count=int(counts.sum()))
+        m, rb = _bounding_ball(blo, bhi)
+        k, sph = self._candidates(blo, bhi)
         key, _ = _box_lb(self.cx[sph], self.cy[sph], self.cz[sph], sc.radii[sph], blo[k], bhi[k], self.tol, self.q)
         near = key * self.q - self.tol <= self.H  # lb <= H
         k, sph, key = k[near], sph[near], key[near].astype(np.int64)
-        w = np.stack([self.cx[sph], self.cy[sph], self.cz[sph]], axis=1) - m[k]  # local
-        dist = np.sqrt(np.einsum("ij,ij->i", w, w))
+        wx, wy, wz = self.cx[sph] - m[k, 0], self.cy[sph] - m[k, 1], self.cz[sph] - m[k, 2]  # local
+        dist = np.sqrt((wx * wx + wy * wy) + wz * wz)
         reach = sc.radii[sph] + rb[k] + self.tol  # tol: the kernel's rounding may grow a sphere
-        pr, dc = self._cap_cells(w, dist, reach)
-        # the beam test: the direction cell's bounding cone (axis a, half-angle delta) meets the cap
-        # (axis w, half-angle alpha): angle(a, w) <= alpha + delta, with cos(alpha + delta) expanded
         with np.errstate(divide="ignore", invalid="ignore"):
-            sa = np.where(dist > reach, reach / np.where(dist > 0, dist, 1.0), 1.0)
+            sa = np.where(dist > reach, reach / np.where(dist > 0, dist, 1.0), 1.0)  # sin alpha
         ca = np.sqrt(np.maximum(1.0 - sa * sa, 0.0))
-        cosb = np.einsum("ij,ij->i", self.dir_axis[dc], w[pr])
-        thr = ca[pr] * self.dir_cos[dc] - sa[pr] * self.dir_sin[dc]  # cos(alpha + delta), alpha + delta < pi
-        beam = (dist[pr] <= reach[pr]) | (cosb >= dist[pr] * (thr - 1e-9))
-        pr, dc = pr[beam], dc[beam]
+        overlap = dist <= reach
+        cell_a, cell_c, cell_s, quad_a, quad_c, quad_s, sub_a, sub_c, sub_s = self.cones
+        prs, dcs = [], []
+        step = max(1, (1 << 20) // D)  # (pair, direction cell) combinations per pass
+        for p0 in range(0, sph.size, step):
+            pr = np.repeat(np.arange(p0, min(p0 + step, sph.size)), D)
+            dc = np.tile(np.arange(D), pr.size // D)
+            keep = overlap[pr] | beam_passes(cell_a[dc], cell_c[dc], cell_s[dc], wx[pr], wy[pr], wz[pr],
+                                             dist[pr], sa[pr], ca[pr])
+            pr, dc = pr[keep], dc[keep]
+            member = overlap[pr] | beam_deep(cell_a[dc], cell_c[dc], cell_s[dc], wx[pr], wy[pr], wz[pr],
+                                             dist[pr], sa[pr], ca[pr])
+            todo = np.flatnonzero(~member)  # the cell's cone passed: a quarter's cone and one of its sixteenths' too
+            for qd in range(4):
+                c, p = dc[todo], pr[todo]
+                cand = todo[beam_passes(quad_a[c, qd], quad_c[c, qd], quad_s[c, qd], wx[p], wy[p], wz[p],
+                                        dist[p], sa[p], ca[p])]
+                for j in range(4):
+                    c, p = dc[cand], pr[cand]
+                    ok = beam_passes(sub_a[c, qd, j], sub_c[c, qd, j], sub_s[c, qd, j], wx[p], wy[p], wz[p],
+                                     dist[p], sa[p], ca[p])
+                    member[cand[ok]] = True
+                    cand = cand[~ok]
+                todo = todo[~member[todo]]
+            prs.append(pr[member])
+            dcs.append(dc[member])
+        pr = np.concatenate(prs) if prs else np.zeros(0, np.int64)
+        dc = np.concatenate(dcs) if dcs else np.zeros(0, np.int64)
         hc = k[pr] * D + dc  # local hypercube id: row of the new cell, direction cell
-        order = stable_argsort(key[pr], KEY_MAX + 1)
-        order = order[stable_argsort(hc[order], oc.size * D)]
+        order = np.lexsort((sph[pr], key[pr], hc))
         entries, hc, keys = sph[pr][order], hc[order], key[pr][order].astype(np.uint16)
         offsets = np.zeros((oc.size, D + 1), np.int64)
         offsets[:, 1:] = np.cumsum(np.bincount(hc, minlength=oc.size * D).reshape(oc.size, D), axis=1)
         start = np.r_[0, np.cumsum(offsets[:, -1])[:-1]]
         return offsets + start[:, None], entries, keys
+
+    def _build_cells_numba(self, oc: np.ndarray):
+        """:meth:`_build_cells` compiled, parallel over origin cells, in three passes (the near
+        candidates' count; their order and a bit per (direction cell, candidate) on the list; the
+        entries): the same lists, bit for bit."""
+        jit, D = self._kernels(), self.D
+        oc = np.ascontiguousarray(oc, dtype=np.int64)
+        geo = (self.lo, self.width, self.cells.astype(np.int64), self.pad, self.reach, self.cx, self.cy, self.cz,
+               np.ascontiguousarray(self.scene.radii, dtype=np.float64), self.bstart, self.border, self.tol, self.q, self.H)
+        nnear = np.zeros(oc.size, np.int64)
+        jit.near_counts(oc, *geo, nnear)
+        near_off = np.r_[0, np.cumsum(nnear)].astype(np.int64)
+        bits_off = np.r_[0, np.cumsum((nnear + 7) // 8 * D)].astype(np.int64)
+        near, bits = np.empty(int(near_off[-1]), np.int64), np.zeros(int(bits_off[-1]), np.uint8)
+        near_sph, near_key = np.empty(near.size, self.pool.dtype), np.empty(near.size, np.uint16)
+        counts = np.zeros((oc.size, D), np.int64)
+        jit.classify(oc, *geo, *self.cones, near_off, near, near_sph, near_key, bits_off, bits, counts)
+        del near
+        offsets = np.zeros((oc.size, D + 1), np.int64)
+        offsets[:, 1:] = np.cumsum(counts, axis=1)
+        start = np.r_[0, np.cumsum(offsets[:, -1])[:-1]]
+        offsets += start[:, None]
+        total = int(offsets[-1, -1]) if oc.size else 0
+        entries, keys = np.empty(total, self.pool.dtype), np.empty(total, np.uint16)
+        jit.fill(near_off, near_sph, near_key, bits_off, bits, offsets, entries, keys)
+        return offsets, entries, keys
 
     def _store(self, oc, offsets, entries, keys, keep) -> None:
         """Append the lists of new origin cells ``oc`` (``offsets`` (k, D + 1) into ``entries``), first
@@ -347,9 +397,11 @@ class RayClassification(Accelerator):
             row = self._lists[0]
             new = np.unique(oc[row[oc] < 0])
             keep = np.unique(oc) if keep is None else keep
-            for g in range(0, new.size, BUILD_GROUP):
-                part = new[g:g + BUILD_GROUP]
-                self._store(part, *self._build_cells(part), keep)
+            group = new.size if self.backend == "numba" else BUILD_GROUP  # compiled: no big temporaries
+            for g in range(0, new.size, max(group, 1)):
+                part = new[g:g + group]
+                self._store(part, *(self._build_cells_numba(part) if self.backend == "numba" else self._build_cells(part)),
+                            keep)
             return self._lists
 
     def hypercube_count(self) -> int:
@@ -357,10 +409,8 @@ class RayClassification(Accelerator):
         return int(self.offsets.shape[0] * self.D)
 
     def _structure_arrays(self):
-        arrays = [self.row, self.offsets, self.pool, self.keys, self.cx, self.cy, self.cz, self.stamp, self._demanded]
-        if self._tree is not None:
-            arrays += [self._tree.data, self._tree.indices]
-        return arrays
+        return [self.row, self.offsets, self.pool, self.keys, self.cx, self.cy, self.cz, self.stamp, self._demanded,
+                self.border, self.bstart]
 
     @property
     def memory_bytes(self) -> int:
@@ -415,26 +465,35 @@ class RayClassification(Accelerator):
         tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
         if not sc.n:
             return Hits(best_t, best_i, tests, steps)
-        o, d, idx, s0, t1_in, dc_in = self._first_legs(rays, best_t, best_i, tests)
-        s, t1, dc = np.zeros(m), np.zeros(m), np.zeros(m, np.int64)
-        s[idx], t1[idx], dc[idx] = s0, t1_in, dc_in
+        o, d, far = self._far_rays(rays, best_t, best_i, tests)
+        o, d = np.ascontiguousarray(o, dtype=np.float64), np.ascontiguousarray(d, dtype=np.float64)
+        grow = self.pad if dt == np.float32 else 0.0  # float32: the padded box (see the grid)
+        s, t1, dc, inbox = np.zeros(m), np.zeros(m), np.zeros(m, np.int64), np.zeros(m, bool)
+        jit.first_legs(o, d, self.lo - grow, self.hi + grow, self.pad, self.M, far, s, t1, dc, inbox)
         need = np.full(m, -1, np.int64)
-        raw = (rays.origins.astype(dt), rays.directions.astype(dt), sc.centres.astype(dt), sc.radii.astype(dt))
+        raw = (np.ascontiguousarray(rays.origins, dtype=dt), np.ascontiguousarray(rays.directions, dtype=dt),
+               self._spheres(dt))
         own = rays.origin_sphere.astype(np.int64)
-        o, d = np.ascontiguousarray(o), np.ascontiguousarray(d, dtype=np.float64)
-        act = idx
+        act = np.flatnonzero(inbox)
         while act.size:
             with self._lock:
                 self._tick += 1
                 tick, (row, offsets, pool, keys) = self._tick, self._lists
-            jit.legs(act, o, d, *raw, self.cx, self.cy, self.cz, sc.radii, own, dc, s, t1, row, offsets, pool, keys,
-                     self.stamp, tick, self.lo, self.hi, self.width, self.cells.astype(np.int64), self.tol,
-                     self.q, self.H, PREFILTER, best_t, best_i, tests, steps, need)
+            jit.legs(act, o, d, *raw, own, dc, s, t1, row, offsets, pool, keys, self.stamp, tick, self.lo, self.hi,
+                     self.width, self.cells.astype(np.int64), self.tol, self.q, self.H, best_t, best_i, tests, steps, need)
             act = act[need[act] >= 0]
             if act.size:
                 cells = np.unique(need[act])
                 self._resident(cells[:self._cells_per_round()])
         return Hits(best_t, best_i, tests, steps)
+
+    def _spheres(self, dt):
+        """The raw spheres (x, y, z, r) (n, 4) in the kernel's dtype, one row per sphere (one cache line
+        per test), made once per dtype."""
+        cache = self.__dict__.setdefault("_packed", {})
+        if dt not in cache:
+            cache[dt] = np.ascontiguousarray(np.column_stack([self.scene.centres, self.scene.radii]), dtype=dt)
+        return cache[dt]
 
     def _cells_per_round(self) -> int:
         """How many new origin cells one round builds: half the budget over the mean bytes of a cell's
@@ -445,23 +504,29 @@ class RayClassification(Accelerator):
                self.D * (8 + (pool.itemsize + 2) * min(self.scene.n, (float(self.options["horizon"]) + 2) ** 3)))
         return max(1, int(0.5 * self.budget / max(per, 1.0)))
 
-    def _first_legs(self, rays, best_t, best_i, tests, record=None):
-        """Where the rays' first legs start: (local origins o, directions d, ids of the rays in the box,
-        their leg starts s, box exits t1, direction cells dc); rays beyond the pad's cover are answered
+    def _far_rays(self, rays, best_t, best_i, tests, record=None):
+        """Local origins o, directions d and the mask of rays beyond the pad's cover, which are answered
         here by the brute force (their N_I: n)."""
         sc = self.scene
         o, d = rays.origins - self.ref, rays.directions  # local
-        grow = self.pad if self.dtype == np.float32 else 0.0  # float32: the padded box (see the grid)
-        t0, t1, inbox = clip(o, d, self.lo - grow, self.hi + grow)
         far = frame.far_rays(o, self.scale, ref=self.ref, dtype=self.dtype)
         if far.any():  # beyond the pad's cover: the brute force
             ids = np.flatnonzero(far)
             tests[ids] = frame.brute_force(rays.origins, d, rays.origin_sphere, sc.centres, sc.radii, self.ref,
                                            self.dtype, ids, best_t, best_i)
-            inbox &= ~far
             if record is not None:
                 record.append(("scene", np.delete(np.arange(sc.n), rays.origin_sphere[0]) if rays.origin_sphere[0] >= 0
                                else np.arange(sc.n)))
+        return o, d, far
+
+    def _first_legs(self, rays, best_t, best_i, tests, record=None):
+        """Where the rays' first legs start: (local origins o, directions d, ids of the rays in the box,
+        their leg starts s, box exits t1, direction cells dc); rays beyond the pad's cover are answered
+        here by the brute force (:meth:`_far_rays`).  The numba backend's twin: jit ``first_legs``."""
+        o, d, far = self._far_rays(rays, best_t, best_i, tests, record)
+        grow = self.pad if self.dtype == np.float32 else 0.0  # float32: the padded box (see the grid)
+        t0, t1, inbox = clip(o, d, self.lo - grow, self.hi + grow)
+        inbox &= ~far
         idx = np.flatnonzero(inbox)
         s = np.where(t0[idx] > 0, np.maximum(t0[idx] - self.pad, 0.0), 0.0)  # leg starts
         t1 = t1[idx]

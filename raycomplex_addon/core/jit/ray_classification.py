@@ -15,30 +15,223 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from ..geometry.slab import GAMMA3
+from .slab import slab
 from .sphere import closer, pair_hit
 
 
+@njit(inline="always", cache=True)
+def _bucket(x, lo, width, n):
+    """:meth:`..algorithms.ray_classification.RayClassification._cell_of_points` on one axis."""
+    return min(max(np.int64(np.floor((x - lo) / width)), 0), n - 1)
+
+
+@njit(inline="always", cache=True)
+def _beam(ax, ay, az, cos_d, sin_d, wx, wy, wz, dist, sa, ca):
+    """:func:`..algorithms.ray_classification.beam_passes` for one (sphere, cone) pair."""
+    cosb = (ax * wx + ay * wy) + az * wz
+    thr = ca * cos_d - sa * sin_d
+    return cosb >= dist * (thr - 1e-9)
+
+
+@njit(inline="always", cache=True)
+def _deep(ax, ay, az, cos_d, sin_d, wx, wy, wz, dist, sa, ca):
+    """:func:`..algorithms.ray_classification.beam_deep` for one (sphere, cone) pair."""
+    cosb = (ax * wx + ay * wy) + az * wz
+    return sa >= sin_d and cosb >= dist * ((ca * cos_d + sa * sin_d) + 1e-9)
+
+
+@njit(inline="always", cache=True)
+def _cell_box(cell, lo, width, cells, pad):
+    """Padded box (lo x, y, z, hi x, y, z) of one origin cell (``_cell_boxes``)."""
+    ny, nz = cells[1], cells[2]
+    ci, cj, ck = cell // (ny * nz), (cell // nz) % ny, cell % nz
+    blx = lo[0] + np.float64(ci) * width[0] - pad
+    bly = lo[1] + np.float64(cj) * width[1] - pad
+    blz = lo[2] + np.float64(ck) * width[2] - pad
+    return blx, bly, blz, blx + width[0] + 2 * pad, bly + width[1] + 2 * pad, blz + width[2] + 2 * pad
+
+
+@njit(cache=True)
+def _near(cell, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H, out):
+    """The candidates of one origin cell with lb <= H (``_candidates``, ``_box_lb``), written to
+    ``out`` as key * n + index (out too short: counted only); returns their number."""
+    nx, ny, nz = cells[0], cells[1], cells[2]
+    blx, bly, blz, bhx, bhy, bhz = _cell_box(cell, lo, width, cells, pad)
+    i0, i1 = _bucket(blx - reach, lo[0], width[0], nx), _bucket(bhx + reach, lo[0], width[0], nx)
+    j0, j1 = _bucket(bly - reach, lo[1], width[1], ny), _bucket(bhy + reach, lo[1], width[1], ny)
+    k0, k1 = _bucket(blz - reach, lo[2], width[2], nz), _bucket(bhz + reach, lo[2], width[2], nz)
+    big = np.int64(cx.shape[0])
+    nk = 0
+    for i in range(i0, i1 + 1):
+        for j in range(j0, j1 + 1):
+            b = (i * ny + j) * nz
+            for e in range(bstart[b + k0], bstart[b + k1 + 1]):
+                s = np.int64(border[e])
+                sx, sy, sz = cx[s], cy[s], cz[s]
+                g = max(max(blx - sx, sx - bhx), 0.0)
+                d2 = g * g
+                g = max(max(bly - sy, sy - bhy), 0.0)
+                d2 += g * g
+                g = max(max(blz - sz, sz - bhz), 0.0)
+                d2 += g * g
+                key = min(np.floor(max(np.sqrt(d2) - r[s], 0.0) / q), 65535.0)
+                if key * q - tol <= H:
+                    if nk < out.shape[0]:
+                        out[nk] = np.int64(key) * big + s
+                    nk += 1
+    return nk
+
+
 @njit(parallel=True, cache=True)
-def legs(act, o_loc, d, o_k, d_k, c_k, r_k, cx, cy, cz, r, own, dc, s, t1, row, offsets, pool, keys, stamp, tick,
-         lo, hi, width, cells, tol, q, H, prefilter, best_t, best_i, tests, steps, need):
+def near_counts(oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H, nnear):
+    """How many candidates of each origin cell ``oc`` have lb <= H (the first pass of the build)."""
+    none = np.empty(0, np.int64)
+    for c in prange(oc.shape[0]):
+        nnear[c] = _near(oc[c], lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H, none)
+
+
+@njit(parallel=True, cache=True)
+def classify(oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H,
+             cell_a, cell_c, cell_s, quad_a, quad_c, quad_s, sub_a, sub_c, sub_s, near_off, near, near_sph, near_key,
+             bits_off, bits, counts):
+    """The build's second pass, one origin cell per ``prange`` iteration: its near candidates sorted by
+    (key, index) (``near``: key * n + index, scratch) into ``near_sph`` and ``near_key`` from
+    near_off[c]; per direction cell dc a row of bits (from
+    bits_off[c] + dc * ceil(nk / 8)), bit e set when candidate e is on dc's list (the balls overlap,
+    or the cell's cone passes the beam test and the cap holds the cone whole (:func:`_deep`) or one
+    quarter's cone and one of that quarter's sixteenths' pass too, as ``_build_cells``), and
+    counts[c, dc] the list's length."""
+    D = cell_c.shape[0]
+    for c in prange(oc.shape[0]):
+        blx, bly, blz, bhx, bhy, bhz = _cell_box(oc[c], lo, width, cells, pad)
+        ex, ey, ez = bhx - blx, bhy - bly, bhz - blz  # _bounding_ball
+        rb = np.sqrt((ex * ex + ey * ey) + ez * ez) / 2 * (1 + 1e-12)
+        mx, my, mz = (blx + bhx) / 2, (bly + bhy) / 2, (blz + bhz) / 2
+        n0, n1 = near_off[c], near_off[c + 1]
+        nk = n1 - n0
+        mine = near[n0:n1]
+        _near(oc[c], lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H, mine)
+        mine.sort()  # (key, index), all distinct
+        big = np.int64(cx.shape[0])
+        wx, wy, wz = np.empty(nk), np.empty(nk), np.empty(nk)
+        dist, sa, ca = np.empty(nk), np.empty(nk), np.empty(nk)
+        over = np.empty(nk, np.bool_)
+        for e in range(nk):
+            s = mine[e] % big
+            near_sph[n0 + e], near_key[n0 + e] = s, mine[e] // big
+            wx[e], wy[e], wz[e] = cx[s] - mx, cy[s] - my, cz[s] - mz
+            dd = np.sqrt((wx[e] * wx[e] + wy[e] * wy[e]) + wz[e] * wz[e])
+            rc = r[s] + rb + tol
+            sn = rc / dd if dd > rc else 1.0
+            dist[e], sa[e], ca[e], over[e] = dd, sn, np.sqrt(max(1.0 - sn * sn, 0.0)), dd <= rc
+        pas = np.empty(nk, np.bool_)
+        row = (nk + 7) // 8
+        for dc in range(D):
+            ax, ay, az, cd, sd = cell_a[dc, 0], cell_a[dc, 1], cell_a[dc, 2], cell_c[dc], cell_s[dc]
+            for e in range(nk):  # the cell's cone (branch-free)
+                pas[e] = _beam(ax, ay, az, cd, sd, wx[e], wy[e], wz[e], dist[e], sa[e], ca[e]) | over[e]
+            base = bits_off[c] + dc * row
+            nc = 0
+            for e in range(nk):
+                ok = pas[e]
+                if ok and not over[e] and not _deep(ax, ay, az, cd, sd, wx[e], wy[e], wz[e], dist[e], sa[e], ca[e]):
+                    ok = False
+                    for qd in range(4):
+                        if _beam(quad_a[dc, qd, 0], quad_a[dc, qd, 1], quad_a[dc, qd, 2], quad_c[dc, qd], quad_s[dc, qd],
+                                 wx[e], wy[e], wz[e], dist[e], sa[e], ca[e]):
+                            for j in range(4):
+                                if _beam(sub_a[dc, qd, j, 0], sub_a[dc, qd, j, 1], sub_a[dc, qd, j, 2], sub_c[dc, qd, j],
+                                         sub_s[dc, qd, j], wx[e], wy[e], wz[e], dist[e], sa[e], ca[e]):
+                                    ok = True
+                                    break
+                            if ok:
+                                break
+                if ok:
+                    bits[base + (e >> 3)] |= np.uint8(1 << (e & 7))
+                    nc += 1
+            counts[c, dc] = nc
+
+
+@njit(parallel=True, cache=True)
+def fill(near_off, near_sph, near_key, bits_off, bits, offsets, entries, keys):
+    """The build's last pass: each list's entries and keys from the set bits of its row, in
+    candidate order ((key, index) order)."""
+    D = offsets.shape[1] - 1
+    for c in prange(near_off.shape[0] - 1):
+        n0, nk = near_off[c], near_off[c + 1] - near_off[c]
+        row = (nk + 7) // 8
+        for dc in range(D):
+            at = offsets[c, dc]
+            base = bits_off[c] + dc * row
+            for e in range(nk):
+                if bits[base + (e >> 3)] & (1 << (e & 7)):
+                    entries[at] = near_sph[n0 + e]
+                    keys[at] = near_key[n0 + e]
+                    at += 1
+
+
+@njit(parallel=True, cache=True)
+def first_legs(o_loc, d, lo, hi, pad, M, far, s, t1, dc, inbox):
+    """``RayClassification._first_legs`` without the brute force (rays ``far`` are skipped): per ray
+    the box clip (:func:`..geometry.slab.clip`, t >= 0, exit widened by 2 gamma(3)) against [lo, hi],
+    the first leg's start s = max(t0 - pad, 0) (0 for t0 <= 0), the exit t1 and the direction cell
+    (:func:`..geometry.direction_cube.cell_of` on the M x M cube), the same operations."""
+    half = M / 2.0
+    for k in prange(o_loc.shape[0]):
+        inbox[k] = False
+        if far[k]:
+            continue
+        near, fa = -np.inf, np.inf
+        for a in range(3):
+            n_a, f_a = slab(o_loc[k, a], d[k, a], lo[a], hi[a])
+            near = max(near, n_a)
+            fa = min(fa, f_a)
+        t0 = max(near, 0.0)
+        if fa - fa == 0.0:  # finite
+            fa = fa + abs(fa) * (2.0 * GAMMA3)
+        if not t0 <= fa:
+            continue
+        inbox[k] = True
+        s[k] = max(t0 - pad, 0.0) if t0 > 0 else 0.0
+        t1[k] = fa
+        x, y, z = d[k, 0], d[k, 1], d[k, 2]
+        ax, ay, az = abs(x), abs(y), abs(z)
+        is_x = ax >= ay and ax >= az  # the lowest axis among ties (face_uv)
+        is_z = (not is_x) and az > ay
+        axis = 0 if is_x else (2 if is_z else 1)
+        big = ax if is_x else (az if is_z else ay)
+        neg = (x if is_x else (z if is_z else y)) < 0
+        u = (y if is_x else x) / big
+        v = (y if is_z else z) / big
+        iu = min(max(np.int64(np.floor((u + 1.0) * half)), 0), M - 1)
+        iv = min(max(np.int64(np.floor((v + 1.0) * half)), 0), M - 1)
+        dc[k] = ((axis + 3 * neg) * M + iu) * M + iv
+
+
+@njit(parallel=True, cache=True)
+def legs(act, o_loc, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, pool, keys, stamp, tick,
+         lo, hi, width, cells, tol, q, H, best_t, best_i, tests, steps, need):
     """Run rays ``act`` from their leg start s (m,) until done (need = -1) or at an unbuilt origin cell
-    (need = its id).  o_loc/d (m, 3) float64 local origins and directions (cells, bounds, pre-filter);
-    o_k/d_k/c_k/r_k the raw rays and spheres in the kernel's dtype; cx, cy, cz, r float64 local
-    centres and radii; own (m,) origin sphere; dc (m,) direction cell; t1 (m,) box exit; row/offsets/
-    pool/keys the built lists and their lb keys (lb = key q - tol); stamp (cells,) set to ``tick``
-    for every cell used (the eviction order);
-    ``prefilter``: the NumPy code's line pre-filter before the exact test (it only skips misses).
-    Updates s, best_t, best_i, tests, steps in place."""
+    (need = its id).  o_loc/d (m, 3) float64 local origins and directions (cells, bounds);
+    o_k/d_k the raw rays and ``sp`` (n, 4) the raw spheres (x, y, z, r) in the kernel's dtype; own (m,)
+    origin sphere; dc (m,) direction cell; t1 (m,) box exit; row/offsets/pool/keys the built lists
+    and their lb keys (lb = key q - tol, non-decreasing along a list); stamp (cells,) set to ``tick``
+    for every cell used (the eviction order).  Per chunk the entries with lb <= the best hit are
+    tested (lb being a lower bound of t, an entry past the current best cannot win, so the walk stops
+    there as the NumPy code's full chunk would find nothing closer) and counted when lb <= the
+    chunk's final best.  Updates s, best_t, best_i, tests, steps in place."""
     nx, ny, nz = cells[0], cells[1], cells[2]
     step = H * (1.0 - 1e-9)
     for a in prange(act.shape[0]):
         k = act[a]
         need[k] = -1
         ox, oy, oz, dx, dy, dz = o_loc[k, 0], o_loc[k, 1], o_loc[k, 2], d[k, 0], d[k, 1], d[k, 2]
+        rx, ry, rz, ex, ey, ez = o_k[k, 0], o_k[k, 1], o_k[k, 2], d_k[k, 0], d_k[k, 1], d_k[k, 2]
+        mine = own[k]
         sk = s[k]
         bt, bi = best_t[k], best_i[k]
         nt, ns = tests[k], steps[k]
-        lbs = np.empty(256)  # the lower bounds of the current chunk
         while True:
             px = min(max(ox + sk * dx, lo[0]), hi[0])
             py = min(max(oy + sk * dy, lo[1]), hi[1])
@@ -57,36 +250,23 @@ def legs(act, o_loc, d, o_k, d_k, c_k, r_k, cx, cy, cz, r, own, dc, s, t1, row, 
             pos, end = offsets[rw, dc[k]], offsets[rw, dc[k] + 1]
             C = 16
             while pos < end:
-                start_t = bt
                 stop = min(pos + C, end)
                 for e in range(pos, stop):
+                    if (keys[e] * q - tol) + off > bt:  # the build's _box_lb for this cell
+                        break
                     sph = pool[e]
-                    lb = (keys[e] * q - tol) + off  # the build's _box_lb for this cell
-                    lbs[e - pos] = lb
-                    if not (lb <= start_t and sph != own[k]):
+                    if sph == mine:
                         continue
-                    if prefilter:  # the line pre-filter of _chunk (float64, local coordinates)
-                        sx, sy, sz, sr = cx[sph], cy[sph], cz[sph], r[sph]
-                        fx, fy, fz = ox - sx, oy - sy, oz - sz
-                        b = fx * dx
-                        b += fy * dy
-                        b += fz * dz
-                        ff = fx * fx
-                        ff += fy * fy
-                        ff += fz * fz
-                        rr = sr * sr
-                        nf = np.sqrt(ff) + sr
-                        if not (rr - ff + b * b >= -(1e-10 * (ff + rr) + 2.0 * tol * nf) and b <= sr + 1e-10 * nf + tol):
-                            continue
-                    t = pair_hit(o_k[k, 0], o_k[k, 1], o_k[k, 2], d_k[k, 0], d_k[k, 1], d_k[k, 2],
-                                 c_k[sph, 0], c_k[sph, 1], c_k[sph, 2], r_k[sph])
+                    t = pair_hit(rx, ry, rz, ex, ey, ez, sp[sph, 0], sp[sph, 1], sp[sph, 2], sp[sph, 3])
                     if closer(t, sph, bt, bi):
                         bt, bi = t, sph
-                for e in range(pos, stop):  # N_I: tested entries with lb <= the new best
-                    if lbs[e - pos] <= bt and pool[e] != own[k]:
+                for e in range(pos, stop):  # N_I: the entries with lb <= the new best (a prefix)
+                    if (keys[e] * q - tol) + off > bt:
+                        break
+                    if pool[e] != mine:
                         nt += 1
                 # the chunk's last column (an entry past the list's end only when the list ends here)
-                if not (pos + C < end and lbs[C - 1] <= bt):
+                if not (pos + C < end and (keys[pos + C - 1] * q - tol) + off <= bt):
                     break
                 pos += C
                 C = min(2 * C, 256)
