@@ -85,3 +85,59 @@ def test_ray_classification_budget_option_is_checked():
     scene, _ = _scene_and_rays()
     with pytest.raises(ValueError, match="list_budget"):
         build("ray_classification", scene, list_budget="lots")
+
+
+@pytest.mark.skipif("numba" not in BACKENDS, reason="numba cannot be imported")
+@pytest.mark.parametrize("case", ["poisson", "float32", "tiny", "packed", "coarse"])
+def test_ray_classification_compiled_build_makes_the_numpy_lists(case):
+    """The compiled list build (core/jit/ray_classification.py) gives NumPy's lists bit for bit: the
+    same offsets, entries and keys for every origin cell, whatever the options and the dtype (the
+    criterion uses + - * / sqrt and comparisons only, on cone tables made once by NumPy)."""
+    from raycomplex_addon.core.model.scene import user_scene
+    from raycomplex_addon.core.model.worst_case_scenes import packed_scene
+
+    rng = np.random.default_rng(3)
+    scene, opts = {
+        "poisson": (poisson_scene(n=2000, c=5.0, seed=1), {}),
+        "float32": (poisson_scene(n=800, c=30.0, seed=2), {"dtype": "float32", "M": 5, "horizon": 0.3}),
+        "tiny": (user_scene(rng.uniform(0, 10, (400, 3)), 1e-12), {"M": 2}),
+        "packed": (packed_scene(200, spread=0.5), {"M": 4, "horizon": 5.0}),
+        "coarse": (poisson_scene(n=300, c=20.0, seed=5), {"M": 1, "horizon": 1.0}),
+    }[case]
+    acc = build("ray_classification", scene, backend="numba", **opts)
+    cells = np.arange(acc.row.size)
+    ref = acc._build_cells(cells)
+    with runtime.launch(0):
+        got = acc._build_cells_numba(cells)
+    assert ref[1].size > 0
+    for a, b in zip(ref, got):
+        assert np.array_equal(a, b)  # the values (the NumPy build hands int64 entries to _store, which narrows them)
+
+
+@pytest.mark.skipif("numba" not in BACKENDS, reason="numba cannot be imported")
+def test_ray_classification_compiled_first_legs_match_numpy():
+    """Leg starts, box exits and direction cells of the compiled ``first_legs`` equal
+    ``_first_legs``'s on rays along the direction cube's axes, edges and corners (ties, -0.0), from
+    inside, outside and on the box's faces."""
+    scene = poisson_scene(n=500, c=10.0, seed=7)
+    acc = build("ray_classification", scene, backend="numba", M=4)
+    dirs = np.array([[1, 1, 1], [-1, 1, 1], [1, 1, 0], [0, -1, 1], [-0.0, 1, -0.0], [0, 0, -1], [1, -1, 0],
+                     [1, 0, 0], [-1, -0.0, 0], [0.5, 0.5, -0.5]], float)
+    dirs = np.concatenate([dirs, -dirs, np.random.default_rng(1).normal(size=(200, 3))])
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    lo, hi = acc.lo + acc.ref, acc.hi + acc.ref
+    origins = np.concatenate([np.random.default_rng(2).uniform(lo - 5, hi + 5, (20, 3)), [lo, hi, (lo + hi) / 2]])
+    o = np.repeat(origins, len(dirs), 0)
+    rays = Rays(o, np.tile(dirs, (len(origins), 1)), np.full(len(o), -1, np.int64), "volume")
+    m = len(rays)
+    z = (np.full(m, np.inf), np.full(m, -1, np.int64), np.zeros(m, np.int64))
+    _, _, idx, s, t1, dc = acc._first_legs(rays, *z)
+    ol, d, far = acc._far_rays(rays, *z)
+    got = np.zeros(m), np.zeros(m), np.zeros(m, np.int64), np.zeros(m, bool)
+    with runtime.launch(0):
+        acc._kernels().first_legs(np.ascontiguousarray(ol), np.ascontiguousarray(d), acc.lo, acc.hi, acc.pad, acc.M,
+                                  far, *got)
+    assert idx.size > 100 and idx.size < m
+    assert np.array_equal(np.flatnonzero(got[3]), idx)
+    for a, b in zip((s, t1, dc), got[:3]):
+        assert np.array_equal(a.view(np.int64) if a.dtype.kind == "f" else a, b[idx].view(np.int64) if b.dtype.kind == "f" else b[idx])
