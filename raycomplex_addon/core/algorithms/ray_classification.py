@@ -482,6 +482,7 @@ class RayClassification(Accelerator):
             jit.legs(act, o, d, *raw, own, dc, s, t1, row, offsets, pool, keys, self.stamp, tick, self.lo, self.hi,
                      self.width, self.cells.astype(np.int64), self.tol, self.q, self.H, best_t, best_i, tests, steps, need)
             act = act[need[act] >= 0]
+            del row, offsets, pool, keys  # the old lists are not kept alive through the next build
             if act.size:
                 cells = np.unique(need[act])
                 self._resident(cells[:self._cells_per_round()])
