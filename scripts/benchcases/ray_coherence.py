@@ -127,10 +127,11 @@ def ray_classification_memory(args):
         acc = build("ray_classification", scene, backend="numba")
         hits, sec, cpu = _cpu_timed(acc, rays)
         per = acc.memory_bytes / n
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # [MB] the whole process, so far
         out.append(record(acc, scene, rays, hits, sec, cpu_s=cpu, bytes_per_sphere=per, evictions=acc.evictions,
-                          list_budget=acc.budget, peak_rss_MB=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                          list_budget=acc.budget, peak_rss_MB=peak,
                           note=f"numba; {per:.0f} B per sphere (2x Table 5: {2 * 46.8e6 / 20000:.0f}); "
-                               f"{acc.evictions} evictions"))
+                               f"{acc.evictions} evictions; peak RSS {peak:.0f} MB"))
     return out
 
 
