@@ -1,14 +1,17 @@
-"""Ray classification compiled (Arvo and Kirk 1987; section 4): the legs of
-:mod:`..algorithms.ray_classification`, one ray per iteration of a ``prange`` loop.
+"""Ray classification compiled (Arvo and Kirk 1987; section 4): the list build and the legs of
+:mod:`..algorithms.ray_classification`, parallel over origin cells (build) and rays (legs).
 
-Per leg a ray finds its origin cell at p = o + s d (clipped to the box), walks the hypercube list
-(origin cell, direction cell) in the NumPy code's chunks (16, 32, ... 256 entries, each entry tested
-when s + lb <= the best hit at the chunk's start, lb from the stored key), then continues
-at s + H while its best hit lies beyond the leg.  Every comparison is the NumPy code's, operation for
-operation, so both backends test the same pairs and count the same N_I.  A ray whose origin cell is
-not built yet stops and reports the cell (``need``): the caller builds it (the lists are NumPy's) and
-runs the kernel again on the waiting rays, which resume where they stopped.  Lengths in the
-scene's unit (local coordinates for cells and bounds, raw ones for the exact test).
+Build (``near_counts``, ``classify``, ``fill``): per origin cell the near candidates from the sphere
+buckets, sorted by (lb key, index), one bit per (direction cell, candidate) on the list, then the
+entries; the criterion of ``_build_cells`` operation for operation (+ - * / sqrt, floor, comparisons
+on NumPy's cone tables), so the lists are NumPy's bit for bit.  Legs (``first_legs``, ``legs``): per
+leg a ray finds its origin cell at p = o + s d (clipped to the box), walks the hypercube list (origin
+cell, direction cell) in the NumPy code's chunks (16, 32, ... 256 entries; the entries with s + lb <=
+the best hit tested, lb from the stored key; N_I the entries with lb <= the chunk's final best), then
+continues at s + H while its best hit lies beyond the leg; both backends return the same hits and
+count the same N_I.  A ray whose origin cell is not built yet stops and reports the cell (``need``):
+the caller builds it and runs the kernel again on the waiting rays, which resume where they stopped.
+Lengths in the scene's unit (local coordinates for cells and bounds, raw ones for the exact test).
 """
 from __future__ import annotations
 
