@@ -9,5 +9,5 @@ def scipy_spatial(user: str):
         import scipy.spatial as spatial
     except ImportError as exc:
         raise ImportError(f"{user} needs scipy (scipy.spatial); install scipy, or use an algorithm that "
-                          "needs numpy only (naive, provocative, grid, octree)") from exc
+                          "needs numpy only (naive, provocative, grid, octree, ray_classification)") from exc
     return spatial
