@@ -8,16 +8,10 @@ the horizon H = ``horizon`` x a; lists are built lazily, per origin cell.  A ray
 continues with a new leg at s + H while its best hit lies beyond the leg.
 
 Invariants: every list is conservative (each sphere hit at t in [s, s + H] is on it), so answers equal
-the brute force's (hit distances from :func:`kernel.pair_hits` at the ray's own origin); N_I per leg is
-the sequential count (entries with s + lb_j <= t*), ``steps`` the legs.  Lengths in the scene's unit,
-angles in radians.  Beam test, memory and cost against Table 5: docs/algorithms/ray_classification.md.
-Coordinates: cells, beams and lists are local to ``ref`` (:mod:`geometry.frame`), so N_I does not depend on
-where the scene sits; the exact test runs on the raw coordinates.
-The list criterion (:meth:`RayClassification._build_cells`) uses + - * / sqrt, floor and comparisons only,
-on cone tables made once with NumPy, so the compiled build (numba backend) makes the same lists bit for bit.
-Sort keys are the multiple of q = H / 65000 taken before the rounding margin is subtracted, so they
-never go negative (float32, tiny radii).  In float32 the pad is 2^-19 (16 eps32) of the scale and rays are clipped to the box grown by it (the
-float32 kernel sees inputs rounded by up to eps32 |x|).
+the brute force's; N_I per leg is the sequential count (entries with s + lb_j <= t*), ``steps`` the
+legs; cells, beams and lists are local to ``ref`` (:mod:`geometry.frame`).  Lengths in the scene's unit,
+angles in radians.  The list criterion (+ - * / sqrt and comparisons only, so both backends make the
+same lists), sort keys, float32 pads, memory and cost against Table 5: docs/algorithms/ray_classification.md.
 """
 from __future__ import annotations
 

@@ -7,17 +7,12 @@ lists the spheres meeting it (``cell_test``: ``weak``, the paper's criterion, or
 :mod:`voronoi_cells`).  A ray starts in the cell of the site nearest its box entry and walks from
 cell to cell through the first bisector plane it crosses outward.
 
-Invariants: lists use a radius padded by 2^-30 of the scene's scale; adjacent cells compute the same
-crossing (plane ki is bit for bit minus plane ik) and zero-length steps cannot cycle, so no cell is
-skipped; answers bit-identical to the brute force; a ray stops in the cell holding its best hit
-(``stop="early"``; ``walk`` tests every visited list until the ray leaves the diagram, as Marton's OOPOV
-code does, ``box`` until the box exit; with ``eye_site``, ``boundary="simplex"`` and ``cell_test="oopov"``
-the structure is OOPOV's: docs/algorithms/voronoi.md, "Marton's OOPOV protocol");
-N_I counts every sphere on each visited cell's list (once per ray with ``mailbox``, the default),
-``steps`` the cells visited.  Lengths in the scene's unit, memory in bytes.  Design choices, the walk's
-tie rules and the exactness limits: docs/algorithms/voronoi.md.
-Coordinates: sites, planes and the walk are local to ``ref`` (:mod:`geometry.frame`), so the pad, lists and
-N_I do not depend on where the scene sits; origins beyond ``frame.FAR`` scales get the brute force.
+Invariants: adjacent cells compute the same crossing and zero-length steps cannot cycle, so no cell
+is skipped; answers bit-identical to the brute force; N_I counts every sphere on each visited cell's
+list (once per ray with ``mailbox``), ``steps`` the cells visited; sites, planes and the walk are local
+to ``ref`` (:mod:`geometry.frame`).  ``stop``, ``eye_site``, ``boundary`` and ``cell_test="oopov"``
+give Marton's OOPOV protocol.  Lengths in the scene's unit, memory in bytes.  Pads, tie rules, stop
+rules and the OOPOV comparison: docs/algorithms/voronoi.md.
 """
 from __future__ import annotations
 
