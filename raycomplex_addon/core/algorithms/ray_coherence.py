@@ -354,11 +354,10 @@ class RayCoherence(Accelerator):
                 with self._lock:
                     if self.eye_lists is None:
                         self._build_eye_cube()
-            d = rays.directions[from_eye]
-            t, i, nt = np.empty(from_eye.size), np.empty(from_eye.size, np.int64), np.empty(from_eye.size, np.int64)
-            jit.eye_rays(self.eye.astype(dt), d.astype(dt), cell_of(d, self.N)[0], self.eye_offsets, self.eye_lists,
-                         self.eye_lb, c, r, t, i, nt)
-            best_t[from_eye], best_i[from_eye], tests[from_eye] = t, i, nt
+            # the whole batch, the sphere rays skipped inside (no gather, no NumPy pass for the cells)
+            d64 = np.require(rays.directions, np.float64, "C")
+            jit.eye_rays(self.eye.astype(dt), d64, d64.astype(dt, copy=False), np.require(rays.origin_sphere, np.int64, "C"),
+                         int(self.N), self.eye_offsets, self.eye_lists, self.eye_lb, c, r, best_t, best_i, tests)
         from_sphere = np.flatnonzero(rays.origin_sphere >= 0)
         K = self.sphere_lists.shape[1]
         for s in range(0, from_sphere.size, NUMBA_SPHERE_BLOCK):

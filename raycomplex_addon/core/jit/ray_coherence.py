@@ -15,15 +15,42 @@ from numba import njit, prange
 from .sphere import closer, pair_hit
 
 
+@njit(inline="always", cache=True)
+def cube_cell(x, y, z, N):
+    """:func:`..geometry.direction_cube.cell_of` of one float64 direction, operation for operation
+    (the dominant axis, the lowest among ties; the face coordinates; floor, clipped to N - 1)."""
+    ax, ay, az = abs(x), abs(y), abs(z)
+    is_x = ax >= ay and ax >= az
+    is_z = not is_x and az > ay
+    if is_x:
+        axis, big, lead, u, v = 0, ax, x, y, z
+    elif is_z:
+        axis, big, lead, u, v = 2, az, z, x, y
+    else:
+        axis, big, lead, u, v = 1, ay, y, x, z
+    face = axis + (3 if lead < 0 else 0)
+    half = N / 2.0
+    iu = np.int64(np.floor((u / big + 1.0) * half))
+    iv = np.int64(np.floor((v / big + 1.0) * half))
+    iu = 0 if iu < 0 else (N - 1 if iu > N - 1 else iu)
+    iv = 0 if iv < 0 else (N - 1 if iv > N - 1 else iv)
+    return (face * N + iu) * N + iv
+
+
 @njit(parallel=True, cache=True)
-def eye_rays(eye, d, cell, offsets, lists, lb, c, r, t_out, i_out, tests_out):
-    """Rays from the eye (3,) with directions d (m, 3) in direction-cube cells ``cell`` (m,): cell k's
-    list is ``lists[offsets[k]:offsets[k + 1]]`` (sphere ids in lb order), ``lb`` (n,) float64 per
-    sphere.  Writes the first hit (t, sphere) and N_I (the entries tested)."""
+def eye_rays(eye, d64, d, own, N, offsets, lists, lb, c, r, t_out, i_out, tests_out):
+    """The rays k with ``own[k] < 0`` of a batch, from the eye (3,) with directions d (m, 3) (``d64``
+    the float64 directions, whose direction-cube cell, N x N per face, picks the list): cell k's list is
+    ``lists[offsets[k]:offsets[k + 1]]`` (sphere ids in lb order), ``lb`` (n,) float64 per sphere.
+    Writes the first hit (t, sphere) and N_I (the entries tested) of those rays; the others are left
+    as they are.  The cell is found here, not by a NumPy pass, and the batch is not copied."""
     ex, ey, ez = eye[0], eye[1], eye[2]
     for k in prange(d.shape[0]):
+        if own[k] >= 0:
+            continue
+        cell = cube_cell(d64[k, 0], d64[k, 1], d64[k, 2], N)
         dx, dy, dz = d[k, 0], d[k, 1], d[k, 2]
-        first, stop = offsets[cell[k]], offsets[cell[k] + 1]
+        first, stop = offsets[cell], offsets[cell + 1]
         bt, bi = np.inf, -1
         pos = first
         while pos < stop:
