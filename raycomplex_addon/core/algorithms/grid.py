@@ -597,41 +597,61 @@ class Grid(frame.WorldBox, Accelerator):
             o_s = d_s = np.zeros((1, 3), np.float32)
         far = np.zeros(m, bool)
         self._kernels().intersect(
-            o, d, o, d_k, o_s, d_s, _c_array(rays.origin_sphere, np.int64), k["ref"], frame.FAR * self.scale,
+            o, d_k, o_s, d_s, _c_array(rays.origin_sphere, np.int64), k["ref"], frame.FAR * self.scale,
             k["world_lim"], self._lo, self._hi, self._lo - self.pad, self._hi + self.pad, k["width"], k["cells"],
-            self._planes, k["poff"], k["offsets"], k["lists"], k["entry"], np.float32(-self.margin), k["skips"],
-            k["ambiguous"], k["boxes"], k["mailbox"], k["exact"], k["resolve"], k["c_local"], k["r"], float(self.pad),
-            k["c"], k["r"], k["c_s"], k["r_s"], single, best_t, best_i, tests, steps, far)
+            self._planes, k["poff"], k["rec"], k["lists"], k["sph"], k["sph_s"], k["amb_mask"], k["boxes"],
+            k["mailbox"], k["exact"], k["resolve"], k["c_local"], k["r"], float(self.pad), single,
+            best_t, best_i, tests, steps, far)
         if far.any():  # beyond the pad's cover: the brute force, as in _intersect
             ids = np.flatnonzero(far)
-            tests[ids] = frame.brute_force(rays.origins, d + 0.0, rays.origin_sphere, self.scene.centres,
+            tests[ids] = frame.brute_force(rays.origins, d_k, rays.origin_sphere, self.scene.centres,
                                            self.scene.radii, self.ref, dt, ids, best_t, best_i)
         return Hits(best_t, best_i, tests, steps)
 
     @functools.cached_property
     def _kernel_structure(self) -> dict:
-        """The structure's arrays in the compiled kernel's layout (C order, fixed dtypes: one compiled
-        signature; the filter entries interleaved row by row), made once on the first numba batch, not
-        per batch (a copy kept beside the structure, not counted in :attr:`memory_bytes`)."""
+        """The structure in the compiled kernel's layout (core/jit/grid.py), made once on the first
+        numba batch, not per batch: one record per cell (list bounds, mailbox counts), the spheres'
+        (x, y, z, r) in list order (a cell's spheres contiguous: no gather per test; float32 copies
+        for the float32 kernel) and the ambiguity bits per entry.  A copy kept beside the structure
+        (:attr:`kernel_bytes`), not counted in :attr:`memory_bytes` (the structure both backends share)."""
+        jit = self._kernels()
         single = np.dtype(self.dtype) == np.float32  # the same kernel takes float32 copies for the exact test
         mailbox, exact = bool(self.options["mailbox"]), self.options["cell_test"] == "exact"
         resolve = self.ambiguous is not None
         small = np.zeros(1, np.int32)
-        c, r = _c_array(self.scene.centres, np.float64), _c_array(self.scene.radii, np.float64)
+        ncell = int(np.prod(self.cells))
+        entries = int(self.lists.size)
+        rdt = np.int32 if entries < 2**31 else np.int64
+        rec = np.empty((ncell, 8), rdt)
+        jit.cell_records(self.offsets, self.skips if mailbox else small, self.ambiguous if resolve else small,
+                         mailbox, resolve, rec)
+        lists = _c_array(self.lists, np.int32)
+        sph = np.empty((entries, 4), np.float64)
+        np.take(self.scene.centres, lists, axis=0, out=sph[:, :3])
+        np.take(self.scene.radii, lists, out=sph[:, 3])
+        cells, poff = _c_array(self.cells, np.int64), np.array([self._poff(a) for a in range(3)], np.int64)
+        c_local, r = _c_array(self._c, np.float64), _c_array(self.scene.radii, np.float64)
+        boxes = _c_array(self.boxes, np.int32) if resolve else np.zeros((6, 1), np.int32)
+        amb_mask = np.zeros(entries if resolve else 1, np.uint8)
+        if resolve:
+            jit.entry_masks(_c_array(self.offsets, np.int64), lists, cells, boxes, c_local, r, self._planes, poff,
+                            float(self.pad), amb_mask)
         return {
             "single": single, "mailbox": mailbox, "exact": exact, "resolve": resolve,
             "ref": _c_array(self.ref, np.float64), "width": _c_array(self.width, np.float64),
             "world_lim": 2.0 * (float(np.max(np.abs(self.ref))) + self.scale) if single else 0.0,
-            "cells": _c_array(self.cells, np.int64), "poff": np.array([self._poff(a) for a in range(3)], np.int64),
-            "offsets": _c_array(self.offsets, np.int64), "lists": _c_array(self.lists, np.int32),
-            "entry": np.ascontiguousarray(self.entry.T),
-            "skips": _c_array(self.skips, np.int32) if mailbox else small,
-            "ambiguous": _c_array(self.ambiguous, np.int32) if resolve else small,
-            "boxes": _c_array(self.boxes, np.int32) if resolve else np.zeros((6, 1), np.int32),
-            "c_local": _c_array(self._c, np.float64), "c": c, "r": r,
-            "c_s": c.astype(np.float32) if single else np.zeros((1, 3), np.float32),
-            "r_s": r.astype(np.float32) if single else np.zeros(1, np.float32),
+            "cells": cells, "poff": poff, "rec": rec, "lists": lists, "amb_mask": amb_mask, "boxes": boxes,
+            "sph": sph if not single else np.zeros((1, 4), np.float64),
+            "sph_s": sph.astype(np.float32) if single else np.zeros((1, 4), np.float32),
+            "c_local": c_local, "r": r,
         }
+
+    @property
+    def kernel_bytes(self) -> int:
+        """Bytes of the compiled kernel's copy of the structure (0 before the first numba batch)."""
+        k = self.__dict__.get("_kernel_structure")
+        return 0 if k is None else int(sum(v.nbytes for v in k.values() if isinstance(v, np.ndarray)))
 
     def _enter(self, ray, it, o_local, d_all, t0, origin_sphere, own_any, planes) -> "GridRays":
         """The state of rays ``ray`` (sorted ids) in their first cell, entered at iteration ``it``."""

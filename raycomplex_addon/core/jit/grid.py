@@ -8,6 +8,13 @@ entries a walk back along the path finds listed earlier, less the ray's own sphe
 axis (nearest next plane, ties x before y before z) unless the best hit lies in the cell
 (t_best <= t_exit) or the ray leaves the grid.  Rays whose origin is beyond the pad's cover are
 flagged ``far`` (the caller answers them by the brute force).  Lengths in the scene's unit.
+
+Layout (made once per structure by the caller, :func:`cell_records` and :func:`entry_masks` here):
+one record per cell (list start and stop, the mailbox's six counts with the ambiguity flag), so a cell
+visit reads one record; the spheres' (x, y, z, r) in list order, so a cell's spheres are contiguous
+and the exact test needs no gather (the NumPy path's float32 line filter only saves NumPy gathers: a
+conservative filter keeps every hit, so testing every entry exactly gives the same best hit, and N_I
+is counted from the lists either way); per entry a bit per direction marking the ambiguous entries.
 """
 from __future__ import annotations
 
@@ -108,90 +115,123 @@ def enter(q, o, d, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells
     return 2, t_cur
 
 
-@njit(parallel=True, cache=True)
-def intersect(o, d, o_k, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
-              offsets, lists, entry, neg_margin, skips, ambiguous, boxes, mailbox, exact, resolve,
-              c_loc, r, pad, c_k, r_k, c_s, r_s, single, best_t, best_i, tests, steps, far):
-    """First hits, N_I and steps of rays (o, d) (m, 3) [float64, world]; ``o_k``/``d_k`` and ``c_k``/``r_k``
-    the rays and spheres for the float64 kernel (``d`` with -0.0 made +0.0), ``o_s``/``d_s``/``c_s``/``r_s``
-    the same in float32 for ``single`` (one compiled signature serves both dtypes), ``own``
-    (m,) the sphere each ray leaves (-1: none).  The grid: box ``lo``/``hi`` (and grown by the pad),
-    ``width``, ``cells`` per axis, flat ``planes`` (axis a from ``poff[a]``), CSR ``offsets``/``lists``,
-    the filter's ``entry`` (entries, 4) float32 (the structure's rows interleaved) and ``neg_margin`` (float32), the mailbox's ``skips`` and
-    (``resolve``: exact criterion) ``ambiguous`` per 6 cell + direction and the index ``boxes`` (6, n);
-    ``c_loc`` the local centres, ``r`` the radii [float64].  ``world_lim`` > 0: the float32 far rule.
-    Rays in chunks of ``CHUNK``, chunks in parallel (the parallel loop is kept tiny: numba's parfor
-    passes over a large body cost tens of seconds of compilation)."""
-    m = o.shape[0]
-    nchunk = (m + CHUNK - 1) // CHUNK
-    for ch in prange(nchunk):
-        walk(ch * CHUNK, min(m, (ch + 1) * CHUNK), o, d, o_k, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
-             hi_pad, width, cells, planes, poff, offsets, lists, entry, neg_margin, skips, ambiguous, boxes, mailbox,
-             exact, resolve, c_loc, r, pad, c_k, r_k, c_s, r_s, single, best_t, best_i, tests, steps, far)
+@njit(cache=True)
+def cell_records(offsets, skips, ambiguous, mailbox, resolve, rec):
+    """``rec`` (cells, 8): list start, list stop and per neighbour direction k (0..5) the mailbox's
+    skips * 2 + (ambiguous entries > 0) of the cell (zero without the mailbox)."""
+    for f in range(rec.shape[0]):
+        rec[f, 0], rec[f, 1] = offsets[f], offsets[f + 1]
+        for k in range(6):
+            v = 0
+            if mailbox:
+                v = 2 * np.int64(skips[6 * f + k])
+                if resolve and ambiguous[6 * f + k] > 0:
+                    v += 1
+            rec[f, 2 + k] = v
 
 
 @njit(cache=True, error_model="numpy")
-def walk(q0, q1, o, d, o_k, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
-         offsets, lists, entry, neg_margin, skips, ambiguous, boxes, mailbox, exact, resolve,
-         c_loc, r, pad, c_k, r_k, c_s, r_s, single, best_t, best_i, tests, steps, far):
-    """Rays q0..q1-1 of :func:`intersect`, one after the other."""
-    n1, n2 = cells[1], cells[2]
-    hist = np.empty((cells[0] + n1 + n2 + 1, 3), np.int64)  # the cells visited (exact mailbox's walk back)
+def entry_masks(offsets, lists, cells, boxes, c, r, planes, poff, pad, mask):
+    """``mask[p]`` bit k: entry p's sphere s has the neighbour of p's cell in direction k (k = 2a: the
+    lower neighbour on axis a, 2a + 1: the upper) inside its index box but does not meet it, the
+    condition under which the walk resolves the entry by looking back along the path."""
+    n0, n1, n2 = cells[0], cells[1], cells[2]
+    for i in range(n0):
+        for j in range(n1):
+            for k in range(n2):
+                f = (i * n1 + j) * n2 + k
+                for p in range(offsets[f], offsets[f + 1]):
+                    s = lists[p]
+                    bits = 0
+                    for came in range(6):
+                        ax, dv = came // 2, (-1 if came % 2 == 0 else 1)
+                        pi, pj, pk = i + (dv if ax == 0 else 0), j + (dv if ax == 1 else 0), k + (dv if ax == 2 else 0)
+                        if pi < 0 or pj < 0 or pk < 0 or pi >= n0 or pj >= n1 or pk >= n2:
+                            continue
+                        if in_box(pi, pj, pk, boxes, s) and not meets(s, pi, pj, pk, c, r, planes, poff, pad):
+                            bits |= 1 << came
+                    mask[p] = bits
+
+
+@njit(parallel=True, cache=True)
+def intersect(o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
+              rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single,
+              best_t, best_i, tests, steps, far):
+    """First hits, N_I and steps of rays (o, d_k) (m, 3) [float64, world; ``d_k`` with -0.0 made +0.0];
+    ``o_s``/``d_s`` and ``sph_s`` the same in float32 for ``single`` (one compiled signature serves
+    both dtypes), ``own`` (m,) the sphere each ray leaves (-1: none).  The grid: box ``lo``/``hi``
+    (and grown by the pad), ``width``, ``cells`` per axis, flat ``planes`` (axis a from ``poff[a]``), the
+    cell records ``rec`` (:func:`cell_records`), the list's sphere ids ``lists`` and their (x, y, z, r)
+    ``sph`` (entries, 4) [world], the ambiguity bits ``amb_mask`` (:func:`entry_masks`) and (``resolve``:
+    exact criterion with the mailbox) the index ``boxes`` (6, n); ``c_loc`` the local centres, ``r``
+    the radii [float64].  ``world_lim`` > 0: the float32 far rule.  Rays in chunks of ``CHUNK``,
+    chunks in parallel (the parallel loop is kept tiny: numba's parfor passes over a large body cost
+    tens of seconds of compilation)."""
+    m = o.shape[0]
+    nchunk = (m + CHUNK - 1) // CHUNK
+    for ch in prange(nchunk):
+        walk(ch * CHUNK, min(m, (ch + 1) * CHUNK), o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
+             hi_pad, width, cells, planes, poff, rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve,
+             c_loc, r, pad, single, best_t, best_i, tests, steps, far)
+
+
+@njit(cache=True, error_model="numpy")
+def walk(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
+         rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single,
+         best_t, best_i, tests, steps, far):
+    """Rays q0..q1-1 of :func:`intersect`, one after the other (the walk's state in scalars)."""
+    n0, n1, n2 = cells[0], cells[1], cells[2]
+    p0, p1, p2 = poff[0], poff[1], poff[2]
+    hist = np.empty((n0 + n1 + n2 + 1, 3), np.int64)  # the cells visited (exact mailbox's walk back)
     obox = np.empty(6, np.int64)
     ijk = np.empty(3, np.int64)
-    step = np.empty(3, np.int64)
-    back = np.empty(3, np.int64)
-    t_next = np.empty(3, np.float64)
     ol = np.empty(3, np.float64)
     dl = np.empty(3, np.float64)
     for q in range(q0, q1):
-        status, t_cur = enter(q, o, d, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, ol, dl, ijk)
+        status, t_cur = enter(q, o, d_k, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, ol, dl, ijk)
         if status == 1:
             far[q] = True
         if status != 2:
             continue
         ox, oy, oz, dx, dy, dz = ol[0], ol[1], ol[2], dl[0], dl[1], dl[2]
+        i, j, k = ijk[0], ijk[1], ijk[2]
+        sx = (1 if dx > 0 else 0) - (1 if dx < 0 else 0)
+        sy = (1 if dy > 0 else 0) - (1 if dy < 0 else 0)
+        sz = (1 if dz > 0 else 0) - (1 if dz < 0 else 0)
+        ux, uy, uz = (1 if dx > 0 else 0), (1 if dy > 0 else 0), (1 if dz > 0 else 0)
+        # the mailbox direction of a step per axis (2a: from the lower neighbour, 2a + 1: the upper)
+        bx, by, bz = (1 if dx < 0 else 0), 2 + (1 if dy < 0 else 0), 4 + (1 if dz < 0 else 0)
+        tnx = (planes[p0 + i + ux] - ox) / dx if dx != 0 else np.inf
+        tny = (planes[p1 + j + uy] - oy) / dy if dy != 0 else np.inf
+        tnz = (planes[p2 + k + uz] - oz) / dz if dz != 0 else np.inf
         s_own = own[q]
-        for a in range(3):
-            step[a] = (1 if dl[a] > 0 else 0) - (1 if dl[a] < 0 else 0)
-            back[a] = (1 if dl[a] < 0 else 0) + 2 * a
-            if dl[a] != 0:
-                t_next[a] = (planes[poff[a] + ijk[a] + (1 if dl[a] > 0 else 0)] - ol[a]) / dl[a]
-            else:
-                t_next[a] = np.inf
         if s_own >= 0:
             index_box(s_own, c_loc, r, pad, lo, width, cells, planes, poff, obox)
         own_seen = False
-        okx, oky, okz = o_k[q, 0], o_k[q, 1], o_k[q, 2]
+        okx, oky, okz = o[q, 0], o[q, 1], o[q, 2]
         dkx, dky, dkz = d_k[q, 0], d_k[q, 1], d_k[q, 2]
-        d32x, d32y, d32z = np.float32(dx), np.float32(dy), np.float32(dz)
+        if single:
+            o32x, o32y, o32z = o_s[q, 0], o_s[q, 1], o_s[q, 2]
+            d32x, d32y, d32z = d_s[q, 0], d_s[q, 1], d_s[q, 2]
+        else:
+            o32x = o32y = o32z = d32x = d32y = d32z = np.float32(0.0)
         bt, bi = np.inf, -1
         n_i = 0
         came = 0
         cur = 0
         while True:
-            i, j, k = ijk[0], ijk[1], ijk[2]
             flat = (i * n1 + j) * n2 + k
-            start = offsets[flat]
-            stop = offsets[flat + 1]
+            start = rec[flat, 0]
+            stop = rec[flat, 1]
             n_i += stop - start
-            if mailbox and cur > 0:
-                key = flat * 6 + came
-                n_i -= skips[key]
-                if resolve and ambiguous[key] > 0:
-                    # the previous cell: one step back along the axis of the last step
-                    ax = came // 2
-                    pi, pj, pk = i, j, k
-                    dv = -1 if came % 2 == 0 else 1
-                    if ax == 0:
-                        pi += dv
-                    elif ax == 1:
-                        pj += dv
-                    else:
-                        pk += dv
+            if cur > 0:
+                v = rec[flat, 2 + came]
+                n_i -= v >> 1
+                if v & 1:  # ambiguous entries (exact mailbox): look back along the path
+                    bit = 1 << came
                     for p in range(start, stop):
-                        s = lists[p]
-                        if in_box(pi, pj, pk, boxes, s) and not meets(s, pi, pj, pk, c_loc, r, planes, poff, pad):
+                        if amb_mask[p] & bit:
+                            s = lists[p]
                             for h in range(cur - 2, -1, -1):  # walk back while inside B_s
                                 hi_, hj_, hk_ = hist[h, 0], hist[h, 1], hist[h, 2]
                                 if not in_box(hi_, hj_, hk_, boxes, s):
@@ -209,48 +249,39 @@ def walk(q0, q1, o, d, o_k, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi,
                     own_seen = True
             if resolve:
                 hist[cur, 0], hist[cur, 1], hist[cur, 2] = i, j, k
-            if stop > start:
-                qx = np.float32(ox + t_cur * dx - planes[poff[0] + i])
-                qy = np.float32(oy + t_cur * dy - planes[poff[1] + j])
-                qz = np.float32(oz + t_cur * dz - planes[poff[2] + k])
-                for p in range(start, stop):
-                    fx = entry[p, 0] - qx
-                    fy = entry[p, 1] - qy
-                    fz = entry[p, 2] - qz
-                    b = fx * d32x + fy * d32y
-                    b = b + fz * d32z
-                    disc = b * b + entry[p, 3]
-                    disc = disc - fx * fx
-                    disc = disc - fy * fy
-                    disc = disc - fz * fz
-                    if disc >= neg_margin:
-                        s = lists[p]
-                        if s != s_own:
-                            if single:
-                                t = pair_hit(o_s[q, 0], o_s[q, 1], o_s[q, 2], d_s[q, 0], d_s[q, 1], d_s[q, 2],
-                                             c_s[s, 0], c_s[s, 1], c_s[s, 2], r_s[s])
-                            else:
-                                t = pair_hit(okx, oky, okz, dkx, dky, dkz, c_k[s, 0], c_k[s, 1], c_k[s, 2], r_k[s])
-                            if closer(t, s, bt, bi):
-                                bt, bi = t, s
+            for p in range(start, stop):
+                if single:
+                    t = pair_hit(o32x, o32y, o32z, d32x, d32y, d32z, sph_s[p, 0], sph_s[p, 1], sph_s[p, 2], sph_s[p, 3])
+                else:
+                    t = pair_hit(okx, oky, okz, dkx, dky, dkz, sph[p, 0], sph[p, 1], sph[p, 2], sph[p, 3])
+                if t <= bt and t < np.inf:  # a candidate: now its id (the own sphere is never a hit)
+                    s = lists[p]
+                    if s != s_own and closer(t, s, bt, bi):
+                        bt, bi = t, s
             # the exit: the nearest next plane, ties x before y before z
-            t0_, t1_, t2_ = t_next[0], t_next[1], t_next[2]
-            if t0_ <= t1_ and t0_ <= t2_:
-                ax = 0
-            elif t1_ <= t2_:
-                ax = 1
+            if tnx <= tny and tnx <= tnz:
+                if not bt > tnx:
+                    break
+                came = bx
+                i += sx
+                if i < 0 or i >= n0:
+                    break
+                tnx = (planes[p0 + i + ux] - ox) / dx
+            elif tny <= tnz:
+                if not bt > tny:
+                    break
+                came = by
+                j += sy
+                if j < 0 or j >= n1:
+                    break
+                tny = (planes[p1 + j + uy] - oy) / dy
             else:
-                ax = 2
-            t_exit = min(min(t0_, t1_), t2_)
-            go = bt > t_exit
-            t_cur = t_exit
-            came = back[ax]
-            c_new = ijk[ax] + step[ax]
-            if c_new < 0 or c_new >= cells[ax]:
-                go = False
-            if not go:
-                break
-            ijk[ax] = c_new
-            t_next[ax] = (planes[poff[ax] + c_new + (1 if step[ax] > 0 else 0)] - ol[ax]) / dl[ax]
+                if not bt > tnz:
+                    break
+                came = bz
+                k += sz
+                if k < 0 or k >= n2:
+                    break
+                tnz = (planes[p2 + k + uz] - oz) / dz
             cur += 1
         best_t[q], best_i[q], tests[q], steps[q] = bt, bi, n_i, cur + 1
