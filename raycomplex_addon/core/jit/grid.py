@@ -19,13 +19,46 @@ is counted from the lists either way); per entry a bit per direction marking the
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from ..geometry.slab import GAMMA3
 from .slab import slab
 from .sphere import closer, pair_hit
 
 CHUNK = 1024  # rays per parallel work item (one path buffer each)
+AHEAD = 2  # cells the prefetching scout runs ahead of the walk
+
+
+@intrinsic
+def prefetch(typingctx, arr, idx):
+    """A hint that ``arr[idx]`` (1-d or the first element of a row) will be read soon (LLVM's
+    prefetch, read, high locality): no effect on any value, only on when memory arrives."""
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        index = [args[1]] + [context.get_constant(types.intp, 0)] * (aryty.ndim - 1)
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, index, wraparound=False)
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0")
+        builder.call(fn, [builder.bitcast(ptr, i8p), ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+    return types.void(arr, idx), codegen
+
+
+@njit(inline="always", cache=True)
+def prefetch_list(arr, a0, per_line):
+    """Prefetch the first four 64-byte lines of rows from ``a0`` (``per_line`` rows a line; a fixed
+    count, not the list's length: no data-dependent branch), clamped to the array."""
+    last = arr.shape[0] - 1
+    if last >= 0:
+        prefetch(arr, min(a0, last))
+        prefetch(arr, min(a0 + per_line, last))
+        prefetch(arr, min(a0 + 2 * per_line, last))
+        prefetch(arr, min(a0 + 3 * per_line, last))
 
 
 @njit(cache=True, error_model="numpy")
@@ -155,7 +188,7 @@ def entry_masks(offsets, lists, cells, boxes, c, r, planes, poff, pad, mask):
 
 @njit(parallel=True, cache=True)
 def intersect(o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
-              rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single,
+              rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single, max_list,
               best_t, best_i, tests, steps, far):
     """First hits, N_I and steps of rays (o, d_k) (m, 3) [float64, world; ``d_k`` with -0.0 made +0.0];
     ``o_s``/``d_s`` and ``sph_s`` the same in float32 for ``single`` (one compiled signature serves
@@ -172,12 +205,12 @@ def intersect(o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi
     for ch in prange(nchunk):
         walk(ch * CHUNK, min(m, (ch + 1) * CHUNK), o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
              hi_pad, width, cells, planes, poff, rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve,
-             c_loc, r, pad, single, best_t, best_i, tests, steps, far)
+             c_loc, r, pad, single, max_list, best_t, best_i, tests, steps, far)
 
 
 @njit(cache=True, error_model="numpy")
 def walk(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
-         rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single,
+         rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single, max_list,
          best_t, best_i, tests, steps, far):
     """Rays q0..q1-1 of :func:`intersect`, one after the other (the walk's state in scalars)."""
     n0, n1, n2 = cells[0], cells[1], cells[2]
@@ -187,8 +220,25 @@ def walk(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
     ijk = np.empty(3, np.int64)
     ol = np.empty(3, np.float64)
     dl = np.empty(3, np.float64)
+    # the next ray is entered one ray ahead, its first cell's record prefetched (and its spheres
+    # after the current ray's first cell): a ray's first cell is otherwise two dependent cache misses
+    ol_n = np.empty(3, np.float64)
+    dl_n = np.empty(3, np.float64)
+    ijk_n = np.empty(3, np.int64)
+    status_n, t_n = 0, 0.0
+    if q0 < q1:
+        status_n, t_n = enter(q0, o, d_k, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, ol_n, dl_n, ijk_n)
     for q in range(q0, q1):
-        status, t_cur = enter(q, o, d_k, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, ol, dl, ijk)
+        status, t_cur = status_n, t_n
+        for a in range(3):
+            ol[a], dl[a], ijk[a] = ol_n[a], dl_n[a], ijk_n[a]
+        nflat = -1
+        if q + 1 < q1:
+            status_n, t_n = enter(q + 1, o, d_k, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells,
+                                  ol_n, dl_n, ijk_n)
+            if status_n == 2:
+                nflat = (ijk_n[0] * n1 + ijk_n[1]) * n2 + ijk_n[2]
+                prefetch(rec, nflat)
         if status == 1:
             far[q] = True
         if status != 2:
@@ -204,6 +254,27 @@ def walk(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
         tnx = (planes[p0 + i + ux] - ox) / dx if dx != 0 else np.inf
         tny = (planes[p1 + j + uy] - oy) / dy if dy != 0 else np.inf
         tnz = (planes[p2 + k + uz] - oz) / dz if dz != 0 else np.inf
+        # the scout: the same DDA run AHEAD cells ahead of the walk (whatever the hits), prefetching
+        # the records of the cells it reaches and the spheres of the one behind it, so the walk finds
+        # them in cache (a cell costs a few dependent memory reads otherwise)
+        ci, cj, ck, cnx, cny, cnz = i, j, k, tnx, tny, tnz
+        scout = -1
+        for _ in range(AHEAD):
+            if scout >= 0 or _ == 0:
+                if cnx <= cny and cnx <= cnz:
+                    ci += sx
+                    cnx = (planes[p0 + ci + ux] - ox) / dx if 0 <= ci < n0 else np.inf
+                elif cny <= cnz:
+                    cj += sy
+                    cny = (planes[p1 + cj + uy] - oy) / dy if 0 <= cj < n1 else np.inf
+                else:
+                    ck += sz
+                    cnz = (planes[p2 + ck + uz] - oz) / dz if 0 <= ck < n2 else np.inf
+                if 0 <= ci < n0 and 0 <= cj < n1 and 0 <= ck < n2:
+                    scout = (ci * n1 + cj) * n2 + ck
+                    prefetch(rec, scout)
+                else:
+                    scout = -1
         s_own = own[q]
         if s_own >= 0:
             index_box(s_own, c_loc, r, pad, lo, width, cells, planes, poff, obox)
@@ -249,6 +320,30 @@ def walk(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
                     own_seen = True
             if resolve:
                 hist[cur, 0], hist[cur, 1], hist[cur, 2] = i, j, k
+            if scout >= 0:  # the spheres of the scout's cell (its record prefetched a cell ago), then on
+                if single:
+                    prefetch_list(sph_s, rec[scout, 0], 4)
+                else:
+                    prefetch_list(sph, rec[scout, 0], 2)
+                if cnx <= cny and cnx <= cnz:
+                    ci += sx
+                    cnx = (planes[p0 + ci + ux] - ox) / dx if 0 <= ci < n0 else np.inf
+                elif cny <= cnz:
+                    cj += sy
+                    cny = (planes[p1 + cj + uy] - oy) / dy if 0 <= cj < n1 else np.inf
+                else:
+                    ck += sz
+                    cnz = (planes[p2 + ck + uz] - oz) / dz if 0 <= ck < n2 else np.inf
+                if 0 <= ci < n0 and 0 <= cj < n1 and 0 <= ck < n2:
+                    scout = (ci * n1 + cj) * n2 + ck
+                    prefetch(rec, scout)
+                else:
+                    scout = -1
+            if nflat >= 0 and cur == 0:  # the next ray's first spheres
+                if single:
+                    prefetch_list(sph_s, rec[nflat, 0], 4)
+                else:
+                    prefetch_list(sph, rec[nflat, 0], 2)
             for p in range(start, stop):
                 if single:
                     t = pair_hit(o32x, o32y, o32z, d32x, d32y, d32z, sph_s[p, 0], sph_s[p, 1], sph_s[p, 2], sph_s[p, 3])
