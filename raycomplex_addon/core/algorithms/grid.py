@@ -600,7 +600,7 @@ class Grid(frame.WorldBox, Accelerator):
             o, d_k, o_s, d_s, _c_array(rays.origin_sphere, np.int64), k["ref"], frame.FAR * self.scale,
             k["world_lim"], self._lo, self._hi, self._lo - self.pad, self._hi + self.pad, k["width"], k["cells"],
             self._planes, k["poff"], k["rec"], k["lists"], k["sph"], k["sph_s"], k["amb_mask"], k["boxes"],
-            k["mailbox"], k["exact"], k["resolve"], k["c_local"], k["r"], float(self.pad), single, k["max_list"],
+            k["mailbox"], k["exact"], k["resolve"], k["c_local"], k["r"], float(self.pad), single,
             best_t, best_i, tests, steps, far)
         if far.any():  # beyond the pad's cover: the brute force, as in _intersect
             ids = np.flatnonzero(far)
@@ -644,7 +644,7 @@ class Grid(frame.WorldBox, Accelerator):
             "cells": cells, "poff": poff, "rec": rec, "lists": lists, "amb_mask": amb_mask, "boxes": boxes,
             "sph": sph if not single else np.zeros((1, 4), np.float64),
             "sph_s": sph.astype(np.float32) if single else np.zeros((1, 4), np.float32),
-            "c_local": c_local, "r": r, "max_list": int(self.cell_counts().max(initial=0)),
+            "c_local": c_local, "r": r,
         }
 
     @property

@@ -188,7 +188,7 @@ def entry_masks(offsets, lists, cells, boxes, c, r, planes, poff, pad, mask):
 
 @njit(parallel=True, cache=True)
 def intersect(o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
-              rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single, max_list,
+              rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single,
               best_t, best_i, tests, steps, far):
     """First hits, N_I and steps of rays (o, d_k) (m, 3) [float64, world; ``d_k`` with -0.0 made +0.0];
     ``o_s``/``d_s`` and ``sph_s`` the same in float32 for ``single`` (one compiled signature serves
@@ -205,12 +205,12 @@ def intersect(o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi
     for ch in prange(nchunk):
         walk(ch * CHUNK, min(m, (ch + 1) * CHUNK), o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
              hi_pad, width, cells, planes, poff, rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve,
-             c_loc, r, pad, single, max_list, best_t, best_i, tests, steps, far)
+             c_loc, r, pad, single, best_t, best_i, tests, steps, far)
 
 
 @njit(cache=True, error_model="numpy")
 def walk(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
-         rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single, max_list,
+         rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single,
          best_t, best_i, tests, steps, far):
     """Rays q0..q1-1 of :func:`intersect`, one after the other (the walk's state in scalars)."""
     n0, n1, n2 = cells[0], cells[1], cells[2]
