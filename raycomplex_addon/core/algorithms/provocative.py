@@ -118,7 +118,7 @@ class Provocative(Accelerator):
         w, b_min, margin = self._terms
         cx, cy, cz = self._axes
         self._kernels().intersect(
-            rays.origins.astype(dt), rays.directions.astype(dt), rays.directions, self._centres.astype(dt, copy=False),
+            rays.origins.astype(dt, copy=False), rays.directions.astype(dt, copy=False), rays.directions, self._centres.astype(dt, copy=False),
             self._radii.astype(dt, copy=False), cx, cy, cz, w, b_min, float(margin), self.order,
             rays.origin_sphere.astype(np.int64, copy=False), self.suffix_min, self._stop_margin, t, i, k)
         tests = np.maximum(np.searchsorted(self.suffix_min[:n], t, side="right"), k + 1).astype(np.int64)
