@@ -40,6 +40,16 @@ def _c_array(a, dtype) -> np.ndarray:
     kernel has one signature."""
     return np.require(a, dtype, ("C", "W"))
 
+def _aligned_empty(shape, dtype, align: int = 64) -> np.ndarray:
+    """An uninitialised C-ordered array starting on an ``align``-byte boundary (NumPy's large arrays
+    start 16 bytes past one): a cell's 32-byte record then lies in one cache line, not two."""
+    dtype = np.dtype(dtype)
+    nbytes = int(np.prod(shape)) * dtype.itemsize
+    buf = np.empty(nbytes + align, np.uint8)
+    off = (-buf.ctypes.data) % align
+    return buf[off:off + nbytes].view(dtype).reshape(shape)
+
+
 RESOLUTIONS = ("pow2", "proportional", "explicit")
 CELL_TESTS = ("exact", "weak")
 BUILD_CHUNK = 1 << 15  # spheres per build chunk (at most)
@@ -623,13 +633,17 @@ class Grid(frame.WorldBox, Accelerator):
         ncell = int(np.prod(self.cells))
         entries = int(self.lists.size)
         rdt = np.int32 if entries < 2**31 else np.int64
-        rec = np.empty((ncell, 8), rdt)
+        rec = _aligned_empty((ncell, 8), rdt)
         jit.cell_records(self.offsets, self.skips if mailbox else small, self.ambiguous if resolve else small,
                          mailbox, resolve, rec)
         lists = _c_array(self.lists, np.int32)
-        sph = np.empty((entries, 4), np.float64)
-        np.take(self.scene.centres, lists, axis=0, out=sph[:, :3])
-        np.take(self.scene.radii, lists, out=sph[:, 3])
+        sph = _aligned_empty((entries, 4), np.float64)
+        sph[:, :3] = self.scene.centres.take(lists, axis=0)
+        sph[:, 3] = self.scene.radii.take(lists)
+        sph_s = None
+        if single:
+            sph_s = _aligned_empty((entries, 4), np.float32)
+            sph_s[...] = sph  # rounded to nearest, as astype
         cells, poff = _c_array(self.cells, np.int64), np.array([self._poff(a) for a in range(3)], np.int64)
         c_local, r = _c_array(self._c, np.float64), _c_array(self.scene.radii, np.float64)
         boxes = _c_array(self.boxes, np.int32) if resolve else np.zeros((6, 1), np.int32)
@@ -643,7 +657,7 @@ class Grid(frame.WorldBox, Accelerator):
             "world_lim": 2.0 * (float(np.max(np.abs(self.ref))) + self.scale) if single else 0.0,
             "cells": cells, "poff": poff, "rec": rec, "lists": lists, "amb_mask": amb_mask, "boxes": boxes,
             "sph": sph if not single else np.zeros((1, 4), np.float64),
-            "sph_s": sph.astype(np.float32) if single else np.zeros((1, 4), np.float32),
+            "sph_s": sph_s if single else np.zeros((1, 4), np.float32),
             "c_local": c_local, "r": r,
         }
 

@@ -19,46 +19,15 @@ is counted from the lists either way); per entry a bit per direction marking the
 from __future__ import annotations
 
 import numpy as np
-from llvmlite import ir
-from numba import njit, prange, types
-from numba.core import cgutils
-from numba.extending import intrinsic
+from numba import njit, prange
 
 from ..geometry.slab import GAMMA3
+from .prefetch import prefetch, prefetch_rows
 from .slab import slab
 from .sphere import closer, pair_hit
 
 CHUNK = 1024  # rays per parallel work item (one path buffer each)
 AHEAD = 2  # cells the prefetching scout runs ahead of the walk
-
-
-@intrinsic
-def prefetch(typingctx, arr, idx):
-    """A hint that ``arr[idx]`` (1-d or the first element of a row) will be read soon (LLVM's
-    prefetch, read, high locality): no effect on any value, only on when memory arrives."""
-    def codegen(context, builder, signature, args):
-        aryty = signature.args[0]
-        ary = context.make_array(aryty)(context, builder, args[0])
-        index = [args[1]] + [context.get_constant(types.intp, 0)] * (aryty.ndim - 1)
-        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, index, wraparound=False)
-        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
-        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
-                                            "llvm.prefetch.p0")
-        builder.call(fn, [builder.bitcast(ptr, i8p), ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
-        return context.get_dummy_value()
-    return types.void(arr, idx), codegen
-
-
-@njit(inline="always", cache=True)
-def prefetch_list(arr, a0, per_line):
-    """Prefetch the first four 64-byte lines of rows from ``a0`` (``per_line`` rows a line; a fixed
-    count, not the list's length: no data-dependent branch), clamped to the array."""
-    last = arr.shape[0] - 1
-    if last >= 0:
-        prefetch(arr, min(a0, last))
-        prefetch(arr, min(a0 + per_line, last))
-        prefetch(arr, min(a0 + 2 * per_line, last))
-        prefetch(arr, min(a0 + 3 * per_line, last))
 
 
 @njit(cache=True, error_model="numpy")
@@ -322,9 +291,9 @@ def walk(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
                 hist[cur, 0], hist[cur, 1], hist[cur, 2] = i, j, k
             if scout >= 0:  # the spheres of the scout's cell (its record prefetched a cell ago), then on
                 if single:
-                    prefetch_list(sph_s, rec[scout, 0], 4)
+                    prefetch_rows(sph_s, rec[scout, 0], 4)
                 else:
-                    prefetch_list(sph, rec[scout, 0], 2)
+                    prefetch_rows(sph, rec[scout, 0], 2)
                 if cnx <= cny and cnx <= cnz:
                     ci += sx
                     cnx = (planes[p0 + ci + ux] - ox) / dx if 0 <= ci < n0 else np.inf
@@ -341,9 +310,9 @@ def walk(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
                     scout = -1
             if nflat >= 0 and cur == 0:  # the next ray's first spheres
                 if single:
-                    prefetch_list(sph_s, rec[nflat, 0], 4)
+                    prefetch_rows(sph_s, rec[nflat, 0], 4)
                 else:
-                    prefetch_list(sph, rec[nflat, 0], 2)
+                    prefetch_rows(sph, rec[nflat, 0], 2)
             for p in range(start, stop):
                 if single:
                     t = pair_hit(o32x, o32y, o32z, d32x, d32y, d32z, sph_s[p, 0], sph_s[p, 1], sph_s[p, 2], sph_s[p, 3])

@@ -15,28 +15,11 @@ float32 pre-filter is left out (why, and figures: docs/algorithms/octree.md, "Co
 from __future__ import annotations
 
 import numpy as np
-from llvmlite import ir
-from numba import njit, prange, types
-from numba.core import cgutils
-from numba.extending import intrinsic
+from numba import njit, prange
 
+from .prefetch import prefetch
 from .slab import slab as _slab
 from .sphere import closer, pair_hit
-
-
-@intrinsic
-def prefetch(typingctx, arr, idx):
-    """Hint the cache to fetch ``arr[idx]`` (LLVM's prefetch: read, high locality); no effect on results."""
-    def codegen(context, builder, signature, args):
-        aryty = signature.args[0]
-        ary = context.make_array(aryty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
-        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
-        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
-                                            "llvm.prefetch.p0")
-        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])
-        return context.get_dummy_value()
-    return types.void(arr, types.intp), codegen
 
 
 @njit(inline="always", cache=True)
