@@ -114,14 +114,13 @@ class Provocative(Accelerator):
         """The walk compiled (core/jit/provocative.py): the same answers and N_I as :meth:`_intersect`
         (its margin makes the stop point's granularity irrelevant)."""
         m, n, dt = len(rays), self.scene.n, self.dtype
-        t, i, k = np.empty(m), np.empty(m, np.int64), np.empty(m, np.int64)
+        t, i, k, tests = np.empty(m), np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
         w, b_min, margin = self._terms
         cx, cy, cz = self._axes
         self._kernels().intersect(
             rays.origins.astype(dt, copy=False), rays.directions.astype(dt, copy=False), rays.directions, self._centres.astype(dt, copy=False),
             self._radii.astype(dt, copy=False), cx, cy, cz, w, b_min, float(margin), self.order,
-            rays.origin_sphere.astype(np.int64, copy=False), self.suffix_min, self._stop_margin, t, i, k)
-        tests = np.maximum(np.searchsorted(self.suffix_min[:n], t, side="right"), k + 1).astype(np.int64)
+            rays.origin_sphere.astype(np.int64, copy=False), self.suffix_min, self._stop_margin, t, i, k, tests)
         return Hits(t, i, tests, np.zeros(m, np.int64))
 
     def trace(self, origin, direction, origin_sphere: int = -1) -> Trace:

@@ -21,13 +21,16 @@ BLOCK = 8  # spheres filtered per step: one stop check, one branch on "any survi
 
 @njit(parallel=True, cache=True)
 def intersect(o, d, dk, c, r, cx, cy, cz, w, b_min, filter_margin, order, own, suffix_min, stop_margin,
-              t_out, i_out, k_out):
+              t_out, i_out, k_out, tests_out):
     """First hits of rays (o, d) (m, 3) from the eye among the spheres in test order (c (n, 3), r (n,),
     ``order[k]`` the scene index of position k), skipping sphere ``own[q]``.  ``dk`` (m, 3) the float64
     directions and ``cx``, ``cy``, ``cz`` (the centres relative to the eye, one array per axis),
     ``w``, ``b_min``, ``filter_margin`` the filter's terms (:func:`..geometry.kernel.eye_filter_terms`);
-    writes t, index and the order position of the hit."""
+    writes t, index, the order position of the hit and N_I: the spheres whose ``suffix_min`` lies at
+    or below t (at least up to the hit), as :meth:`..algorithms.provocative.Provocative._intersect_numba`
+    counted it with one NumPy pass (the same exact comparisons)."""
     n = c.shape[0]
+    smin = suffix_min[:n]
     for q in prange(o.shape[0]):
         ox, oy, oz, dx, dy, dz = o[q, 0], o[q, 1], o[q, 2], d[q, 0], d[q, 1], d[q, 2]
         ex, ey, ez = dk[q, 0], dk[q, 1], dk[q, 2]
@@ -53,3 +56,4 @@ def intersect(o, d, dk, c, r, cx, cy, cz, w, b_min, filter_margin, order, own, s
                         if closer(t, j, best_t, best_i):
                             best_t, best_i, best_k = t, j, k
         t_out[q], i_out[q], k_out[q] = best_t, best_i, best_k
+        tests_out[q] = max(np.searchsorted(smin, best_t, side="right"), best_k + 1)
