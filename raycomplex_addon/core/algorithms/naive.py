@@ -53,8 +53,9 @@ class Naive(Accelerator):
     def _intersect_numba(self, rays: Rays) -> Hits:
         m, n, dt = len(rays), self.scene.n, self.dtype
         t, i = np.empty(m), np.empty(m, np.int64)
-        self._kernels().intersect(rays.origins.astype(dt), rays.directions.astype(dt), self.scene.centres.astype(dt),
-                                  self.scene.radii.astype(dt), rays.origin_sphere.astype(np.int64), t, i)
+        self._kernels().intersect(rays.origins.astype(dt, copy=False), rays.directions.astype(dt, copy=False),
+                                  self.scene.centres.astype(dt, copy=False), self.scene.radii.astype(dt, copy=False),
+                                  rays.origin_sphere.astype(np.int64, copy=False), t, i)
         tests = np.full(m, n, np.int64) - (rays.origin_sphere >= 0)
         return Hits(t, i, tests, np.zeros(m, np.int64))
 
