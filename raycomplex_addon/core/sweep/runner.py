@@ -7,6 +7,11 @@ its ray count, or below ``target_ci`` (relative 95 % half-width of N_I by batch 
 :func:`stats.mean_ci`) or at ``max_count`` rays, or after ``max_seconds`` (``time_capped`` in its row).
 :meth:`Runner.steps` is a generator yielding a :class:`Progress` per build and shot sub-batch.
 
+Compiled kernels are compiled (or loaded from numba's cache) before a cell's clock starts, on a tiny
+scene of the same algorithm, options and origin model (:func:`warm_kernels`, once per process): a
+row's query seconds, rays/s and wall-time cap are the traversal's, and the seconds the warm-up took
+are in its provenance (``timings.compile_s``).
+
 Invariants: rays come in the blocks of :mod:`rays` (one seed per block), so every number of a row but
 the timings is the same whatever the batch sizes; the trajectory (rays, relative half-width, query
 seconds) is in every row.  Why and how: docs/sweep.md.
@@ -24,9 +29,9 @@ from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
-from ..accelerator import ALGORITHMS, MemoryLimitError
-from ..model.rays import ray_block
-from ..model.scene import Scene
+from ..accelerator import ALGORITHMS, MemoryLimitError, build
+from ..model.rays import random_rays, ray_block
+from ..model.scene import Scene, poisson_scene
 from ..model.spec import SceneSpec, make_scene
 from ..measure.cache import Cache
 from ..measure.loop import CHECK, measure_steps, run
@@ -86,6 +91,45 @@ def _commit() -> str | None:
         return head
     except OSError:
         return None
+
+
+_WARM: set = set()  # (algorithm, options, origins) whose kernels this process has compiled or loaded
+WARM_N = 32  # spheres of the warm-up scene: enough for every code path's types, built in milliseconds
+WARM_RAYS = 16
+
+
+def warm_kernels(algorithm: str, options: dict, origins: str, dtypes=None) -> float:
+    """Compile (or load from numba's cache) the kernels ``algorithm`` with ``options`` runs for rays
+    of ``origins``, by building it on a tiny Poisson scene and shooting a few rays; once per process
+    and key.  Returns the seconds it took (0 when warm, on the NumPy backend, or when the tiny build
+    is refused).  ``dtypes``: the dtypes to warm (default: the options' own).  Nothing it builds is
+    kept or counted: the cells' structures, counters and numbers are untouched."""
+    cls = ALGORITHMS[algorithm]
+    if "numba" not in cls.BACKENDS or options.get("backend") == "numpy":
+        return 0.0
+    base = {k: v for k, v in options.items() if k not in ("eye", "workers", "max_memory")}
+    spent = 0.0
+    for dt in dtypes or [base.get("dtype", "float64")]:
+        opts = {**base, "dtype": dt}
+        key = (algorithm, repr(sorted(opts.items())), origins)
+        if key in _WARM:
+            continue
+        _WARM.add(key)
+        start = time.perf_counter()
+        try:
+            scene = poisson_scene(n=WARM_N, c=10.0, seed=0)
+            if origins == "eye":
+                scene = scene.without_spheres_containing(scene.centre)
+                if cls.NEEDS_EYE:
+                    opts["eye"] = tuple(float(x) for x in scene.centre)
+            opts = {o: (tuple(v) if isinstance(v, list) else v) for o, v in opts.items()}
+            acc = build(algorithm, scene, **opts)
+            if acc.backend == "numba":
+                acc.intersect(random_rays(scene, WARM_RAYS, origins, seed=0))
+        except Exception:  # noqa: BLE001  an optimisation only: the cell itself reports any real error
+            pass
+        spent += time.perf_counter() - start
+    return spent
 
 
 class Runner:
@@ -150,6 +194,9 @@ class Runner:
         wall time (``time_capped``).  The row holds N_I, steps, hit rate, memory [bytes], build and query [s],
         the trajectory (rays, relative half-width, query seconds) and the build/shoot counters before and after."""
         started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        own = cell.options.get("dtype", "float64")  # t_error also runs a float64 reference
+        compile_s = warm_kernels(cell.algorithm, dict(cell.options), cell.rays["origins"],
+                                 dtypes=[own] + (["float64"] if "t_error" in cell.metrics and own != "float64" else []))
         wall0 = time.perf_counter()
         before = self.counters()
         try:
@@ -178,6 +225,7 @@ class Runner:
         self.rays_shot[cell.algorithm] += done
         row = self._row(cell, scene, acc, opts, built, before, started, wall0, done, tally.tests,
                         tally.steps if "steps" in metrics else None, tally.index, query_s, n_shoots, tally.trajectory)
+        row["provenance"]["timings"]["compile_s"] = compile_s
         row["time_capped"] = tally.time_capped
         if "t_error" in metrics:
             row.update(self._t_error(cell, scene, acc, opts, seed, eye, done, tally.t, tally.index, query_s))
