@@ -8,7 +8,10 @@ mailbox setting reproduces the paper best), ``ablations/`` (one effect switched 
 ``growth/`` (Tables 1 and 2: log-log slopes in n) and ``accuracy/`` (what accuracy costs in time).
 
 Invariant: every table and extra is run as a sweep (:func:`execute.run_sweep`) into DIR, so a re-run
-resumes.  Each extra in full: docs/sweep.md.
+resumes.  By default (``workers`` None or 1) all of them run in this process on one
+:class:`~.runner.Runner` (:func:`paper_cells.one_runner`): a structure the tables built is reused by
+the extras, and the kernels (parallel over rays on every core) are compiled or loaded once; ``workers``
+K > 1 runs each sweep on a pool of K processes instead.  Each extra in full: docs/sweep.md.
 """
 from __future__ import annotations
 
@@ -18,8 +21,13 @@ from pathlib import Path
 from ..accelerator import ALGORITHMS
 from . import paper_extras as ex
 from .execute import run_sweep
-from .paper_cells import PROTOCOL, adapt_options, paper_cell, paper_spec, paper_tables, table_origins
+from .paper_cells import (PROTOCOL, adapt_options, one_runner, paper_cell, paper_spec, paper_tables, shared_runner,
+                          table_origins)
+from .runner import Runner
 from .store import Store
+
+UNBOUNDED_RAYS = 20000  # rays of the unbounded-scene column per (c, options); quick: QUICK_UNBOUNDED_RAYS
+QUICK_UNBOUNDED_RAYS = 2000  # the NumPy unbounded grid takes ~5 ms a ray at c = 0.5 %: 2000 give +- 5 % there
 
 
 def table_cells(tables, cs, ns, rays, target_ci, seed, notes, max_seconds=None) -> list:
@@ -49,9 +57,21 @@ def table_cells(tables, cs, ns, rays, target_ci, seed, notes, max_seconds=None) 
 def run_paper(out, *, tables=(3, 4, 5, 6), cs=None, ns=None, rays=None, target_ci=None, quick=False, workers=None,
               seed=1, extras=True, progress=None, max_row_seconds=None, unbounded=True) -> str:
     """Run the reproduction into ``out``; returns the side-by-side text (also in report.md).
+    ``workers`` None or 1: every sweep in this process on one shared runner (module docstring); K > 1:
+    each sweep on a pool of K processes.
     ``max_row_seconds`` caps each cell's wall time (default 180 s, quick 10 s; 0: no cap): an
     algorithm too slow for 10^6 rays gives a row with fewer rays, flagged ``time_capped``.  ``unbounded``:
     each row of an algorithm that runs on the unbounded scene gains its N_I there (column "unbounded")."""
+    if workers in (None, 1):
+        with one_runner(Runner(max_structures=32, max_scenes=8)):
+            return _run_paper(out, tables, cs, ns, rays, target_ci, quick, 1, seed, extras, progress,
+                              max_row_seconds, unbounded)
+    return _run_paper(out, tables, cs, ns, rays, target_ci, quick, workers, seed, extras, progress, max_row_seconds,
+                      unbounded)
+
+
+def _run_paper(out, tables, cs, ns, rays, target_ci, quick, workers, seed, extras, progress, max_row_seconds,
+               unbounded) -> str:
     out = Path(out)
     cap = (10.0 if quick else 180.0) if max_row_seconds is None else float(max_row_seconds)
     notes: list[str] = []
@@ -61,14 +81,17 @@ def run_paper(out, *, tables=(3, 4, 5, 6), cs=None, ns=None, rays=None, target_c
     rays = int(rays or (10000 if quick else 1_000_000))
     t0 = time.perf_counter()
     cells = table_cells(tables, cs, ns, rays, target_ci, seed, notes, cap or None)
-    rows = run_sweep(paper_spec("paper-tables", cells, notes), out, workers=workers, progress=progress, report=False,
-                     note=lambda s: None)
+    rows = run_sweep(paper_spec("paper-tables", cells, notes), out, workers=workers, runner=shared_runner(),
+                     progress=progress, report=False, note=lambda s: None)
     for r in rows:
         r["ratio_N_I"] = r["N_I_mean"] / r["paper_N_I"] if r.get("paper_N_I") else None
         r["ratio_M"] = r["memory_mb"] / r["paper_M_MB"] if r.get("paper_M_MB") else None
     if unbounded:  # the finite-scene effect as a measured difference, row by row
         from ..measure.unbounded import paper_column
-        paper_column(rows, rays=min(rays, 20000), seed=seed)
+        m = min(rays, QUICK_UNBOUNDED_RAYS if quick else UNBOUNDED_RAYS)
+        paper_column(rows, rays=m, seed=seed)
+        notes.append(f"unbounded N_I: {m} rays from free space per (c, options) on the unbounded scene "
+                     "(core/measure/unbounded.py)")
     Store(out).write_results(rows)
     tables_s = time.perf_counter() - t0
     sections = {}

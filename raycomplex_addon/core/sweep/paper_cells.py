@@ -3,11 +3,14 @@
 ``paper_tables.toml`` holds Tables 3 to 6 (section 5.3); :data:`PROTOCOL` the origin model and options
 the tables are run with; :func:`paper_cell` one row of them as a :class:`~.spec.Cell` on a
 :class:`~..model.spec.SceneSpec` (by default the tables' scene: Poisson, fixed n, r = 1);
-:func:`run_cells` runs cells as a resumable sweep into a folder.  Nothing here imports its users.
+:func:`run_cells` runs cells as a resumable sweep into a folder (inside :func:`one_runner`: in this
+process, on one shared :class:`~.runner.Runner`).  Nothing here imports its users.
 """
 from __future__ import annotations
 
+import contextlib
 import math
+from contextvars import ContextVar
 from pathlib import Path
 
 try:
@@ -24,6 +27,24 @@ from .spec import DEFAULT_METRICS, Cell, Spec
 
 TABLES_FILE = Path(__file__).with_name("paper_tables.toml")
 PROTOCOL = {"origins": "volume", "grid": {"mailbox": False}}  # see the protocol study in the report
+_RUNNER: ContextVar = ContextVar("paper_runner", default=None)
+
+
+@contextlib.contextmanager
+def one_runner(runner):
+    """Inside, every sweep of :func:`run_cells` (and :func:`shared_runner`'s callers) runs in this
+    process on ``runner``: its scenes and structures are reused across sections, and the compiled
+    kernels are loaded once, instead of in a new process pool per sweep.  ``runner`` None: no change."""
+    token = _RUNNER.set(runner)
+    try:
+        yield runner
+    finally:
+        _RUNNER.reset(token)
+
+
+def shared_runner():
+    """The runner of the enclosing :func:`one_runner` (None outside one)."""
+    return _RUNNER.get()
 
 
 def paper_tables() -> dict[int, dict]:
@@ -83,8 +104,9 @@ def run_cells(out, name, cells, workers, progress, notes=None) -> list[dict]:
     """Run ``cells`` as the resumable sweep ``name`` into ``out``; returns their rows."""
     if not cells:
         return []
-    return run_sweep(paper_spec(name, cells, []), out, workers=workers, progress=progress, report=False,
-                     note=(notes.append if notes is not None else (lambda s: None)))
+    runner = shared_runner()
+    return run_sweep(paper_spec(name, cells, []), out, workers=1 if runner is not None else workers, runner=runner,
+                     progress=progress, report=False, note=(notes.append if notes is not None else (lambda s: None)))
 
 
 def log_slope(x, y) -> float | None:
