@@ -40,3 +40,24 @@ def test_kernels_are_warmed_outside_the_row_and_counted_nowhere(monkeypatch):
     # the warm-up's tiny structure is neither cached nor counted
     assert runner.structure_builds == {"grid": 1} and runner.shoots["grid"] == row["counters"]["shoots"] + again["counters"]["shoots"]
     assert runner_mod.warm_kernels("grid", {"backend": "numpy"}, "volume") == 0.0
+
+
+def test_quick_growth_skips_a_size_whose_extrapolated_time_passes_the_budget(monkeypatch, tmp_path):
+    from raycomplex_addon.core.sweep import paper_extras
+
+    ran = []
+
+    def fake(out, name, cells, workers, progress, notes=None):  # a row whose time grows like n^2
+        (cell,) = cells
+        ran.append((cell.algorithm, cell.scene.kind, cell.scene.case, cell.scene.n))
+        n = cell.scene.n
+        return [{"algorithm": cell.algorithm, "n": n, "build_s": 0.0, "query_s": 3.0 * (n / 100) ** 2 if cell.algorithm == "grid" else 0.01,
+                 "memory_bytes": 1000, "rays_per_s": 1e5, "N_I_mean": 2.0,
+                 "effects": {"scene_kind": cell.scene.kind, "case": cell.scene.case}}]
+
+    monkeypatch.setattr(paper_extras, "run_cells", fake)
+    sec = paper_extras.growth(tmp_path, 1, True, 1, None)
+    # grid: 3 s at n = 100 extrapolates to 48 s at n = 400 (> 20 s): not run, and said so
+    assert ("grid", "worst", "packed", 400) not in ran and ("grid", "worst", "packed", 100) in ran
+    assert "grid worst packed n=400: skipped (quick run: 3.0 s at n=100, ~n^2, would pass 20 s)" in sec["text"]
+    assert ("naive", "worst", "packed", 400) in ran  # fast algorithms keep every size

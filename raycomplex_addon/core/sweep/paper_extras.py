@@ -164,7 +164,7 @@ def growth(out, seed, small, workers, progress, max_seconds=None) -> dict:
     For each registered algorithm, on Poisson scenes (c = 10 %) and on the packed and common-point worst
     cases, measures query time per ray [s], N_I, build time [s] and memory [bytes] over growing n and fits
     the exponent k of y ~ n^k.  A size is skipped, with its reason in the text, when the previous one took
-    longer than the time budget (20 s small, 60 s), when memory extrapolated like n (Poisson) or n^2
+    longer than the time budget (20 s small, 60 s; small: or would, its time extrapolated like its memory), when memory extrapolated like n (Poisson) or n^2
     (worst cases) would pass MEMORY_BUDGET, or when its build runs out of memory; naive stops at n = 16000.
     Returns {title, text, rows, fits}."""
     rays = 1000 if small else 20000
@@ -190,6 +190,11 @@ def growth(out, seed, small, workers, progress, max_seconds=None) -> dict:
                     # cases (Table 2): extrapolate so, and skip a size whose structure alone would
                     # pass the budget (build temporaries take several times more)
                     k = 2 if kind == "worst" else 1
+                    took = prev[-1]["build_s"] + prev[-1]["query_s"] if prev else 0.0
+                    if small and prev and took * (n / prev[-1]["n"]) ** k > budget:  # quick: the time extrapolated too
+                        skipped.append(f"{alg} {kind} {case or ''} n={n}: skipped (quick run: {took:.1f} s at "
+                                       f"n={prev[-1]['n']}, ~n^{k}, would pass {budget:.0f} s)")
+                        continue
                     if prev and prev[-1]["memory_bytes"] * (n / prev[-1]["n"]) ** k > MEMORY_BUDGET:
                         skipped.append(f"{alg} {kind} {case or ''} n={n}: skipped (memory ~n^{k} from "
                                        f"{prev[-1]['memory_bytes'] / 1e6:.0f} MB at n={prev[-1]['n']} would pass "
