@@ -132,7 +132,7 @@ def cmd_paper(argv, Parser, fail) -> int:
     p.add_argument("--quick", action="store_true", help="a reduced run of about a minute")
     p.add_argument("--max-row-seconds", type=_seconds, default=None,
                    help="wall-time cap per row (default 180, --quick 10; 0: none); capped rows are marked")
-    p.add_argument("--workers", type=_int_at_least(1), default=None, help="processes (default: all cores)")
+    p.add_argument("--workers", type=_int_at_least(1), default=None, help="processes (default: this one, its kernels on every core; K > 1: a pool of K per sweep)")
     p.add_argument("--seed", type=_int_at_least(0), default=1)
     p.add_argument("--extras", choices=("auto", "yes", "no"), default="auto",
                    help="ablations, Tables 1 and 2, accuracy against time (auto: not with --c/--n/--tables)")
