@@ -114,6 +114,15 @@ requirements_hash() {
     } | sha256sum | cut -d' ' -f1
 }
 
+shared_venv() {
+    # True when DIR is reached through a link leading out of this checkout (a git worktree whose
+    # .venv links to the main checkout's): such a venv belongs to that checkout and is never
+    # rebuilt or re-pointed from here (rm -rf through the link would delete it for everyone).
+    local dir="$1" real
+    real="$(readlink -f "$dir" 2>/dev/null || echo "$dir")"
+    case "$real" in "$(cd "$ROOT" && pwd -P)"/*) return 1 ;; *) return 0 ;; esac
+}
+
 ensure_venv() {
     # ensure_venv NAME DIR REQ...
     local name="$1" dir="$2"; shift 2
@@ -121,6 +130,11 @@ ensure_venv() {
     hash="$(requirements_hash "$@")"
     if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$hash" ] && [ -x "$dir/bin/python" ]; then
         log "venv $name: up to date ($dir)"
+        return 0
+    fi
+    if shared_venv "$dir"; then
+        [ -x "$dir/bin/python" ] || die "venv $name: $dir links to $(readlink -f "$dir"), which has no bin/python; set it up from its own checkout"
+        log "venv $name: $dir links to $(readlink -f "$dir") (another checkout's): used as it is, not rebuilt from here"
         return 0
     fi
     log "venv $name: creating $dir from $*"
@@ -145,6 +159,10 @@ ensure_project() {
     hash="$({ echo "editable-v1 $ROOT"; cat pyproject.toml; } | sha256sum | cut -d' ' -f1)"
     if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$hash" ]; then
         log "project in $name: up to date (editable, $ROOT)"
+        return 0
+    fi
+    if shared_venv "$dir"; then  # its editable install stays the other checkout's; the jobs put $ROOT first on PYTHONPATH
+        log "project in $name: shared venv, left installed as it is; the jobs here run $ROOT through PYTHONPATH"
         return 0
     fi
     log "project in $name: pip install -e $ROOT --no-deps"
