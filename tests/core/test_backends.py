@@ -128,3 +128,29 @@ def test_two_threads_at_once_and_thread_count(algorithm):
         assert_identical(ref, got, f"{algorithm} from 4 threads")
     one = build(algorithm, scene, backend="numba", workers=1, **opts).intersect(rays)
     assert_identical(ref, one, f"{algorithm} on 1 thread")
+
+
+def test_the_default_kernel_cache_is_keyed_by_every_kernel_source(tmp_path, monkeypatch):
+    """numba keys a cache entry on the kernel's own file: an edit to an inlined helper (sphere.py)
+    must still reach a fresh cache folder, which the hash of all core/jit sources gives."""
+    from raycomplex_addon.core.jit import runtime
+
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("RAYCOMPLEX_CACHE_DIR", str(tmp_path))
+    path = runtime.cache_dir()
+    assert path == str(tmp_path / "numba" / runtime.sources_stamp())
+    fake = tmp_path / "jit"
+    fake.mkdir()
+    (fake / "sphere.py").write_text("x = 1\n")
+    (fake / "grid.py").write_text("y = 1\n")
+    monkeypatch.setattr(runtime, "__file__", str(fake / "runtime.py"))
+    runtime.sources_stamp.cache_clear()
+    try:
+        first = runtime.sources_stamp()
+        (fake / "sphere.py").write_text("x = 2\n")
+        runtime.sources_stamp.cache_clear()
+        assert runtime.sources_stamp() != first
+    finally:
+        runtime.sources_stamp.cache_clear()
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))
+    assert runtime.cache_dir() == str(tmp_path / "mine")  # the user's own folder, as it is

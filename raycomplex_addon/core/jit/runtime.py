@@ -8,7 +8,9 @@ aborts when two threads launch at once): see docs/backends.md.
 from __future__ import annotations
 
 import contextlib
+import functools
 import glob
+import hashlib
 import os
 import sys
 import threading
@@ -20,13 +22,26 @@ _STATE: dict = {"numba": None, "error": None, "announced": set(), "reporter": No
 
 
 def cache_dir() -> str:
-    """Where compiled kernels are cached: ``NUMBA_CACHE_DIR`` if set, else ``RAYCOMPLEX_CACHE_DIR``,
-    else ``$XDG_CACHE_HOME/raycomplex/numba`` (``~/.cache/raycomplex/numba``); never the package."""
+    """Where compiled kernels are cached: ``NUMBA_CACHE_DIR`` if set (as it is), else
+    ``$RAYCOMPLEX_CACHE_DIR/numba/<sources>``, else ``$XDG_CACHE_HOME/raycomplex/numba/<sources>``
+    (``~/.cache/raycomplex/numba/...``); never the package.  ``<sources>`` is :func:`sources_stamp`:
+    numba keys a kernel's cache on its own file only, so an edit to a shared helper (sphere.py,
+    slab.py) would otherwise load kernels compiled from the old helper."""
     if os.environ.get("NUMBA_CACHE_DIR"):
         return os.environ["NUMBA_CACHE_DIR"]
     base = os.environ.get("RAYCOMPLEX_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "raycomplex")
-    return os.path.join(base, "numba")
+    return os.path.join(base, "numba", sources_stamp())
+
+
+@functools.lru_cache(maxsize=1)
+def sources_stamp() -> str:
+    """12 hex digits of SHA-256 over every kernel source file of this package (core/jit/*.py)."""
+    h = hashlib.sha256()
+    for p in sorted(glob.glob(os.path.join(os.path.dirname(os.path.abspath(__file__)), "*.py"))):
+        with open(p, "rb") as f:
+            h.update(os.path.basename(p).encode() + b"\0" + f.read() + b"\0")
+    return h.hexdigest()[:12]
 
 
 def numba_module():
