@@ -15,15 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry.kernel import dot3  # noqa: F401  (vc.dot3: the walk's and lists' fixed-order sums)
+
 FLAT = 1e-10  # a tetrahedron with |6 volume| <= FLAT * (longest edge)^3 counts as flat
 COSPHERICAL = 1e-9  # relative tolerance on the circumradius for "the same Delaunay region"
-
-
-def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row dot products of (k, 3) arrays in one fixed order, (a0 b0 + a1 b1) + a2 b2: the compiled
-    build (core/jit/voronoi.py) sums alike, so both backends list the same cells (einsum's order
-    depends on numpy's SIMD path)."""
-    return (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]) + a[:, 2] * b[:, 2]
 
 
 def row_expand(rows: np.ndarray, offsets: np.ndarray):

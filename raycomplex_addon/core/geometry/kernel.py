@@ -18,6 +18,19 @@ from __future__ import annotations
 import numpy as np
 
 
+def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row dot products of (k, 3) arrays in one fixed order, (a0 b0 + a1 b1) + a2 b2: elementwise
+    IEEE operations give the same bits on every numpy and machine, where einsum's, matmul's and
+    norm's summation order depends on the SIMD path and the BLAS (Debian's numpy 2.2 and the wheels
+    differ), and the compiled kernels sum alike."""
+    return (a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]) + a[..., 2] * b[..., 2]
+
+
+def norm3(a: np.ndarray) -> np.ndarray:
+    """Row lengths of (k, 3) (or one (3,) vector), summed as :func:`dot3`."""
+    return np.sqrt(dot3(a, a))
+
+
 def pair_hits(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: np.ndarray, dtype=np.float64) -> np.ndarray:
     """Hit distance of each aligned pair (ray i: o[i], d[i]; sphere i: c[i], r[i]); inf for a miss.
 

@@ -2,7 +2,7 @@
 cell-list build, spheres in parallel.
 
 Both follow :mod:`..algorithms.voronoi` operation for operation (same planes, same tie rules, same
-order of every sum: :func:`..algorithms.voronoi_cells.dot3`), so lists, sphere indices, t bits,
+order of every sum: :func:`..geometry.kernel.dot3`), so lists, sphere indices, t bits,
 N_I and steps are those of the NumPy reference.  Ray-block and sphere-block loops allocate their own
 scratch (mailbox stamps, BFS marks), so results never depend on the thread count.  ``error_model=
 "numpy"``: a float division by zero gives inf or NaN as in NumPy (the NumPy walk divides the same way)

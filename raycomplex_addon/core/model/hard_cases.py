@@ -18,6 +18,7 @@ from itertools import permutations, product
 
 import numpy as np
 
+from ..geometry.kernel import dot3, norm3
 from .rays import Rays, make_rays, random_rays
 from .scene import Scene, poisson_scene, user_scene
 
@@ -54,8 +55,8 @@ class _Rays:
 def _perpendicular(u: np.ndarray, k: int, rng) -> np.ndarray:
     """k random unit vectors perpendicular to the unit vector u."""
     v = rng.normal(size=(k, 3))
-    v -= (v @ u)[:, None] * u
-    return v / np.linalg.norm(v, axis=1)[:, None]
+    v -= dot3(v, np.broadcast_to(u, v.shape))[:, None] * u
+    return v / norm3(v)[:, None]
 
 
 def graze_factors(controls=CONTROL) -> np.ndarray:
@@ -68,7 +69,7 @@ def grazing(eye, centre, r: float, factors, per: int, rng) -> np.ndarray:
     """Directions from ``eye`` whose lines pass at ``r * factor`` from ``centre`` (``per`` random
     ones per factor): d = cos(a) w + sin(a) v with sin(a) = r f / |w|, w = centre - eye."""
     w = np.asarray(centre, float) - np.asarray(eye, float)
-    dist = float(np.linalg.norm(w))
+    dist = float(norm3(w))
     u = w / dist
     s = np.repeat(r * np.asarray(factors, float) / dist, per)
     v = _perpendicular(u, s.size, rng)
@@ -109,7 +110,7 @@ def tangent(reduced: bool) -> HardCase:
 def far_1e7(reduced: bool) -> HardCase:
     rng = np.random.default_rng(12)
     far = rng.normal(size=(2, 3))
-    far = 1e7 * far / np.linalg.norm(far, axis=1)[:, None]
+    far = 1e7 * far / norm3(far)[:, None]
     near = np.array([[2.0, 0.5, -1.0], [-2.5, 1.0, 0.5], [0.5, -2.0, 2.5], [1.0, 2.5, 1.5]])
     sc = user_scene(np.vstack([near, far]), np.array([1.0, 1.0, 0.5, 1.0, 1.0, 10.0]))
     b = _Rays()
@@ -156,7 +157,7 @@ def _surface_scene() -> Scene:
 
 def _surface_directions(n: np.ndarray, rng) -> list[np.ndarray]:
     """Going out and in along the normal n, obliquely, and (for axis points) exactly along the tangent plane."""
-    t = _perpendicular(n / np.linalg.norm(n), 2, rng)
+    t = _perpendicular(n / norm3(n), 2, rng)
     dirs = [n, -n, n + 0.9 * R_EXACT * t[0], -n + 0.9 * R_EXACT * t[1]]
     if np.count_nonzero(n) == 1:  # exact tangents: two axes perpendicular to n
         dirs += [np.roll(np.sign(n), k) for k in (1, 2)]
@@ -212,7 +213,7 @@ def inside(reduced: bool) -> HardCase:
         b.add(sc.centres[j], _random_dirs(per, rng))  # from the centre: an eye inside
         for frac in (0.5, 0.999, 1 - 1e-7):
             u = _random_dirs(per, rng)
-            u /= np.linalg.norm(u, axis=1)[:, None]
+            u /= norm3(u)[:, None]
             b.add(sc.centres[j] + frac * sc.radii[j] * u, np.where(rng.random((per, 1)) < 0.5, u, -u) + 0.3 * _random_dirs(per, rng))
     return HardCase("inside", "origins inside spheres (centres, half-way, 0.999 r and 1 - 1e-7 r out; overlapping and "
                     "concentric spheres): the exit point", sc, b.rays())
@@ -263,7 +264,7 @@ def duplicates(reduced: bool) -> HardCase:
         b.add(eye, sc.centres - np.asarray(eye) + np.where(np.all(sc.centres == eye, axis=1), 1.0, 0.0)[:, None])
         b.add(eye, _random_dirs(per, rng))
         for j in (0, 3, 8):
-            if np.linalg.norm(sc.centres[j] - eye) > 2 * sc.radii[j]:
+            if norm3(sc.centres[j] - eye) > 2 * sc.radii[j]:
                 b.add(eye, grazing(eye, sc.centres[j], float(sc.radii[j]), [1.0, 1 - 1e-6, 1 + 1e-6], 1, rng))
     b.add((-5.0, 0.0, 0.0), [(1.0, 0.0, 0.0)])  # meets the inner tangent point of two spheres: an exact tie
     return HardCase("duplicates", "duplicate spheres (3 and 2 copies, twins far apart in index), a concentric nest, two "
@@ -296,7 +297,7 @@ def _translated(shift: float, reduced: bool) -> HardCase:  # noqa: ARG001  (the 
     for eye in eyes:
         b.add(eye, _random_dirs(per, rng))
         for j in _pick(sc.n, 8, rng):
-            if np.linalg.norm(sc.centres[j] - eye) > 2 * sc.radii[j]:
+            if norm3(sc.centres[j] - eye) > 2 * sc.radii[j]:
                 b.add(eye, grazing(eye, sc.centres[j], float(sc.radii[j]), graze_factors(), 1, rng))
     sr = random_rays(sc, per, "surface", seed=20)
     b.add(sr.origins, sr.directions, sr.origin_sphere)

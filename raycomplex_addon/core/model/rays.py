@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validate import as_finite_array, scaled_directions
+from ..geometry.kernel import dot3, norm3
 from .scene import Scene
 
 RAY_STREAM = 1  # spawn key of the rays' random streams (the scene uses 0)
@@ -59,7 +60,7 @@ def make_rays(origins, directions, origin_sphere=None, *, model: str = "given") 
         else:
             raise ValueError(f"origins and directions must have the same number of rays, got {o.shape[0]} and {d.shape[0]}")
     d = scaled_directions(d)  # by the largest component first: no under- or overflow
-    d = d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
+    d = d / norm3(d)[:, None]  # fixed-order sums: the same bits on every numpy
     if origin_sphere is None:
         idx = np.full(o.shape[0], -1, dtype=np.int64)
     else:
@@ -141,7 +142,7 @@ def _draw(scene: Scene, model: str, k: int, rng: np.random.Generator, eye):
     if model == "surface":
         idx = np.minimum((u[:, 2] * scene.n).astype(np.int64), scene.n - 1)
         normal = unit_vectors(u[:, 3:5])
-        d = np.where((np.einsum("ij,ij->i", d, normal) < 0)[:, None], -d, d)
+        d = np.where((dot3(d, normal) < 0)[:, None], -d, d)
         return scene.centres[idx] + scene.radii[idx, None] * normal, d, idx
     # boundary: a face (all six have the same area for a cube), a point on it, an inward direction
     face = np.minimum((u[:, 2] * 6).astype(np.int64), 5)
