@@ -33,6 +33,16 @@ step "sweep.py measure"
 blender -b --factory-startup --python-exit-code 1 -P "$SRC/scripts/sweep.py" -- measure --algorithm grid \
     --occupancy 10 --n 2000 --rays 500 --seed 3 --format json >"$OUT/measure.raw" 2>"$OUT/measure.log" \
     && echo 0 >"$OUT/measure.rc" || echo $? >"$OUT/measure.rc"
+step "documented commands (commands.txt)"
+grep -v '^#' "$SRC/tests/realblender/commands.txt" | while IFS='|' read -r name script args; do
+    name=$(echo $name); script=$(echo $script)
+    dir="/tmp/cmd-$name"
+    rm -rf "$dir"
+    set -- $(echo "$args" | sed "s#{out}#$dir#g")
+    blender -b --factory-startup --python-exit-code 1 -P "$SRC/scripts/$script" -- "$@" \
+        >"$OUT/cmd-$name.stdout" 2>"$OUT/cmd-$name.log" && echo 0 >"$OUT/cmd-$name.rc" || echo $? >"$OUT/cmd-$name.rc"
+    for f in results.json records.json; do cp "$dir/$f" "$OUT/cmd-$name.$f" 2>/dev/null || true; done
+done
 step "background operators"
 blender -b --factory-startup --python-exit-code 1 --python "$SRC/tests/realblender/background.py" -- "$OUT/background.json" \
     >"$OUT/background.log" 2>&1

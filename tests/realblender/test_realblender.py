@@ -9,8 +9,6 @@ $RAYCOMPLEX_REALBLENDER_OUT). Needs root, unshare and chroot; RAYCOMPLEX_REALBLE
 """
 
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -19,7 +17,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
-OUT = Path(os.environ.get("RAYCOMPLEX_REALBLENDER_OUT") or ROOT / "build" / "realblender")
 
 sys.path.insert(0, str(HERE))
 from lane import why_not_here  # noqa: E402
@@ -29,11 +26,8 @@ pytestmark = pytest.mark.skipif(why_not is not None, reason=str(why_not))
 
 
 @pytest.fixture(scope="module")
-def out():
-    proc = subprocess.run(["bash", str(HERE / "run.sh"), str(OUT)], capture_output=True, text=True,
-                          stdin=subprocess.DEVNULL, timeout=1800)
-    assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
-    return OUT
+def out(lane_out):
+    return lane_out
 
 
 def load(out, name):
