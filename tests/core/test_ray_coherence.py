@@ -259,3 +259,66 @@ def test_worst_cases_drive_n_i_up(case):
         _, got, _ = assert_same_hits(scene, rays, "ray_coherence", list_size=n)
         means.append(got.tests.mean())
     assert means[1] > 2.5 * means[0] and means[2] > 2.5 * means[1]
+
+
+def _reference_eye_cube(acc):
+    """The eye cube as the build made it before its fast path (every entry through cone_meets and
+    cone_covers, one lexsort by cell, lb, sphere): (offsets, lists without the sentinel)."""
+    import itertools
+    from raycomplex_addon.core.geometry.direction_cube import all_cells
+    from scipy.spatial import cKDTree
+    sc, N = acc.scene, acc.N
+    axes, delta = cell_cones(*all_cells(N), N)
+    cells = 6 * N * N
+    w = sc.centres - acc.eye
+    dist = np.sqrt(np.einsum("ij,ij->i", w, w))
+    lb = np.maximum(dist - sc.radii, 0.0) - acc.tol
+    with np.errstate(divide="ignore", invalid="ignore"):
+        alpha = np.arcsin(np.clip(np.where(dist > 0, sc.radii / np.where(dist > 0, dist, 1), 1.0), 0, 1))
+    ang = np.minimum(alpha + float(delta.max()) + 1e-6, np.pi)
+    chord = 2.0 * np.sin(ang / 2.0) + 1e-9
+    wide = (dist <= sc.radii) | (ang > 1.0)
+    unit = np.where(dist[:, None] > 0, w / np.where(dist > 0, dist, 1)[:, None], 0.0)
+    narrow = np.flatnonzero(~wide)
+    found = cKDTree(axes).query_ball_point(unit[narrow], chord[narrow]) if narrow.size else []
+    counts = np.fromiter(map(len, found), np.int64, count=len(found))
+    sph = [np.repeat(narrow, counts)] + [np.full(cells, j, np.int64) for j in np.flatnonzero(wide)]
+    cel = [np.fromiter(itertools.chain.from_iterable(found), np.int64, count=int(counts.sum()))]
+    cel += [np.arange(cells, dtype=np.int64) for _ in np.flatnonzero(wide)]
+    sph, cel = np.concatenate(sph), np.concatenate(cel)
+    meet = cone_meets(axes[cel], delta[cel], w[sph], dist[sph], sc.radii[sph])
+    sph, cel = sph[meet], cel[meet]
+    covers = cone_covers(axes[cel], delta[cel], w[sph], dist[sph], 0.0, sc.radii[sph] - acc.tol)
+    bound = np.full(cells, np.inf)
+    np.minimum.at(bound, cel[covers], dist[sph[covers]] + sc.radii[sph[covers]] + acc.tol)
+    keep = (lb[sph] <= bound[cel]) | (not acc._truncate_eye)
+    sph, cel = sph[keep], cel[keep]
+    order = np.lexsort((sph, lb[sph], cel))
+    offsets = np.zeros(cells + 1, np.int64)
+    offsets[1:] = np.cumsum(np.bincount(cel, minlength=cells))
+    return offsets, sph[order], lb
+
+
+@pytest.mark.parametrize("truncate", [True, False])
+@pytest.mark.parametrize("case", ["packed", "common_point", "line", "poisson", "poisson_dense", "poisson_eye_off_centre"])
+def test_eye_cube_build_equals_the_reference(case, truncate):
+    """The fast eye-cube build (per-sphere shortcuts for spheres holding the eye, one integer-key
+    sort) gives the reference build's lists entry for entry, in the same order, and the same memory."""
+    from raycomplex_addon.core.model.worst_case_scenes import worst_case_scene
+    eye = None
+    if case.startswith("poisson"):
+        scene = poisson_scene(n=400, c=40.0 if case == "poisson_dense" else 5.0, seed=3)
+        if case == "poisson_eye_off_centre":
+            eye = tuple(scene.centres[7] + 0.5 * scene.radii[7])  # inside sphere 7, not at its centre
+    else:
+        scene = worst_case_scene(case, 60)
+    RayCoherence._truncate_eye = truncate
+    try:
+        acc = build("ray_coherence", scene, N=12, eye=eye, lazy=False)
+        offsets, lists, lb = _reference_eye_cube(acc)
+    finally:
+        RayCoherence._truncate_eye = True
+    assert acc.eye_offsets.dtype == np.int32 and np.array_equal(acc.eye_offsets, offsets)
+    assert acc.eye_lists.dtype == np.int32 and np.array_equal(acc.eye_lists[:-1], lists) and acc.eye_lists[-1] == 0
+    assert np.array_equal(acc.eye_lb, lb) and lists.size > 0
+    assert acc.info()["eye_cube_entries"] == lists.size  # same arrays, same dtypes: the same memory_bytes

@@ -33,12 +33,40 @@ from ..model.rays import Rays
 SPHERE_BLOCK = 4096  # sphere rays answered together (their work arrays are rays x list_size)
 NUMBA_SPHERE_BLOCK = 16384  # the same for the compiled backend (the cone tests stay NumPy's)
 EYE_ENTRIES = 4  # spheres per eye-cube cell in the memory estimate (calibrated in a test)
+EYE_CHUNK = 1 << 18  # eye-cube entries cone-tested together (elementwise: the chunking changes no bit)
 ORIGIN_TOL = 1e-9  # rays from sphere i may start up to this times the scene's scale outside it
 
 
 def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     w = b - a
     return np.sqrt(np.einsum("...j,...j->...", w, w))
+
+
+def _chunks(idx: np.ndarray, size: int = EYE_CHUNK):
+    """``idx`` in slices of ``size`` (the per-entry cone tests' work arrays stay in cache)."""
+    return (idx[s:s + size] for s in range(0, idx.size, size))
+
+
+def _cell_major(sph: np.ndarray, cel: np.ndarray, lb: np.ndarray, cells: int):
+    """CSR of the (sphere, cell) pairs (each pair once), each cell's spheres in order of lb, then
+    sphere id (the order of ``np.lexsort((sph, lb[sph], cel))``): (offsets (cells + 1,) int64, lists
+    int32 with one sentinel entry 0 at the end).  One sort of the integer key (cell << b) | rank, rank
+    the sphere's place in (lb, id) order: no float sort, no passes over the entries per key."""
+    n = lb.size
+    lists = np.zeros(sph.size + 1, np.int32)
+    b = max(int(n - 1).bit_length(), 1)
+    if cells << b >= 2**62:  # 6 N^2 cells of offsets would not fit in memory long before
+        raise ValueError(f"ray_coherence: an eye cube of {cells} cells for {n} spheres is too large (option N)")
+    by_lb = np.lexsort((np.arange(n), lb))
+    rank = np.empty(n, np.int64)
+    rank[by_lb] = np.arange(n)
+    key = cel << b
+    key |= rank[sph]
+    key.sort()
+    offsets = np.searchsorted(key, np.arange(cells + 1, dtype=np.int64) << b)
+    key &= (1 << b) - 1
+    np.take(by_lb.astype(np.int32), key, out=lists[:-1])
+    return offsets, lists
 
 
 @register
@@ -172,26 +200,37 @@ class RayCoherence(Accelerator):
                 cel.append(np.arange(cells, dtype=np.int64))
             sph = np.concatenate(sph) if sph else np.zeros(0, np.int64)
             cel = np.concatenate(cel) if cel else np.zeros(0, np.int64)
-            meet = cone_meets(axes[cel], delta[cel], w[sph], dist[sph], sc.radii[sph])
+            # a sphere holding the eye meets every cell (cone_meets' overlap term) and, well inside it,
+            # covers every cell (cone_covers' inside term): those entries skip the per-entry tests
+            meet = np.ones(sph.size, bool)
+            for test in _chunks(np.flatnonzero(~(dist <= sc.radii)[sph])):
+                s, c = sph[test], cel[test]
+                meet[test] = cone_meets(axes[c], delta[c], w[s], dist[s], sc.radii[s])
             sph, cel = sph[meet], cel[meet]
             # radii shrunk by tol: an eye on (or within rounding of) a surface is not "inside" the
             # sphere (an outward ray does not hit it, t > 0), and rounding never breaks a cover
-            covers = cone_covers(axes[cel], delta[cel], w[sph], dist[sph], 0.0, sc.radii[sph] - self.tol)
+            r_in = sc.radii - self.tol
+            inside = dist + 0.0 <= r_in
+            covers = inside[sph]
+            for test in _chunks(np.flatnonzero(~covers)):
+                s, c = sph[test], cel[test]
+                covers[test] = cone_covers(axes[c], delta[c], w[s], dist[s], 0.0, r_in[s])
             # sound truncation: drop spheres starting beyond min U_j of the cell's covering spheres
+            U = dist + sc.radii + self.tol
             bound = np.full(cells, np.inf)
-            np.minimum.at(bound, cel[covers], dist[sph[covers]] + sc.radii[sph[covers]] + self.tol)
+            if inside.any():  # such a sphere covers every cell (it met every cell above)
+                bound[:] = U[inside].min()
+            part = covers & ~inside[sph]
+            np.minimum.at(bound, cel[part], U[sph[part]])
             keep = (lb[sph] <= bound[cel]) | (not self._truncate_eye)
             sph, cel = sph[keep], cel[keep]
-            order = np.lexsort((sph, lb[sph], cel))
-            sph, cel = sph[order], cel[order]
+            offsets, lists = _cell_major(sph, cel, lb, cells)
         else:
-            sph = cel = np.zeros(0, np.int64)
-        offsets = np.zeros(cells + 1, np.int64)
-        offsets[1:] = np.cumsum(np.bincount(cel, minlength=cells))
+            offsets, lists = np.zeros(cells + 1, np.int64), np.zeros(1, np.int32)
         self.eye_lb = lb  # per sphere: the lower bound of its hit distance from the eye [scene units]
         self.eye_offsets = offsets.astype(np.int32 if offsets[-1] < 2**31 else np.int64)
         # one sentinel entry (sphere 0) after the last list: the query reads the entry after a list's end
-        self.eye_lists = np.append(sph, 0).astype(np.int32)  # set last: other threads test it to see the cube is built
+        self.eye_lists = lists  # set last: other threads test it to see the cube is built
 
     def _structure_arrays(self):
         arrays = [self.sphere_lists, self.horizon]
