@@ -33,7 +33,7 @@ from ..model.rays import Rays
 SPHERE_BLOCK = 4096  # sphere rays answered together (their work arrays are rays x list_size)
 NUMBA_SPHERE_BLOCK = 16384  # the same for the compiled backend (the cone tests stay NumPy's)
 EYE_ENTRIES = 4  # spheres per eye-cube cell in the memory estimate (calibrated in a test)
-EYE_CHUNK = 1 << 18  # eye-cube entries cone-tested together (elementwise: the chunking changes no bit)
+EYE_CHUNK = 1 << 16  # eye-cube entries cone-tested together (elementwise: the chunking changes no bit)
 ORIGIN_TOL = 1e-9  # rays from sphere i may start up to this times the scene's scale outside it
 
 
@@ -42,30 +42,16 @@ def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("...j,...j->...", w, w))
 
 
-def _chunks(idx: np.ndarray, size: int = EYE_CHUNK):
-    """``idx`` in slices of ``size`` (the per-entry cone tests' work arrays stay in cache)."""
-    return (idx[s:s + size] for s in range(0, idx.size, size))
-
-
-def _cell_major(sph: np.ndarray, cel: np.ndarray, lb: np.ndarray, cells: int):
-    """CSR of the (sphere, cell) pairs (each pair once), each cell's spheres in order of lb, then
-    sphere id (the order of ``np.lexsort((sph, lb[sph], cel))``): (offsets (cells + 1,) int64, lists
-    int32 with one sentinel entry 0 at the end).  One sort of the integer key (cell << b) | rank, rank
-    the sphere's place in (lb, id) order: no float sort, no passes over the entries per key."""
-    n = lb.size
-    lists = np.zeros(sph.size + 1, np.int32)
-    b = max(int(n - 1).bit_length(), 1)
-    if cells << b >= 2**62:  # 6 N^2 cells of offsets would not fit in memory long before
-        raise ValueError(f"ray_coherence: an eye cube of {cells} cells for {n} spheres is too large (option N)")
-    by_lb = np.lexsort((np.arange(n), lb))
-    rank = np.empty(n, np.int64)
-    rank[by_lb] = np.arange(n)
-    key = cel << b
-    key |= rank[sph]
+def _cell_major(key: np.ndarray, b: int, by_lb: np.ndarray, cells: int):
+    """CSR of the eye cube from the entries' keys (cell << b) | rank, rank the sphere's place in
+    ``by_lb`` (the spheres by lb, then id): each cell's spheres in order of lb, then sphere id (the
+    order of ``np.lexsort((sph, lb[sph], cel))``), by one integer sort.  Returns offsets (cells + 1,)
+    int64 and the lists (int32, one sentinel entry 0 at the end)."""
     key.sort()
     offsets = np.searchsorted(key, np.arange(cells + 1, dtype=np.int64) << b)
     key &= (1 << b) - 1
-    np.take(by_lb.astype(np.int32), key, out=lists[:-1])
+    lists = np.zeros(key.size + 1, np.int32)
+    np.take(by_lb.astype(np.int32), key, out=lists[:-1], mode="clip")  # in range; "raise" would buffer out
     return offsets, lists
 
 
@@ -193,38 +179,48 @@ class RayCoherence(Accelerator):
             narrow = np.flatnonzero(~wide)
             found = tree.query_ball_point(unit[narrow], chord[narrow], workers=2) if narrow.size else []
             counts = np.fromiter(map(len, found), np.int64, count=len(found))
-            sph = [np.repeat(narrow, counts)]
-            cel = [np.fromiter(itertools.chain.from_iterable(found), np.int64, count=int(counts.sum()))]
-            for j in np.flatnonzero(wide):
-                sph.append(np.full(cells, j, np.int64))
-                cel.append(np.arange(cells, dtype=np.int64))
-            sph = np.concatenate(sph) if sph else np.zeros(0, np.int64)
-            cel = np.concatenate(cel) if cel else np.zeros(0, np.int64)
-            # a sphere holding the eye meets every cell (cone_meets' overlap term) and, well inside it,
-            # covers every cell (cone_covers' inside term): those entries skip the per-entry tests
-            meet = np.ones(sph.size, bool)
-            for test in _chunks(np.flatnonzero(~(dist <= sc.radii)[sph])):
-                s, c = sph[test], cel[test]
-                meet[test] = cone_meets(axes[c], delta[c], w[s], dist[s], sc.radii[s])
-            sph, cel = sph[meet], cel[meet]
+            sph = np.repeat(narrow, counts)
+            cel = np.fromiter(itertools.chain.from_iterable(found), np.int64, count=int(counts.sum()))
+            blocks = [(sph[k:k + EYE_CHUNK], cel[k:k + EYE_CHUNK]) for k in range(0, sph.size, EYE_CHUNK)]
+            every = np.arange(cells, dtype=np.int64)
+            blocks += [(np.full(cells, j, np.int64), every) for j in np.flatnonzero(wide)]
+            # the entries in blocks (a chunk of the narrow spheres' entries, or one wide sphere's cells),
+            # so no pass allocates an array of all entries but the final sort key
+            holds = dist <= sc.radii  # cone_meets' overlap term: a sphere holding the eye meets every cell
             # radii shrunk by tol: an eye on (or within rounding of) a surface is not "inside" the
             # sphere (an outward ray does not hit it, t > 0), and rounding never breaks a cover
             r_in = sc.radii - self.tol
-            inside = dist + 0.0 <= r_in
-            covers = inside[sph]
-            for test in _chunks(np.flatnonzero(~covers)):
-                s, c = sph[test], cel[test]
-                covers[test] = cone_covers(axes[c], delta[c], w[s], dist[s], 0.0, r_in[s])
+            inside = dist + 0.0 <= r_in  # cone_covers' inside term: such a sphere covers every cell
+            U = dist + sc.radii + self.tol  # the farthest hit of a covering sphere
+            bound = np.full(cells, U[inside].min() if inside.any() else np.inf)  # (they meet every cell)
+            met = []
+            for s, c in blocks:
+                meet = holds[s]
+                test = np.flatnonzero(~meet)
+                if test.size:
+                    meet[test] = cone_meets(axes[c[test]], delta[c[test]], w[s[test]], dist[s[test]], sc.radii[s[test]])
+                    s, c = s[meet], c[meet]
+                test = np.flatnonzero(~inside[s])  # the inside spheres are in bound already
+                if test.size:
+                    covers = test[cone_covers(axes[c[test]], delta[c[test]], w[s[test]], dist[s[test]], 0.0, r_in[s[test]])]
+                    np.minimum.at(bound, c[covers], U[s[covers]])
+                met.append((s, c))
             # sound truncation: drop spheres starting beyond min U_j of the cell's covering spheres
-            U = dist + sc.radii + self.tol
-            bound = np.full(cells, np.inf)
-            if inside.any():  # such a sphere covers every cell (it met every cell above)
-                bound[:] = U[inside].min()
-            part = covers & ~inside[sph]
-            np.minimum.at(bound, cel[part], U[sph[part]])
-            keep = (lb[sph] <= bound[cel]) | (not self._truncate_eye)
-            sph, cel = sph[keep], cel[keep]
-            offsets, lists = _cell_major(sph, cel, lb, cells)
+            n, b = sc.n, max(int(sc.n - 1).bit_length(), 1)
+            if cells << b >= 2**62:  # 6 N^2 cells of offsets would not fit in memory long before
+                raise ValueError(f"ray_coherence: an eye cube of {cells} cells for {n} spheres is too large (option N)")
+            by_lb = np.lexsort((np.arange(n), lb))  # the spheres in order of lb, then id
+            rank = np.empty(n, np.int64)
+            rank[by_lb] = np.arange(n)
+            keys = []
+            for s, c in met:
+                if self._truncate_eye:
+                    keep = lb[s] <= bound[c]
+                    s, c = s[keep], c[keep]
+                key = c << b
+                key |= rank[s]
+                keys.append(key)
+            offsets, lists = _cell_major(np.concatenate(keys) if keys else np.zeros(0, np.int64), b, by_lb, cells)
         else:
             offsets, lists = np.zeros(cells + 1, np.int64), np.zeros(1, np.int32)
         self.eye_lb = lb  # per sphere: the lower bound of its hit distance from the eye [scene units]
