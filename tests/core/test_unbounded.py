@@ -9,7 +9,7 @@ import pytest
 
 from raycomplex_addon.core.accelerator import build
 from raycomplex_addon.core.measure import unbounded as ub
-from raycomplex_addon.core.model.rays import make_rays
+from raycomplex_addon.core.model.rays import Rays, make_rays
 from raycomplex_addon.core.model.scene import user_scene
 from raycomplex_addon.core.model.spec import SceneSpec, SceneSpecError, make_field, make_scene
 from raycomplex_addon.core.model.unbounded import BlockCache, PoissonField, philox4x64, unbounded_rays
@@ -99,7 +99,8 @@ def test_provocative_count_is_the_finite_algorithms_count_on_the_materialised_sp
         cells = _region(f.cells_of(e - reach), f.cells_of(e + reach) + 1)
         centres, ids, _ = f.spheres(cells)
         acc = build("provocative", user_scene(centres, np.full(len(ids), f.r)), eye=e.tolist(), backend="numpy")
-        h = acc.intersect(make_rays(e[None], rays.directions[k:k + 1]))
+        h = acc.intersect(Rays(rays.origins[k:k + 1], rays.directions[k:k + 1], np.full(1, -1), "given"))  # as given:
+        # make_rays would normalise the unit direction again, which moves the last bit of a quarter of them
         assert ids[h.index[0]] == i[k] and _bits(h.t[0]) == _bits(t[k]) and h.tests[0] == n[k]
 
 
@@ -395,7 +396,7 @@ def test_a_cell_the_field_cannot_answer_is_a_failed_row_and_the_sweep_goes_on(tm
 def test_a_grid_rays_lists_do_not_depend_on_the_other_rays_of_its_batch():
     """The list pad grows with a cell's coordinates; it was scaled by the largest cell of the whole step,
     so a far ray in the batch widened the near rays' lists (their N_I changed).  Now each cell's own."""
-    from raycomplex_addon.core.model.rays import make_rays
+    from raycomplex_addon.core.model.rays import Rays, make_rays
     from raycomplex_addon.core.model.unbounded import draws_on
 
     f = PoissonField.from_c(1.0, seed=6)
