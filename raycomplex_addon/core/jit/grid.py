@@ -155,6 +155,24 @@ def entry_masks(offsets, lists, cells, boxes, c, r, planes, poff, pad, mask):
                     mask[p] = bits
 
 
+@njit(inline="always", cache=True, error_model="numpy")
+def scout_step(ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, ox, oy, oz, dx, dy, dz, planes, p0, p1, p2,
+               n0, n1, n2):
+    """The scout's DDA step (the walk's exit rule, ties x before y before z, without its stop): the
+    next cell's indices and plane distances, and its flat id (-1: outside the grid)."""
+    if cnx <= cny and cnx <= cnz:
+        ci += sx
+        cnx = (planes[p0 + ci + ux] - ox) / dx if 0 <= ci < n0 else np.inf
+    elif cny <= cnz:
+        cj += sy
+        cny = (planes[p1 + cj + uy] - oy) / dy if 0 <= cj < n1 else np.inf
+    else:
+        ck += sz
+        cnz = (planes[p2 + ck + uz] - oz) / dz if 0 <= ck < n2 else np.inf
+    flat = (ci * n1 + cj) * n2 + ck if (0 <= ci < n0 and 0 <= cj < n1 and 0 <= ck < n2) else -1
+    return ci, cj, ck, cnx, cny, cnz, flat
+
+
 @njit(parallel=True, cache=True)
 def intersect(o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
               rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single,
@@ -230,20 +248,10 @@ def walk(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
         scout = -1
         for _ in range(AHEAD):
             if scout >= 0 or _ == 0:
-                if cnx <= cny and cnx <= cnz:
-                    ci += sx
-                    cnx = (planes[p0 + ci + ux] - ox) / dx if 0 <= ci < n0 else np.inf
-                elif cny <= cnz:
-                    cj += sy
-                    cny = (planes[p1 + cj + uy] - oy) / dy if 0 <= cj < n1 else np.inf
-                else:
-                    ck += sz
-                    cnz = (planes[p2 + ck + uz] - oz) / dz if 0 <= ck < n2 else np.inf
-                if 0 <= ci < n0 and 0 <= cj < n1 and 0 <= ck < n2:
-                    scout = (ci * n1 + cj) * n2 + ck
+                ci, cj, ck, cnx, cny, cnz, scout = scout_step(ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, ox, oy,
+                                                              oz, dx, dy, dz, planes, p0, p1, p2, n0, n1, n2)
+                if scout >= 0:
                     prefetch(rec, scout)
-                else:
-                    scout = -1
         s_own = own[q]
         if s_own >= 0:
             index_box(s_own, c_loc, r, pad, lo, width, cells, planes, poff, obox)
@@ -294,20 +302,10 @@ def walk(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
                     prefetch_rows(sph_s, rec[scout, 0], 4)
                 else:
                     prefetch_rows(sph, rec[scout, 0], 2)
-                if cnx <= cny and cnx <= cnz:
-                    ci += sx
-                    cnx = (planes[p0 + ci + ux] - ox) / dx if 0 <= ci < n0 else np.inf
-                elif cny <= cnz:
-                    cj += sy
-                    cny = (planes[p1 + cj + uy] - oy) / dy if 0 <= cj < n1 else np.inf
-                else:
-                    ck += sz
-                    cnz = (planes[p2 + ck + uz] - oz) / dz if 0 <= ck < n2 else np.inf
-                if 0 <= ci < n0 and 0 <= cj < n1 and 0 <= ck < n2:
-                    scout = (ci * n1 + cj) * n2 + ck
+                ci, cj, ck, cnx, cny, cnz, scout = scout_step(ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, ox, oy,
+                                                              oz, dx, dy, dz, planes, p0, p1, p2, n0, n1, n2)
+                if scout >= 0:
                     prefetch(rec, scout)
-                else:
-                    scout = -1
             if nflat >= 0 and cur == 0:  # the next ray's first spheres
                 if single:
                     prefetch_rows(sph_s, rec[nflat, 0], 4)
