@@ -1,19 +1,7 @@
 """Lessons: each a table of a few steps, each step a scene, measurements, a ray, visuals, a view and
 one paragraph for the panel.  The lessons are data (:data:`LESSONS`); :func:`run_step` reads one
 step and calls the actions (no algorithm here: the numbers are the core's).
-
-A step's keys (all optional except ``title`` and ``text``):
-  ``scene``     ("poisson", n, c %) or ("worst", case, n): the scene of the step (r = 1, seed 1)
-  ``settings``  panel settings set first (e.g. the grid's cell test and mailbox)
-  ``measure``   [(algorithms, rays, origins or None)]: rows of the results table (labelled)
-  ``eye``       where the eye camera stands, as a fraction of the scene's box (the provocative ray source)
-  ``ray``       ("centre", direction) from the scene's centre, ("random", model, seed), or ("camera",)
-  ``shoot``     the algorithms of the shot ("" : every one)
-  ``visuals``   what to draw for the ray: grid_cells, heat_all, test_order, voronoi
-  ``spheres``   "show" or "hide" the scene's spheres (hidden where they would hide the visual)
-  ``view``      the roles the view is framed on
-  ``frame``     "first" or "hit": the animation frame to leave the scene at
-  ``plot``      draw the table's plot (N_I against what varies)
+The keys of a step are listed above :data:`LESSONS`.
 """
 
 from __future__ import annotations
@@ -25,6 +13,18 @@ from ..core.model.spec import SceneSpec
 
 SEED = 1
 
+# A step's keys (all optional except ``title`` and ``text``):
+#   ``scene``     ("poisson", n, c %) or ("worst", case, n): the scene of the step (r = 1, seed 1)
+#   ``settings``  panel settings set first (e.g. the grid's cell test and mailbox)
+#   ``measure``   [(algorithms, rays, origins or None)]: rows of the results table (labelled)
+#   ``eye``       where the eye camera stands, as a fraction of the scene's box (the provocative ray source)
+#   ``ray``       ("centre", direction) from the scene's centre, ("random", model, seed), or ("camera",)
+#   ``shoot``     the algorithms of the shot ("" : every one)
+#   ``visuals``   what to draw for the ray: grid_cells, heat_all, test_order, voronoi
+#   ``spheres``   "show" or "hide" the scene's spheres (hidden where they would hide the visual)
+#   ``view``      the roles the view is framed on
+#   ``frame``     "first" or "hit": the animation frame to leave the scene at
+#   ``plot``      draw the table's plot (N_I against what varies)
 LESSONS = {
     "AVERAGE_VS_WORST": (
         {"title": "The average case", "scene": ("poisson", 1000, 10.0),

@@ -1,19 +1,14 @@
-"""Cases of the Blender extension (issue 7's figures), run under the bpy venv:
+"""Cases of the Blender extension (issues 7 and 15), run under the bpy venv:
 
-    .venv/blender/bin/python scripts/bench.py -- blender-scatter blender-shoot-visuals blender-sweep-poll
+    .venv/blender/bin/python scripts/bench.py -- blender-scatter blender-shoot-visuals blender-lessons blender-sweep-poll
 
-blender-scatter        scatter of 10^6 spheres, from the operator call to the evaluated scene
-                       (depsgraph evaluated, Geometry Nodes instancer included); target <= 1.5 s
-blender-shoot-visuals  at 10^5 spheres, a new ray: shoot with every default algorithm (ray
-                       classification included: the panel's "coherent" on) plus the grid cells, the whole
-                       grid's heat, test order and Voronoi regions (structures built once before, as in a
-                       session); target <= 100 ms for every ray of 20 (the max); per algorithm the max
-                       shot ms (target <= 20 ms for ray classification)
-blender-lessons        each lesson's first step set up (scene, structures, view, first shot) from an
-                       empty file and a cold structure cache; target <= 2 s each
-blender-sweep-poll     a sweep run as the modal operator runs it (worker thread, UI-thread polls every
-                       50 ms): the longest poll is the longest the UI is blocked; target <= 100 ms.
-                       Also the longest inline step of the runner's generator (the alternative).
+blender-scatter        10^6 spheres scattered, operator call to evaluated scene; target <= 1.5 s
+blender-shoot-visuals  at 10^5 spheres, a new ray shot with every default algorithm (ray classification
+                       included) plus the grid cells, whole-grid heat, test order and Voronoi regions, the
+                       structures built before; target <= 100 ms max over 20 rays (ray classification <= 20 ms)
+blender-lessons        each lesson's first step from an empty file and a cold cache; target <= 2 s each
+blender-sweep-poll     a sweep as the modal operator runs it: the longest UI-thread poll; target <= 100 ms,
+                       and the longest inline step of the runner's generator (the alternative)
 
 Without bpy (the core venv) every case prints one line saying so and returns no record.  With bpy,
 bench.py leaves by ``os._exit`` after flushing (the wheel can hang at interpreter exit).

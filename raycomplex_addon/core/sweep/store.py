@@ -1,6 +1,7 @@
 """The output folder of a sweep: one file per finished cell, aggregates, all written atomically.
 
-Layout of DIR: ``cells/<key>.json`` (one row per finished cell: re-running skips these),
+Layout of DIR: ``cells/<key>.json`` (one row per finished cell, stamped with :func:`code_version`:
+re-running skips those the same code wrote),
 ``manifest.json`` (the spec's text and hash, the environment), ``results.json`` and ``results.csv``
 (one row per cell), ``report.md`` and ``plots/*.png`` (:mod:`report`).  Every file is written to a
 temporary file in the same folder, flushed to disk and moved over the old one with ``os.replace``
@@ -12,9 +13,6 @@ would make them 0600).
 second run into the same DIR waits for it (or fails at once), so no cell is computed twice.  The
 kernel drops the lock when the process ends, however it ends, so a run killed with SIGKILL leaves
 no stale lock and a re-run resumes.
-
-Every cell row carries ``code``, a hash of the core's source (:func:`code_version`): a re-run resumes
-only rows the same code wrote, so a folder from an older checkout is recomputed, not reused.
 """
 from __future__ import annotations
 
