@@ -478,66 +478,7 @@ def measure_unbounded(algorithm: str, field: PoissonField, rays: Rays, *, cache_
     return rec
 
 
-def cell_steps(runner, cell, step_s: float | None = None):
-    """A sweep cell on an unbounded scene (``cell.scene.extent == "unbounded"``): the generator of
-    :meth:`..sweep.runner.Runner.cell_steps` (fractions done; its value the row), the same loop
-    (:func:`.loop.measure_steps`: count or target_ci, max_seconds, trajectory) and the same row
-    (``runner._row``), plus ``extent``, ``horizon``, ``horizon_misses``, ``effects_on`` and, with the
-    ``theory`` metric, the Poisson model's E[N_I].  Rays: :func:`..model.unbounded.unbounded_rays`
-    of the cell's seed, drawn once for the most the cell may shoot (so a prefix does not depend on
-    where it stops)."""
-    from datetime import datetime, timezone
-    from types import SimpleNamespace
-
-    from ..model.spec import make_field
-    from ..model.unbounded import unbounded_rays
-    from .effects import effects_on
-    from .loop import CHECK, measure_steps
-
-    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    wall0 = time.perf_counter()
-    before = runner.counters()
-    sc, ry = cell.scene, cell.rays
-    field = make_field(sc)
-    try:
-        acc = FieldStructure(cell.algorithm, field, cell.options)
-    except UnboundedError as exc:  # e.g. an octree whose horizon ball cannot fit: a failed row, the sweep goes on
-        from ..sweep.runner import failed_row
-
-        return failed_row(cell, str(exc), started, runner.context)
-    total = int(ry["max_count"] if ry.get("target_ci") else ry["count"])
-    rays = unbounded_rays(field, total, origins=ry["origins"], seed=sc.seed)
-    yield 0.0
-    gen = measure_steps(acc, None, origins=ry["origins"], seed=sc.seed, count=ry.get("count"),
-                        target_ci=ry.get("target_ci"), max_count=ry.get("max_count"), batch=ry.get("batch"),
-                        max_seconds=ry.get("max_seconds"), step_s=step_s, started=wall0,
-                        source=lambda a, b: rays[a:b], check=ry.get("check", CHECK))
-    while True:
-        try:
-            yield next(gen).fraction
-        except StopIteration as stop:
-            tally = stop.value
-            break
-    runner.shoots[cell.algorithm] += tally.shoots
-    runner.rays_shot[cell.algorithm] += tally.rays
-    view = SimpleNamespace(model={"c": sc.c if sc.c is not None else field.c}, rho=field.rho, n=None, c=field.c)
-    row = runner._row(cell, view, acc, acc.options, True, before, started, wall0, tally.rays, tally.tests,
-                      tally.steps if "steps" in cell.metrics else None, tally.index, tally.query_s, tally.shoots,
-                      tally.trajectory)
-    row.update(n=None, spheres=None, extent="unbounded", horizon=field.horizon, horizon_misses=int((tally.index < 0).sum()),
-               time_capped=tally.time_capped)
-    row["effects_on"] = effects_on(row)
-    if "t_error" in cell.metrics:
-        row.update(_t_error(field, acc, rays[:tally.rays], tally))
-    if "theory" in cell.metrics:
-        th = theory(cell.algorithm, field, rays.model, acc.options)
-        row["theory_N_I"] = th
-        row["theory_provocative_N_I"] = th if cell.algorithm == "provocative" else None
-    row["counters"]["after"] = runner.counters()
-    return row
-
-
-def _t_error(field, acc, rays, tally) -> dict:
+def t_error(field, acc, rays, tally) -> dict:
     """As the runner's t_error metric: against the same algorithm in float64 on the same rays."""
     if acc.options["dtype"] == "float64":
         return {"t_error_max": 0.0, "t_error_rel_max": 0.0, "index_mismatches": 0, "reference_rays_per_s": None}

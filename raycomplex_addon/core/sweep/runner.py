@@ -193,9 +193,8 @@ class Runner:
         most the target (at ``max_count`` rays at most), or after the sub-batch passing ``max_seconds`` of
         wall time (``time_capped``).  The row holds N_I, steps, hit rate, memory [bytes], build and query [s],
         the trajectory (rays, relative half-width, query seconds) and the build/shoot counters before and after."""
-        if cell.scene.extent == "unbounded":  # the lazily generated field: its own loop, the same row
-            from ..measure.unbounded import cell_steps
-            return (yield from cell_steps(self, cell, step_s))
+        if cell.scene.extent == "unbounded":  # the lazily generated field: its own rays, the same loop and row
+            return (yield from self._unbounded_steps(cell, step_s))
         started = datetime.now(timezone.utc).isoformat(timespec="seconds")
         own = cell.options.get("dtype", "float64")  # t_error also runs a float64 reference
         compile_s = warm_kernels(cell.algorithm, dict(cell.options), cell.rays["origins"],
@@ -217,12 +216,7 @@ class Runner:
                                   target_ci=target, max_count=ry.get("max_count"), batch=ry.get("batch"),
                                   max_seconds=ry.get("max_seconds"), step_s=step_s, eye=eye, started=wall0,
                                   check=ry.get("check", CHECK))
-        while True:
-            try:
-                yield next(steps_gen).fraction
-            except StopIteration as stop:
-                tally = stop.value
-                break
+        tally = yield from _fractions(steps_gen)
         done, query_s, n_shoots = tally.rays, tally.query_s, tally.shoots
         self.shoots[cell.algorithm] += n_shoots
         self.rays_shot[cell.algorithm] += done
@@ -234,6 +228,53 @@ class Runner:
             row.update(self._t_error(cell, scene, acc, opts, seed, eye, done, tally.t, tally.index, query_s))
         if "theory" in metrics:
             row.update(_theory(scene, cell))
+        row["counters"]["after"] = self.counters()
+        return row
+
+    def _unbounded_steps(self, cell: Cell, step_s: float | None = None) -> Iterator[float]:
+        """:meth:`cell_steps` on an unbounded scene (:mod:`..measure.unbounded`): the same loop
+        (count or target_ci, max_seconds, trajectory) and the same row (:meth:`_row`), plus ``extent``,
+        ``horizon``, ``horizon_misses``, ``effects_on`` and, with the ``theory`` metric, the Poisson
+        model's E[N_I].  Rays: :func:`..model.unbounded.unbounded_rays` of the cell's seed, drawn once
+        for the most the cell may shoot (so a prefix does not depend on where it stops)."""
+        from types import SimpleNamespace
+
+        from ..measure.effects import effects_on
+        from ..measure.unbounded import FieldStructure, UnboundedError, t_error, theory
+        from ..model.spec import make_field
+        from ..model.unbounded import unbounded_rays
+
+        started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        wall0 = time.perf_counter()
+        before = self.counters()
+        sc, ry = cell.scene, cell.rays
+        field = make_field(sc)
+        try:
+            acc = FieldStructure(cell.algorithm, field, cell.options)
+        except UnboundedError as exc:  # e.g. an octree whose horizon ball cannot fit: a failed row, the sweep goes on
+            return failed_row(cell, str(exc), started, self.context)
+        total = int(ry["max_count"] if ry.get("target_ci") else ry["count"])
+        rays = unbounded_rays(field, total, origins=ry["origins"], seed=sc.seed)
+        yield 0.0
+        tally = yield from _fractions(measure_steps(
+            acc, None, origins=ry["origins"], seed=sc.seed, count=ry.get("count"), target_ci=ry.get("target_ci"),
+            max_count=ry.get("max_count"), batch=ry.get("batch"), max_seconds=ry.get("max_seconds"), step_s=step_s,
+            started=wall0, source=lambda a, b: rays[a:b], check=ry.get("check", CHECK)))
+        self.shoots[cell.algorithm] += tally.shoots
+        self.rays_shot[cell.algorithm] += tally.rays
+        view = SimpleNamespace(model={"c": sc.c if sc.c is not None else field.c}, rho=field.rho, n=None, c=field.c)
+        row = self._row(cell, view, acc, acc.options, True, before, started, wall0, tally.rays, tally.tests,
+                        tally.steps if "steps" in cell.metrics else None, tally.index, tally.query_s, tally.shoots,
+                        tally.trajectory)
+        row.update(n=None, spheres=None, extent="unbounded", horizon=field.horizon,
+                   horizon_misses=int((tally.index < 0).sum()), time_capped=tally.time_capped)
+        row["effects_on"] = effects_on(row)
+        if "t_error" in cell.metrics:
+            row.update(t_error(field, acc, rays[:tally.rays], tally))
+        if "theory" in cell.metrics:
+            th = theory(cell.algorithm, field, rays.model, acc.options)
+            row["theory_N_I"] = th
+            row["theory_provocative_N_I"] = th if cell.algorithm == "provocative" else None
         row["counters"]["after"] = self.counters()
         return row
 
@@ -350,6 +391,15 @@ class Runner:
                 on_row(row)
             f = w_done / all_w
             yield Progress(done, total, f, _eta(t_start, f), row, cell.label())
+
+
+def _fractions(steps):
+    """Yield a :func:`..measure.loop.measure_steps` generator's fractions done; return its tally."""
+    while True:
+        try:
+            yield next(steps).fraction
+        except StopIteration as stop:
+            return stop.value
 
 
 def failed_row(cell: Cell, reason: str, started: str, context: dict | None = None) -> dict:
