@@ -27,7 +27,7 @@ from .runner import Runner
 from .store import Store
 
 UNBOUNDED_RAYS = 20000  # rays of the unbounded-scene column per (c, options); quick: QUICK_UNBOUNDED_RAYS
-QUICK_UNBOUNDED_RAYS = 2000  # the NumPy unbounded grid takes ~5 ms a ray at c = 0.5 %: 2000 give +- 5 % there
+QUICK_UNBOUNDED_RAYS = 2000  # +- 5 % at c = 0.5 %; chosen when the walks were NumPy (~5 ms a ray there), now compiled
 
 
 def table_cells(tables, cs, ns, rays, target_ci, seed, notes, max_seconds=None) -> list:
