@@ -4,7 +4,6 @@ the "next step" button walks the table of steps.  Numbers are checked against th
 
 import json
 import math
-import time
 
 import numpy as np
 import pytest
@@ -172,13 +171,10 @@ def test_measure_with_a_target_half_width_stops_there_and_says_what_it_took(bl):
         addon.blender.actions.measure(bpy.context, 100, target_ci=1.5)
 
 
-def test_each_lesson_first_step_is_set_up_within_two_seconds(bl):
+def test_each_lesson_first_step_starts_from_an_empty_structure_cache(bl):
+    # how long it takes is a figure of `scripts/bench.py -- blender-lessons` (target 2 s), not a test
     bpy, s, addon = bl
-    worst = {}
     for lesson in addon.blender.lessons.LESSONS:
         addon.blender.cache.reset()
-        t = time.perf_counter()
-        bpy.ops.raycomplex.lesson_start(lesson=lesson)
-        worst[lesson] = time.perf_counter() - t
-    print("lesson setup s:", {k: round(v, 2) for k, v in worst.items()})
-    assert max(worst.values()) <= 2.0 * 3, worst  # a loaded shared machine: the bench case holds the 2 s target
+        assert bpy.ops.raycomplex.lesson_start(lesson=lesson) == {"FINISHED"}, lesson
+        assert len(s.results) > 0, lesson  # its rows were measured
