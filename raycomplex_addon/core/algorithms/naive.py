@@ -11,6 +11,7 @@ import numpy as np
 
 from ..accelerator import Accelerator, Hits, Option, Trace, positive_int, register
 from ..geometry.kernel import candidate_pairs, filter_coordinates, nearest, pair_hits
+from ..jit import runtime as jit_runtime
 from ..model.rays import Rays
 
 
@@ -53,9 +54,12 @@ class Naive(Accelerator):
     def _intersect_numba(self, rays: Rays) -> Hits:
         m, n, dt = len(rays), self.scene.n, self.dtype
         t, i = np.empty(m), np.empty(m, np.int64)
-        self._kernels().intersect(rays.origins.astype(dt, copy=False), rays.directions.astype(dt, copy=False),
-                                  self.scene.centres.astype(dt, copy=False), self.scene.radii.astype(dt, copy=False),
-                                  rays.origin_sphere.astype(np.int64, copy=False), t, i)
+        k = self._kernels()
+        grain = max(k.RAYS, (1 << 16) // max(n, 1) // k.RAYS * k.RAYS)  # about 2^16 tests a chunk
+        jit_runtime.parallel_for(k.intersect, m, rays.origins.astype(dt, copy=False),
+                                 rays.directions.astype(dt, copy=False), self.scene.centres.astype(dt, copy=False),
+                                 self.scene.radii.astype(dt, copy=False), rays.origin_sphere.astype(np.int64, copy=False),
+                                 t, i, grain=grain)
         tests = np.full(m, n, np.int64) - (rays.origin_sphere >= 0)
         return Hits(t, i, tests, np.zeros(m, np.int64))
 

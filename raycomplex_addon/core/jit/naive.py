@@ -6,7 +6,7 @@ order with the strict ``t < best`` rule, so a tie keeps the lower index, as one 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .sphere import pair_hit
 
@@ -55,15 +55,14 @@ def four_rays(k, o, d, c, r, own, t_out, i_out):
     i_out[k], i_out[k + 1], i_out[k + 2], i_out[k + 3] = ia, ib, ic, ie
 
 
-@njit(parallel=True, cache=True)
-def intersect(o, d, c, r, own, t_out, i_out):
-    """First hits of rays (o, d) (m, 3) among spheres (c (n, 3), r (n,)), skipping sphere ``own[k]``;
-    spheres in index order, so a tie keeps the lower index."""
-    m = o.shape[0]
-    for b in prange((m + RAYS - 1) // RAYS):
-        k = b * RAYS
-        if k + RAYS <= m:
-            four_rays(k, o, d, c, r, own, t_out, i_out)
-        else:
-            for q in range(k, m):
-                one_ray(q, o, d, c, r, own, t_out, i_out)
+@njit(nogil=True, cache=True)
+def intersect(lo, hi, o, d, c, r, own, t_out, i_out):
+    """First hits of rays lo..hi-1 of (o, d) (m, 3) among spheres (c (n, 3), r (n,)), skipping sphere
+    ``own[k]``; spheres in index order, so a tie keeps the lower index (rays in parallel chunks:
+    ``runtime.parallel_for``; ``lo`` a multiple of RAYS except at a chunk's tail)."""
+    k = lo
+    while k + RAYS <= hi:
+        four_rays(k, o, d, c, r, own, t_out, i_out)
+        k += RAYS
+    for q in range(k, hi):
+        one_ray(q, o, d, c, r, own, t_out, i_out)

@@ -1,9 +1,11 @@
-"""Where numba comes from and how its kernels run: lazy import, cache directory, one launch at a time.
+"""Where numba comes from and how its kernels run: lazy import, cache directory, a thread pool.
 
 Backend rule (:func:`resolve_backend`): ``numpy`` is the vectorised reference; ``numba`` needs numba
-and an algorithm that declares kernels; ``auto`` is numba where both hold, else numpy.  Launches are
-serialised by one process-wide lock on numba's ``workqueue`` layer (the layer every wheel has; it
-aborts when two threads launch at once): see docs/backends.md.
+and an algorithm that declares kernels; ``auto`` is numba where both hold, else numpy.  Kernels are
+serial ``nogil`` functions over a chunk of rays, run on several threads by :func:`parallel_for`
+(numba's ``parallel=True`` costs 1 to 3 CPU-s of compilation per kernel; its ``workqueue`` layer
+aborts when two threads launch at once, so any kernel still written that way runs inside
+:func:`launch`'s process-wide lock): see docs/backends.md.
 """
 from __future__ import annotations
 
@@ -11,14 +13,17 @@ import contextlib
 import functools
 import glob
 import hashlib
+import itertools
 import os
 import sys
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from importlib import import_module
 
 BACKENDS = ("auto", "numba", "numpy")
 _LOCK = threading.RLock()
-_STATE: dict = {"numba": None, "error": None, "announced": set(), "reporter": None}
+_STATE: dict = {"numba": None, "error": None, "announced": set(), "reporter": None, "pool": None}
+_LOCAL = threading.local()
 
 
 def cache_dir() -> str:
@@ -114,10 +119,63 @@ def kernels(group: str):
 
 @contextlib.contextmanager
 def launch(workers: int = 0):
-    """Run parallel kernels inside: one launch at a time in the process, on ``workers`` threads
-    (0: numba's own count, ``NUMBA_NUM_THREADS``, which caps any request)."""
+    """Run kernels inside on ``workers`` threads (0: ``NUMBA_NUM_THREADS``, numba's own count, which
+    caps any request): :func:`parallel_for` in this thread uses that many.  Kernels still written
+    with ``parallel=True`` run one launch at a time in the process (the workqueue layer)."""
     numba = numba_module()
+    cap = numba.config.NUMBA_NUM_THREADS
+    threads = min(int(workers), cap) if workers else cap
+    before = getattr(_LOCAL, "threads", None)
     with _LOCK:
-        cap = numba.config.NUMBA_NUM_THREADS
-        numba.set_num_threads(min(int(workers), cap) if workers else cap)
-        yield
+        numba.set_num_threads(threads)
+        _LOCAL.threads = threads
+        try:
+            yield
+        finally:
+            _LOCAL.threads = before
+
+
+def threads() -> int:
+    """The thread count :func:`parallel_for` uses here: the enclosing :func:`launch`'s, else numba's."""
+    n = getattr(_LOCAL, "threads", None)
+    return int(n) if n else int(numba_module().config.NUMBA_NUM_THREADS)
+
+
+def parallel_for(kernel, n: int, *args, grain: int = 1024) -> None:
+    """Call ``kernel(lo, hi, *args)`` on the chunks [lo, hi) of ``grain`` items covering [0, n), on
+    :func:`threads` threads (the caller's included), each thread taking the next chunk when done.
+
+    ``kernel`` is a serial ``@njit(nogil=True, cache=True)`` function: numba's parallel passes cost
+    1 to 3 CPU-s of compilation per kernel and signature, a thread pool none (docs/backends.md).  A
+    kernel writes only to its chunk's items, so results never depend on the thread count or on which
+    thread ran a chunk.  Safe to call from several threads at once (Blender's UI and a sweep)."""
+    n = int(n)
+    if n <= 0:
+        return
+    chunks = -(-n // int(grain))
+    workers = min(threads(), chunks)
+    if workers <= 1:
+        kernel(0, n, *args)
+        return
+    counter = itertools.count()  # next() on a count is atomic under the GIL
+
+    def work():
+        while (c := next(counter)) < chunks:
+            kernel(c * grain, min(n, (c + 1) * grain), *args)
+
+    pool = _pool()
+    futures = [pool.submit(work) for _ in range(workers - 1)]
+    try:
+        work()
+    finally:
+        for f in futures:  # wait for every chunk before returning (or re-raising)
+            f.result()
+
+
+def _pool() -> ThreadPoolExecutor:
+    if _STATE["pool"] is None:
+        with _LOCK:
+            if _STATE["pool"] is None:
+                _STATE["pool"] = ThreadPoolExecutor(max_workers=max(1, os.cpu_count() or 1) * 2,
+                                                    thread_name_prefix="raycomplex-kernel")
+    return _STATE["pool"]
