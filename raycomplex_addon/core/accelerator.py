@@ -410,6 +410,12 @@ class Accelerator(ABC):
         """Bytes of the arrays the structure keeps (not the scene, not the rays)."""
         return int(sum(a.nbytes for a in self._structure_arrays()))
 
+    @property
+    def kernel_bytes(self) -> int:
+        """Bytes of a compiled backend's own copy of the structure, laid out for its kernels and kept
+        beside :attr:`memory_bytes` (0 where the kernels read the structure's arrays themselves)."""
+        return 0
+
     def intersect(self, rays: Rays) -> Hits:
         """First hits of ``rays``, with per-ray N_I and steps; blocks of rays answered in parallel."""
         self._check_rays(rays)

@@ -30,7 +30,9 @@ rays (what the tessellation costs a peer).  ``embree-spheres`` also gives ``t_ab
 
 Figures.  ``rays_per_s`` = rays / query seconds (best of ``--repeat``), ``build_s`` the build
 [s], ``memory_bytes`` the bytes the structure keeps: the project's arrays (``Accelerator.memory_bytes``),
-the peers' resident-set growth during their build (their mesh or sphere copy included).
+the peers' resident-set growth during their build (their mesh or sphere copy included);
+``kernel_bytes`` the compiled backend's own copy of the structure, kept beside it
+(``Accelerator.kernel_bytes``: the grid's kernel layout; 0 where the kernels read the structure).
 ``tests_per_s`` = N_I x rays/s (ray-sphere tests per second), ``x_naive_tests`` its ratio to the
 compiled naive kernel's (the issue's limit: at least 1/3).  ``x_embree``, ``x_embree_spheres`` and
 ``x_bvhtree`` are rays/s ratios to the peers (above 1: faster than the peer).
@@ -89,7 +91,7 @@ ARGS = [
 COLUMNS = {"peers": [
     ("algorithm", "algorithm", "s"), ("backend", "backend", "s"), ("origins", "origins", "s"), ("n", "n", "d"),
     ("rays", "rays", "d"), ("build_s", "build [s]", ".3g"), ("memory_bytes", "memory [B]", ".3g"),
-    ("rays_per_s", "rays/s", ".3g"), ("N_I_mean", "N_I", ".4g"), ("tests_per_s", "tests/s", ".3g"),
+    ("kernel_bytes", "+ kernel copy [B]", ".3g"), ("rays_per_s", "rays/s", ".3g"), ("N_I_mean", "N_I", ".4g"), ("tests_per_s", "tests/s", ".3g"),
     ("x_naive_tests", "tests/naive", ".3g"), ("x_embree", "x embree", ".3g"),
     ("x_embree_spheres", "x embree-sph", ".3g"), ("x_bvhtree", "x bvhtree", ".3g"), ("hit_rate", "hit rate", ".4f"),
     ("agreement", "agree", ".4f"), ("hit_rate_diff", "hit-exact", "+.4f"), ("note", "note", "s")]}
@@ -191,7 +193,7 @@ def run_project(name: str, scene, rays, repeat: int, backend: str = "numpy") -> 
             "rays_per_s": m / sec, "query_s": sec,
             "tests_per_s": float(hits.tests.sum()) / sec, "N_I_mean": float(hits.tests.mean()) if m else None,
             "steps_mean": float(hits.steps.mean()) if m else None, "hit_rate": float(np.mean(hits.index >= 0)),
-            "build_s": acc.build_s, "memory_bytes": acc.memory_bytes, "threads": int(acc.options["workers"]) or os.cpu_count(),
+            "build_s": acc.build_s, "memory_bytes": acc.memory_bytes, "kernel_bytes": acc.kernel_bytes, "threads": int(acc.options["workers"]) or os.cpu_count(),
             "options": acc.options, "_index": hits.index, "_t": hits.t}
 
 

@@ -154,3 +154,28 @@ def test_the_default_kernel_cache_is_keyed_by_every_kernel_source(tmp_path, monk
         runtime.sources_stamp.cache_clear()
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))
     assert runtime.cache_dir() == str(tmp_path / "mine")  # the user's own folder, as it is
+
+
+def test_old_kernel_folders_are_pruned_to_the_most_recently_used(tmp_path):
+    """Each kernel-source edit or upgrade starts a new cache folder: only the current one and the
+    KEEP_CACHES most recently used others stay."""
+    import os
+
+    from raycomplex_addon.core.jit import runtime
+
+    parent = tmp_path / "numba"
+    olds = []
+    for k in range(runtime.KEEP_CACHES + 3):
+        d = parent / f"old{k}"
+        d.mkdir(parents=True)
+        (d / "kernel.nbi").write_text("x")
+        os.utime(d, (1000 + k, 1000 + k))  # old0 the least recently used
+        olds.append(d)
+    (parent / "a_file").write_text("not a folder: kept")
+    current = parent / "current"
+    gone = runtime.prune_cache(str(current))
+    assert current.is_dir()
+    assert sorted(gone) == sorted(str(d) for d in olds[:3])
+    assert [d.exists() for d in olds] == [False] * 3 + [True] * runtime.KEEP_CACHES
+    assert (parent / "a_file").exists()
+    assert runtime.prune_cache(str(olds[0].parent / "old3")) == []  # using an old one again keeps the rest

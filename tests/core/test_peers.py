@@ -75,6 +75,10 @@ def test_project_algorithms_agree_with_the_exact_first_hit(bench_json):
     assert naive["N_I_mean"] == 300
     for r in ran:  # tests/s is N_I x rays/s
         assert r["tests_per_s"] == pytest.approx(r["N_I_mean"] * r["rays_per_s"])
+    grids = {r["backend"]: r for r in ran if r["algorithm"] == "grid"}
+    assert grids["numpy"]["kernel_bytes"] == 0
+    if "numba" in grids:  # the compiled grid keeps its kernel layout beside the structure, reported apart
+        assert grids["numba"]["kernel_bytes"] > 0 and grids["numba"]["memory_bytes"] == grids["numpy"]["memory_bytes"]
     prov = next(r for r in rows if r["algorithm"] == "provocative")
     assert prov["origins"] == "eye" and "eye" in prov["note"]
 

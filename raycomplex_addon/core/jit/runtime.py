@@ -49,6 +49,28 @@ def sources_stamp() -> str:
     return h.hexdigest()[:12]
 
 
+KEEP_CACHES = 4  # kernel folders of other sources kept beside the current one (other checkouts, versions)
+
+
+def prune_cache(path: str, keep: int = KEEP_CACHES) -> list[str]:
+    """Mark ``path`` (this source's kernel folder) as used now and delete all but the ``keep`` most
+    recently used of its siblings: every edit or upgrade of the kernels starts a new folder, which
+    would otherwise pile up (a few MB each).  Returns the folders deleted."""
+    import shutil
+    import time
+
+    os.makedirs(path, exist_ok=True)
+    os.utime(path, (time.time(), time.time()))
+    parent = os.path.dirname(path)
+    others = [e for e in os.scandir(parent) if e.is_dir(follow_symlinks=False) and e.path != path]
+    others.sort(key=lambda e: e.stat().st_mtime, reverse=True)
+    gone = []
+    for e in others[keep:]:
+        shutil.rmtree(e.path, ignore_errors=True)
+        gone.append(e.path)
+    return gone
+
+
 def numba_module():
     """numba, imported once with its cache directory and threading layer set; None if it cannot be
     imported (:func:`import_error` says why)."""
@@ -56,6 +78,8 @@ def numba_module():
         with _LOCK:
             if _STATE["numba"] is None and _STATE["error"] is None:
                 path = cache_dir()
+                if not os.environ.get("NUMBA_CACHE_DIR"):
+                    prune_cache(path)
                 os.environ.setdefault("NUMBA_CACHE_DIR", path)
                 try:
                     numba = import_module("numba")
