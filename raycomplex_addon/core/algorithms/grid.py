@@ -31,6 +31,7 @@ from ..accelerator import (Accelerator, Hits, Option, OptionError, Parser, Trace
 from ..geometry import frame
 from ..geometry.kernel import line_disc, nearest, pair_hits
 from ..geometry.slab import clip
+from ..jit import runtime as jit_runtime
 from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
 
@@ -606,12 +607,13 @@ class Grid(frame.WorldBox, Accelerator):
         else:
             o_s = d_s = np.zeros((1, 3), np.float32)
         far = np.zeros(m, bool)
-        self._kernels().intersect(
-            o, d_k, o_s, d_s, _c_array(rays.origin_sphere, np.int64), k["ref"], frame.FAR * self.scale,
+        jit = self._kernels()
+        jit_runtime.parallel_for(
+            jit.intersect, m, o, d_k, o_s, d_s, _c_array(rays.origin_sphere, np.int64), k["ref"], frame.FAR * self.scale,
             k["world_lim"], self._lo, self._hi, self._lo - self.pad, self._hi + self.pad, k["width"], k["cells"],
             self._planes, k["poff"], k["rec"], k["lists"], k["sph"], k["sph_s"], k["amb_mask"], k["boxes"],
             k["mailbox"], k["exact"], k["resolve"], k["c_local"], k["r"], float(self.pad), single,
-            best_t, best_i, tests, steps, far)
+            best_t, best_i, tests, steps, far, grain=jit.CHUNK)
         if far.any():  # beyond the pad's cover: the brute force, as in _intersect
             ids = np.flatnonzero(far)
             tests[ids] = frame.brute_force(rays.origins, d_k, rays.origin_sphere, self.scene.centres,

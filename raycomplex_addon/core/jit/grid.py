@@ -19,14 +19,14 @@ is counted from the lists either way); per entry a bit per direction marking the
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..geometry.slab import GAMMA3
 from .prefetch import prefetch, prefetch_rows
 from .slab import slab
 from .sphere import closer, pair_hit
 
-CHUNK = 1024  # rays per parallel work item (one path buffer each)
+CHUNK = 1024  # rays per work item of runtime.parallel_for (one path buffer each)
 AHEAD = 2  # cells the prefetching scout runs ahead of the walk
 
 
@@ -173,33 +173,21 @@ def scout_step(ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, ox, oy, oz, dx
     return ci, cj, ck, cnx, cny, cnz, flat
 
 
-@njit(parallel=True, cache=True)
-def intersect(o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
-              rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single,
+@njit(nogil=True, cache=True, error_model="numpy")
+def intersect(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes,
+              poff, rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single,
               best_t, best_i, tests, steps, far):
-    """First hits, N_I and steps of rays (o, d_k) (m, 3) [float64, world; ``d_k`` with -0.0 made +0.0];
-    ``o_s``/``d_s`` and ``sph_s`` the same in float32 for ``single`` (one compiled signature serves
-    both dtypes), ``own`` (m,) the sphere each ray leaves (-1: none).  The grid: box ``lo``/``hi``
-    (and grown by the pad), ``width``, ``cells`` per axis, flat ``planes`` (axis a from ``poff[a]``), the
-    cell records ``rec`` (:func:`cell_records`), the list's sphere ids ``lists`` and their (x, y, z, r)
-    ``sph`` (entries, 4) [world], the ambiguity bits ``amb_mask`` (:func:`entry_masks`) and (``resolve``:
+    """First hits, N_I and steps of rays q0..q1-1 of (o, d_k) (m, 3) [float64, world; ``d_k`` with -0.0
+    made +0.0], one after the other (the walk's state in scalars; chunks of rays on threads:
+    ``runtime.parallel_for``, which writes only the chunk's items of the outputs).  ``o_s``/``d_s``
+    and ``sph_s`` the same in float32 for ``single`` (one compiled signature serves both dtypes),
+    ``own`` (m,) the sphere each ray leaves (-1: none).  The grid: box ``lo``/``hi`` (and grown by the
+    pad), ``width``, ``cells`` per axis, flat ``planes`` (axis a from ``poff[a]``), the cell records
+    ``rec`` (:func:`cell_records`), the list's sphere ids ``lists`` and their (x, y, z, r) ``sph``
+    (entries, 4) [world], the ambiguity bits ``amb_mask`` (:func:`entry_masks`) and (``resolve``:
     exact criterion with the mailbox) the index ``boxes`` (6, n); ``c_loc`` the local centres, ``r``
-    the radii [float64].  ``world_lim`` > 0: the float32 far rule.  Rays in chunks of ``CHUNK``,
-    chunks in parallel (the parallel loop is kept tiny: numba's parfor passes over a large body cost
-    tens of seconds of compilation)."""
-    m = o.shape[0]
-    nchunk = (m + CHUNK - 1) // CHUNK
-    for ch in prange(nchunk):
-        walk(ch * CHUNK, min(m, (ch + 1) * CHUNK), o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad,
-             hi_pad, width, cells, planes, poff, rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve,
-             c_loc, r, pad, single, best_t, best_i, tests, steps, far)
-
-
-@njit(cache=True, error_model="numpy")
-def walk(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, planes, poff,
-         rec, lists, sph, sph_s, amb_mask, boxes, mailbox, exact, resolve, c_loc, r, pad, single,
-         best_t, best_i, tests, steps, far):
-    """Rays q0..q1-1 of :func:`intersect`, one after the other (the walk's state in scalars)."""
+    the radii [float64].  ``world_lim`` > 0: the float32 far rule; ``far[q]`` set for rays the
+    caller answers by the brute force."""
     n0, n1, n2 = cells[0], cells[1], cells[2]
     p0, p1, p2 = poff[0], poff[1], poff[2]
     hist = np.empty((n0 + n1 + n2 + 1, 3), np.int64)  # the cells visited (exact mailbox's walk back)
