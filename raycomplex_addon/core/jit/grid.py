@@ -91,30 +91,34 @@ def in_box(i, j, k, boxes, s):
 
 
 @njit(cache=True, error_model="numpy")
-def enter(q, o, d, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, ol, dl, ijk):
-    """(status, t_cur) of ray q: 0 misses the (padded) box, 1 is far (brute force), 2 enters at t_cur
-    in cell ``ijk``; ``ol``/``dl`` get its local origin and direction (-0.0 made +0.0)."""
-    big = 0.0
-    wbig = 0.0
-    for a in range(3):
-        ol[a] = o[q, a] - ref[a]
-        dl[a] = d[q, a] + 0.0
-        big = max(big, abs(ol[a]))
-        wbig = max(wbig, abs(ol[a] + ref[a]))
+def enter(q, o, d, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells):
+    """(status, t_cur, ox, oy, oz, dx, dy, dz, i, j, k) of ray q: status 0 misses the (padded) box,
+    1 is far (brute force), 2 enters at t_cur in cell (i, j, k); (ox, oy, oz) its local origin,
+    (dx, dy, dz) its direction (-0.0 made +0.0)."""
+    ox, oy, oz = o[q, 0] - ref[0], o[q, 1] - ref[1], o[q, 2] - ref[2]
+    dx, dy, dz = d[q, 0] + 0.0, d[q, 1] + 0.0, d[q, 2] + 0.0
+    big = max(max(max(0.0, abs(ox)), abs(oy)), abs(oz))
+    wbig = max(max(max(0.0, abs(ox + ref[0])), abs(oy + ref[1])), abs(oz + ref[2]))
     if big > far_lim or (world_lim > 0.0 and wbig > world_lim):
-        return 1, 0.0
-    t_cur, hit = slab_clip(ol[0], ol[1], ol[2], dl[0], dl[1], dl[2], lo, hi)
+        return 1, 0.0, ox, oy, oz, dx, dy, dz, 0, 0, 0
+    t_cur, hit = slab_clip(ox, oy, oz, dx, dy, dz, lo, hi)
     if not hit:  # only the box grown by the pad: enter there
-        t_cur, hit = slab_clip(ol[0], ol[1], ol[2], dl[0], dl[1], dl[2], lo_pad, hi_pad)
+        t_cur, hit = slab_clip(ox, oy, oz, dx, dy, dz, lo_pad, hi_pad)
         if not hit:
-            return 0, 0.0
-    for a in range(3):
-        x = ol[a] + t_cur * dl[a]
-        v = np.floor((x - lo[a]) / width[a])
-        top = cells[a] - 1
-        v = 0.0 if v < 0.0 else (float(top) if v > top else v)
-        ijk[a] = int(v)
-    return 2, t_cur
+            return 0, 0.0, ox, oy, oz, dx, dy, dz, 0, 0, 0
+    i = cell_index(ox + t_cur * dx, lo[0], width[0], cells[0])
+    j = cell_index(oy + t_cur * dy, lo[1], width[1], cells[1])
+    k = cell_index(oz + t_cur * dz, lo[2], width[2], cells[2])
+    return 2, t_cur, ox, oy, oz, dx, dy, dz, i, j, k
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def cell_index(x, lo, width, cells):
+    """The cell of coordinate x along one axis (floor((x - lo) / width), clamped to the grid)."""
+    v = np.floor((x - lo) / width)
+    top = cells - 1
+    v = 0.0 if v < 0.0 else (float(top) if v > top else v)
+    return int(v)
 
 
 @njit(cache=True)
@@ -156,21 +160,25 @@ def entry_masks(offsets, lists, cells, boxes, c, r, planes, poff, pad, mask):
 
 
 @njit(inline="always", cache=True, error_model="numpy")
-def scout_step(ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, ox, oy, oz, dx, dy, dz, planes, p0, p1, p2,
-               n0, n1, n2):
-    """The scout's DDA step (the walk's exit rule, ties x before y before z, without its stop): the
-    next cell's indices and plane distances, and its flat id (-1: outside the grid)."""
+def scout_step(ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, bx, by, bz, ox, oy, oz, dx, dy, dz, planes, p0, p1,
+               p2, n0, n1, n2):
+    """One DDA step (the walk's exit rule: the nearest next plane, ties x before y before z): the
+    next cell's indices and plane distances, its flat id (-1: outside the grid), the exit parameter
+    of the cell left and the mailbox direction of the step."""
     if cnx <= cny and cnx <= cnz:
+        t_exit, came = cnx, bx
         ci += sx
         cnx = (planes[p0 + ci + ux] - ox) / dx if 0 <= ci < n0 else np.inf
     elif cny <= cnz:
+        t_exit, came = cny, by
         cj += sy
         cny = (planes[p1 + cj + uy] - oy) / dy if 0 <= cj < n1 else np.inf
     else:
+        t_exit, came = cnz, bz
         ck += sz
         cnz = (planes[p2 + ck + uz] - oz) / dz if 0 <= ck < n2 else np.inf
     flat = (ci * n1 + cj) * n2 + ck if (0 <= ci < n0 and 0 <= cj < n1 and 0 <= ck < n2) else -1
-    return ci, cj, ck, cnx, cny, cnz, flat
+    return ci, cj, ck, cnx, cny, cnz, flat, t_exit, came
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
@@ -192,34 +200,28 @@ def intersect(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo
     p0, p1, p2 = poff[0], poff[1], poff[2]
     hist = np.empty((n0 + n1 + n2 + 1, 3), np.int64)  # the cells visited (exact mailbox's walk back)
     obox = np.empty(6, np.int64)
-    ijk = np.empty(3, np.int64)
-    ol = np.empty(3, np.float64)
-    dl = np.empty(3, np.float64)
+    # the path: cell r of the ray in slot r & 7 (the scout writes up to AHEAD + 1 cells ahead of the walk)
+    p_flat = np.empty(8, np.int64)
+    p_ijk = np.empty((8, 3), np.int64)
+    p_exit = np.empty(8, np.float64)
+    p_came = np.empty(8, np.int64)
     # the next ray is entered one ray ahead, its first cell's record prefetched (and its spheres
     # after the current ray's first cell): a ray's first cell is otherwise two dependent cache misses
-    ol_n = np.empty(3, np.float64)
-    dl_n = np.empty(3, np.float64)
-    ijk_n = np.empty(3, np.int64)
-    status_n, t_n = 0, 0.0
+    nxt = (0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0)
     if q0 < q1:
-        status_n, t_n = enter(q0, o, d_k, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells, ol_n, dl_n, ijk_n)
+        nxt = enter(q0, o, d_k, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells)
     for q in range(q0, q1):
-        status, t_cur = status_n, t_n
-        for a in range(3):
-            ol[a], dl[a], ijk[a] = ol_n[a], dl_n[a], ijk_n[a]
+        status, t_cur, ox, oy, oz, dx, dy, dz, i, j, k = nxt
         nflat = -1
         if q + 1 < q1:
-            status_n, t_n = enter(q + 1, o, d_k, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells,
-                                  ol_n, dl_n, ijk_n)
-            if status_n == 2:
-                nflat = (ijk_n[0] * n1 + ijk_n[1]) * n2 + ijk_n[2]
+            nxt = enter(q + 1, o, d_k, ref, far_lim, world_lim, lo, hi, lo_pad, hi_pad, width, cells)
+            if nxt[0] == 2:
+                nflat = (nxt[8] * n1 + nxt[9]) * n2 + nxt[10]
                 prefetch(rec, nflat)
         if status == 1:
             far[q] = True
         if status != 2:
             continue
-        ox, oy, oz, dx, dy, dz = ol[0], ol[1], ol[2], dl[0], dl[1], dl[2]
-        i, j, k = ijk[0], ijk[1], ijk[2]
         sx = (1 if dx > 0 else 0) - (1 if dx < 0 else 0)
         sy = (1 if dy > 0 else 0) - (1 if dy < 0 else 0)
         sz = (1 if dz > 0 else 0) - (1 if dz < 0 else 0)
@@ -229,15 +231,25 @@ def intersect(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo
         tnx = (planes[p0 + i + ux] - ox) / dx if dx != 0 else np.inf
         tny = (planes[p1 + j + uy] - oy) / dy if dy != 0 else np.inf
         tnz = (planes[p2 + k + uz] - oz) / dz if dz != 0 else np.inf
-        # the scout: the same DDA run AHEAD cells ahead of the walk (whatever the hits), prefetching
-        # the records of the cells it reaches and the spheres of the one behind it, so the walk finds
-        # them in cache (a cell costs a few dependent memory reads otherwise)
+        # the scout: the DDA run AHEAD cells ahead of the walk (whatever the hits), writing the path
+        # (cell, exit parameter, mailbox direction) the walk follows and prefetching the records of the
+        # cells it reaches and the spheres of the one behind it (a cell costs a few dependent memory
+        # reads otherwise); the walk stops at the same cell, the scout at most AHEAD + 1 cells later
         ci, cj, ck, cnx, cny, cnz = i, j, k, tnx, tny, tnz
-        scout = -1
+        p_flat[0] = (i * n1 + j) * n2 + k
+        p_ijk[0, 0], p_ijk[0, 1], p_ijk[0, 2] = i, j, k
+        head = 0
+        scout = p_flat[0]
         for _ in range(AHEAD):
-            if scout >= 0 or _ == 0:
-                ci, cj, ck, cnx, cny, cnz, scout = scout_step(ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, ox, oy,
-                                                              oz, dx, dy, dz, planes, p0, p1, p2, n0, n1, n2)
+            if scout >= 0:
+                ci, cj, ck, cnx, cny, cnz, scout, t_exit, came = scout_step(
+                    ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, bx, by, bz, ox, oy, oz, dx, dy, dz, planes,
+                    p0, p1, p2, n0, n1, n2)
+                p_exit[head & 7] = t_exit
+                head += 1
+                h8 = head & 7
+                p_flat[h8], p_came[h8] = scout, came
+                p_ijk[h8, 0], p_ijk[h8, 1], p_ijk[h8, 2] = ci, cj, ck
                 if scout >= 0:
                     prefetch(rec, scout)
         s_own = own[q]
@@ -256,11 +268,14 @@ def intersect(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo
         came = 0
         cur = 0
         while True:
-            flat = (i * n1 + j) * n2 + k
+            slot = cur & 7
+            flat = p_flat[slot]
+            i, j, k = p_ijk[slot, 0], p_ijk[slot, 1], p_ijk[slot, 2]
             start = rec[flat, 0]
             stop = rec[flat, 1]
             n_i += stop - start
             if cur > 0:
+                came = p_came[slot]
                 v = rec[flat, 2 + came]
                 n_i -= v >> 1
                 if v & 1:  # ambiguous entries (exact mailbox): look back along the path
@@ -290,8 +305,14 @@ def intersect(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo
                     prefetch_rows(sph_s, rec[scout, 0], 4)
                 else:
                     prefetch_rows(sph, rec[scout, 0], 2)
-                ci, cj, ck, cnx, cny, cnz, scout = scout_step(ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, ox, oy,
-                                                              oz, dx, dy, dz, planes, p0, p1, p2, n0, n1, n2)
+                ci, cj, ck, cnx, cny, cnz, scout, t_exit, came = scout_step(
+                    ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, bx, by, bz, ox, oy, oz, dx, dy, dz, planes,
+                    p0, p1, p2, n0, n1, n2)
+                p_exit[head & 7] = t_exit
+                head += 1
+                h8 = head & 7
+                p_flat[h8], p_came[h8] = scout, came
+                p_ijk[h8, 0], p_ijk[h8, 1], p_ijk[h8, 2] = ci, cj, ck
                 if scout >= 0:
                     prefetch(rec, scout)
             if nflat >= 0 and cur == 0:  # the next ray's first spheres
@@ -308,30 +329,10 @@ def intersect(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo
                     s = lists[p]
                     if s != s_own and closer(t, s, bt, bi):
                         bt, bi = t, s
-            # the exit: the nearest next plane, ties x before y before z
-            if tnx <= tny and tnx <= tnz:
-                if not bt > tnx:
-                    break
-                came = bx
-                i += sx
-                if i < 0 or i >= n0:
-                    break
-                tnx = (planes[p0 + i + ux] - ox) / dx
-            elif tny <= tnz:
-                if not bt > tny:
-                    break
-                came = by
-                j += sy
-                if j < 0 or j >= n1:
-                    break
-                tny = (planes[p1 + j + uy] - oy) / dy
-            else:
-                if not bt > tnz:
-                    break
-                came = bz
-                k += sz
-                if k < 0 or k >= n2:
-                    break
-                tnz = (planes[p2 + k + uz] - oz) / dz
+            # the exit (the scout's step): stop if the best hit lies in this cell or the ray leaves the grid
+            if not bt > p_exit[slot]:
+                break
+            if p_flat[(cur + 1) & 7] < 0:
+                break
             cur += 1
         best_t[q], best_i[q], tests[q], steps[q] = bt, bi, n_i, cur + 1
