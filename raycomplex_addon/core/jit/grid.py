@@ -27,7 +27,7 @@ from .slab import slab
 from .sphere import closer, pair_hit
 
 CHUNK = 1024  # rays per work item of runtime.parallel_for (one path buffer each)
-AHEAD = 2  # cells the prefetching scout runs ahead of the walk
+AHEAD = 2  # cells the prefetching scout runs ahead of the walk (at most 6: the path ring holds 8 cells)
 
 
 @njit(cache=True, error_model="numpy")
