@@ -138,8 +138,9 @@ def test_ray_classification_compiled_first_legs_match_numpy():
     got = np.zeros(m), np.zeros(m), np.zeros(m, np.int64), np.zeros(m, bool)
     got_far = np.zeros(m, bool)
     with runtime.launch(0):
-        acc._kernels().first_legs(np.ascontiguousarray(rays.origins), acc.ref, np.ascontiguousarray(rays.directions),
-                                  acc.lo, acc.hi, acc.pad, acc.M, frame.FAR * acc.scale, 0.0, got_far, *got)
+        runtime.parallel_for(acc._kernels().first_legs, m, np.ascontiguousarray(rays.origins), acc.ref,
+                             np.ascontiguousarray(rays.directions), acc.lo, acc.hi, acc.pad, acc.M,
+                             frame.FAR * acc.scale, 0.0, got_far, *got, grain=100)  # several chunks
     assert idx.size > 100 and idx.size < m
     assert far.any() and np.array_equal(got_far, far)
     assert np.array_equal(np.flatnonzero(got[3]), idx)

@@ -28,6 +28,7 @@ from ..geometry import frame
 from ..geometry.kernel import pair_hits
 from ..model.rays import Rays
 from ..geometry.slab import clip
+from ..jit import runtime as jit_runtime
 
 CHUNK_PAIRS = 1 << 19  # (ray, entry) pairs per query chunk
 MIN_HORIZON, MAX_HORIZON = 0.1, 64.0  # [origin-cell widths] see the ``horizon`` option
@@ -37,6 +38,8 @@ KEY_MAX = 0xFFFF  # sort keys 0 .. KEY_MAX: one 16-bit radix pass
 BUDGET_PER_SPHERE, MIN_BUDGET = 4096, 64 << 20  # [bytes] the default list budget (Table 5: ~2.4 KB per sphere)
 BUILD_GROUP = 256  # origin cells built per vectorised pass (bounds the build's temporaries)
 EVICT_TO = 0.75  # an eviction frees the least recently used cells down to this share of the budget
+LEG_GRAIN = 2048  # rays per chunk of the compiled walk (jit_runtime.parallel_for; a chunk's mailbox: n stamps)
+BUILD_GRAIN = 8  # origin cells per chunk of the compiled build (a cell's lists: ~0.25 ms at n = 20,000)
 
 
 def _box_lb(cx, cy, cz, r, lo, hi, tol, q):
@@ -332,13 +335,14 @@ class RayClassification(Accelerator):
         geo = (self.lo, self.width, self.cells.astype(np.int64), self.pad, self.reach, self.cx, self.cy, self.cz,
                np.ascontiguousarray(self.scene.radii, dtype=np.float64), self.bstart, self.border, self.tol, self.q, self.H)
         nnear = np.zeros(oc.size, np.int64)
-        jit.near_counts(oc, *geo, nnear)
+        jit_runtime.parallel_for(jit.near_counts, oc.size, oc, *geo, nnear, grain=64)
         near_off = np.r_[0, np.cumsum(nnear)].astype(np.int64)
         W = (D + 63) // 64
         near, mask = np.empty(int(near_off[-1]), np.int64), np.zeros(int(near_off[-1]) * W, np.uint64)
         near_sph, near_key = np.empty(near.size, self.pool.dtype), np.empty(near.size, np.uint16)
         counts = np.zeros((oc.size, D), np.int64)
-        jit.classify(oc, *geo, *self.cones, near_off, near, near_sph, near_key, mask, counts)
+        jit_runtime.parallel_for(jit.classify, oc.size, oc, *geo, *self.cones, near_off, near, near_sph, near_key,
+                                 mask, counts, grain=BUILD_GRAIN)
         del near
         offsets = np.zeros((oc.size, D + 1), np.int64)
         offsets[:, 1:] = np.cumsum(counts, axis=1)
@@ -350,7 +354,8 @@ class RayClassification(Accelerator):
         else:
             entries, keys, base = out(offsets, total)
             offsets += base
-        jit.fill(near_off, near_sph, near_key, mask, offsets, entries, keys)
+        jit_runtime.parallel_for(jit.fill, oc.size, near_off, near_sph, near_key, mask, offsets, entries, keys,
+                                 grain=BUILD_GRAIN)
         return offsets, entries, keys
 
     def _store(self, oc, offsets, entries, keys, keep) -> None:
@@ -529,8 +534,8 @@ class RayClassification(Accelerator):
         s, t1, dc = np.empty(m), np.empty(m), np.empty(m, np.int64)
         far, inbox = np.empty(m, bool), np.empty(m, bool)
         world_at = 2.0 * (float(np.max(np.abs(self.ref))) + self.scale) if dt == np.float32 else 0.0  # frame.far_rays
-        jit.first_legs(orig, self.ref, d, self.lo - grow, self.hi + grow, self.pad, self.M, frame.FAR * self.scale,
-                       world_at, far, s, t1, dc, inbox)
+        jit_runtime.parallel_for(jit.first_legs, m, orig, self.ref, d, self.lo - grow, self.hi + grow, self.pad,
+                                 self.M, frame.FAR * self.scale, world_at, far, s, t1, dc, inbox, grain=1 << 14)
         self._brute(rays, far, best_t, best_i, tests)
         need = np.empty(m, np.int64)
         raw = (orig if dt == np.float64 else np.ascontiguousarray(rays.origins, dtype=dt),
@@ -540,15 +545,14 @@ class RayClassification(Accelerator):
         cells = self.cells.astype(np.int64)
         mailbox = bool(self.options["mailbox"])
         prev = np.full(m, -1, np.int64)  # each ray's last origin cell (the mailbox's list)
-        mark = np.zeros((jit.threads() if mailbox else 1, sc.n if mailbox else 1), np.int32)  # untouched rows cost nothing
-        serial = np.zeros(mark.shape[0], np.int32)
         while act.size:
             with self._lock:
                 self._tick += 1
                 tick, (row, offsets, pool, keys) = self._tick, self._lists
-            jit.legs(act, orig, self.ref, d, *raw, own, dc, s, t1, row, offsets, pool, keys, self.stamp, tick, self.lo,
-                     self.hi, self.width, cells, self.tol, self.q, self.H, best_t, best_i, tests, steps, need,
-                     mailbox, prev, mark, serial)
+            jit_runtime.parallel_for(jit.legs, act.size, act, orig, self.ref, d, *raw, own, dc, s, t1, row, offsets,
+                                     pool, keys, self.stamp, tick, self.lo, self.hi, self.width, cells, self.tol,
+                                     self.q, self.H, best_t, best_i, tests, steps, need, mailbox, prev,
+                                     grain=LEG_GRAIN)
             act = act[need[act] >= 0]
             del row, offsets, pool, keys  # the old lists are not kept alive through the next build
             if act.size:  # the cells named, in id order (a count per cell: no sort of the rays)

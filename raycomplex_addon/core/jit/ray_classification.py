@@ -11,13 +11,14 @@ the best hit tested, lb from the stored key; N_I the entries with lb <= the chun
 continues at s + H while its best hit lies beyond the leg; both backends return the same hits and
 count the same N_I.  A ray whose origin cell is not built yet stops and reports the cell (``need``):
 the caller builds it and runs the kernel again on the waiting rays, which resume where they stopped.
+Every kernel is a serial ``nogil`` function over a chunk [c0, c1) of its items (origin cells or rays),
+run on several threads by :func:`.runtime.parallel_for`; a kernel writes only its chunk's items.
 Lengths in the scene's unit (local coordinates for cells and bounds, raw ones for the exact test).
 """
 from __future__ import annotations
 
 import numpy as np
-import numba
-from numba import njit, prange
+from numba import njit
 
 from ..geometry.slab import GAMMA3
 from .slab import slab
@@ -87,11 +88,11 @@ def _near(cell, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol
     return nk
 
 
-@njit(parallel=True, cache=True)
-def near_counts(oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H, nnear):
-    """How many candidates of each origin cell ``oc`` have lb <= H (the first pass of the build)."""
+@njit(nogil=True, cache=True)
+def near_counts(c0, c1, oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H, nnear):
+    """How many candidates of the origin cells oc[c0:c1] have lb <= H (the first pass of the build)."""
     none = np.empty(0, np.int64)
-    for c in prange(oc.shape[0]):
+    for c in range(c0, c1):
         nnear[c] = _near(oc[c], lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H, none)
 
 
@@ -107,11 +108,11 @@ for _i in range(64):
     _DEBRUIJN[((1 << _i) * 0x03F79D71B4CB0A89 % (1 << 64)) >> 58] = _i
 
 
-@njit(parallel=True, cache=True)
-def classify(oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H,
+@njit(nogil=True, cache=True)
+def classify(c0, c1, oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H,
              cell_a, cell_c, cell_s, quad_a, quad_c, quad_s, sub_a, sub_c, sub_s, near_off, near, near_sph, near_key,
              mask, counts):
-    """The build's second pass, one origin cell per ``prange`` iteration: its near candidates sorted by
+    """The build's second pass, for the origin cells oc[c0:c1], one at a time: its near candidates sorted by
     (key, index) (``near``: key * n + index, scratch) into ``near_sph`` and ``near_key`` from
     near_off[c]; per candidate e a mask of W = ceil(D / 64) words (from mask[(near_off[c] + e) W]),
     bit dc set when the candidate is on direction cell dc's list (the balls overlap, or the cell's cone
@@ -119,7 +120,7 @@ def classify(oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, to
     of that quarter's sixteenths' pass too, as ``_build_cells``), and counts[c, dc] the list's length."""
     D = cell_c.shape[0]
     W = (D + 63) // 64
-    for c in prange(oc.shape[0]):
+    for c in range(c0, c1):
         blx, bly, blz, bhx, bhy, bhz = _cell_box(oc[c], lo, width, cells, pad)
         ex, ey, ez = bhx - blx, bhy - bly, bhz - blz  # _bounding_ball
         rb = np.sqrt((ex * ex + ey * ey) + ez * ez) / 2 * (1 + 1e-12)
@@ -165,13 +166,13 @@ def classify(oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, to
                     counts[c, dc] += 1
 
 
-@njit(parallel=True, cache=True)
-def fill(near_off, near_sph, near_key, mask, offsets, entries, keys):
-    """The build's last pass: each list's entries and keys, candidate by candidate ((key, index)
+@njit(nogil=True, cache=True)
+def fill(c0, c1, near_off, near_sph, near_key, mask, offsets, entries, keys):
+    """The build's last pass for the origin cells c0..c1-1: each list's entries and keys, candidate by candidate ((key, index)
     order) through the set bits of its mask, each appended at its list's cursor (from offsets[c, dc])."""
     D = offsets.shape[1] - 1
     W = (D + 63) // 64
-    for c in prange(near_off.shape[0] - 1):
+    for c in range(c0, c1):
         at = offsets[c, :D].copy()
         for e in range(near_off[c], near_off[c + 1]):
             s, k = near_sph[e], near_key[e]
@@ -185,9 +186,9 @@ def fill(near_off, near_sph, near_key, mask, offsets, entries, keys):
                     at[dc] += 1
 
 
-@njit(parallel=True, cache=True)
-def first_legs(orig, ref, d, lo, hi, pad, M, far_at, world_at, far, s, t1, dc, inbox):
-    """``RayClassification._first_legs`` without the brute force, from the raw origins ``orig`` (local:
+@njit(nogil=True, cache=True)
+def first_legs(k0, k1, orig, ref, d, lo, hi, pad, M, far_at, world_at, far, s, t1, dc, inbox):
+    """``RayClassification._first_legs`` (rays k0..k1-1) without the brute force, from the raw origins ``orig`` (local:
     orig - ref): far[k] when the ray is beyond the pad's cover (:func:`..geometry.frame.far_rays`: the
     local origin's largest |coordinate| above ``far_at``, or, ``world_at`` > 0 (float32), the world
     origin's above ``world_at``), left to the caller's brute force; for the others the box clip
@@ -195,7 +196,7 @@ def first_legs(orig, ref, d, lo, hi, pad, M, far_at, world_at, far, s, t1, dc, i
     leg's start s = max(t0 - pad, 0) (0 for t0 <= 0), the exit t1 and the direction cell
     (:func:`..geometry.direction_cube.cell_of` on the M x M cube), the same operations."""
     half = M / 2.0
-    for k in prange(orig.shape[0]):
+    for k in range(k0, k1):
         inbox[k] = False
         ox, oy, oz = orig[k, 0] - ref[0], orig[k, 1] - ref[1], orig[k, 2] - ref[2]
         fk = max(max(max(abs(ox), abs(oy)), abs(oz)), 0.0) > far_at
@@ -240,10 +241,10 @@ def _disc(ox, oy, oz, dx, dy, dz, cx, cy, cz, r):
     return r * r - (lx * lx + ly * ly + lz * lz)
 
 
-@njit(parallel=True, cache=True)
-def legs(act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, pool, keys, stamp, tick,
-         lo, hi, width, cells, tol, q, H, best_t, best_i, tests, steps, need, mailbox, prev, mark, serial):
-    """Run rays ``act`` from their leg start s (m,) until done (need = -1) or at an unbuilt origin cell
+@njit(nogil=True, cache=True)
+def legs(a0, a1, act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, pool, keys, stamp, tick,
+         lo, hi, width, cells, tol, q, H, best_t, best_i, tests, steps, need, mailbox, prev):
+    """Run rays act[a0:a1] from their leg start s (m,) until done (need = -1) or at an unbuilt origin cell
     (need = its id).  orig (m, 3) the raw origins (local: orig - ref) and d (m, 3) the directions,
     float64 (cells, bounds); o_k/d_k the raw rays and ``sp`` (n, 4) the raw spheres (x, y, z, r) in
     the kernel's dtype; own (m,) origin sphere; dc (m,) direction cell; t1 (m,) box exit;
@@ -254,12 +255,14 @@ def legs(act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, pool, ke
     full chunk, and find nothing closer), four at a time: their discriminants first, the exact test
     only when one of them is >= 0; counted when lb <= the chunk's final best.  With ``mailbox`` an
     entry on the ray's previous leg's list (origin cell prev[k], kept built by the caller when the ray
-    waits) is not counted: marked in the thread's row of ``mark`` (threads, n) with a number from
-    serial[thread] that no other leg uses (testing it again changes nothing: it was tested then, or
+    waits) is not counted: marked in the chunk's own ``mark`` (n stamps, made at the chunk's first
+    later leg) with a number no other leg of the chunk uses (testing it again changes nothing: it was tested then, or
     could not win).  Updates s, best_t, best_i, tests, steps, prev in place."""
     nx, ny, nz = cells[0], cells[1], cells[2]
     step = H * (1.0 - 1e-9)
-    for a in prange(act.shape[0]):
+    mark = np.zeros(0, np.int32)
+    serial = 0
+    for a in range(a0, a1):
         k = act[a]
         need[k] = -1
         ox, oy, oz = orig[k, 0] - ref[0], orig[k, 1] - ref[1], orig[k, 2] - ref[2]
@@ -269,7 +272,6 @@ def legs(act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, pool, ke
         sk = s[k]
         bt, bi = best_t[k], best_i[k]
         nt, ns = tests[k], steps[k]
-        me = numba.get_thread_id()
         last = prev[k]  # the origin cell of the ray's previous leg (-1: none)
         while True:
             px = min(max(ox + sk * dx, lo[0]), hi[0])
@@ -285,11 +287,13 @@ def legs(act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, pool, ke
                 break
             cur = -1
             if mailbox and last >= 0:  # mark the previous leg's list
-                serial[me] += np.int32(1)
-                cur = serial[me]
+                if mark.size == 0:
+                    mark = np.zeros(sp.shape[0], np.int32)
+                serial += 1
+                cur = serial
                 pr = row[last]
                 for e in range(offsets[pr, dc[k]], offsets[pr, dc[k] + 1]):
-                    mark[me, pool[e]] = cur
+                    mark[pool[e]] = cur
             if stamp[oc] != tick:  # written once a round: the threads do not share the line for nothing
                 stamp[oc] = tick
             ns += 1
@@ -318,7 +322,7 @@ def legs(act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, pool, ke
                         e += 4
                     else:  # one entry: a list's tail, or a later leg with the mailbox (marked: not tested again)
                         sph = pool[e]
-                        if sph != mine and (cur < 0 or mark[me, sph] != cur):
+                        if sph != mine and (cur < 0 or mark[sph] != cur):
                             t = pair_hit(rx, ry, rz, ex, ey, ez, sp[sph, 0], sp[sph, 1], sp[sph, 2], sp[sph, 3])
                             if closer(t, sph, bt, bi):
                                 bt, bi = t, sph
@@ -326,7 +330,7 @@ def legs(act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, pool, ke
                 for e in range(pos, stop):  # N_I: the entries with lb <= the new best (a prefix)
                     if (keys[e] * q - tol) + off > bt:
                         break
-                    if pool[e] != mine and (cur < 0 or mark[me, pool[e]] != cur):
+                    if pool[e] != mine and (cur < 0 or mark[pool[e]] != cur):
                         nt += 1
                 # the chunk's last column (an entry past the list's end only when the list ends here)
                 if not (pos + C < end and (keys[pos + C - 1] * q - tol) + off <= bt):
@@ -339,8 +343,3 @@ def legs(act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, pool, ke
                 break
             sk = s_next
         s[k], best_t[k], best_i[k], tests[k], steps[k], prev[k] = sk, bt, bi, nt, ns, last
-
-
-def threads() -> int:
-    """Rows of the walk's ``mark`` array: numba's thread count (``get_thread_id`` < it)."""
-    return numba.config.NUMBA_NUM_THREADS
