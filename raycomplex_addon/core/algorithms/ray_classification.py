@@ -38,7 +38,7 @@ KEY_MAX = 0xFFFF  # sort keys 0 .. KEY_MAX: one 16-bit radix pass
 BUDGET_PER_SPHERE, MIN_BUDGET = 4096, 64 << 20  # [bytes] the default list budget (Table 5: ~2.4 KB per sphere)
 BUILD_GROUP = 256  # origin cells built per vectorised pass (bounds the build's temporaries)
 EVICT_TO = 0.75  # an eviction frees the least recently used cells down to this share of the budget
-LEG_GRAIN = 2048  # rays per chunk of the compiled walk (jit_runtime.parallel_for; a chunk's mailbox: n stamps)
+LEG_GRAIN = 2048  # rays per chunk of the compiled walk (at least n / 64: a chunk zeroes n mailbox stamps)
 BUILD_GRAIN = 8  # origin cells per chunk of the compiled build (a cell's lists: ~0.25 ms at n = 20,000)
 
 
@@ -552,7 +552,7 @@ class RayClassification(Accelerator):
             jit_runtime.parallel_for(jit.legs, act.size, act, orig, self.ref, d, *raw, own, dc, s, t1, row, offsets,
                                      pool, keys, self.stamp, tick, self.lo, self.hi, self.width, cells, self.tol,
                                      self.q, self.H, best_t, best_i, tests, steps, need, mailbox, prev,
-                                     grain=LEG_GRAIN)
+                                     grain=max(LEG_GRAIN, sc.n // 64))
             act = act[need[act] >= 0]
             del row, offsets, pool, keys  # the old lists are not kept alive through the next build
             if act.size:  # the cells named, in id order (a count per cell: no sort of the rays)

@@ -22,6 +22,7 @@ from numba import njit
 
 from ..geometry.slab import GAMMA3
 from .slab import slab
+from .prefetch import prefetch
 from .sphere import closer, pair_hit
 
 
@@ -241,6 +242,24 @@ def _disc(ox, oy, oz, dx, dy, dz, cx, cy, cz, r):
     return r * r - (lx * lx + ly * ly + lz * lz)
 
 
+@njit(inline="always", cache=True)
+def _guess(k, orig, ref, d, s, lo, width, cells, row):
+    """The row of ray k's origin cell at s[k], about (multiplying by 1 / width: a cache hint only)."""
+    sk = s[k]
+    return _guess_at(orig[k, 0] - ref[0] + sk * d[k, 0], orig[k, 1] - ref[1] + sk * d[k, 1],
+                     orig[k, 2] - ref[2] + sk * d[k, 2], lo, width, cells, row)
+
+
+@njit(inline="always", cache=True)
+def _guess_at(x, y, z, lo, width, cells, row):
+    """The row of the origin cell about (x, y, z) (local; a cache hint only)."""
+    nx, ny, nz = cells[0], cells[1], cells[2]
+    i = min(max(np.int64((x - lo[0]) * (1.0 / width[0])), 0), nx - 1)
+    j = min(max(np.int64((y - lo[1]) * (1.0 / width[1])), 0), ny - 1)
+    l = min(max(np.int64((z - lo[2]) * (1.0 / width[2])), 0), nz - 1)
+    return row[(i * ny + j) * nz + l]
+
+
 @njit(nogil=True, cache=True)
 def legs(a0, a1, act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, pool, keys, stamp, tick,
          lo, hi, width, cells, tol, q, H, best_t, best_i, tests, steps, need, mailbox, prev):
@@ -253,26 +272,53 @@ def legs(a0, a1, act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, 
     entries with lb <= the best hit are tested (lb being a lower bound of t, an entry past the current
     best cannot win, so the walk may stop there, or test a few entries beyond it, as the NumPy code's
     full chunk, and find nothing closer), four at a time: their discriminants first, the exact test
-    only when one of them is >= 0; counted when lb <= the chunk's final best.  With ``mailbox`` an
-    entry on the ray's previous leg's list (origin cell prev[k], kept built by the caller when the ray
-    waits) is not counted: marked in the chunk's own ``mark`` (n stamps, made at the chunk's first
-    later leg) with a number no other leg of the chunk uses (testing it again changes nothing: it was tested then, or
-    could not win).  Updates s, best_t, best_i, tests, steps, prev in place."""
+    only when one of them is >= 0 (and only of the entries not marked: see below); counted when lb <=
+    the chunk's final best.
+
+    With ``mailbox`` an entry on the ray's previous leg's list is neither tested nor counted (testing
+    it again changes nothing: it was tested then, or could not win).  The chunk's own ``mark`` (n
+    stamps) holds, per sphere, the number of the last leg whose list held it (a number no other leg of
+    the chunk uses): a leg writes its number while it counts its entries, and the rest of its list when
+    the ray goes on, so the next leg reads the previous list's marks without walking it again; a ray
+    resuming after a wait marks its previous leg's list (origin cell prev[k], kept built by the caller)
+    first.  Updates s, best_t, best_i, tests, steps, prev in place."""
     nx, ny, nz = cells[0], cells[1], cells[2]
     step = H * (1.0 - 1e-9)
-    mark = np.zeros(0, np.int32)
+    mark = np.zeros(sp.shape[0] if mailbox else 0, np.int32)
     serial = 0
+    flat = offsets.reshape(offsets.size)
+    D1 = offsets.shape[1]
     for a in range(a0, a1):
         k = act[a]
+        # the scout (cache hints only, no value depends on them): the offsets of the list of ray a + 2's
+        # first leg, and the head of ray a + 1's list (its offsets hinted one ray ago)
+        if a + 2 < a1:
+            g = _guess(act[a + 2], orig, ref, d, s, lo, width, cells, row)
+            if g >= 0:
+                prefetch(flat, g * D1 + dc[act[a + 2]])
+        if a + 1 < a1:
+            g = _guess(act[a + 1], orig, ref, d, s, lo, width, cells, row)
+            if g >= 0:
+                h = flat[g * D1 + dc[act[a + 1]]]
+                prefetch(pool, h)
+                prefetch(keys, h)
         need[k] = -1
         ox, oy, oz = orig[k, 0] - ref[0], orig[k, 1] - ref[1], orig[k, 2] - ref[2]
         dx, dy, dz = d[k, 0], d[k, 1], d[k, 2]
         rx, ry, rz, ex, ey, ez = o_k[k, 0], o_k[k, 1], o_k[k, 2], d_k[k, 0], d_k[k, 1], d_k[k, 2]
         mine = own[k]
+        dck = dc[k]
         sk = s[k]
         bt, bi = best_t[k], best_i[k]
         nt, ns = tests[k], steps[k]
         last = prev[k]  # the origin cell of the ray's previous leg (-1: none)
+        cur = -1  # the previous leg's number in ``mark`` (-1: no previous leg)
+        if mailbox and last >= 0:  # resumed after a wait: this chunk has not seen its previous list
+            serial += 1
+            cur = serial
+            pr = row[last]
+            for e in range(offsets[pr, dck], offsets[pr, dck + 1]):
+                mark[pool[e]] = cur
         while True:
             px = min(max(ox + sk * dx, lo[0]), hi[0])
             py = min(max(oy + sk * dy, lo[1]), hi[1])
@@ -285,20 +331,18 @@ def legs(a0, a1, act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, 
             if rw < 0:
                 need[k] = oc
                 break
-            cur = -1
-            if mailbox and last >= 0:  # mark the previous leg's list
-                if mark.size == 0:
-                    mark = np.zeros(sp.shape[0], np.int32)
-                serial += 1
-                cur = serial
-                pr = row[last]
-                for e in range(offsets[pr, dc[k]], offsets[pr, dc[k] + 1]):
-                    mark[pool[e]] = cur
+            serial += 1
+            here = serial  # this leg's number in ``mark``
+            # the scout for the next leg (a hint): its list's offsets now, its head after the first chunk
+            nxt = _guess_at(ox + (sk + step) * dx, oy + (sk + step) * dy, oz + (sk + step) * dz, lo, width, cells, row)
+            if nxt >= 0:
+                prefetch(flat, nxt * D1 + dck)
             if stamp[oc] != tick:  # written once a round: the threads do not share the line for nothing
                 stamp[oc] = tick
             ns += 1
             off = sk * (1.0 - 1e-12)
-            pos, end = offsets[rw, dc[k]], offsets[rw, dc[k] + 1]
+            pos, end = offsets[rw, dck], offsets[rw, dck + 1]
+            done = pos  # the entries before ``done`` carry this leg's mark
             C = 16
             while pos < end:
                 stop = min(pos + C, end)
@@ -306,7 +350,7 @@ def legs(a0, a1, act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, 
                 while e < stop:
                     if (keys[e] * q - tol) + off > bt:  # the build's _box_lb for this cell
                         break
-                    if cur < 0 and e + 4 <= stop:
+                    if e + 4 <= stop:
                         s0, s1, s2, s3 = pool[e], pool[e + 1], pool[e + 2], pool[e + 3]
                         g0 = _disc(rx, ry, rz, ex, ey, ez, sp[s0, 0], sp[s0, 1], sp[s0, 2], sp[s0, 3])
                         g1 = _disc(rx, ry, rz, ex, ey, ez, sp[s1, 0], sp[s1, 1], sp[s1, 2], sp[s1, 3])
@@ -315,23 +359,34 @@ def legs(a0, a1, act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, 
                         if (g0 >= 0) | (g1 >= 0) | (g2 >= 0) | (g3 >= 0):
                             for u in range(e, e + 4):
                                 sph = pool[u]
-                                if sph != mine:
+                                if sph != mine and (cur < 0 or mark[sph] != cur):
                                     t = pair_hit(rx, ry, rz, ex, ey, ez, sp[sph, 0], sp[sph, 1], sp[sph, 2], sp[sph, 3])
                                     if closer(t, sph, bt, bi):
                                         bt, bi = t, sph
                         e += 4
-                    else:  # one entry: a list's tail, or a later leg with the mailbox (marked: not tested again)
+                    else:  # a list's tail: one entry
                         sph = pool[e]
                         if sph != mine and (cur < 0 or mark[sph] != cur):
                             t = pair_hit(rx, ry, rz, ex, ey, ez, sp[sph, 0], sp[sph, 1], sp[sph, 2], sp[sph, 3])
                             if closer(t, sph, bt, bi):
                                 bt, bi = t, sph
                         e += 1
-                for e in range(pos, stop):  # N_I: the entries with lb <= the new best (a prefix)
+                if nxt >= 0 and bt > sk + step:  # the ray may go on: hint the next list's head
+                    h = flat[nxt * D1 + dck]
+                    prefetch(pool, h)
+                    prefetch(keys, h)
+                    nxt = -1
+                e = pos
+                while e < stop:  # N_I: the entries with lb <= the new best (a prefix), marked as this leg's
                     if (keys[e] * q - tol) + off > bt:
                         break
-                    if pool[e] != mine and (cur < 0 or mark[pool[e]] != cur):
+                    sph = pool[e]
+                    if sph != mine and (cur < 0 or mark[sph] != cur):
                         nt += 1
+                    if mailbox:
+                        mark[sph] = here
+                    e += 1
+                done = e
                 # the chunk's last column (an entry past the list's end only when the list ends here)
                 if not (pos + C < end and (keys[pos + C - 1] * q - tol) + off <= bt):
                     break
@@ -341,5 +396,9 @@ def legs(a0, a1, act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, 
             s_next = sk + step
             if not (bt > sk + step and s_next <= t1[k]):
                 break
+            if mailbox:  # the ray goes on: the rest of this list is the next leg's mailbox too
+                for e in range(done, offsets[rw, dck + 1]):
+                    mark[pool[e]] = here
+                cur = here
             sk = s_next
         s[k], best_t[k], best_i[k], tests[k], steps[k], prev[k] = sk, bt, bi, nt, ns, last
