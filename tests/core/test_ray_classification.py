@@ -176,3 +176,27 @@ def test_list_buffers_stay_within_the_memory_limit_and_what_the_lists_can_need(n
     assert peak < 64 << 20, peak
     want = build("naive", scene).intersect(rays)
     assert np.array_equal(hits.index, want.index) and np.array_equal(hits.t, want.t)
+
+
+def test_compiled_walk_does_not_depend_on_its_chunks(monkeypatch):
+    """The compiled walk's mailbox stamps are per-chunk scratch (runtime.parallel_for): rays cut into
+    chunks of about 23 on two threads, one chunk on one thread, and the NumPy reference give the same
+    hits and counters, also when rays wait for cells and resume in another call (a tight budget)."""
+    from raycomplex_addon.core.algorithms import ray_classification as rc
+    from raycomplex_addon.core.jit import runtime
+    if not runtime.available():
+        pytest.skip("numba cannot be imported")
+    scene = poisson_scene(n=1500, c=5.0, seed=3)
+    rays = random_rays(scene, 3000, "volume", seed=4)
+    opts = dict(M=3, horizon=0.5, list_budget=300_000)
+    ref = build("ray_classification", scene, backend="numpy", **opts).intersect(rays)
+    got = {}
+    for grain, workers in ((1, 2), (1 << 20, 1)):
+        monkeypatch.setattr(rc, "LEG_GRAIN", grain)
+        acc = build("ray_classification", scene, backend="numba", workers=workers, **opts)
+        got[grain] = acc.intersect(rays)
+        assert acc.evictions > 0
+    for h in got.values():
+        assert np.array_equal(h.index, ref.index) and np.array_equal(h.t.view(np.int64), ref.t.view(np.int64))
+        assert np.array_equal(h.tests, ref.tests) and np.array_equal(h.steps, ref.steps)
+    assert ref.steps.max() >= 4
