@@ -557,8 +557,14 @@ class RayClassification(Accelerator):
             del row, offsets, pool, keys  # the old lists are not kept alive through the next build
             if act.size:  # the cells named, in id order (a count per cell: no sort of the rays)
                 named = np.flatnonzero(np.bincount(need[act], minlength=self.row.size))[:self._cells_per_round()]
-                last = prev[act]  # the waiting rays' previous cells stay built (their mailbox)
-                self._resident(named, keep=np.union1d(named, last[last >= 0]) if mailbox else None)
+                keep = None
+                if mailbox:  # the waiting rays' previous cells stay built (their mailbox); flags, not a sort
+                    flag = np.zeros(self.row.size, bool)
+                    flag[named] = True
+                    last = prev[act]
+                    flag[last[last >= 0]] = True
+                    keep = np.flatnonzero(flag)
+                self._resident(named, keep=keep)
         return Hits(best_t, best_i, tests, steps)
 
     def _spheres(self, dt):
