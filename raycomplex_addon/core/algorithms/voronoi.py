@@ -26,6 +26,7 @@ from ..accelerator import Accelerator, Hits, Option, Trace, choice, parse_bool, 
 from ..geometry import frame
 from ..geometry.kernel import candidate_pairs, dot3, filter_coordinates, nearest, norm3, pair_hits
 from ..geometry.slab import clip
+from ..jit import runtime as jit_runtime
 from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
 
@@ -310,7 +311,7 @@ class Voronoi(frame.WorldBox, Accelerator):
         eps = self._oopov_eps()
         args = (c_rel, rp, site_of, self.nbr_off, nbr, self._unit, self._w, self.points, S, eps)
         counts, used = np.zeros(n, np.int64), np.zeros(S, dtype=bool)
-        K.list_counts(*args, counts, used)
+        jit_runtime.parallel_for(K.list_counts, n, *args, counts, used, grain=K.SPHERE_BLOCK)
         exact = self.options["cell_test"] == "exact"
         if exact:
             edge_off, P, Q = self._edge_csr(np.flatnonzero(used))
@@ -325,8 +326,9 @@ class Voronoi(frame.WorldBox, Accelerator):
             off = np.concatenate([[0], ends[lo:hi - 1] - base]).astype(np.int64)
             total = int(ends[hi - 1] - base)
             cells, keep = np.empty(total, np.int64), np.empty(total, dtype=bool)
-            K.list_fill(lo, hi, off, c_rel, rp, self.pad, site_of, self.nbr_off, nbr, self._unit, self._w, self.points,
-                        S, eps, exact, edge_off, P, Q, cells, keep)
+            jit_runtime.parallel_for(K.list_fill, hi - lo, lo, off, c_rel, rp, self.pad, site_of, self.nbr_off, nbr,
+                                     self._unit, self._w, self.points, S, eps, exact, edge_off, P, Q, cells, keep,
+                                     grain=K.SPHERE_BLOCK)
             acc_j.append(np.repeat(np.arange(lo, hi, dtype=np.int32), counts[lo:hi])[keep])
             acc_c.append(cells[keep].astype(np.int32))
             del cells, keep
@@ -578,19 +580,19 @@ class Voronoi(frame.WorldBox, Accelerator):
         sub = np.argsort(code, kind="stable")
         if walking.size and not self.fallback:
             site = np.empty(walking.size, np.int64)
-            K.locate(sub, p0, self.nbr_off, self._nbr64, self.px, self.py, self.pz, self.S,
-                     1e-12 * self.scale * self.scale, site)
+            jit_runtime.parallel_for(K.locate, sub.size, sub, p0, self.nbr_off, self._nbr64, self.px, self.py, self.pz,
+                                     self.S, 1e-12 * self.scale * self.scale, site, grain=K.RAY_BLOCK)
             unclear = np.flatnonzero(site < 0)
             if unclear.size:  # near-ties: the KD-tree's answer, as the NumPy walk takes it
                 site[unclear] = self.tree.query(p0[unclear], k=1, workers=1)[1]
             start[walking] = site
         order = np.concatenate([walking[sub], np.flatnonzero(mode != 1)])
         cap = self.MAX_STEPS[0] * self.S + self.MAX_STEPS[1]
-        K.walk(order, o_local, d_all, rays.origins.astype(dt), d_all.astype(dt), hit[0], hit[1],
-                             rays.origin_sphere.astype(np.int64), t0, t1, mode, start, self.nbr_off, self._nbr64,
-                             self.planes, self.px, self.py, self.pz, self.list_off, self.lists, self.S, cap,
-                             bool(self.options["mailbox"]), STOPS.index(self.options["stop"]), bool(self.fallback),
-                             best_t, best_i, tests, steps)
+        jit_runtime.parallel_for(K.walk, m, order, o_local, d_all, rays.origins.astype(dt), d_all.astype(dt), hit[0], hit[1],
+                                 rays.origin_sphere.astype(np.int64), t0, t1, mode, start, self.nbr_off, self._nbr64,
+                                 self.planes, self.px, self.py, self.pz, self.list_off, self.lists, self.S, cap,
+                                 bool(self.options["mailbox"]), STOPS.index(self.options["stop"]), bool(self.fallback),
+                                 best_t, best_i, tests, steps, grain=K.RAY_BLOCK)
         return Hits(best_t, best_i, tests, steps)
 
     def _hit_arrays(self):

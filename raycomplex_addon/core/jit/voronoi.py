@@ -1,23 +1,24 @@
 """The Voronoi method compiled (Marton 1995; sections 4 and 5.3): the walk, rays in parallel, and the
-cell-list build, spheres in parallel.
+cell-list build, spheres in parallel (serial ``nogil`` kernels over chunks, run on threads by
+``runtime.parallel_for``).
 
 Both follow :mod:`..algorithms.voronoi` operation for operation (same planes, same tie rules, same
 order of every sum: :func:`..geometry.kernel.dot3`), so lists, sphere indices, t bits,
-N_I and steps are those of the NumPy reference.  Ray-block and sphere-block loops allocate their own
-scratch (mailbox stamps, BFS marks), so results never depend on the thread count.  ``error_model=
+N_I and steps are those of the NumPy reference.  Each chunk (RAY_BLOCK rays, SPHERE_BLOCK spheres)
+allocates its own scratch (mailbox stamps, BFS marks), so results never depend on the thread count.  ``error_model=
 "numpy"``: a float division by zero gives inf or NaN as in NumPy (the NumPy walk divides the same way)
 instead of a check and branch per division.
 """
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .sphere import closer, pair_hit
 
-RAY_BLOCK = 4096  # rays per prange item (its own mailbox buffers)
+RAY_BLOCK = 4096  # rays per chunk (its own mailbox buffers)
 MAILBOX = 48  # spheres a ray's mailbox scans before it spills to a stamp array of n int32
-SPHERE_BLOCK = 64  # spheres per prange item of the build (one mark array of S int32 each)
+SPHERE_BLOCK = 64  # spheres per chunk of the build (one mark and one queue array of S int64 each)
 
 
 # -- the walk ------------------------------------------------------------------------------------
@@ -52,10 +53,19 @@ def _exit(cell, ox, oy, oz, dx, dy, dz, t_in, nbr_off, nbr, planes, px, py, pz):
     return best, np.int64(nbr[choice])
 
 
-@njit(cache=True, error_model="numpy")
-def _walk_block(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, nbr_off, nbr, planes,
-                px, py, pz, list_off, lists, S, cap, mailbox, stop, single, t_out, i_out, tests_out, steps_out):
-    """Rays order[lo..hi-1] of :func:`walk` (a plain function: the parallel kernel stays small to compile)."""
+@njit(nogil=True, cache=True, error_model="numpy")
+def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, nbr_off, nbr, planes,
+         px, py, pz, list_off, lists, S, cap, mailbox, stop, single, t_out, i_out, tests_out, steps_out):
+    """First hits by the Voronoi walk (``Voronoi._intersect``) of rays order[lo..hi-1], one ray at a
+    time (chunks of RAY_BLOCK rays in parallel: ``runtime.parallel_for``).
+
+    ``o_loc``, ``d`` (float64, local coordinates) drive the walk; ``o_hit``, ``d_hit``, ``c_hit``,
+    ``r_hit`` (the kernel's dtype, world coordinates) the ray-sphere tests.  ``mode``: 0 the ray misses
+    the box, 1 it walks from cell ``start`` over [t0, t1] (``stop`` 0 early: stop in the cell
+    holding the best hit; 1 box: every cell to t1; 2 walk: on to the diagram's end), 2 the brute force (far origin).  ``single``:
+    the one-cell fallback structure.  Rays go in ``order`` (spatially sorted: neighbouring rays share
+    cells in cache); each ray's answer depends on that ray only.  Outputs t, sphere index, N_I and
+    cells visited per ray."""
     n = c_hit.shape[0]
     # the mailbox: each ray's tested spheres in a short buffer (scanned; in L1), and past MAILBOX of
     # them in ``stamp`` (the ray that last tested each sphere; allocated on first need)
@@ -122,27 +132,6 @@ def _walk_block(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1
         t_out[k], i_out[k], tests_out[k], steps_out[k] = best_t, best_i, nt, ns
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
-def walk(order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, nbr_off, nbr, planes, px, py, pz,
-         list_off, lists, S, cap, mailbox, stop, single, t_out, i_out, tests_out, steps_out):
-    """First hits by the Voronoi walk (``Voronoi._intersect``), one ray per iteration, blocks of
-    RAY_BLOCK rays in parallel.
-
-    ``o_loc``, ``d`` (float64, local coordinates) drive the walk; ``o_hit``, ``d_hit``, ``c_hit``,
-    ``r_hit`` (the kernel's dtype, world coordinates) the ray-sphere tests.  ``mode``: 0 the ray misses
-    the box, 1 it walks from cell ``start`` over [t0, t1] (``stop`` 0 early: stop in the cell
-    holding the best hit; 1 box: every cell to t1; 2 walk: on to the diagram's end), 2 the brute force (far origin).  ``single``:
-    the one-cell fallback structure.  Rays go in ``order`` (spatially sorted: neighbouring rays share
-    cells in cache); each ray's answer depends on that ray only.  Outputs t, sphere index, N_I and
-    cells visited per ray."""
-    m = o_loc.shape[0]
-    blocks = (m + RAY_BLOCK - 1) // RAY_BLOCK
-    for blk in prange(blocks):
-        _walk_block(blk * RAY_BLOCK, min(m, (blk + 1) * RAY_BLOCK), order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1,
-                    mode, start, nbr_off, nbr, planes, px, py, pz, list_off, lists, S, cap, mailbox, stop, single,
-                    t_out, i_out, tests_out, steps_out)
-
-
 # -- the start cells -----------------------------------------------------------------------------
 @njit(inline="always", cache=True, error_model="numpy")
 def _d2(x, y, z, px, py, pz, s):
@@ -150,11 +139,13 @@ def _d2(x, y, z, px, py, pz, s):
     return (gx * gx + gy * gy) + gz * gz
 
 
-@njit(cache=True, error_model="numpy")
-def _locate_block(lo, hi, order, p, nbr_off, nbr, px, py, pz, S, tol, site):
-    """Rays order[lo..hi-1]: greedy descent through the Delaunay graph from the previous ray's site
-    to a site no neighbour of which is nearer p; kept only when every neighbour is farther by a
-    clear margin (then it is THE nearest site, whatever the rounding of a KD-tree), else -1."""
+@njit(nogil=True, cache=True, error_model="numpy")
+def locate(lo, hi, order, p, nbr_off, nbr, px, py, pz, S, tol, site):
+    """The nearest site of each point p[k], k = order[lo..hi-1] (chunks in parallel:
+    ``runtime.parallel_for``), or -1 where it is not clear-cut (the caller asks the KD-tree for those):
+    a greedy descent through the Delaunay graph from the previous point's site to a site no neighbour
+    of which is nearer p, kept only when every neighbour is farther by a clear margin (then it is THE
+    nearest site, whatever the rounding of a KD-tree)."""
     a = np.int64(0)
     limit = 4 * S + 64
     for at in range(lo, hi):
@@ -176,16 +167,6 @@ def _locate_block(lo, hi, order, p, nbr_off, nbr, px, py, pz, S, tol, site):
         else:
             site[k] = -1
             a = np.int64(0) if a >= S else a
-
-
-@njit(parallel=True, cache=True, error_model="numpy")
-def locate(order, p, nbr_off, nbr, px, py, pz, S, tol, site):
-    """The nearest site of each point p[k] (rays in ``order``), or -1 where it is not clear-cut (the
-    caller asks the KD-tree for those): see :func:`_locate_block`."""
-    m = order.size
-    blocks = (m + RAY_BLOCK - 1) // RAY_BLOCK
-    for blk in prange(blocks):
-        _locate_block(blk * RAY_BLOCK, min(m, (blk + 1) * RAY_BLOCK), order, p, nbr_off, nbr, px, py, pz, S, tol, site)
 
 
 @njit(cache=True, error_model="numpy")
@@ -243,8 +224,11 @@ def _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, mark, queue
     return count
 
 
-@njit(cache=True, error_model="numpy")
-def _count_block(lo, hi, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, counts, used):
+@njit(nogil=True, cache=True, error_model="numpy")
+def list_counts(lo, hi, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, counts, used):
+    """Spheres lo..hi-1 (chunks in parallel: ``runtime.parallel_for``): the number of weakly reached
+    cells (``counts``); ``used`` marks every cell reached by some sphere other than its own (the cells
+    the exact test needs edges of; chunks only ever set it True)."""
     mark = np.empty(S, np.int64)
     for q in range(S):  # np.full by a loop: np.full's code costs compile time
         mark[q] = -1
@@ -254,17 +238,6 @@ def _count_block(lo, hi, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, 
         counts[j] = cnt
         for q in range(1, cnt):
             used[queue[q]] = True
-
-
-@njit(parallel=True, cache=True, error_model="numpy")
-def list_counts(c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, counts, used):
-    """Per sphere the number of weakly reached cells (``counts``); ``used`` marks every cell reached
-    by some sphere other than its own (the cells the exact test needs edges of)."""
-    n = c.shape[0]
-    blocks = (n + SPHERE_BLOCK - 1) // SPHERE_BLOCK
-    for blk in prange(blocks):
-        _count_block(blk * SPHERE_BLOCK, min(n, (blk + 1) * SPHERE_BLOCK), c, rp, site_of, nbr_off, nbr, unit, w,
-                     points, S, eps, counts, used)
 
 
 @njit(inline="always", cache=True, error_model="numpy")
@@ -301,32 +274,22 @@ def _exact(j, cell, c, rp, pad, nbr_off, unit, w, edge_off, P, Q):
     return best <= rj * rj
 
 
-@njit(cache=True, error_model="numpy")
-def _fill_block(lo, hi, base, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, eps, exact, edge_off, P, Q,
-                cells, keep):
+@njit(nogil=True, cache=True, error_model="numpy")
+def list_fill(lo, hi, base, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, eps, exact, edge_off, P, Q,
+              cells, keep):
+    """Spheres base + lo..base + hi-1 (chunks in parallel: ``runtime.parallel_for``): their weakly
+    reached cells into ``cells[off[j - base]:...]`` (as counted by :func:`list_counts`) and whether
+    each stays on the list (own cell, or weak; with ``exact`` the exact test)."""
     mark = np.empty(S, np.int64)
     for q in range(S):
         mark[q] = -1
     queue = np.empty(S, np.int64)
-    for j in range(lo, hi):
+    for j in range(base + lo, base + hi):
         cnt = _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, mark, queue)
         at = off[j - base]
         for q in range(cnt):
             cells[at + q] = queue[q]
             keep[at + q] = q == 0 or not exact or _exact(j, queue[q], c, rp, pad, nbr_off, unit, w, edge_off, P, Q)
-
-
-@njit(parallel=True, cache=True, error_model="numpy")
-def list_fill(lo, hi, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, eps, exact, edge_off, P, Q, cells,
-              keep):
-    """Spheres lo..hi-1: their weakly reached cells into ``cells[off[j - lo]:...]`` (as counted by
-    :func:`list_counts`) and whether each stays on the list (own cell, or weak; with ``exact`` the
-    exact test)."""
-    blocks = (hi - lo + SPHERE_BLOCK - 1) // SPHERE_BLOCK
-    for blk in prange(blocks):
-        a = lo + blk * SPHERE_BLOCK
-        _fill_block(a, min(hi, a + SPHERE_BLOCK), lo, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, eps, exact,
-                    edge_off, P, Q, cells, keep)
 
 
 @njit(cache=True, error_model="numpy")
