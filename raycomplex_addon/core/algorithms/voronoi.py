@@ -16,6 +16,7 @@ rules and the OOPOV comparison: docs/algorithms/voronoi.md.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -588,12 +589,38 @@ class Voronoi(frame.WorldBox, Accelerator):
             start[walking] = site
         order = np.concatenate([walking[sub], np.flatnonzero(mode != 1)])
         cap = self.MAX_STEPS[0] * self.S + self.MAX_STEPS[1]
+        ks = self._kernel_structure
         jit_runtime.parallel_for(K.walk, m, order, o_local, d_all, rays.origins.astype(dt), d_all.astype(dt), hit[0], hit[1],
-                                 rays.origin_sphere.astype(np.int64), t0, t1, mode, start, self.nbr_off, self._nbr64,
-                                 self.planes, self.px, self.py, self.pz, self.list_off, self.lists, self.S, cap,
-                                 bool(self.options["mailbox"]), STOPS.index(self.options["stop"]), bool(self.fallback),
-                                 best_t, best_i, tests, steps, grain=K.RAY_BLOCK)
+                                 rays.origin_sphere.astype(np.int64), t0, t1, mode, start, ks["roff"], ks["rec"],
+                                 ks["faces_max"], self.px, self.py, self.pz, cap, bool(self.options["mailbox"]),
+                                 STOPS.index(self.options["stop"]), bool(self.fallback), best_t, best_i, tests, steps,
+                                 grain=K.RAY_BLOCK)
         return Hits(best_t, best_i, tests, steps)
+
+    @functools.cached_property
+    def _kernel_structure(self) -> dict:
+        """The structure in the compiled walk's layout (core/jit/voronoi.py ``cell_records``), made once
+        on the first numba batch: one float64 array of cell records in site (Morton) order, each its
+        header, its faces (the walk planes, bit for bit, each with the neighbour's record offset) and its
+        list (the spheres' x, y, z, r in the kernel's dtype, and index), so a walk step reads one run of
+        memory instead of gathering offsets, planes, neighbours, lists and spheres from six arrays.  A
+        copy kept beside the structure (:attr:`kernel_bytes`), not in :attr:`memory_bytes` (the
+        structure both backends share)."""
+        K = self._kernels()
+        S = self.S
+        c_hit, r_hit = self._hit_arrays()
+        nf, nl = np.diff(self.nbr_off), np.diff(self.list_off)
+        size = K.HEAD + K.FACE * nf + K.ENTRY * nl
+        roff = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64)
+        rec = np.empty(int(size.sum()), np.float64)
+        K.cell_records(self.nbr_off, self._nbr64, self.planes, self.list_off, self.lists, c_hit, r_hit, S, roff, rec)
+        return {"roff": roff, "rec": rec, "faces_max": int(nf.max(initial=0))}
+
+    @property
+    def kernel_bytes(self) -> int:
+        """Bytes of the compiled walk's copy of the structure (0 before the first numba batch)."""
+        k = self.__dict__.get("_kernel_structure")
+        return 0 if k is None else int(k["roff"].nbytes + k["rec"].nbytes)
 
     def _hit_arrays(self):
         """Centres and radii in the kernel's dtype (cast once; not part of the structure)."""

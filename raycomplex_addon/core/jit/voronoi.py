@@ -34,43 +34,77 @@ def _brute(k, o, d, c, r, own, best_t, best_i):
     return best_t, best_i
 
 
+# -- the cell records -----------------------------------------------------------------------------
+HEAD = 4  # a cell record's header: its faces, its list entries, its site id, 0
+FACE = 5  # a face: the walk plane n . x = h (n_x, n_y, n_z, h), then the neighbour's record offset
+ENTRY = 5  # a list entry: the sphere's x, y, z, r (values of the kernel's dtype), then its index
+
+
 @njit(cache=True, error_model="numpy")
-def _exit(cell, ox, oy, oz, dx, dy, dz, t_in, nbr_off, nbr, planes, px, py, pz):
-    """First outward bisector crossing beyond t_in: (t, next cell), as ``Voronoi._exit``."""
-    a, b = nbr_off[cell], nbr_off[cell + 1]
-    phi_i = px[cell] * dx + py[cell] * dy + pz[cell] * dz
-    best, choice = np.inf, a  # all inf: the first entry, as the NumPy walk's first tied entry
-    for e in range(a, b):
-        nd = planes[e, 0] * dx + planes[e, 1] * dy + planes[e, 2] * dz
-        num = planes[e, 3] - (planes[e, 0] * ox + planes[e, 1] * oy + planes[e, 2] * oz)
-        q = num / nd  # computed always (no branch to mispredict); error_model="numpy": no zero check
-        tk = q if nd > 0 else np.inf
-        if tk <= t_in:  # a zero-length step only if d . s grows (no cycles)
-            k = nbr[e]
-            tk = t_in if px[k] * dx + py[k] * dy + pz[k] * dz > phi_i else np.inf
-        choice = e if tk < best else choice
-        best = min(best, tk)  # (min and a select: no data-dependent branch; 1.5x faster)
-    return best, np.int64(nbr[choice])
+def _exit(rec, f0, nf, ox, oy, oz, dx, dy, dz, t_in, site, px, py, pz, tk):
+    """First outward bisector crossing beyond t_in among the nf faces at rec[f0:], as ``Voronoi._exit``:
+    (t, the next cell's record; -1 - k for a sentinel k).
+
+    The divisions of a cell are independent and unconditional (a face crossed inward, n . d <= 0,
+    divides 1 by 0: inf, the NumPy walk's inf; a branch on the sign was mispredicted half the time),
+    the t's kept in ``tk``; the zero-length-step rule (d . s must grow: no cycles) only where some t
+    lies at or before t_in; then the first face attaining the minimum, as the NumPy walk's first tied
+    entry (all inf: face 0)."""
+    best, low = np.inf, False
+    for f in range(nf):
+        p = f0 + FACE * f
+        nd = rec[p] * dx + rec[p + 1] * dy + rec[p + 2] * dz
+        num = rec[p + 3] - (rec[p] * ox + rec[p + 1] * oy + rec[p + 2] * oz)
+        out = nd > 0
+        t = (num if out else 1.0) / (nd if out else 0.0)  # = num / nd where out (error_model="numpy": no zero check)
+        low |= t <= t_in
+        tk[f] = t
+        best = min(best, t)
+    if low:  # a plane crossed at t_in or, by rounding, before it: a zero-length step only if d . s grows
+        phi_i = px[site] * dx + py[site] * dy + pz[site] * dz
+        best = np.inf
+        for f in range(nf):
+            t = tk[f]
+            if t <= t_in:
+                link = np.int64(rec[f0 + FACE * f + 4])
+                k = np.int64(rec[link + 2]) if link >= 0 else -1 - link
+                t = t_in if px[k] * dx + py[k] * dy + pz[k] * dz > phi_i else np.inf
+                tk[f] = t
+            best = min(best, t)
+    choice = 0
+    if best < np.inf:
+        for f in range(nf):
+            if tk[f] == best:
+                choice = f
+                break
+    return best, np.int64(rec[f0 + FACE * choice + 4])
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, nbr_off, nbr, planes,
-         px, py, pz, list_off, lists, S, cap, mailbox, stop, single, t_out, i_out, tests_out, steps_out):
+def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, roff, rec, faces_max,
+         px, py, pz, cap, mailbox, stop, single, t_out, i_out, tests_out, steps_out):
     """First hits by the Voronoi walk (``Voronoi._intersect``) of rays order[lo..hi-1], one ray at a
     time (chunks of RAY_BLOCK rays in parallel: ``runtime.parallel_for``).
 
-    ``o_loc``, ``d`` (float64, local coordinates) drive the walk; ``o_hit``, ``d_hit``, ``c_hit``,
-    ``r_hit`` (the kernel's dtype, world coordinates) the ray-sphere tests.  ``mode``: 0 the ray misses
-    the box, 1 it walks from cell ``start`` over [t0, t1] (``stop`` 0 early: stop in the cell
-    holding the best hit; 1 box: every cell to t1; 2 walk: on to the diagram's end), 2 the brute force (far origin).  ``single``:
-    the one-cell fallback structure.  Rays go in ``order`` (spatially sorted: neighbouring rays share
-    cells in cache); each ray's answer depends on that ray only.  Outputs t, sphere index, N_I and
-    cells visited per ray."""
+    The structure is one float64 array ``rec`` of cell records (``Voronoi._kernel_structure``): per
+    cell (site order) a header (HEAD), its faces (FACE each: the walk plane and the neighbour's record)
+    and its list (ENTRY each: the sphere's coordinates and index), so a step reads one run of memory
+    and the next cell's address comes with the plane it is left through; ``roff`` the record of each
+    site, ``faces_max`` the most faces of a cell.  ``o_loc``, ``d`` (float64, local coordinates) drive
+    the walk; ``o_hit``, ``d_hit``, ``c_hit``, ``r_hit`` (the kernel's dtype, world coordinates) the
+    ray-sphere tests (the list entries hold copies of c_hit, r_hit).  ``mode``: 0 the ray misses the
+    box, 1 it walks from site ``start`` over [t0, t1] (``stop`` 0 early: stop in the cell holding the
+    best hit; 1 box: every cell to t1; 2 walk: on to the diagram's end), 2 the brute force (far
+    origin).  ``single``: the one-cell fallback structure.  Rays go in ``order`` (spatially sorted:
+    neighbouring rays share cells in cache); each ray's answer depends on that ray only.  Outputs t,
+    sphere index, N_I and cells visited per ray."""
     n = c_hit.shape[0]
     # the mailbox: each ray's tested spheres in a short buffer (scanned; in L1), and past MAILBOX of
     # them in ``stamp`` (the ray that last tested each sphere; allocated on first need)
     buf = np.empty(MAILBOX, np.int64)
     stamp = np.empty(0, np.int32)
+    tk = np.empty(max(faces_max, 1), np.float64)
+    cs = np.empty(4, c_hit.dtype)  # a list entry back in the kernel's dtype (exact: stored from it)
     for at in range(lo, hi):
         k = order[at]
         held, spilled = 0, False
@@ -83,10 +117,17 @@ def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode,
             ox, oy, oz, dx, dy, dz = o_loc[k, 0], o_loc[k, 1], o_loc[k, 2], d[k, 0], d[k, 1], d[k, 2]
             hx, hy, hz = o_hit[k, 0], o_hit[k, 1], o_hit[k, 2]
             ex, ey, ez = d_hit[k, 0], d_hit[k, 1], d_hit[k, 2]
-            cell, t_cur = start[k], t0[k]
+            rc, t_cur = roff[start[k]], t0[k]
             while True:
-                for e in range(list_off[cell], list_off[cell + 1]):
-                    j = lists[e]
+                nf, nl = np.int64(rec[rc]), np.int64(rec[rc + 1])
+                f0 = rc + HEAD
+                t_exit, nxt = np.inf, np.int64(-1)
+                if not single:  # the exit first: the next record's loads overlap the list's tests
+                    t_exit, nxt = _exit(rec, f0, nf, ox, oy, oz, dx, dy, dz, t_cur, np.int64(rec[rc + 2]), px, py, pz, tk)
+                l0 = f0 + FACE * nf
+                for q in range(nl):
+                    p = l0 + ENTRY * q
+                    j = np.int64(rec[p + 4])
                     if j == mine:
                         continue
                     if mailbox:
@@ -96,8 +137,8 @@ def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode,
                             stamp[j] = k
                         else:
                             seen = False
-                            for q in range(held):
-                                if buf[q] == j:
+                            for q2 in range(held):
+                                if buf[q2] == j:
                                     seen = True
                                     break
                             if seen:
@@ -108,28 +149,49 @@ def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode,
                             else:  # spill: from now on the stamps
                                 if stamp.size == 0:
                                     stamp = np.empty(n, np.int32)
-                                    for q in range(n):  # np.full by a loop: np.full's code costs compile time
-                                        stamp[q] = -1
-                                for q in range(held):
-                                    stamp[buf[q]] = k
+                                    for q2 in range(n):  # np.full by a loop: np.full's code costs compile time
+                                        stamp[q2] = -1
+                                for q2 in range(held):
+                                    stamp[buf[q2]] = k
                                 stamp[j] = k
                                 spilled = True
                     nt += 1
-                    t = pair_hit(hx, hy, hz, ex, ey, ez, c_hit[j, 0], c_hit[j, 1], c_hit[j, 2], r_hit[j])
+                    cs[0], cs[1], cs[2], cs[3] = rec[p], rec[p + 1], rec[p + 2], rec[p + 3]
+                    t = pair_hit(hx, hy, hz, ex, ey, ez, cs[0], cs[1], cs[2], cs[3])
                     if closer(t, j, best_t, best_i):
-                        best_t, best_i = t, np.int64(j)
+                        best_t, best_i = t, j
                 ns += 1
                 if single:
                     break
-                t_exit, nxt = _exit(cell, ox, oy, oz, dx, dy, dz, t_cur, nbr_off, nbr, planes, px, py, pz)
-                if not (nxt < S and (stop == 2 or (t_exit < t1[k] and (stop == 1 or best_t > t_exit)))):
+                if not (nxt >= 0 and (stop == 2 or (t_exit < t1[k] and (stop == 1 or best_t > t_exit)))):
                     break
                 if ns >= cap:  # the step cap: the brute force keeps the answer exact
                     best_t, best_i = _brute(k, o_hit, d_hit, c_hit, r_hit, mine, best_t, best_i)
                     nt += n - (1 if mine >= 0 else 0)
                     break
-                cell, t_cur = nxt, t_exit
+                rc, t_cur = nxt, t_exit
         t_out[k], i_out[k], tests_out[k], steps_out[k] = best_t, best_i, nt, ns
+
+
+@njit(cache=True, error_model="numpy")
+def cell_records(nbr_off, nbr, planes, list_off, lists, c_hit, r_hit, S, roff, rec):
+    """Fill ``rec`` (float64) with the cell records :func:`walk` reads, at offsets ``roff`` (S,): per
+    cell its header (faces, list entries, site id), its faces (plane, then the neighbour's record, or
+    -1 - k for a sentinel k) in neighbour order, its list (x, y, z, r, sphere) in list order."""
+    for i in range(S):
+        a, b, la, lb = nbr_off[i], nbr_off[i + 1], list_off[i], list_off[i + 1]
+        r0 = roff[i]
+        rec[r0], rec[r0 + 1], rec[r0 + 2], rec[r0 + 3] = b - a, lb - la, i, 0.0
+        p = r0 + HEAD
+        for e in range(a, b):
+            k = nbr[e]
+            rec[p], rec[p + 1], rec[p + 2], rec[p + 3] = planes[e, 0], planes[e, 1], planes[e, 2], planes[e, 3]
+            rec[p + 4] = roff[k] if k < S else -1 - k
+            p += FACE
+        for e in range(la, lb):
+            j = lists[e]
+            rec[p], rec[p + 1], rec[p + 2], rec[p + 3], rec[p + 4] = c_hit[j, 0], c_hit[j, 1], c_hit[j, 2], r_hit[j], j
+            p += ENTRY
 
 
 # -- the start cells -----------------------------------------------------------------------------
