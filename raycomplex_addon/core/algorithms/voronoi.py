@@ -212,6 +212,8 @@ class Voronoi(frame.WorldBox, Accelerator):
         self._build_lists()
         del self._tri, self._unit, self._w
         self.tree = spatial.cKDTree(rel)  # the real sites (centres and the eye site)
+        if self.backend == "numba":
+            self._kernel_structure  # the walk's cell records, laid out once here rather than in the first batch
 
     def _extra_sites(self, sites: np.ndarray) -> np.ndarray:
         """Option ``eye_site`` in local coordinates, (1, 3), or (0, 3) when unset or equal to a centre

@@ -36,7 +36,7 @@ def _brute(k, o, d, c, r, own, best_t, best_i):
 
 # -- the cell records -----------------------------------------------------------------------------
 HEAD = 4  # a cell record's header: its faces, its list entries, its site id, 0
-FACE = 5  # a face: the walk plane n . x = h (n_x, n_y, n_z, h), then the neighbour's record offset
+FACE = 5  # a face: the walk plane n . x = h (n_x, n_y, n_z, h) and the neighbour's record offset, stored by component
 ENTRY = 5  # a list entry: the sphere's x, y, z, r (values of the kernel's dtype), then its index
 
 
@@ -45,39 +45,35 @@ def _exit(rec, f0, nf, ox, oy, oz, dx, dy, dz, t_in, site, px, py, pz, tk):
     """First outward bisector crossing beyond t_in among the nf faces at rec[f0:], as ``Voronoi._exit``:
     (t, the next cell's record; -1 - k for a sentinel k).
 
-    The divisions of a cell are independent and unconditional (a face crossed inward, n . d <= 0,
-    divides 1 by 0: inf, the NumPy walk's inf; a branch on the sign was mispredicted half the time),
-    the t's kept in ``tk``; the zero-length-step rule (d . s must grow: no cycles) only where some t
-    lies at or before t_in; then the first face attaining the minimum, as the NumPy walk's first tied
-    entry (all inf: face 0)."""
-    best, low = np.inf, False
+    The faces are stored by component (n_x of every face, then n_y, n_z, h, the links), so the first
+    loop reads five runs and has no branch: a face crossed inward (n . d <= 0) divides 1 by 0, inf, the
+    NumPy walk's inf (a branch on the sign was mispredicted half the time); the t's go to ``tk``.  The
+    zero-length-step rule (d . s must grow: no cycles) only where some t lies at or before t_in; then
+    the first face attaining the minimum, as the NumPy walk's first tied entry (all inf: face 0)."""
+    low = False
+    f1, f2, f3 = f0 + nf, f0 + 2 * nf, f0 + 3 * nf
     for f in range(nf):
-        p = f0 + FACE * f
-        nd = rec[p] * dx + rec[p + 1] * dy + rec[p + 2] * dz
-        num = rec[p + 3] - (rec[p] * ox + rec[p + 1] * oy + rec[p + 2] * oz)
+        nx, ny, nz = rec[f0 + f], rec[f1 + f], rec[f2 + f]
+        nd = nx * dx + ny * dy + nz * dz
+        num = rec[f3 + f] - (nx * ox + ny * oy + nz * oz)
         out = nd > 0
         t = (num if out else 1.0) / (nd if out else 0.0)  # = num / nd where out (error_model="numpy": no zero check)
         low |= t <= t_in
         tk[f] = t
-        best = min(best, t)
+    links = f0 + 4 * nf
     if low:  # a plane crossed at t_in or, by rounding, before it: a zero-length step only if d . s grows
         phi_i = px[site] * dx + py[site] * dy + pz[site] * dz
-        best = np.inf
         for f in range(nf):
-            t = tk[f]
-            if t <= t_in:
-                link = np.int64(rec[f0 + FACE * f + 4])
+            if tk[f] <= t_in:
+                link = np.int64(rec[links + f])
                 k = np.int64(rec[link + 2]) if link >= 0 else -1 - link
-                t = t_in if px[k] * dx + py[k] * dy + pz[k] * dz > phi_i else np.inf
-                tk[f] = t
-            best = min(best, t)
-    choice = 0
-    if best < np.inf:
-        for f in range(nf):
-            if tk[f] == best:
-                choice = f
-                break
-    return best, np.int64(rec[f0 + FACE * choice + 4])
+                tk[f] = t_in if px[k] * dx + py[k] * dy + pz[k] * dz > phi_i else np.inf
+    best, choice = np.inf, 0
+    for f in range(nf):  # no t is NaN (finite rays and planes; n . d > 0 where divided by it)
+        t = tk[f]
+        if t < best:
+            best, choice = t, f
+    return best, np.int64(rec[links + choice])
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
@@ -176,18 +172,20 @@ def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode,
 @njit(cache=True, error_model="numpy")
 def cell_records(nbr_off, nbr, planes, list_off, lists, c_hit, r_hit, S, roff, rec):
     """Fill ``rec`` (float64) with the cell records :func:`walk` reads, at offsets ``roff`` (S,): per
-    cell its header (faces, list entries, site id), its faces (plane, then the neighbour's record, or
-    -1 - k for a sentinel k) in neighbour order, its list (x, y, z, r, sphere) in list order."""
+    cell its header (faces, list entries, site id, 0), its faces in neighbour order by component
+    (n_x of each, n_y, n_z, h, then the neighbour's record, or -1 - k for a sentinel k), its list
+    (x, y, z, r, sphere per entry) in list order."""
     for i in range(S):
         a, b, la, lb = nbr_off[i], nbr_off[i + 1], list_off[i], list_off[i + 1]
-        r0 = roff[i]
-        rec[r0], rec[r0 + 1], rec[r0 + 2], rec[r0 + 3] = b - a, lb - la, i, 0.0
-        p = r0 + HEAD
+        r0, nf = roff[i], b - a
+        rec[r0], rec[r0 + 1], rec[r0 + 2], rec[r0 + 3] = nf, lb - la, i, 0.0
+        f0 = r0 + HEAD
         for e in range(a, b):
+            f = f0 + e - a
             k = nbr[e]
-            rec[p], rec[p + 1], rec[p + 2], rec[p + 3] = planes[e, 0], planes[e, 1], planes[e, 2], planes[e, 3]
-            rec[p + 4] = roff[k] if k < S else -1 - k
-            p += FACE
+            rec[f], rec[f + nf], rec[f + 2 * nf], rec[f + 3 * nf] = planes[e, 0], planes[e, 1], planes[e, 2], planes[e, 3]
+            rec[f + 4 * nf] = roff[k] if k < S else -1 - k
+        p = f0 + FACE * nf
         for e in range(la, lb):
             j = lists[e]
             rec[p], rec[p + 1], rec[p + 2], rec[p + 3], rec[p + 4] = c_hit[j, 0], c_hit[j, 1], c_hit[j, 2], r_hit[j], j
