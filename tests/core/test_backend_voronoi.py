@@ -113,3 +113,37 @@ def test_start_cells_at_ties(cell_test):
     a, b = pair(scene, cell_test=cell_test)
     rays = make_rays(o, d)
     assert_same(a.intersect(rays), b.intersect(rays), f"lattice ties {cell_test}")
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_cell_records_hold_the_structure(dtype):
+    """The compiled walk's cell records (one float64 array) hold each cell's walk planes bit for bit,
+    its neighbours' record offsets (sentinels as -1 - k) and its list with the spheres in the kernel's
+    dtype, in the structure's order; they are a kernel copy (kernel_bytes), outside memory_bytes."""
+    from raycomplex_addon.core.jit import voronoi as K
+
+    scene = poisson_scene(n=300, c=10.0, seed=5)
+    a, b = pair(scene, dtype=dtype)
+    assert a.memory_bytes == b.memory_bytes and a.kernel_bytes == 0
+    ks = b._kernel_structure
+    rec, roff = ks["rec"], ks["roff"]
+    assert b.kernel_bytes == rec.nbytes + roff.nbytes > 0
+    dt = np.dtype(dtype)
+    c_hit, r_hit = scene.centres.astype(dt), scene.radii.astype(dt)
+    assert ks["faces_max"] == np.diff(b.nbr_off).max()
+    for i in range(b.S):
+        lo, hi, la, lb = b.nbr_off[i], b.nbr_off[i + 1], b.list_off[i], b.list_off[i + 1]
+        nf, nl = hi - lo, lb - la
+        r0 = roff[i]
+        assert list(rec[r0:r0 + K.HEAD]) == [nf, nl, i, 0]
+        faces = rec[r0 + K.HEAD:r0 + K.HEAD + K.FACE * nf].reshape(K.FACE, nf)
+        assert np.array_equal(faces[:4].T.view(np.int64), b.planes[lo:hi].view(np.int64)), f"cell {i}: planes"
+        k = b.nbr[lo:hi].astype(np.int64)
+        link = np.where(k < b.S, roff[np.minimum(k, b.S - 1)], -1 - k)
+        assert np.array_equal(faces[4], link), f"cell {i}: links"
+        ent = rec[r0 + K.HEAD + K.FACE * nf:r0 + K.HEAD + K.FACE * nf + K.ENTRY * nl].reshape(nl, K.ENTRY)
+        j = b.lists[la:lb]
+        assert np.array_equal(ent[:, 4], j)
+        assert np.array_equal(ent[:, :3].astype(dt), c_hit[j]) and np.array_equal(ent[:, 3].astype(dt), r_hit[j])
+        assert np.array_equal(ent[:, :4], ent[:, :4].astype(dt).astype(np.float64))  # exact copies of dtype values
+    assert roff[-1] + K.HEAD + K.FACE * (b.nbr_off[-1] - b.nbr_off[-2]) + K.ENTRY * (b.list_off[-1] - b.list_off[-2]) == rec.size

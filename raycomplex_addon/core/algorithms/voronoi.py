@@ -583,8 +583,8 @@ class Voronoi(frame.WorldBox, Accelerator):
         sub = np.argsort(code, kind="stable")
         if walking.size and not self.fallback:
             site = np.empty(walking.size, np.int64)
-            jit_runtime.parallel_for(K.locate, sub.size, sub, p0, self.nbr_off, self._nbr64, self.px, self.py, self.pz,
-                                     self.S, 1e-12 * self.scale * self.scale, site, grain=K.RAY_BLOCK)
+            jit_runtime.parallel_for(K.locate, sub.size, sub, p0, self.nbr_off, self._nbr64, self.points, self.S,
+                                     1e-12 * self.scale * self.scale, site, grain=K.RAY_BLOCK)
             unclear = np.flatnonzero(site < 0)
             if unclear.size:  # near-ties: the KD-tree's answer, as the NumPy walk takes it
                 site[unclear] = self.tree.query(p0[unclear], k=1, workers=1)[1]

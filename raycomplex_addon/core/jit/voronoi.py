@@ -194,13 +194,13 @@ def cell_records(nbr_off, nbr, planes, list_off, lists, c_hit, r_hit, S, roff, r
 
 # -- the start cells -----------------------------------------------------------------------------
 @njit(inline="always", cache=True, error_model="numpy")
-def _d2(x, y, z, px, py, pz, s):
-    gx, gy, gz = x - px[s], y - py[s], z - pz[s]
+def _d2(x, y, z, pts, s):
+    gx, gy, gz = x - pts[s, 0], y - pts[s, 1], z - pts[s, 2]
     return (gx * gx + gy * gy) + gz * gz
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def locate(lo, hi, order, p, nbr_off, nbr, px, py, pz, S, tol, site):
+def locate(lo, hi, order, p, nbr_off, nbr, pts, S, tol, site):
     """The nearest site of each point p[k], k = order[lo..hi-1] (chunks in parallel:
     ``runtime.parallel_for``), or -1 where it is not clear-cut (the caller asks the KD-tree for those):
     a greedy descent through the Delaunay graph from the previous point's site to a site no neighbour
@@ -211,11 +211,11 @@ def locate(lo, hi, order, p, nbr_off, nbr, px, py, pz, S, tol, site):
     for at in range(lo, hi):
         k = order[at]
         x, y, z = p[k, 0], p[k, 1], p[k, 2]
-        best = _d2(x, y, z, px, py, pz, a)
+        best = _d2(x, y, z, pts, a)
         for _ in range(limit):
             nxt, second = a, np.inf
             for e in range(nbr_off[a], nbr_off[a + 1]):
-                v = _d2(x, y, z, px, py, pz, nbr[e])
+                v = _d2(x, y, z, pts, nbr[e])
                 if v < second:
                     second, nxt = v, nbr[e]
             if second < best:
