@@ -16,6 +16,7 @@ rules and the OOPOV comparison: docs/algorithms/voronoi.md.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +27,7 @@ from ..accelerator import Accelerator, Hits, Option, Trace, choice, parse_bool, 
 from ..geometry import frame
 from ..geometry.kernel import candidate_pairs, dot3, filter_coordinates, nearest, norm3, pair_hits
 from ..geometry.slab import clip
+from ..jit import runtime as jit_runtime
 from ..model.rays import Rays
 from ..traversal import RayState, WorkingSet
 
@@ -210,6 +212,8 @@ class Voronoi(frame.WorldBox, Accelerator):
         self._build_lists()
         del self._tri, self._unit, self._w
         self.tree = spatial.cKDTree(rel)  # the real sites (centres and the eye site)
+        if self.backend == "numba":
+            self._kernel_structure  # the walk's cell records, laid out once here rather than in the first batch
 
     def _extra_sites(self, sites: np.ndarray) -> np.ndarray:
         """Option ``eye_site`` in local coordinates, (1, 3), or (0, 3) when unset or equal to a centre
@@ -310,7 +314,7 @@ class Voronoi(frame.WorldBox, Accelerator):
         eps = self._oopov_eps()
         args = (c_rel, rp, site_of, self.nbr_off, nbr, self._unit, self._w, self.points, S, eps)
         counts, used = np.zeros(n, np.int64), np.zeros(S, dtype=bool)
-        K.list_counts(*args, counts, used)
+        jit_runtime.parallel_for(K.list_counts, n, *args, counts, used, grain=K.SPHERE_BLOCK)
         exact = self.options["cell_test"] == "exact"
         if exact:
             edge_off, P, Q = self._edge_csr(np.flatnonzero(used))
@@ -325,8 +329,9 @@ class Voronoi(frame.WorldBox, Accelerator):
             off = np.concatenate([[0], ends[lo:hi - 1] - base]).astype(np.int64)
             total = int(ends[hi - 1] - base)
             cells, keep = np.empty(total, np.int64), np.empty(total, dtype=bool)
-            K.list_fill(lo, hi, off, c_rel, rp, self.pad, site_of, self.nbr_off, nbr, self._unit, self._w, self.points,
-                        S, eps, exact, edge_off, P, Q, cells, keep)
+            jit_runtime.parallel_for(K.list_fill, hi - lo, lo, off, c_rel, rp, self.pad, site_of, self.nbr_off, nbr,
+                                     self._unit, self._w, self.points, S, eps, exact, edge_off, P, Q, cells, keep,
+                                     grain=K.SPHERE_BLOCK)
             acc_j.append(np.repeat(np.arange(lo, hi, dtype=np.int32), counts[lo:hi])[keep])
             acc_c.append(cells[keep].astype(np.int32))
             del cells, keep
@@ -578,20 +583,46 @@ class Voronoi(frame.WorldBox, Accelerator):
         sub = np.argsort(code, kind="stable")
         if walking.size and not self.fallback:
             site = np.empty(walking.size, np.int64)
-            K.locate(sub, p0, self.nbr_off, self._nbr64, self.px, self.py, self.pz, self.S,
-                     1e-12 * self.scale * self.scale, site)
+            jit_runtime.parallel_for(K.locate, sub.size, sub, p0, self.nbr_off, self._nbr64, self.points, self.S,
+                                     1e-12 * self.scale * self.scale, site, grain=K.RAY_BLOCK)
             unclear = np.flatnonzero(site < 0)
             if unclear.size:  # near-ties: the KD-tree's answer, as the NumPy walk takes it
                 site[unclear] = self.tree.query(p0[unclear], k=1, workers=1)[1]
             start[walking] = site
         order = np.concatenate([walking[sub], np.flatnonzero(mode != 1)])
         cap = self.MAX_STEPS[0] * self.S + self.MAX_STEPS[1]
-        K.walk(order, o_local, d_all, rays.origins.astype(dt), d_all.astype(dt), hit[0], hit[1],
-                             rays.origin_sphere.astype(np.int64), t0, t1, mode, start, self.nbr_off, self._nbr64,
-                             self.planes, self.px, self.py, self.pz, self.list_off, self.lists, self.S, cap,
-                             bool(self.options["mailbox"]), STOPS.index(self.options["stop"]), bool(self.fallback),
-                             best_t, best_i, tests, steps)
+        ks = self._kernel_structure
+        jit_runtime.parallel_for(K.walk, m, order, o_local, d_all, rays.origins.astype(dt), d_all.astype(dt), hit[0], hit[1],
+                                 rays.origin_sphere.astype(np.int64), t0, t1, mode, start, ks["roff"], ks["rec"],
+                                 ks["faces_max"], self.px, self.py, self.pz, cap, bool(self.options["mailbox"]),
+                                 STOPS.index(self.options["stop"]), bool(self.fallback), best_t, best_i, tests, steps,
+                                 grain=K.RAY_BLOCK)
         return Hits(best_t, best_i, tests, steps)
+
+    @functools.cached_property
+    def _kernel_structure(self) -> dict:
+        """The structure in the compiled walk's layout (core/jit/voronoi.py ``cell_records``), made once
+        on the first numba batch: one float64 array of cell records in site (Morton) order, each its
+        header, its faces (the walk planes, bit for bit, each with the neighbour's record offset) and its
+        list (the spheres' x, y, z, r in the kernel's dtype, and index), so a walk step reads one run of
+        memory instead of gathering offsets, planes, neighbours, lists and spheres from six arrays.  A
+        copy kept beside the structure (:attr:`kernel_bytes`), not in :attr:`memory_bytes` (the
+        structure both backends share)."""
+        K = self._kernels()
+        S = self.S
+        c_hit, r_hit = self._hit_arrays()
+        nf, nl = np.diff(self.nbr_off), np.diff(self.list_off)
+        size = K.HEAD + K.FACE * nf + K.ENTRY * nl
+        roff = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64)
+        rec = np.empty(int(size.sum()), np.float64)
+        K.cell_records(self.nbr_off, self._nbr64, self.planes, self.list_off, self.lists, c_hit, r_hit, S, roff, rec)
+        return {"roff": roff, "rec": rec, "faces_max": int(nf.max(initial=0))}
+
+    @property
+    def kernel_bytes(self) -> int:
+        """Bytes of the compiled walk's copy of the structure (0 before the first numba batch)."""
+        k = self.__dict__.get("_kernel_structure")
+        return 0 if k is None else int(k["roff"].nbytes + k["rec"].nbytes)
 
     def _hit_arrays(self):
         """Centres and radii in the kernel's dtype (cast once; not part of the structure)."""

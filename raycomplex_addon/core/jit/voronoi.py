@@ -1,23 +1,24 @@
 """The Voronoi method compiled (Marton 1995; sections 4 and 5.3): the walk, rays in parallel, and the
-cell-list build, spheres in parallel.
+cell-list build, spheres in parallel (serial ``nogil`` kernels over chunks, run on threads by
+``runtime.parallel_for``).
 
 Both follow :mod:`..algorithms.voronoi` operation for operation (same planes, same tie rules, same
 order of every sum: :func:`..geometry.kernel.dot3`), so lists, sphere indices, t bits,
-N_I and steps are those of the NumPy reference.  Ray-block and sphere-block loops allocate their own
-scratch (mailbox stamps, BFS marks), so results never depend on the thread count.  ``error_model=
+N_I and steps are those of the NumPy reference.  Each chunk (RAY_BLOCK rays, SPHERE_BLOCK spheres)
+allocates its own scratch (mailbox stamps, BFS marks), so results never depend on the thread count.  ``error_model=
 "numpy"``: a float division by zero gives inf or NaN as in NumPy (the NumPy walk divides the same way)
 instead of a check and branch per division.
 """
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .sphere import closer, pair_hit
 
-RAY_BLOCK = 4096  # rays per prange item (its own mailbox buffers)
+RAY_BLOCK = 4096  # rays per chunk (its own mailbox buffers)
 MAILBOX = 48  # spheres a ray's mailbox scans before it spills to a stamp array of n int32
-SPHERE_BLOCK = 64  # spheres per prange item of the build (one mark array of S int32 each)
+SPHERE_BLOCK = 64  # spheres per chunk of the build (one mark and one queue array of S int64 each)
 
 
 # -- the walk ------------------------------------------------------------------------------------
@@ -33,34 +34,73 @@ def _brute(k, o, d, c, r, own, best_t, best_i):
     return best_t, best_i
 
 
-@njit(cache=True, error_model="numpy")
-def _exit(cell, ox, oy, oz, dx, dy, dz, t_in, nbr_off, nbr, planes, px, py, pz):
-    """First outward bisector crossing beyond t_in: (t, next cell), as ``Voronoi._exit``."""
-    a, b = nbr_off[cell], nbr_off[cell + 1]
-    phi_i = px[cell] * dx + py[cell] * dy + pz[cell] * dz
-    best, choice = np.inf, a  # all inf: the first entry, as the NumPy walk's first tied entry
-    for e in range(a, b):
-        nd = planes[e, 0] * dx + planes[e, 1] * dy + planes[e, 2] * dz
-        num = planes[e, 3] - (planes[e, 0] * ox + planes[e, 1] * oy + planes[e, 2] * oz)
-        q = num / nd  # computed always (no branch to mispredict); error_model="numpy": no zero check
-        tk = q if nd > 0 else np.inf
-        if tk <= t_in:  # a zero-length step only if d . s grows (no cycles)
-            k = nbr[e]
-            tk = t_in if px[k] * dx + py[k] * dy + pz[k] * dz > phi_i else np.inf
-        choice = e if tk < best else choice
-        best = min(best, tk)  # (min and a select: no data-dependent branch; 1.5x faster)
-    return best, np.int64(nbr[choice])
+# -- the cell records -----------------------------------------------------------------------------
+HEAD = 4  # a cell record's header: its faces, its list entries, its site id, 0
+FACE = 5  # a face: the walk plane n . x = h (n_x, n_y, n_z, h) and the neighbour's record offset, stored by component
+ENTRY = 5  # a list entry: the sphere's x, y, z, r (values of the kernel's dtype), then its index
 
 
 @njit(cache=True, error_model="numpy")
-def _walk_block(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, nbr_off, nbr, planes,
-                px, py, pz, list_off, lists, S, cap, mailbox, stop, single, t_out, i_out, tests_out, steps_out):
-    """Rays order[lo..hi-1] of :func:`walk` (a plain function: the parallel kernel stays small to compile)."""
+def _exit(rec, f0, nf, ox, oy, oz, dx, dy, dz, t_in, site, px, py, pz, tk):
+    """First outward bisector crossing beyond t_in among the nf faces at rec[f0:], as ``Voronoi._exit``:
+    (t, the next cell's record; -1 - k for a sentinel k).
+
+    The faces are stored by component (n_x of every face, then n_y, n_z, h, the links), so the first
+    loop reads five runs and has no branch: a face crossed inward (n . d <= 0) divides 1 by 0, inf, the
+    NumPy walk's inf (a branch on the sign was mispredicted half the time); the t's go to ``tk``.  The
+    zero-length-step rule (d . s must grow: no cycles) only where some t lies at or before t_in; then
+    the first face attaining the minimum, as the NumPy walk's first tied entry (all inf: face 0)."""
+    low = False
+    f1, f2, f3 = f0 + nf, f0 + 2 * nf, f0 + 3 * nf
+    for f in range(nf):
+        nx, ny, nz = rec[f0 + f], rec[f1 + f], rec[f2 + f]
+        nd = nx * dx + ny * dy + nz * dz
+        num = rec[f3 + f] - (nx * ox + ny * oy + nz * oz)
+        out = nd > 0
+        t = (num if out else 1.0) / (nd if out else 0.0)  # = num / nd where out (error_model="numpy": no zero check)
+        low |= t <= t_in
+        tk[f] = t
+    links = f0 + 4 * nf
+    if low:  # a plane crossed at t_in or, by rounding, before it: a zero-length step only if d . s grows
+        phi_i = px[site] * dx + py[site] * dy + pz[site] * dz
+        for f in range(nf):
+            if tk[f] <= t_in:
+                link = np.int64(rec[links + f])
+                k = np.int64(rec[link + 2]) if link >= 0 else -1 - link
+                tk[f] = t_in if px[k] * dx + py[k] * dy + pz[k] * dz > phi_i else np.inf
+    best, choice = np.inf, 0
+    for f in range(nf):  # no t is NaN (finite rays and planes; n . d > 0 where divided by it)
+        t = tk[f]
+        if t < best:
+            best, choice = t, f
+    return best, np.int64(rec[links + choice])
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, roff, rec, faces_max,
+         px, py, pz, cap, mailbox, stop, single, t_out, i_out, tests_out, steps_out):
+    """First hits by the Voronoi walk (``Voronoi._intersect``) of rays order[lo..hi-1], one ray at a
+    time (chunks of RAY_BLOCK rays in parallel: ``runtime.parallel_for``).
+
+    The structure is one float64 array ``rec`` of cell records (``Voronoi._kernel_structure``): per
+    cell (site order) a header (HEAD), its faces (FACE each: the walk plane and the neighbour's record)
+    and its list (ENTRY each: the sphere's coordinates and index), so a step reads one run of memory
+    and the next cell's address comes with the plane it is left through; ``roff`` the record of each
+    site, ``faces_max`` the most faces of a cell.  ``o_loc``, ``d`` (float64, local coordinates) drive
+    the walk; ``o_hit``, ``d_hit``, ``c_hit``, ``r_hit`` (the kernel's dtype, world coordinates) the
+    ray-sphere tests (the list entries hold copies of c_hit, r_hit).  ``mode``: 0 the ray misses the
+    box, 1 it walks from site ``start`` over [t0, t1] (``stop`` 0 early: stop in the cell holding the
+    best hit; 1 box: every cell to t1; 2 walk: on to the diagram's end), 2 the brute force (far
+    origin).  ``single``: the one-cell fallback structure.  Rays go in ``order`` (spatially sorted:
+    neighbouring rays share cells in cache); each ray's answer depends on that ray only.  Outputs t,
+    sphere index, N_I and cells visited per ray."""
     n = c_hit.shape[0]
     # the mailbox: each ray's tested spheres in a short buffer (scanned; in L1), and past MAILBOX of
     # them in ``stamp`` (the ray that last tested each sphere; allocated on first need)
     buf = np.empty(MAILBOX, np.int64)
     stamp = np.empty(0, np.int32)
+    tk = np.empty(max(faces_max, 1), np.float64)
+    cs = np.empty(4, c_hit.dtype)  # a list entry back in the kernel's dtype (exact: stored from it)
     for at in range(lo, hi):
         k = order[at]
         held, spilled = 0, False
@@ -73,10 +113,17 @@ def _walk_block(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1
             ox, oy, oz, dx, dy, dz = o_loc[k, 0], o_loc[k, 1], o_loc[k, 2], d[k, 0], d[k, 1], d[k, 2]
             hx, hy, hz = o_hit[k, 0], o_hit[k, 1], o_hit[k, 2]
             ex, ey, ez = d_hit[k, 0], d_hit[k, 1], d_hit[k, 2]
-            cell, t_cur = start[k], t0[k]
+            rc, t_cur = roff[start[k]], t0[k]
             while True:
-                for e in range(list_off[cell], list_off[cell + 1]):
-                    j = lists[e]
+                nf, nl = np.int64(rec[rc]), np.int64(rec[rc + 1])
+                f0 = rc + HEAD
+                t_exit, nxt = np.inf, np.int64(-1)
+                if not single:  # the exit first: the next record's loads overlap the list's tests
+                    t_exit, nxt = _exit(rec, f0, nf, ox, oy, oz, dx, dy, dz, t_cur, np.int64(rec[rc + 2]), px, py, pz, tk)
+                l0 = f0 + FACE * nf
+                for q in range(nl):
+                    p = l0 + ENTRY * q
+                    j = np.int64(rec[p + 4])
                     if j == mine:
                         continue
                     if mailbox:
@@ -86,8 +133,8 @@ def _walk_block(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1
                             stamp[j] = k
                         else:
                             seen = False
-                            for q in range(held):
-                                if buf[q] == j:
+                            for q2 in range(held):
+                                if buf[q2] == j:
                                     seen = True
                                     break
                             if seen:
@@ -98,73 +145,77 @@ def _walk_block(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1
                             else:  # spill: from now on the stamps
                                 if stamp.size == 0:
                                     stamp = np.empty(n, np.int32)
-                                    for q in range(n):  # np.full by a loop: np.full's code costs compile time
-                                        stamp[q] = -1
-                                for q in range(held):
-                                    stamp[buf[q]] = k
+                                    for q2 in range(n):  # np.full by a loop: np.full's code costs compile time
+                                        stamp[q2] = -1
+                                for q2 in range(held):
+                                    stamp[buf[q2]] = k
                                 stamp[j] = k
                                 spilled = True
                     nt += 1
-                    t = pair_hit(hx, hy, hz, ex, ey, ez, c_hit[j, 0], c_hit[j, 1], c_hit[j, 2], r_hit[j])
+                    cs[0], cs[1], cs[2], cs[3] = rec[p], rec[p + 1], rec[p + 2], rec[p + 3]
+                    t = pair_hit(hx, hy, hz, ex, ey, ez, cs[0], cs[1], cs[2], cs[3])
                     if closer(t, j, best_t, best_i):
-                        best_t, best_i = t, np.int64(j)
+                        best_t, best_i = t, j
                 ns += 1
                 if single:
                     break
-                t_exit, nxt = _exit(cell, ox, oy, oz, dx, dy, dz, t_cur, nbr_off, nbr, planes, px, py, pz)
-                if not (nxt < S and (stop == 2 or (t_exit < t1[k] and (stop == 1 or best_t > t_exit)))):
+                if not (nxt >= 0 and (stop == 2 or (t_exit < t1[k] and (stop == 1 or best_t > t_exit)))):
                     break
                 if ns >= cap:  # the step cap: the brute force keeps the answer exact
                     best_t, best_i = _brute(k, o_hit, d_hit, c_hit, r_hit, mine, best_t, best_i)
                     nt += n - (1 if mine >= 0 else 0)
                     break
-                cell, t_cur = nxt, t_exit
+                rc, t_cur = nxt, t_exit
         t_out[k], i_out[k], tests_out[k], steps_out[k] = best_t, best_i, nt, ns
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
-def walk(order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, nbr_off, nbr, planes, px, py, pz,
-         list_off, lists, S, cap, mailbox, stop, single, t_out, i_out, tests_out, steps_out):
-    """First hits by the Voronoi walk (``Voronoi._intersect``), one ray per iteration, blocks of
-    RAY_BLOCK rays in parallel.
-
-    ``o_loc``, ``d`` (float64, local coordinates) drive the walk; ``o_hit``, ``d_hit``, ``c_hit``,
-    ``r_hit`` (the kernel's dtype, world coordinates) the ray-sphere tests.  ``mode``: 0 the ray misses
-    the box, 1 it walks from cell ``start`` over [t0, t1] (``stop`` 0 early: stop in the cell
-    holding the best hit; 1 box: every cell to t1; 2 walk: on to the diagram's end), 2 the brute force (far origin).  ``single``:
-    the one-cell fallback structure.  Rays go in ``order`` (spatially sorted: neighbouring rays share
-    cells in cache); each ray's answer depends on that ray only.  Outputs t, sphere index, N_I and
-    cells visited per ray."""
-    m = o_loc.shape[0]
-    blocks = (m + RAY_BLOCK - 1) // RAY_BLOCK
-    for blk in prange(blocks):
-        _walk_block(blk * RAY_BLOCK, min(m, (blk + 1) * RAY_BLOCK), order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1,
-                    mode, start, nbr_off, nbr, planes, px, py, pz, list_off, lists, S, cap, mailbox, stop, single,
-                    t_out, i_out, tests_out, steps_out)
+@njit(cache=True, error_model="numpy")
+def cell_records(nbr_off, nbr, planes, list_off, lists, c_hit, r_hit, S, roff, rec):
+    """Fill ``rec`` (float64) with the cell records :func:`walk` reads, at offsets ``roff`` (S,): per
+    cell its header (faces, list entries, site id, 0), its faces in neighbour order by component
+    (n_x of each, n_y, n_z, h, then the neighbour's record, or -1 - k for a sentinel k), its list
+    (x, y, z, r, sphere per entry) in list order."""
+    for i in range(S):
+        a, b, la, lb = nbr_off[i], nbr_off[i + 1], list_off[i], list_off[i + 1]
+        r0, nf = roff[i], b - a
+        rec[r0], rec[r0 + 1], rec[r0 + 2], rec[r0 + 3] = nf, lb - la, i, 0.0
+        f0 = r0 + HEAD
+        for e in range(a, b):
+            f = f0 + e - a
+            k = nbr[e]
+            rec[f], rec[f + nf], rec[f + 2 * nf], rec[f + 3 * nf] = planes[e, 0], planes[e, 1], planes[e, 2], planes[e, 3]
+            rec[f + 4 * nf] = roff[k] if k < S else -1 - k
+        p = f0 + FACE * nf
+        for e in range(la, lb):
+            j = lists[e]
+            rec[p], rec[p + 1], rec[p + 2], rec[p + 3], rec[p + 4] = c_hit[j, 0], c_hit[j, 1], c_hit[j, 2], r_hit[j], j
+            p += ENTRY
 
 
 # -- the start cells -----------------------------------------------------------------------------
 @njit(inline="always", cache=True, error_model="numpy")
-def _d2(x, y, z, px, py, pz, s):
-    gx, gy, gz = x - px[s], y - py[s], z - pz[s]
+def _d2(x, y, z, pts, s):
+    gx, gy, gz = x - pts[s, 0], y - pts[s, 1], z - pts[s, 2]
     return (gx * gx + gy * gy) + gz * gz
 
 
-@njit(cache=True, error_model="numpy")
-def _locate_block(lo, hi, order, p, nbr_off, nbr, px, py, pz, S, tol, site):
-    """Rays order[lo..hi-1]: greedy descent through the Delaunay graph from the previous ray's site
-    to a site no neighbour of which is nearer p; kept only when every neighbour is farther by a
-    clear margin (then it is THE nearest site, whatever the rounding of a KD-tree), else -1."""
+@njit(nogil=True, cache=True, error_model="numpy")
+def locate(lo, hi, order, p, nbr_off, nbr, pts, S, tol, site):
+    """The nearest site of each point p[k], k = order[lo..hi-1] (chunks in parallel:
+    ``runtime.parallel_for``), or -1 where it is not clear-cut (the caller asks the KD-tree for those):
+    a greedy descent through the Delaunay graph from the previous point's site to a site no neighbour
+    of which is nearer p, kept only when every neighbour is farther by a clear margin (then it is THE
+    nearest site, whatever the rounding of a KD-tree)."""
     a = np.int64(0)
     limit = 4 * S + 64
     for at in range(lo, hi):
         k = order[at]
         x, y, z = p[k, 0], p[k, 1], p[k, 2]
-        best = _d2(x, y, z, px, py, pz, a)
+        best = _d2(x, y, z, pts, a)
         for _ in range(limit):
             nxt, second = a, np.inf
             for e in range(nbr_off[a], nbr_off[a + 1]):
-                v = _d2(x, y, z, px, py, pz, nbr[e])
+                v = _d2(x, y, z, pts, nbr[e])
                 if v < second:
                     second, nxt = v, nbr[e]
             if second < best:
@@ -176,16 +227,6 @@ def _locate_block(lo, hi, order, p, nbr_off, nbr, px, py, pz, S, tol, site):
         else:
             site[k] = -1
             a = np.int64(0) if a >= S else a
-
-
-@njit(parallel=True, cache=True, error_model="numpy")
-def locate(order, p, nbr_off, nbr, px, py, pz, S, tol, site):
-    """The nearest site of each point p[k] (rays in ``order``), or -1 where it is not clear-cut (the
-    caller asks the KD-tree for those): see :func:`_locate_block`."""
-    m = order.size
-    blocks = (m + RAY_BLOCK - 1) // RAY_BLOCK
-    for blk in prange(blocks):
-        _locate_block(blk * RAY_BLOCK, min(m, (blk + 1) * RAY_BLOCK), order, p, nbr_off, nbr, px, py, pz, S, tol, site)
 
 
 @njit(cache=True, error_model="numpy")
@@ -243,8 +284,11 @@ def _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, mark, queue
     return count
 
 
-@njit(cache=True, error_model="numpy")
-def _count_block(lo, hi, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, counts, used):
+@njit(nogil=True, cache=True, error_model="numpy")
+def list_counts(lo, hi, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, counts, used):
+    """Spheres lo..hi-1 (chunks in parallel: ``runtime.parallel_for``): the number of weakly reached
+    cells (``counts``); ``used`` marks every cell reached by some sphere other than its own (the cells
+    the exact test needs edges of; chunks only ever set it True)."""
     mark = np.empty(S, np.int64)
     for q in range(S):  # np.full by a loop: np.full's code costs compile time
         mark[q] = -1
@@ -254,17 +298,6 @@ def _count_block(lo, hi, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, 
         counts[j] = cnt
         for q in range(1, cnt):
             used[queue[q]] = True
-
-
-@njit(parallel=True, cache=True, error_model="numpy")
-def list_counts(c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, counts, used):
-    """Per sphere the number of weakly reached cells (``counts``); ``used`` marks every cell reached
-    by some sphere other than its own (the cells the exact test needs edges of)."""
-    n = c.shape[0]
-    blocks = (n + SPHERE_BLOCK - 1) // SPHERE_BLOCK
-    for blk in prange(blocks):
-        _count_block(blk * SPHERE_BLOCK, min(n, (blk + 1) * SPHERE_BLOCK), c, rp, site_of, nbr_off, nbr, unit, w,
-                     points, S, eps, counts, used)
 
 
 @njit(inline="always", cache=True, error_model="numpy")
@@ -301,32 +334,22 @@ def _exact(j, cell, c, rp, pad, nbr_off, unit, w, edge_off, P, Q):
     return best <= rj * rj
 
 
-@njit(cache=True, error_model="numpy")
-def _fill_block(lo, hi, base, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, eps, exact, edge_off, P, Q,
-                cells, keep):
+@njit(nogil=True, cache=True, error_model="numpy")
+def list_fill(lo, hi, base, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, eps, exact, edge_off, P, Q,
+              cells, keep):
+    """Spheres base + lo..base + hi-1 (chunks in parallel: ``runtime.parallel_for``): their weakly
+    reached cells into ``cells[off[j - base]:...]`` (as counted by :func:`list_counts`) and whether
+    each stays on the list (own cell, or weak; with ``exact`` the exact test)."""
     mark = np.empty(S, np.int64)
     for q in range(S):
         mark[q] = -1
     queue = np.empty(S, np.int64)
-    for j in range(lo, hi):
+    for j in range(base + lo, base + hi):
         cnt = _reach(j, c, rp, site_of, nbr_off, nbr, unit, w, points, S, eps, mark, queue)
         at = off[j - base]
         for q in range(cnt):
             cells[at + q] = queue[q]
             keep[at + q] = q == 0 or not exact or _exact(j, queue[q], c, rp, pad, nbr_off, unit, w, edge_off, P, Q)
-
-
-@njit(parallel=True, cache=True, error_model="numpy")
-def list_fill(lo, hi, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, eps, exact, edge_off, P, Q, cells,
-              keep):
-    """Spheres lo..hi-1: their weakly reached cells into ``cells[off[j - lo]:...]`` (as counted by
-    :func:`list_counts`) and whether each stays on the list (own cell, or weak; with ``exact`` the
-    exact test)."""
-    blocks = (hi - lo + SPHERE_BLOCK - 1) // SPHERE_BLOCK
-    for blk in prange(blocks):
-        a = lo + blk * SPHERE_BLOCK
-        _fill_block(a, min(hi, a + SPHERE_BLOCK), lo, off, c, rp, pad, site_of, nbr_off, nbr, unit, w, points, S, eps, exact,
-                    edge_off, P, Q, cells, keep)
 
 
 @njit(cache=True, error_model="numpy")
