@@ -120,7 +120,9 @@ class RayClassification(Accelerator):
         "M": Option(3, positive_int(MAX_M), "direction cells per face side (6 M^2 direction cells per origin cell)"),
         # a ray crossing the box takes up to sqrt(3) N_axis / horizon legs (one vectorised round
         # each): below MIN_HORIZON the legs, not the lists, cost the time (1e-4: 11 s, 1e-9: forever)
-        "horizon": Option(2.0, positive_float(MIN_HORIZON, MAX_HORIZON),
+        # 1 cell width: Table 5's N_I and memory at c = 0.5 and 5 %, and the fastest (2 was the default
+        # until issue 13's third pass: N_I 15-25 % above Table 5, 1.6x its memory; docs/algorithms)
+        "horizon": Option(1.0, positive_float(MIN_HORIZON, MAX_HORIZON),
                           "beam length H in origin-cell widths: lists hold the spheres with lb <= H"),
         "list_budget": Option(None, parse_bytes, "bytes the built lists may hold before the least recently used "
                                                  "origin cells are freed (default: 4 KiB per sphere, at least 64 MiB)"),
@@ -150,8 +152,21 @@ class RayClassification(Accelerator):
         D = 6 * int(opt["M"]) ** 2
         cells = max(float(n), 1.0)
         built = cells / 2.0 + 1.0
-        lists = built * D * (8 + 2 * min(n, (float(opt["horizon"]) + 2) ** 3))
+        lists = built * D * (8 + 2 * cls._entries_per_list(scene, opt))
         return int(64 * n + 12 * cells + min(lists, cls.list_budget(scene, opt)))
+
+    @staticmethod
+    def _entries_per_list(scene, opt) -> float:
+        """About a sphere per origin cell within a list's reach: (horizon + 2 + 2 r_max / a)^3 cells,
+        a >= (V / n)^(1/3) the cell width (so the radii count where spheres are large against the
+        cells: c = 50 %), at most n."""
+        n = scene.n
+        if n == 0:
+            return 0.0
+        lo, hi = scene.bounds
+        a = max(float(np.prod(np.maximum(hi - lo, 0.0))) / n, 0.0) ** (1 / 3)
+        grow = 2.0 * float(scene.radii.max()) / a if a > 0 else 0.0
+        return float(min(n, (float(opt["horizon"]) + 2.0 + grow) ** 3))
 
     def _build(self) -> None:
         M, h = self.options["M"], self.options["horizon"]
@@ -577,11 +592,11 @@ class RayClassification(Accelerator):
 
     def _cells_per_round(self) -> int:
         """How many new origin cells one round builds: half the budget over the mean bytes of a cell's
-        lists so far (before any: the estimate's (horizon + 2)^3 entries per list)."""
+        lists so far (before any: the estimate's entries per list, :meth:`_entries_per_list`)."""
         row, offsets, pool, keys = self._lists
         built = offsets.shape[0]
         per = ((pool.nbytes + keys.nbytes + offsets.nbytes) / built if built else
-               self.D * (8 + (pool.itemsize + 2) * min(self.scene.n, (float(self.options["horizon"]) + 2) ** 3)))
+               self.D * (8 + (pool.itemsize + 2) * self._entries_per_list(self.scene, self.options)))
         return max(1, int(0.5 * self.budget / max(per, 1.0)))
 
     def _far_rays(self, rays, best_t, best_i, tests, record=None):
