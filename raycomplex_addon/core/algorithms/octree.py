@@ -372,15 +372,18 @@ class Octree(Accelerator):
             scale = self.local_scale / 2.0  # as in _run's frame.far_rays
             world_limit = 2.0 * (float(np.max(np.abs(self.ref))) + scale)
             mailbox = bool(self.options["mailbox"])
-            chunk = max(1024, n // 16) if mailbox else 1024  # rays per parallel iteration (one mailbox array each)
+            # rays per chunk: about 0.1-1 ms of traversal; with the mailbox each chunk clears n stamps, so
+            # a chunk has at least n / 16 rays (the clearing a small part of its work)
+            grain = max(256, n // 16) if mailbox else 256
             c64 = lambda a, t=np.float64: np.ascontiguousarray(a, dtype=t)  # one layout: one compiled signature
-            self._kernels().intersect(
+            jit_runtime.parallel_for(
+                self._kernels().intersect, m,
                 c64(rays.origins), c64(rays.directions), c64(rays.origins, dt), c64(rays.directions, dt),
                 c64(self.scene.centres, dt), c64(self.scene.radii, dt), c64(rays.origin_sphere, np.int64),
                 c64(self.ref), frame.FAR_OCTREE * scale, world_limit, self.dtype == np.float32,
                 self._root_lo, self._root_hi, 2.0 * GAMMA3, self.cen, self.half, self._scale, self.first_child,
-                self.parent, self.depth, self.offsets, self.spheres, self.top, self.top_depth, mailbox, n, chunk,
-                best_t, best_i, counts[0], counts[1], counts[2], far)
+                self.parent, self.depth, self.offsets, self.spheres, self.top, self.top_depth, mailbox, n,
+                best_t, best_i, counts[0], counts[1], counts[2], far, grain=grain)
             if far.any():
                 ids = np.flatnonzero(far)
                 counts[0, ids] = frame.brute_force(rays.origins, rays.directions, rays.origin_sphere, self.scene.centres,

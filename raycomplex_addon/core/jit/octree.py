@@ -1,5 +1,5 @@
 """The octree compiled: per ray, Revelles' parametric traversal front to back (section 5.2; Revelles,
-Urena and Lastra 2000), rays in parallel.
+Urena and Lastra 2000), rays in parallel chunks (``runtime.parallel_for``).
 
 The same traversal as :meth:`..algorithms.octree.Octree._run`, one ray at a time instead of in lock
 step, operation for operation in float64, so every node, N_I and step agrees: clip to the root
@@ -15,7 +15,7 @@ float32 pre-filter is left out (why, and figures: docs/algorithms/octree.md, "Co
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .prefetch import prefetch
 from .slab import slab as _slab
@@ -173,11 +173,12 @@ def _rays(lo, hi, o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit,
         t_out[k], i_out[k], tests_out[k], leaves_out[k], internal_out[k] = best_t, best_i, ntest, nleaf, ninner
 
 
-@njit(parallel=True, cache=True)
-def intersect(o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit, world_limit, check_world,
+@njit(nogil=True, cache=True)
+def intersect(lo, hi, o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit, world_limit, check_world,
               root_lo, root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets, spheres, top, top_depth,
-              mailbox, n, chunk, t_out, i_out, tests_out, leaves_out, internal_out, far_out):
-    """First hits of rays (``o_world``, ``d_world``: float64 world origins, unit directions) in the octree.
+              mailbox, n, t_out, i_out, tests_out, leaves_out, internal_out, far_out):
+    """First hits of rays lo .. hi - 1 (``o_world``, ``d_world``: float64 world origins, unit directions)
+    in the octree: one chunk of ``runtime.parallel_for``.
 
     ``o_ex``, ``d_ex``, ``c_ex``, ``r_ex``: the exact test's inputs in its dtype; ``own`` the sphere a
     ray leaves (-1: none); ``ref`` the local origin; a ray with max |o - ref| > ``far_limit`` (or, with
@@ -185,15 +186,13 @@ def intersect(o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit, wor
     ``root_lo``/``root_hi`` the root box (local), ``gamma2`` = 2 gamma(3) (the slab test's widening),
     planes cen + half (i scale[level] - 1), and the tree as the NumPy build made it (``first_child``,
     ``parent``, ``depth``, CSR ``offsets``/``spheres``, the dense ``top`` of depth ``top_depth``).
-    Rays go ``chunk`` at a time to a thread (each chunk its own mailbox of n stamps and its own
-    ancestor stack), so results do not depend on the thread count.  Writes t [unit], sphere (-1: miss),
-    N_I, leaves and internal nodes entered per ray."""
-    m = o_world.shape[0]
-    for ch in prange((m + chunk - 1) // chunk):
-        stamp = np.empty(n if mailbox else 1, np.int64)
-        for s in range(stamp.size):  # np.full by a loop: np.full's code costs compile time
-            stamp[s] = -1
-        anc = np.empty(64, np.int64)  # levels 0 .. MAX_DEPTH_LIMIT (40)
-        _rays(ch * chunk, min(m, (ch + 1) * chunk), o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit,
-              world_limit, check_world, root_lo, root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets,
-              spheres, top, top_depth, mailbox, stamp, anc, t_out, i_out, tests_out, leaves_out, internal_out, far_out)
+    The chunk has its own mailbox of n stamps and its own ancestor stack, so results do not depend on
+    the chunks or the thread count.  Writes t [unit], sphere (-1: miss), N_I, leaves and internal
+    nodes entered per ray."""
+    stamp = np.empty(n if mailbox else 1, np.int64)
+    for s in range(stamp.size):  # np.full by a loop: np.full's code costs compile time
+        stamp[s] = -1
+    anc = np.empty(64, np.int64)  # levels 0 .. MAX_DEPTH_LIMIT (40)
+    _rays(lo, hi, o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit, world_limit, check_world, root_lo,
+          root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets, spheres, top, top_depth, mailbox,
+          stamp, anc, t_out, i_out, tests_out, leaves_out, internal_out, far_out)
