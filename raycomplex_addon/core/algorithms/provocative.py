@@ -24,10 +24,12 @@ import numpy as np
 from .._validate import as_finite_array
 from ..accelerator import Accelerator, Hits, Option, Trace, choice, parse_point, positive_int, register
 from ..geometry.kernel import candidate_pairs_from_eye, eye_filter_terms, filter_coordinates, nearest, pair_hits
+from ..jit import runtime as jit_runtime
 from ..model.rays import Rays
 
 LAZY_FIRST = 1024  # sort=lazy: order positions placed at build time
 LAZY_GROWTH = 8  # and the factor the prefix grows by when a ray walks past it
+GRAIN = 1024  # rays per chunk of the compiled walk (runtime.parallel_for): about 0.1-1 ms of work
 
 
 def stable_argsort(x: np.ndarray) -> np.ndarray:
@@ -234,9 +236,11 @@ class Provocative(Accelerator):
                 sub = [o, d, rays.directions, own]
             tt, ii, kk, nn = (np.empty(todo.size), np.empty(todo.size, np.int64), np.empty(todo.size, np.int64),
                               np.empty(todo.size, np.int64))
-            jit.intersect(sub[0], sub[1], sub[2], p.centres[:size].astype(dt, copy=False), p.radii[:size].astype(dt, copy=False),
-                          *(a[:size] for a in axes), p.w[:size], p.b_min[:size], float(self._filter_margin), p.order[:size],
-                          sub[3], p.suffix_min[:size + 1], self._stop_margin, tt, ii, kk, nn)
+            jit_runtime.parallel_for(
+                jit.intersect, todo.size, sub[0], sub[1], sub[2], p.centres[:size].astype(dt, copy=False),
+                p.radii[:size].astype(dt, copy=False), *(a[:size] for a in axes), p.w[:size], p.b_min[:size],
+                float(self._filter_margin), p.order[:size], sub[3], p.suffix_min[:size + 1], self._stop_margin,
+                tt, ii, kk, nn, grain=GRAIN)
             t[todo], i[todo], k[todo], tests[todo] = tt, ii, kk, nn
             if size == n:
                 break

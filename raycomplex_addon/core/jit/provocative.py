@@ -1,5 +1,5 @@
 """The provocative algorithm compiled (section 5.1): per ray, the spheres in centre-distance order, rays
-in parallel.
+in parallel chunks (``runtime.parallel_for``).
 
 The walk of :meth:`..algorithms.provocative.Provocative._intersect` one ray at a time: blocks of
 ``BLOCK`` spheres through the conservative eye filter, the exact kernel on the survivors, and the ray
@@ -11,7 +11,7 @@ one walk tests and the other does not change nothing): docs/algorithms/provocati
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .sphere import closer, pair_hit
 
@@ -34,23 +34,23 @@ def _count_at_most(a, x):
     return lo
 
 
-@njit(parallel=True, cache=True)
-def intersect(o, d, dk, c, r, cx, cy, cz, w, b_min, filter_margin, order, own, suffix_min, stop_margin,
+@njit(nogil=True, cache=True)
+def intersect(lo, hi, o, d, dk, c, r, cx, cy, cz, w, b_min, filter_margin, order, own, suffix_min, stop_margin,
               t_out, i_out, k_out, tests_out):
-    """First hits of rays (o, d) (m, 3) from the eye among the spheres in test order (c (n, 3), r (n,),
+    """First hits of rays lo .. hi - 1 of (o, d) (m, 3) from the eye among the spheres in test order (c (n, 3), r (n,),
     ``order[k]`` the scene index of position k), skipping sphere ``own[q]``.  ``dk`` (m, 3) the float64
     directions and ``cx``, ``cy``, ``cz`` (the centres relative to the eye, one array per axis),
     ``w``, ``b_min``, ``filter_margin`` the filter's terms (:func:`..geometry.kernel.eye_filter_terms`);
     writes t, index, the order position of the hit and N_I: the spheres whose ``suffix_min`` lies at
     or below t (at least up to the hit), as :meth:`..algorithms.provocative.Provocative._intersect_numba`
-    counted it with one NumPy pass (the same exact comparisons)."""
+    counted it with one NumPy pass (the same exact comparisons).  One chunk of ``runtime.parallel_for``."""
     n = c.shape[0]
     smin = suffix_min[:n]
-    for q in prange(o.shape[0]):
+    keep = np.empty(BLOCK, np.bool_)
+    for q in range(lo, hi):
         ox, oy, oz, dx, dy, dz = o[q, 0], o[q, 1], o[q, 2], d[q, 0], d[q, 1], d[q, 2]
         ex, ey, ez = dk[q, 0], dk[q, 1], dk[q, 2]
         best_t, best_i, best_k = np.inf, -1, -1
-        keep = np.empty(BLOCK, np.bool_)
         for k0 in range(0, n, BLOCK):
             if best_t < suffix_min[k0] - stop_margin:
                 break  # every sphere from k0 on starts beyond the best hit, rounding included
