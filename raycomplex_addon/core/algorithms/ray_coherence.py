@@ -29,10 +29,12 @@ from ..accelerator import Accelerator, Hits, Option, Trace, choice, parse_bool, 
 from ..geometry.direction_cube import all_cells, cell_cones, cell_of, cone_covers, cone_meets
 from ..geometry import frame
 from ..geometry.kernel import nearest, pair_hits
+from ..jit import runtime as jit_runtime
 from ..model.rays import Rays
 
 SPHERE_BLOCK = 4096  # sphere rays answered together (their work arrays are rays x list_size)
 NUMBA_SPHERE_BLOCK = 16384  # the same for the compiled backend (the cone tests stay NumPy's)
+EYE_GRAIN, SPHERE_GRAIN = 2048, 512  # rays per chunk of the compiled walks (runtime.parallel_for): 0.1-1 ms
 EYE_ENTRIES = 4  # spheres per eye-cube cell in the memory estimate (calibrated in a test)
 EYE_CHUNK = 1 << 16  # eye-cube entries cone-tested together (elementwise: the chunking changes no bit)
 ORIGIN_TOL = 1e-9  # rays from sphere i may start up to this times the scene's scale outside it
@@ -499,8 +501,9 @@ class RayCoherence(Accelerator):
             offsets, lists = self._eye_cube_for(rays.directions[from_eye])
             # the whole batch, the sphere rays skipped inside (no gather, no NumPy pass for the cells)
             d64 = np.require(rays.directions, np.float64, "C")
-            jit.eye_rays(self.eye.astype(dt), d64, d64.astype(dt, copy=False), np.require(rays.origin_sphere, np.int64, "C"),
-                         int(self.N), offsets, lists, self.eye_lb, c, r, best_t, best_i, tests)
+            jit_runtime.parallel_for(jit.eye_rays, m, self.eye.astype(dt), d64, d64.astype(dt, copy=False),
+                                     np.require(rays.origin_sphere, np.int64, "C"), int(self.N), offsets, lists, self.eye_lb,
+                                     c, r, best_t, best_i, tests, grain=EYE_GRAIN)
         from_sphere = np.flatnonzero(rays.origin_sphere >= 0)
         K = self.sphere_lists.shape[1]
         for s in range(0, from_sphere.size, NUMBA_SPHERE_BLOCK):
@@ -509,8 +512,9 @@ class RayCoherence(Accelerator):
             if K:
                 i, _, J, member, lb_m = self._sphere_rows(rays, sel)
                 t, bi, nt = best_t[sel], best_i[sel], np.empty(sel.size, np.int64)
-                jit.sphere_rays(rays.origins[sel].astype(dt), rays.directions[sel].astype(dt), J, lb_m, member, c, r,
-                                t, bi, nt)
+                jit_runtime.parallel_for(jit.sphere_rays, sel.size, rays.origins[sel].astype(dt),
+                                         rays.directions[sel].astype(dt), J, lb_m, member, c, r, t, bi, nt,
+                                         grain=SPHERE_GRAIN)
                 best_t[sel], best_i[sel], tests[sel] = t, bi, tests[sel] + nt
                 h = self.horizon[i]
                 late = sel[(t >= h) & np.isfinite(h)]

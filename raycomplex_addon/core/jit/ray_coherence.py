@@ -1,5 +1,5 @@
 """Ray coherence compiled (Ohta and Maekawa 1987; section 4): the queries of
-:mod:`..algorithms.ray_coherence`, one ray per iteration of a ``prange`` loop.
+:mod:`..algorithms.ray_coherence`, rays in parallel chunks (``runtime.parallel_for``).
 
 A ray walks its list in lb order and tests every entry whose lower bound lb is at most its best hit
 so far (ties tested), which is the sequential count the NumPy rounds reproduce: the same spheres
@@ -10,7 +10,7 @@ identical lists.  Lengths in the scene's unit.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .sphere import closer, pair_hit
 
@@ -37,15 +37,15 @@ def cube_cell(x, y, z, N):
     return (face * N + iu) * N + iv
 
 
-@njit(parallel=True, cache=True)
-def eye_rays(eye, d64, d, own, N, offsets, lists, lb, c, r, t_out, i_out, tests_out):
-    """The rays k with ``own[k] < 0`` of a batch, from the eye (3,) with directions d (m, 3) (``d64``
+@njit(nogil=True, cache=True)
+def eye_rays(lo, hi, eye, d64, d, own, N, offsets, lists, lb, c, r, t_out, i_out, tests_out):
+    """The rays k with ``own[k] < 0`` among lo .. hi - 1 of a batch, from the eye (3,) with directions d (m, 3) (``d64``
     the float64 directions, whose direction-cube cell, N x N per face, picks the list): cell k's list is
     ``lists[offsets[k]:offsets[k + 1]]`` (sphere ids in lb order), ``lb`` (n,) float64 per sphere.
     Writes the first hit (t, sphere) and N_I (the entries tested) of those rays; the others are left
     as they are.  The cell is found here, not by a NumPy pass, and the batch is not copied."""
     ex, ey, ez = eye[0], eye[1], eye[2]
-    for k in prange(d.shape[0]):
+    for k in range(lo, hi):
         if own[k] >= 0:
             continue
         cell = cube_cell(d64[k, 0], d64[k, 1], d64[k, 2], N)
@@ -64,15 +64,15 @@ def eye_rays(eye, d64, d, own, N, offsets, lists, lb, c, r, t_out, i_out, tests_
         t_out[k], i_out[k], tests_out[k] = bt, bi, pos - first
 
 
-@njit(parallel=True, cache=True)
-def sphere_rays(o, d, J, lb, member, c, r, t_out, i_out, tests_out):
-    """Rays (o, d) (m, 3) leaving a sphere whose row J (m, K) (sphere ids in lb order, -1 padding) has
+@njit(nogil=True, cache=True)
+def sphere_rays(lo, hi, o, d, J, lb, member, c, r, t_out, i_out, tests_out):
+    """Rays lo .. hi - 1 of (o, d) (m, 3) leaving a sphere whose row J (m, K) (sphere ids in lb order, -1 padding) has
     lower bounds ``lb`` (m, K, float64, inf for padding) and cone-test results ``member`` (m, K): the
     members are tested in the NumPy code's chunks of 8, 16, 32, ... entries, those with lb <= the best
     hit at the chunk's start (in float32 a hit can fall below a float64 lb, so the schedule matters);
     N_I counts the members with lb <= the final best hit (the NumPy rounds' count).  ``t_out``/``i_out`` hold the best hit so far and are updated."""
     K = J.shape[1]
-    for k in prange(o.shape[0]):
+    for k in range(lo, hi):
         ox, oy, oz, dx, dy, dz = o[k, 0], o[k, 1], o[k, 2], d[k, 0], d[k, 1], d[k, 2]
         bt, bi = t_out[k], i_out[k]
         pos, size = 0, 8
