@@ -11,13 +11,13 @@ Both reproduce :meth:`..worstcase.flatland.ComplementerPlane._diagrams` bit for 
 breakpoint values and depth keys, operation for operation, from the same direction cosines (passed
 in, not recomputed), and the same total orders: tokens by (value, index) as a stable argsort, list
 entries by (key, object) as ``np.lexsort`` (NaN last).  Diagrams are split into ``starts`` chunks run
-in parallel; each chunk's first order is sorted from scratch, so the result does not depend on the
-split.
+in parallel (``runtime.parallel_for`` over the chunks, one at a time); each chunk's first order is
+sorted from scratch, so the result does not depend on the split or the threads.
 """
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 
 @njit(inline="always", cache=True)
@@ -40,13 +40,14 @@ def _before(ka, oa, kb, ob):
     return bn
 
 
-@njit(parallel=True, cache=True)
-def token_orders(X, rho, p0, p1, obj_tok, starts, tokens_out, totals_out, swaps_out):
+@njit(nogil=True, cache=True)
+def token_orders(lo, hi, X, rho, p0, p1, obj_tok, starts, tokens_out, totals_out, swaps_out):
     """Per diagram k (direction p = (p0[k], p1[k])): the tokens sorted by value (ties: lower index),
     into ``tokens_out[k]``; ``totals_out[k]`` its list entries (sum over objects of the territories
-    between their two breakpoints); ``swaps_out[c]`` the swaps chunk c made after its first diagram."""
+    between their two breakpoints); ``swaps_out[c]`` the swaps chunk c made after its first diagram;
+    chunks c = lo .. hi - 1 of ``starts``."""
     B = X.shape[0]
-    for c in prange(starts.size - 1):
+    for c in range(lo, hi):
         order = np.arange(B)
         V = np.empty(B)
         rank = np.empty(B, np.int64)
@@ -76,15 +77,16 @@ def token_orders(X, rho, p0, p1, obj_tok, starts, tokens_out, totals_out, swaps_
         swaps_out[c] = swaps
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
-def territory_lists(X, rho, p0, p1, d0, d1, tokens, obj_tok, tok_ptr, tok_obj, kind, P, Ev, starts, base,
+@njit(nogil=True, cache=True, error_model="numpy")
+def territory_lists(lo, hi, X, rho, p0, p1, d0, d1, tokens, obj_tok, tok_ptr, tok_obj, kind, P, Ev, starts, base,
                     offsets_out, entries_out):
     """Per diagram k: territory t (between sorted breakpoints t - 1 and t) lists the objects whose
     two breakpoints enclose it, by depth key along d = (d0[k], d1[k]): c.d for a disc, for a segment
     the depth of its point projecting to the territory's middle; written from ``entries_out[base[k]]``,
-    with ``offsets_out[k]`` the cumulative counts over territories 0..B (the NumPy layout)."""
+    with ``offsets_out[k]`` the cumulative counts over territories 0..B (the NumPy layout); chunks
+    c = lo .. hi - 1 of ``starts``."""
     B, N = X.shape[0], obj_tok.shape[0]
-    for c in prange(starts.size - 1):
+    for c in range(lo, hi):
         SV = np.empty(B)
         rank = np.empty(B, np.int64)
         act = np.empty(N, np.int64)

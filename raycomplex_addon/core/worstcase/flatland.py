@@ -158,12 +158,15 @@ class ComplementerPlane:
         tok_obj = np.repeat(np.arange(N, dtype=np.int64), 2)[np.argsort(flat, kind="stable")]
         tok_ptr = np.concatenate([[0], np.cumsum(np.bincount(flat, minlength=B))]).astype(np.int64)
         with jit_runtime.launch():
-            kern.token_orders(self.X, self.rho, p0, p1, self.obj_tok, starts, self.tokens, totals, swaps)
+            # one diagram chunk per call (a chunk is many diagrams' work: ms, not the grain's concern)
+            jit_runtime.parallel_for(kern.token_orders, starts.size - 1, self.X, self.rho, p0, p1, self.obj_tok, starts,
+                                     self.tokens, totals, swaps, grain=1)
             self.base = np.concatenate([[0], np.cumsum(totals)]).astype(np.int64)
             self.offsets = np.empty((E, B + 2), np.uint16 if totals.max(initial=0) < 2**16 else np.uint32)
             self.entries = np.empty(int(self.base[-1]), ent_dtype)
-            kern.territory_lists(self.X, self.rho, p0, p1, d0, d1, self.tokens, self.obj_tok, tok_ptr, tok_obj,
-                                 sc.kind, sc.P, sc.E, starts, self.base, self.offsets, self.entries)
+            jit_runtime.parallel_for(kern.territory_lists, starts.size - 1, self.X, self.rho, p0, p1, d0, d1, self.tokens,
+                                     self.obj_tok, tok_ptr, tok_obj, sc.kind, sc.P, sc.E, starts, self.base, self.offsets,
+                                     self.entries, grain=1)
         self.swaps = int(swaps.sum())
 
     def _diagrams(self, theta: np.ndarray):
