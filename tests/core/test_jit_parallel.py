@@ -1,6 +1,7 @@
 """runtime.parallel_for: the thread pool that runs the serial kernels over chunks of rays (issue 13)."""
 from __future__ import annotations
 
+import os
 import threading
 
 import numpy as np
@@ -74,3 +75,35 @@ def test_a_kernel_error_reaches_the_caller_after_every_chunk_stopped():
     _, fail_at, _ = _kernels()
     with runtime.launch(2), pytest.raises(ValueError, match="bad index"):
         runtime.parallel_for(fail_at, 50_000, 31_337, grain=100)
+
+
+def _forked_child(q):
+    mark, _, _ = _kernels()
+    seen, owner = np.zeros(10_000, np.int64), np.zeros(10_000, np.int64)
+    with runtime.launch(2):
+        runtime.parallel_for(mark, seen.size, seen, owner, 7, grain=100)
+    q.put(bool((seen == 1).all() and (owner == 7).all()))
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="no fork on this platform")
+def test_a_forked_child_runs_kernels_after_the_parent_did():
+    """A sweep's forked worker inherits the parent's pool object but not its threads: the child
+    makes its own (before: the parent's chunks waited for threads that do not exist, for ever)."""
+    import multiprocessing
+
+    if runtime.numba_module().config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one thread: the pool is never used")
+    mark, _, _ = _kernels()
+    seen, owner = np.zeros(10_000, np.int64), np.zeros(10_000, np.int64)
+    with runtime.launch(2):
+        runtime.parallel_for(mark, seen.size, seen, owner, 1, grain=100)  # the parent's pool exists now
+    ctx = multiprocessing.get_context("fork")
+    q = ctx.Queue()
+    child = ctx.Process(target=_forked_child, args=(q,))
+    child.start()
+    child.join(60)
+    alive = child.is_alive()
+    if alive:
+        child.kill()
+    assert not alive, "the forked child hung in parallel_for"
+    assert q.get(timeout=10)

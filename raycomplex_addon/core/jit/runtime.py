@@ -173,9 +173,12 @@ def parallel_for(kernel, n: int, *args, grain: int = 1024) -> None:
 
 
 def _pool() -> ThreadPoolExecutor:
-    if _STATE["pool"] is None:
+    # one pool per process: a forked child (a sweep worker) inherits the parent's pool without its
+    # threads, and work submitted to it would never run
+    if _STATE["pool"] is None or _STATE.get("pool_pid") != os.getpid():
         with _LOCK:
-            if _STATE["pool"] is None:
+            if _STATE["pool"] is None or _STATE.get("pool_pid") != os.getpid():
                 _STATE["pool"] = ThreadPoolExecutor(max_workers=max(1, os.cpu_count() or 1) * 2,
                                                     thread_name_prefix="raycomplex-kernel")
+                _STATE["pool_pid"] = os.getpid()
     return _STATE["pool"]
