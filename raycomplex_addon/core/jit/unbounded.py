@@ -2,11 +2,13 @@
 
 Integer arithmetic throughout (uint64, wrapping), the uniforms and centres with the NumPy path's
 operations in its order, so every count and centre has the same bits (tests/core/test_unbounded.py).
+Each kernel is serial over items lo .. hi - 1 (cells, runs or rays), run in chunks on several threads
+by ``runtime.parallel_for`` (model/unbounded._parallel); an item's result depends on it alone.
 """
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .sphere import closer, pair_hit
 
@@ -56,10 +58,10 @@ def _count(w, cdf):
     return k
 
 
-@njit(parallel=True, cache=True)
-def philox4x64(c0, c1, c2, c3, k0, k1, out):
+@njit(nogil=True, cache=True)
+def philox4x64(lo, hi, c0, c1, c2, c3, k0, k1, out):
     """out (4, n) = Philox4x64-10 of counters (c0[i], c1[i], c2[i], c3[i]) under key (k0, k1)."""
-    for i in prange(c0.size):
+    for i in range(lo, hi):
         out[0, i], out[1, i], out[2, i], out[3, i] = philox(c0[i], c1[i], c2[i], c3[i], k0, k1)
 
 
@@ -70,17 +72,17 @@ def _cell_count(x, y, z, k0, k1, cdf):
     return _count(w[0] if lane == 0 else (w[1] if lane == 1 else (w[2] if lane == 2 else w[3])), cdf)
 
 
-@njit(parallel=True, cache=True)
-def counts(cells, k0, k1, cdf, out):
+@njit(nogil=True, cache=True)
+def counts(lo, hi, cells, k0, k1, cdf, out):
     """Centres in each cell (K, 3) int64: word z mod 4 of counter (x, y, z div 4, 0), through the table."""
-    for i in prange(cells.shape[0]):
+    for i in range(lo, hi):
         out[i] = _cell_count(cells[i, 0], cells[i, 1], cells[i, 2], k0, k1, cdf)
 
 
-@njit(parallel=True, cache=True)
-def centres(cells, n, start, k0, k1, b, out):
+@njit(nogil=True, cache=True)
+def centres(lo, hi, cells, n, start, k0, k1, b, out):
     """Centre q of cell i is words 3q..3q+2 of counters (x, y, z, 1), (x, y, z, 2), ...: (cell + u) b."""
-    for i in prange(cells.shape[0]):
+    for i in range(lo, hi):
         x, y, z = cells[i, 0], cells[i, 1], cells[i, 2]
         words = 3 * n[i]
         for q in range((words + 3) // 4):
@@ -94,10 +96,10 @@ def centres(cells, n, start, k0, k1, b, out):
                     out[start[i] + c, a] = (np.float64(cells[i, a]) + u) * b
 
 
-@njit(parallel=True, cache=True)
-def run_counts(ix, iy, zlo, zhi, k0, k1, cdf, out):
+@njit(nogil=True, cache=True)
+def run_counts(lo, hi, ix, iy, zlo, zhi, k0, k1, cdf, out):
     """Centres in the z-runs of cells (ix, iy, zlo..zhi) (0 when zlo > zhi): four cells per counter."""
-    for i in prange(ix.size):
+    for i in range(lo, hi):
         total = 0
         if zhi[i] >= zlo[i]:
             for q in range(zlo[i] >> 2, (zhi[i] >> 2) + 1):
@@ -136,12 +138,12 @@ def _near(ix, iy, iz, e0, e1, e2, ts, dh, r, b, k0c, k0p, k1c, k1p, cdf):
     return found
 
 
-@njit(parallel=True, cache=True)
-def shell_counts(eyes, t_star, d_hit, t_in, t_out, lo, hi, b, r, k0, k1c, k1p, cdf, out):
+@njit(nogil=True, cache=True)
+def shell_counts(k_lo, k_hi, eyes, t_star, d_hit, t_in, t_out, lo, hi, b, r, k0, k1c, k1p, cdf, out):
     """measure/unbounded._shell_rows for every ray at once: per column (ix, iy) of the eye's disc, the
     cells wholly inside the shell by their counts, those on its surface by their centres; the same
     operations, so the same count."""
-    for k in prange(eyes.shape[0]):
+    for k in range(k_lo, k_hi):
         e0, e1, e2 = eyes[k, 0], eyes[k, 1], eyes[k, 2]
         tout2, tin2 = t_out[k] ** 2, t_in[k] ** 2
         total = 0
@@ -172,17 +174,17 @@ def shell_counts(eyes, t_star, d_hit, t_in, t_out, lo, hi, b, r, k0, k1c, k1p, c
         out[k] = total
 
 
-@njit(parallel=True, cache=True)
-def first_hits(o, d, b, r, horizon, k0, k1c, k1p, cdf, f32, t_out, i_out, n_out):
+@njit(nogil=True, cache=True)
+def first_hits(k_lo, k_hi, o, d, b, r, horizon, k0, k1c, k1p, cdf, f32, t_out, i_out, n_out):
     """measure/unbounded.first_hits per ray: steps of one field cell along the ray, every sphere of the
     cells within r of the step tested (counted), the nearest kept (smaller t, then lower id), until the
     best hit lies within the walked part or the horizon is reached; a hit beyond the horizon is a miss."""
-    for k in prange(o.shape[0]):
+    lo = np.empty(3, np.int64)  # the chunk's scratch
+    hi = np.empty(3, np.int64)
+    for k in range(k_lo, k_hi):
         best_t, best_i, tested, t0 = np.inf, np.int64(-1), 0, 0.0
         while True:
             t1 = min(t0 + b, horizon)
-            lo = np.empty(3, np.int64)
-            hi = np.empty(3, np.int64)
             for a in range(3):
                 p0, p1 = o[k, a] + t0 * d[k, a], o[k, a] + t1 * d[k, a]
                 lo[a] = np.int64(np.floor((min(p0, p1) - r) / b))
@@ -303,16 +305,16 @@ def _test_cell(gx, gy, gz, a, b, r, weak, f32, k0, k1c, k1p, cdf, ox, oy, oz, dx
     return best_t, best_i, listed, new, seen, n_seen
 
 
-@njit(parallel=True, cache=True)
-def grid_walk(o, d, a, b, r, horizon, weak, mailbox, f32, k0, k1c, k1p, cdf, t_out, i_out, n_out, s_out):
+@njit(nogil=True, cache=True)
+def grid_walk(lo, hi, o, d, a, b, r, horizon, weak, mailbox, f32, k0, k1c, k1p, cdf, t_out, i_out, n_out, s_out):
     """measure/unbounded.grid per ray: the 3DDDA on the lattice of width a, each visited cell's list tested,
     until the best hit lies in the cell just left or the horizon; N_I the listed spheres (each once with the
     mailbox), steps the cells visited; a hit beyond the horizon is a miss."""
-    for k in prange(o.shape[0]):
-        cell = np.empty(3, np.int64)
-        step = np.empty(3, np.int64)
-        tmax = np.empty(3)
-        tdelta = np.empty(3)
+    cell = np.empty(3, np.int64)  # the chunk's scratch
+    step = np.empty(3, np.int64)
+    tmax = np.empty(3)
+    tdelta = np.empty(3)
+    for k in range(lo, hi):
         for ax in range(3):
             cell[ax] = np.int64(np.floor(o[k, ax] / a))
             dd = d[k, ax]

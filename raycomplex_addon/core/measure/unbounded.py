@@ -32,6 +32,7 @@ REFUSED = {
 }
 GRID_CELL = 1.5  # default grid cell width in units of rho^(-1/3) (the middle of the paper's [1, 2))
 CHUNK = 1 << 20  # field cells (or centres) handled at once by a shell count
+GRAIN_RAYS, GRAIN_SHELLS = 64, 8  # rays per chunk of the compiled walks and shell counts (about 0.1-1 ms)
 
 
 class UnboundedError(ValueError):
@@ -53,14 +54,13 @@ def first_hits(field: PoissonField, cache: BlockCache, rays: Rays, dtype=np.floa
     m, b, r, H = len(rays), field.cell, field.r, field.horizon
     best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
     tested = np.zeros(m, np.int64)
-    from ..model.unbounded import _KEY_POSITION, _jit, _launch
+    from ..model.unbounded import _KEY_POSITION, _jit, _parallel
 
     jit = _jit()
     if jit is not None:  # the same walk per ray, cells drawn where the ray is (no cache needed)
-        with _launch():
-            jit.first_hits(np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64), float(b), float(r),
-                           float(H), np.uint64(field.seed), np.uint64(_KEY_COUNT), np.uint64(_KEY_POSITION), field._cdf,
-                           np.dtype(dtype) == np.float32, best_t, best_i, tested)
+        _parallel(jit.first_hits, m, np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64), float(b),
+                  float(r), float(H), np.uint64(field.seed), np.uint64(_KEY_COUNT), np.uint64(_KEY_POSITION), field._cdf,
+                  np.dtype(dtype) == np.float32, best_t, best_i, tested, grain=GRAIN_RAYS)
         return best_t, best_i, tested, ~np.isfinite(best_t)
     K = int(math.ceil((b + 2 * r) / b)) + 1  # field cells per axis the grown box of one step can touch
     offs = np.stack(np.meshgrid(*[np.arange(K)] * 3, indexing="ij"), -1).reshape(-1, 3)
@@ -89,14 +89,13 @@ def first_hits(field: PoissonField, cache: BlockCache, rays: Rays, dtype=np.floa
 # -- provocative: shells around the eye ---------------------------------------------------------------
 def _run_counts(field: PoissonField, ix, iy, zlo, zhi) -> np.ndarray:
     """Centres in the z-runs of cells (ix, iy, zlo..zhi) (empty when zlo > zhi): four cells per counter."""
-    from ..model.unbounded import _jit, _launch
+    from ..model.unbounded import _jit, _parallel
 
     jit = _jit()
     if jit is not None:
         out = np.empty(ix.size, np.int64)
-        with _launch():
-            jit.run_counts(*(np.ascontiguousarray(x, np.int64) for x in (ix, iy, zlo, zhi)), np.uint64(field.seed),
-                           np.uint64(_KEY_COUNT), field._cdf, out)
+        _parallel(jit.run_counts, ix.size, *(np.ascontiguousarray(x, np.int64) for x in (ix, iy, zlo, zhi)),
+                  np.uint64(field.seed), np.uint64(_KEY_COUNT), field._cdf, out, grain=1 << 10)
         return out
     q0, q1 = zlo >> 2, zhi >> 2
     nq = np.where(zhi >= zlo, q1 - q0 + 1, 0)
@@ -123,14 +122,13 @@ def shell_counts(field: PoissonField, eyes: np.ndarray, t_star: np.ndarray, d_hi
     out = np.zeros(m, np.int64)
     lo = np.floor((eyes[:, :2] - Tout[:, None]) / b).astype(np.int64)
     hi = np.floor((eyes[:, :2] + Tout[:, None]) / b).astype(np.int64)
-    from ..model.unbounded import _KEY_POSITION, _jit, _launch
+    from ..model.unbounded import _KEY_POSITION, _jit, _parallel
 
     jit = _jit()
     if jit is not None:  # the same count per ray, no (ray, column) arrays (core/jit/unbounded.py)
-        with _launch():
-            jit.shell_counts(np.ascontiguousarray(eyes, np.float64), *(np.ascontiguousarray(x, np.float64) for x in
-                             (t_star, d_hit, Tin, Tout)), lo, hi, float(b), float(r), np.uint64(field.seed),
-                             np.uint64(_KEY_COUNT), np.uint64(_KEY_POSITION), field._cdf, out)
+        _parallel(jit.shell_counts, m, np.ascontiguousarray(eyes, np.float64), *(np.ascontiguousarray(x, np.float64)
+                  for x in (t_star, d_hit, Tin, Tout)), lo, hi, float(b), float(r), np.uint64(field.seed),
+                  np.uint64(_KEY_COUNT), np.uint64(_KEY_POSITION), field._cdf, out, grain=GRAIN_SHELLS)
         return out
     ncol = np.prod(hi - lo + 1, axis=1)
     # columns in chunks of rays so that the (ray, column) arrays stay small
@@ -257,15 +255,14 @@ def grid(field: PoissonField, cache: BlockCache, rays: Rays, *, a: float, cell_t
     m, r, H = len(rays), field.r, field.horizon
     best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
     steps, total = np.zeros(m, np.int64), np.zeros(m, np.int64)
-    from ..model.unbounded import _KEY_POSITION, _jit, _launch
+    from ..model.unbounded import _KEY_POSITION, _jit, _parallel
 
     jit = _jit()
     if jit is not None:  # the same walk and lists per ray, each cell's list made where the ray is
-        with _launch():
-            jit.grid_walk(np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64), float(a),
-                          float(field.cell), float(r), float(H), cell_test == "weak", bool(mailbox),
-                          np.dtype(dtype) == np.float32, np.uint64(field.seed), np.uint64(_KEY_COUNT),
-                          np.uint64(_KEY_POSITION), field._cdf, best_t, best_i, total, steps)
+        _parallel(jit.grid_walk, m, np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64), float(a),
+                  float(field.cell), float(r), float(H), cell_test == "weak", bool(mailbox),
+                  np.dtype(dtype) == np.float32, np.uint64(field.seed), np.uint64(_KEY_COUNT),
+                  np.uint64(_KEY_POSITION), field._cdf, best_t, best_i, total, steps, grain=GRAIN_RAYS)
         return best_t, best_i, total, steps, ~np.isfinite(best_t)
     cell = np.floor(o / a).astype(np.int64)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -66,10 +66,13 @@ def _jit():
     return runtime.kernels("unbounded")
 
 
-def _launch():
+def _parallel(kernel, n: int, *args, grain: int) -> None:
+    """``kernel(lo, hi, *args)`` over [0, n) in chunks of ``grain`` items on all threads
+    (``runtime.parallel_for`` inside ``runtime.launch``); a grain keeps a chunk about 0.1-1 ms."""
     from ..jit import runtime
 
-    return runtime.launch(0)
+    with runtime.launch(0):
+        runtime.parallel_for(kernel, n, *args, grain=grain)
 
 
 def _mulhilo(a, m: np.uint64, m_lo: np.uint64, m_hi: np.uint64, t1, t2, lo, hi) -> None:
@@ -99,8 +102,8 @@ def philox4x64(c0, c1, c2, c3, k0: int, k1: int):
     jit = _jit()
     if jit is not None:
         out = np.empty((4, n), np.uint64)
-        with _launch():
-            jit.philox4x64(*cs, np.uint64(int(k0) & _MASK64), np.uint64(int(k1) & _MASK64), out)
+        _parallel(jit.philox4x64, n, *cs, np.uint64(int(k0) & _MASK64), np.uint64(int(k1) & _MASK64), out,
+                  grain=1 << 14)  # about 30 ns a counter
         return tuple(out)
     out = [np.empty(n, np.uint64) for _ in range(4)]
     tmp = [np.empty(min(n, PHILOX_CHUNK), np.uint64) for _ in range(8)]
@@ -206,8 +209,8 @@ class PoissonField:
         jit = _jit()
         if jit is not None:
             out = np.empty(cells.shape[0], np.int64)
-            with _launch():
-                jit.counts(np.ascontiguousarray(cells), np.uint64(self.seed), np.uint64(_KEY_COUNT), self._cdf, out)
+            _parallel(jit.counts, cells.shape[0], np.ascontiguousarray(cells), np.uint64(self.seed),
+                      np.uint64(_KEY_COUNT), self._cdf, out, grain=1 << 14)
             return out
         zq = cells[:, 2] >> 2
         w = philox4x64(_u64(cells[:, 0]), _u64(cells[:, 1]), _u64(zq), np.zeros(cells.shape[0], np.uint64),
@@ -227,9 +230,8 @@ class PoissonField:
         if jit is not None:
             start = np.cumsum(n) - n
             centres = np.empty((int(n.sum()), 3))
-            with _launch():
-                jit.centres(np.ascontiguousarray(cells), n, start, np.uint64(self.seed), np.uint64(_KEY_POSITION),
-                            float(self.cell), centres)
+            _parallel(jit.centres, cells.shape[0], np.ascontiguousarray(cells), n, start, np.uint64(self.seed),
+                      np.uint64(_KEY_POSITION), float(self.cell), centres, grain=1 << 12)
             owner = np.repeat(np.arange(cells.shape[0]), n)
             rank = np.arange(owner.size) - start[owner]
             return centres, sphere_ids(cells[owner], rank) if with_ids else None, owner
