@@ -66,12 +66,28 @@ def _descend(node, level, i, j, l, tc, ox, oy, oz, ix, iy, iz, zx, zy, zz, gx, g
     return node, level, i, j, l, entered
 
 
-@njit(cache=True)
-def _rays(lo, hi, o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit, world_limit, check_world,
-          root_lo, root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets, spheres, top, top_depth,
-          mailbox, stamp, anc, t_out, i_out, tests_out, leaves_out, internal_out, far_out):
-    """Rays lo .. hi - 1 (arguments: :func:`intersect`; ``stamp`` the mailbox, stamp[s] = the last ray
-    that tested sphere s; ``anc`` the ancestor stack, anc[level] = the node entered at that level)."""
+@njit(nogil=True, cache=True)
+def intersect(lo, hi, o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit, world_limit, check_world,
+              root_lo, root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets, spheres, top, top_depth,
+              mailbox, n, t_out, i_out, tests_out, leaves_out, internal_out, far_out):
+    """First hits of rays lo .. hi - 1 (``o_world``, ``d_world``: float64 world origins, unit directions)
+    in the octree: one chunk of ``runtime.parallel_for``.
+
+    ``o_ex``, ``d_ex``, ``c_ex``, ``r_ex``: the exact test's inputs in its dtype; ``own`` the sphere a
+    ray leaves (-1: none); ``ref`` the local origin; a ray with max |o - ref| > ``far_limit`` (or, with
+    ``check_world``, max |o| > ``world_limit``) is flagged in ``far_out`` and left to the brute force.
+    ``root_lo``/``root_hi`` the root box (local), ``gamma2`` = 2 gamma(3) (the slab test's widening),
+    planes cen + half (i scale[level] - 1), and the tree as the NumPy build made it (``first_child``,
+    ``parent``, ``depth``, CSR ``offsets``/``spheres``, the dense ``top`` of depth ``top_depth``).
+    The chunk has its own mailbox of n stamps and its own ancestor stack, so results do not depend on
+    the chunks or the thread count.  Writes t [unit], sphere (-1: miss), N_I, leaves and internal
+    nodes entered per ray."""
+    # the chunk's scratch: the mailbox, stamp[s] = the last ray that tested sphere s, and the
+    # ancestor stack, anc[level] = the node entered at that level (levels 0 .. MAX_DEPTH_LIMIT = 40)
+    stamp = np.empty(n if mailbox else 1, np.int64)
+    for q in range(stamp.size):  # np.full by a loop: np.full's code costs compile time
+        stamp[q] = -1
+    anc = np.empty(64, np.int64)
     for k in range(lo, hi):
         t_out[k], i_out[k], tests_out[k], leaves_out[k], internal_out[k], far_out[k] = np.inf, -1, 0, 0, 0, False
         ox, oy, oz = o_world[k, 0] - ref[0], o_world[k, 1] - ref[1], o_world[k, 2] - ref[2]
@@ -171,28 +187,3 @@ def _rays(lo, hi, o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit,
             node, level, i, j, l = nnode, nlev, ni, nj, nl
             ninner += e
         t_out[k], i_out[k], tests_out[k], leaves_out[k], internal_out[k] = best_t, best_i, ntest, nleaf, ninner
-
-
-@njit(nogil=True, cache=True)
-def intersect(lo, hi, o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit, world_limit, check_world,
-              root_lo, root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets, spheres, top, top_depth,
-              mailbox, n, t_out, i_out, tests_out, leaves_out, internal_out, far_out):
-    """First hits of rays lo .. hi - 1 (``o_world``, ``d_world``: float64 world origins, unit directions)
-    in the octree: one chunk of ``runtime.parallel_for``.
-
-    ``o_ex``, ``d_ex``, ``c_ex``, ``r_ex``: the exact test's inputs in its dtype; ``own`` the sphere a
-    ray leaves (-1: none); ``ref`` the local origin; a ray with max |o - ref| > ``far_limit`` (or, with
-    ``check_world``, max |o| > ``world_limit``) is flagged in ``far_out`` and left to the brute force.
-    ``root_lo``/``root_hi`` the root box (local), ``gamma2`` = 2 gamma(3) (the slab test's widening),
-    planes cen + half (i scale[level] - 1), and the tree as the NumPy build made it (``first_child``,
-    ``parent``, ``depth``, CSR ``offsets``/``spheres``, the dense ``top`` of depth ``top_depth``).
-    The chunk has its own mailbox of n stamps and its own ancestor stack, so results do not depend on
-    the chunks or the thread count.  Writes t [unit], sphere (-1: miss), N_I, leaves and internal
-    nodes entered per ray."""
-    stamp = np.empty(n if mailbox else 1, np.int64)
-    for s in range(stamp.size):  # np.full by a loop: np.full's code costs compile time
-        stamp[s] = -1
-    anc = np.empty(64, np.int64)  # levels 0 .. MAX_DEPTH_LIMIT (40)
-    _rays(lo, hi, o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit, world_limit, check_world, root_lo,
-          root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets, spheres, top, top_depth, mailbox,
-          stamp, anc, t_out, i_out, tests_out, leaves_out, internal_out, far_out)
