@@ -408,3 +408,40 @@ def test_a_grid_rays_lists_do_not_depend_on_the_other_rays_of_its_batch():
         alone = ub.grid(f, BlockCache(f), near, a=a, cell_test="weak", mailbox=False)
         batch = ub.grid(f, BlockCache(f), both, a=a, cell_test="weak", mailbox=False)
     assert np.array_equal(alone[2], batch[2][:-1]) and np.array_equal(alone[1], batch[1][:-1])
+
+
+def test_compiled_draws_do_not_depend_on_the_chunks(monkeypatch):
+    """Every unbounded kernel is a chunk kernel on runtime.parallel_for: with chunks of 7 items on two
+    threads (every chunk boundary inside the batch) the words, counts, centres and answers are the
+    NumPy path's bits."""
+    from raycomplex_addon.core.jit import runtime
+    from raycomplex_addon.core.model.unbounded import draws_on
+
+    if not runtime.available():
+        pytest.skip(f"numba not importable: {runtime.import_error()}")
+    rng = np.random.default_rng(5)
+    ctr = [rng.integers(0, 2**64 - 1, 300, dtype=np.uint64, endpoint=True) for _ in range(4)]
+    f = PoissonField.from_c(20.0, seed=11)
+    cells = rng.integers(-500, 500, (400, 3))
+    ix, iy, zlo = (rng.integers(-400, 400, 100) for _ in range(3))
+    zhi = zlo + rng.integers(-5, 30, 100)
+    rays = unbounded_rays(f, 60, origins="volume", seed=6)
+
+    def answers(backend):
+        with draws_on(backend):
+            centres, ids, owner = f.spheres(cells)
+            out = [*philox4x64(*ctr, 5, 77), f.counts(cells), _bits(centres), ids, owner,
+                   ub._run_counts(f, ix, iy, zlo, zhi)]
+        for alg, opts in (("naive", {}), ("provocative", {}), ("grid", {}), ("grid", {"cell_test": "weak"})):
+            h = ub.FieldStructure(alg, f, {**opts, "backend": backend}).intersect(rays)
+            out += [_bits(h.t), h.index, h.tests, h.steps]
+        return out
+
+    ref = answers("numpy")
+    real = runtime.parallel_for
+    monkeypatch.setattr(runtime, "parallel_for", lambda kernel, n, *args, grain=1024: real(kernel, n, *args, grain=7))
+    with runtime.launch(2):
+        got = answers("numba")
+    assert len(ref) == len(got)
+    for a, b in zip(ref, got):
+        assert np.array_equal(a, b)
