@@ -122,7 +122,7 @@ def test_lean_zip_runs_on_the_numpy_backend(installed_lean):
 def test_sweep_thread_and_ui_thread_answer_rays_at_once(enabled_addon, bpy_module):
     """The Blender UI's two callers of compiled kernels at the same time: a sweep's worker thread
     (SweepJob) and the UI thread shooting through the Blender layer's engine, plus one more thread;
-    numba's workqueue layer aborts the process on concurrent launches unless they are serialised."""
+    numba's parallel layer (workqueue) would abort the process here; the kernels' thread pool may not."""
     pkg = sys.modules[enabled_addon.__name__]
     engine = sys.modules[pkg.__name__ + ".blender.engine"]
     sweep_job = sys.modules[pkg.__name__ + ".blender.sweep_job"]

@@ -106,9 +106,9 @@ def test_backend_rules():
 @pytest.mark.parametrize("algorithm", COMPILED)
 def test_two_threads_at_once_and_thread_count(algorithm):
     """Four Python threads answering at once (Blender's UI beside a sweep) get the NumPy bits: the
-    kernels run as chunks on runtime.parallel_for's pool, safe from several threads (kernels still
-    written with parallel=True are serialised by launch's lock, numba's workqueue layer aborting on
-    concurrent launches); one thread gives the same bits (each ray answered by one chunk)."""
+    kernels run as chunks on runtime.parallel_for's pool, safe from several threads at once (numba's
+    parallel layer, which no kernel uses, aborts on concurrent launches); one thread gives the same
+    bits (each ray answered by one chunk)."""
     scene = poisson_scene(n=2000, c=0.1, seed=3)
     cls = ALGORITHMS[algorithm]
     eye = tuple(scene.centre.tolist()) if cls.NEEDS_EYE else None

@@ -3,9 +3,8 @@
 Backend rule (:func:`resolve_backend`): ``numpy`` is the vectorised reference; ``numba`` needs numba
 and an algorithm that declares kernels; ``auto`` is numba where both hold, else numpy.  Kernels are
 serial ``nogil`` functions over a chunk of rays, run on several threads by :func:`parallel_for`
-(numba's ``parallel=True`` costs 1 to 3 CPU-s of compilation per kernel; its ``workqueue`` layer
-aborts when two threads launch at once, so any kernel still written that way runs inside
-:func:`launch`'s process-wide lock): see docs/backends.md.
+(numba's ``parallel=True`` cost 1 to 3 CPU-s of compilation per kernel, and its ``workqueue`` layer
+aborts when two threads launch at once): see docs/backends.md.
 """
 from __future__ import annotations
 
@@ -72,7 +71,7 @@ def prune_cache(path: str, keep: int = KEEP_CACHES) -> list[str]:
 
 
 def numba_module():
-    """numba, imported once with its cache directory and threading layer set; None if it cannot be
+    """numba, imported once with its cache directory set; None if it cannot be
     imported (:func:`import_error` says why)."""
     if _STATE["numba"] is None and _STATE["error"] is None:
         with _LOCK:
@@ -87,7 +86,6 @@ def numba_module():
                     _STATE["error"] = f"{type(exc).__name__}: {exc}"
                     return None
                 numba.config.CACHE_DIR = path  # numba may have been imported before the variable was set
-                numba.config.THREADING_LAYER = "workqueue"
                 _STATE["numba"] = numba
     return _STATE["numba"]
 
@@ -144,19 +142,16 @@ def kernels(group: str):
 @contextlib.contextmanager
 def launch(workers: int = 0):
     """Run kernels inside on ``workers`` threads (0: ``NUMBA_NUM_THREADS``, numba's own count, which
-    caps any request): :func:`parallel_for` in this thread uses that many.  Kernels still written
-    with ``parallel=True`` run one launch at a time in the process (the workqueue layer)."""
+    caps any request): :func:`parallel_for` in this thread uses that many.  Launches from several
+    threads run at once (no kernel uses numba's parallel layer, which would abort)."""
     numba = numba_module()
     cap = numba.config.NUMBA_NUM_THREADS
-    threads = min(int(workers), cap) if workers else cap
     before = getattr(_LOCAL, "threads", None)
-    with _LOCK:
-        numba.set_num_threads(threads)
-        _LOCAL.threads = threads
-        try:
-            yield
-        finally:
-            _LOCAL.threads = before
+    _LOCAL.threads = min(int(workers), cap) if workers else cap
+    try:
+        yield
+    finally:
+        _LOCAL.threads = before
 
 
 def threads() -> int:
