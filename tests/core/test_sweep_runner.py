@@ -85,6 +85,21 @@ def test_only_requested_metrics_are_computed():
     assert row["t_error_max"] < 1e-3 and row["index_mismatches"] <= 2
 
 
+def test_default_options_spelled_out_share_one_structure():
+    # a float32 cell's t_error reference is the float64 structure a cell without options already built
+    # (the accuracy extra's target and dtype cells): one build, not two
+    text = SPEC.replace("seed = 5", 'seed = 5\nmetrics = ["N_I", "t_error"]').replace('cell_test = "weak"', 'dtype = "float32"')
+    f32 = spec(text).cells[0]
+    plain = spec(SPEC.replace('cell_test = "weak"', 'mailbox = true')).cells[0]  # the default, spelled out
+    runner = Runner()
+    runner.measure(plain)
+    row = runner.measure(f32)
+    assert runner.structure_builds == {"grid": 2}  # float64 (for both) and float32
+    assert row["counters"]["structure_built"] and row["t_error_max"] < 1e-3
+    again = Runner().measure(f32)  # the numbers do not depend on which cell built the reference
+    assert (again["t_error_max"], again["index_mismatches"]) == (row["t_error_max"], row["index_mismatches"])
+
+
 def test_rows_carry_full_provenance():
     row = Runner(context={"spec_path": "t.toml", "spec_sha256": "abc"}).measure(spec().cells[0])
     prov = row["provenance"]

@@ -174,8 +174,9 @@ class Runner:
 
     def structure(self, algorithm: str, sc: SceneSpec, scene: Scene, opts: dict):
         """The structure of ``algorithm`` with ``opts`` on scene ``sc``: cached, else built (and
-        counted).  Returns (structure, built_now)."""
-        return self.cache.structure(sc.key(), algorithm, scene, opts)
+        counted).  Returns (structure, built_now).  Options set to their default are left out of the
+        key, so ``{}`` and ``{"dtype": "float64"}`` (a float32 cell's t_error reference) are one build."""
+        return self.cache.structure(sc.key(), algorithm, scene, explicit_options(algorithm, opts))
 
     def clear(self) -> None:
         self.cache.clear()
@@ -391,6 +392,22 @@ class Runner:
                 on_row(row)
             f = w_done / all_w
             yield Progress(done, total, f, _eta(t_start, f), row, cell.label())
+
+
+def explicit_options(algorithm: str, opts: dict) -> dict:
+    """``opts`` without the options whose parsed value is ``algorithm``'s default (``workers`` kept):
+    the same structure under one key however its options are spelled.  Unparsable options are
+    kept as they are (the build names the bad value)."""
+    cls = ALGORITHMS.get(algorithm)
+    if cls is None:
+        return dict(opts)
+    spec = cls.all_options()
+    try:
+        parsed = cls.resolve_options({k: (tuple(v) if isinstance(v, list) else v) for k, v in opts.items()
+                                      if k != "workers"})
+    except ValueError:
+        return dict(opts)
+    return {k: v for k, v in opts.items() if k == "workers" or k not in spec or parsed[k] != spec[k].default}
 
 
 def _fractions(steps):
