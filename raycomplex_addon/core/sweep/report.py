@@ -89,6 +89,21 @@ def _plt():
     return plt
 
 
+def _log_axes(ax) -> None:
+    """Both axes logarithmic, tick labels as plain numbers ("1e+04", "20"): matplotlib's default
+    labels are mathtext, whose parser costs about a third of drawing a small plot."""
+    from matplotlib.ticker import LogFormatter
+
+    class Plain(LogFormatter):  # the default's choice of labelled ticks, each as %g
+        def _num_to_string(self, x, vmin, vmax):
+            return f"{x:g}"
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_formatter(Plain())
+        axis.set_minor_formatter(Plain(labelOnlyBase=False, minor_thresholds=(1, 0.4)))
+
+
 def _save(fig, path: Path) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
@@ -127,8 +142,7 @@ def plot_vs_n(rows: list[dict], path: Path, y: str, ylabel: str, err: str | None
             paper = [(n, v) for n, v in paper if v is not None]
             if paper and y in ("N_I_mean", "memory_mb"):
                 ax.plot(*zip(*paper), ls=":", marker="x", color=ax.lines[-1].get_color())
-        ax.set_xscale("log")
-        ax.set_yscale("log")
+        _log_axes(ax)
         ax.set_xlabel("n (spheres)")
         ax.set_ylabel(ylabel)
         ax.set_title(name[:60], fontsize=8)
@@ -153,8 +167,7 @@ def plot_accuracy(rows: list[dict], path: Path, title: str = "accuracy against t
     for r in rows:
         tr = r["trajectory"]
         ax.plot([t[2] for t in tr], [t[1] for t in tr], marker=".", label=f"{series_key(r)[:40]} c={r['c']:g} n={r['n']}")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
+    _log_axes(ax)
     ax.set_xlabel("query time [s]")
     ax.set_ylabel("relative 95 % half-width of N_I")
     ax.set_title(title, fontsize=9)
