@@ -150,6 +150,9 @@ def run_sweep(spec: Spec, out, *, workers: int | None = None, scheduler: str | N
         return _run_locked(spec, out, workers, scheduler, progress, runner, report, cells, note)
 
 
+RESULTS_EVERY_S = 5.0  # results.json/csv rewritten at most this often during a run (and always at its end)
+
+
 def _run_locked(spec, out, workers, scheduler, progress, runner, report, cells, note) -> list[dict]:
     cells = list(spec.cells if cells is None else cells)
     store = Store(out)
@@ -168,10 +171,14 @@ def _run_locked(spec, out, workers, scheduler, progress, runner, report, cells, 
         note(f"resuming: {len(rows)} of {len(cells)} cells already finished in {out}")
     progress = progress or (lambda p: None)
 
+    last = [time.perf_counter()]
+
     def take(row):
-        store.write_cell(row)
+        store.write_cell(row)  # what a resume reads: at once
         rows[row["cell"]] = row
-        store.write_results([rows[k] for k in keys if k in rows])
+        if time.perf_counter() - last[0] >= RESULTS_EVERY_S:  # the whole file again: not after every row
+            store.write_results([rows[k] for k in keys if k in rows])
+            last[0] = time.perf_counter()
 
     todo = [c for c in cells if c.key not in rows]
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
