@@ -61,3 +61,69 @@ def test_quick_growth_skips_a_size_whose_extrapolated_time_passes_the_budget(mon
     assert ("grid", "worst", "packed", 400) not in ran and ("grid", "worst", "packed", 100) in ran
     assert "grid worst packed n=400: skipped (quick run: 3.0 s at n=100, ~n^2, would pass 20 s)" in sec["text"]
     assert ("naive", "worst", "packed", 400) in ran  # fast algorithms keep every size
+
+
+
+def _pid_and(x):
+    import os
+    return os.getpid(), x * 2
+
+
+def _sleep(path, s):
+    import os
+    import time
+    path.write_text(str(os.getpid()))
+    time.sleep(s)
+    return s
+
+
+def test_a_lane_runs_in_another_process_and_dies_with_an_error_in_its_block(tmp_path):
+    import os
+    import time
+
+    from raycomplex_addon.core.sweep.paper import lane_of
+
+    with lane_of(True, _pid_and, 21) as lane:
+        pid, value = lane.result(timeout=120)
+    assert pid != os.getpid() and value == 42
+    with lane_of(False, _pid_and, 21) as lane:  # off: the caller runs the function itself
+        assert lane is None
+    start, marker = time.perf_counter(), tmp_path / "pid"
+    with pytest.raises(KeyError), lane_of(True, _sleep, marker, 120):
+        while not marker.exists() or not marker.read_text():
+            time.sleep(0.05)
+        raise KeyError("the block failed")
+    assert time.perf_counter() - start < 60  # not waited for (120 s)
+    child = int(marker.read_text())
+    for _ in range(100):  # killed: gone (or a zombie) within a few seconds
+        try:
+            os.kill(child, 0)
+            state = open(f"/proc/{child}/stat").read().split(")")[-1].split()[0] if os.path.exists(f"/proc/{child}/stat") else "X"
+        except ProcessLookupError:
+            break
+        if state in ("Z", "X"):
+            break
+        time.sleep(0.05)
+    else:
+        pytest.fail(f"the lane process {child} outlived the failed block")
+
+
+def test_quick_extras_share_no_scene_with_the_tables(monkeypatch, tmp_path):
+    # why --quick may run its extras in a second process: nothing they build is built by the tables
+    from raycomplex_addon.core.sweep import paper, paper_extras
+
+    seen = []
+
+    def fake(out, name, cells, workers, progress, notes=None):  # rows enough for the sections' text
+        seen.extend(cells)
+        return [{"algorithm": c.algorithm, "n": c.scene.n, "c": c.scene.c, "rays": 10, "N_I_mean": 1.0,
+                 "N_I_ci95": 0.1, "build_s": 0.0, "query_s": 0.01, "memory_bytes": 1, "rays_per_s": 1e3,
+                 "origins": c.rays["origins"], "set_options": dict(c.options), "trajectory": [],
+                 "extent": c.scene.extent, "target_ci": c.rays.get("target_ci"),
+                 "effects": {"scene_kind": c.scene.kind, "case": c.scene.case}, **c.meta} for c in cells]
+
+    monkeypatch.setattr(paper_extras, "run_cells", fake)
+    paper.run_extras(tmp_path, 1, True, 1, None, 10.0, plots=False)
+    tables = paper.table_cells((3, 4, 5, 6), paper.QUICK_CS, paper.QUICK_NS, 10000, None, 1, [], quick=True)
+    assert len(seen) > 30 and tables
+    assert not {c.scene.key() for c in seen} & {c.scene.key() for c in tables}

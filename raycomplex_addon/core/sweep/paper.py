@@ -10,14 +10,22 @@ of DIR: ``ablations/`` (one effect switched at a time on the unbounded scene), `
 and 2: log-log slopes in n) and ``accuracy/`` (what accuracy costs in time).
 
 Invariant: every table and extra is run as a sweep (:func:`execute.run_sweep`) into DIR, so a re-run
-resumes.  By default (``workers`` None or 1) all of them run in this process on one
+resumes.  With ``workers`` None or 1 all of them run in this process on one
 :class:`~.runner.Runner` (:func:`paper_cells.one_runner`): a structure the tables built is reused by
-the extras, and the kernels (parallel over rays on every core) are compiled or loaded once; ``workers``
-K > 1 runs each sweep on a pool of K processes instead.  Each extra in full: docs/sweep.md.
+the extras (a full run's accuracy extra answers on Table 5's ray classification at c = 10 %,
+n = 20000), and the kernels (parallel over rays on every core) are compiled or loaded once;
+``workers`` K > 1 runs each sweep on a pool of K processes instead.  --quick with ``workers`` None
+on two cores or more runs its extras in a second process (a "lane", :func:`lane_of`) while the
+tables run: their scenes and options share no structure with the tables' (n <= 5000 against
+10000 and 20000), so nothing is built twice, and the single-core builds of one lane overlap the
+other's.  Each extra in full: docs/sweep.md.
 """
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import sys
 import time
 from pathlib import Path
 
@@ -32,6 +40,7 @@ from .store import Store, atomic_write_text, code_version
 UNBOUNDED_RAYS = 20000  # rays of the unbounded-scene column per (c, options); quick: QUICK_UNBOUNDED_RAYS
 QUICK_UNBOUNDED_RAYS = 2000  # +- 5 % at c = 0.5 %; chosen when the walks were NumPy (~5 ms a ray there), now compiled
 QUICK_PROTOCOL_RAYS = 2000  # rays per row of a protocol other than the default and per effect row (--quick)
+QUICK_CS, QUICK_NS = (0.5, 10.0, 50.0), (10000, 20000)  # --quick's rows of every table
 EFFECT_RAYS = 100000  # at most, per effect row of a full run
 
 
@@ -173,60 +182,115 @@ def protocol_study(out, rows, rays, quick, seed, cap, workers, progress, notes, 
 
 
 def run_paper(out, *, tables=(3, 4, 5, 6), cs=None, ns=None, rays=None, target_ci=None, quick=False, workers=None,
-              seed=1, extras=True, progress=None, max_row_seconds=None, unbounded=True) -> str:
+              seed=1, extras=True, progress=None, max_row_seconds=None, unbounded=True, lanes=None) -> str:
     """Run the reproduction into ``out``; returns the side-by-side text (also in report.md).
     ``workers`` None or 1: every sweep in this process on one shared runner (module docstring); K > 1:
-    each sweep on a pool of K processes.
+    each sweep on a pool of K processes.  ``lanes`` (default: LANES for --quick with ``workers`` None
+    on two cores or more outside Blender, else 1): 2 runs the extras in a second process meanwhile.
     ``max_row_seconds`` caps each cell's wall time (default 180 s, quick 10 s; 0: no cap): an
     algorithm too slow for 10^6 rays gives a row with fewer rays, flagged ``time_capped``.  ``unbounded``:
     each row of an algorithm that runs on the unbounded scene gains its N_I there (column "unbounded")."""
+    if lanes is None:
+        lanes = LANES if quick and workers is None and (os.cpu_count() or 1) >= 2 and "bpy" not in sys.modules else 1
     if workers in (None, 1):
         with one_runner(Runner(max_structures=32, max_scenes=8)):
             return _run_paper(out, tables, cs, ns, rays, target_ci, quick, 1, seed, extras, progress,
-                              max_row_seconds, unbounded)
+                              max_row_seconds, unbounded, lanes)
     return _run_paper(out, tables, cs, ns, rays, target_ci, quick, workers, seed, extras, progress, max_row_seconds,
-                      unbounded)
+                      unbounded, 1)
+
+
+LANES = 2  # processes of a default --quick run: the tables (and their protocol study) in this one, the extras in a second
+
+
+def run_extras(out, seed, quick, workers, progress, cap, plots=True) -> dict:
+    """The extras, each a resumable sweep in its own subfolder of ``out`` (:mod:`paper_extras`):
+    {ablations, growth, accuracy: section}; ``plots``: and their plot (the accuracy's).  ``workers``
+    1 (a lane): on one runner of its own, which shares nothing with the tables' (other scenes)."""
+    out = Path(out)
+    each = {"max_seconds": cap or None}
+
+    def run():
+        return {"ablations": ex.ablations(out / "ablations", seed, quick, workers, progress, **each),
+                "growth": ex.growth(out / "growth", seed, quick, workers, progress, **each),
+                "accuracy": ex.accuracy(out / "accuracy", seed, quick, workers, progress, **each)}
+    if shared_runner() is None and workers == 1:
+        with one_runner(Runner(max_structures=32, max_scenes=8)):
+            sections = run()
+    else:
+        sections = run()
+    if plots:
+        from .paper_report import plot_extras
+        plot_extras(out, sections)
+    return sections
 
 
 def _run_paper(out, tables, cs, ns, rays, target_ci, quick, workers, seed, extras, progress, max_row_seconds,
-               unbounded) -> str:
+               unbounded, lanes=1) -> str:
     out = Path(out)
     cap = (10.0 if quick else 180.0) if max_row_seconds is None else float(max_row_seconds)
     notes: list[str] = []
     if quick:
-        cs = cs or [0.5, 10.0, 50.0]
-        ns = ns or [10000, 20000]
+        cs = cs or list(QUICK_CS)
+        ns = ns or list(QUICK_NS)
     rays = int(rays or (10000 if quick else 1_000_000))
     t0 = time.perf_counter()
-    cells = table_cells(tables, cs, ns, rays, target_ci, seed, notes, cap or None, quick)
-    rows = run_sweep(paper_spec("paper-tables", cells, notes), out, workers=workers, runner=shared_runner(),
-                     progress=progress, report=False, note=lambda s: None)
-    _ratios(rows)
-    m = min(rays, QUICK_UNBOUNDED_RAYS if quick else UNBOUNDED_RAYS) if unbounded else 0
-    if unbounded:  # the finite-scene effect as a measured difference, row by row
-        unbounded_column(out, [r for r in rows if r.get("protocol") == pp.DEFAULT], m, seed)
-        notes.append(f"unbounded N_I: {m} rays from free space per (c, options) on the unbounded scene "
-                     "(core/measure/unbounded.py)")
-    protocols = protocol_study(out, rows, rays, quick, seed, cap, workers, progress, notes, m)
-    Store(out).write_results(rows)
-    tables_s = time.perf_counter() - t0
-    sections = {}
-    if extras:
-        small, each = quick, {"max_seconds": cap or None}
-        sections["ablations"] = ex.ablations(out / "ablations", seed, small, workers, progress, **each)
-        sections["growth"] = ex.growth(out / "growth", seed, small, workers, progress, **each)
-        sections["accuracy"] = ex.accuracy(out / "accuracy", seed, small, workers, progress, **each)
+    from .paper_report import plot_tables, write_paper_report
+    # the extras share no scene or structure with the tables: with lanes, on the other core meanwhile
+    with lane_of(extras and lanes > 1, run_extras, out, seed, quick, 1, None, cap, True) as lane:
+        cells = table_cells(tables, cs, ns, rays, target_ci, seed, notes, cap or None, quick)
+        rows = run_sweep(paper_spec("paper-tables", cells, notes), out, workers=workers, runner=shared_runner(),
+                         progress=progress, report=False, note=lambda s: None)
+        _ratios(rows)
+        m = min(rays, QUICK_UNBOUNDED_RAYS if quick else UNBOUNDED_RAYS) if unbounded else 0
+        if unbounded:  # the finite-scene effect as a measured difference, row by row
+            unbounded_column(out, [r for r in rows if r.get("protocol") == pp.DEFAULT], m, seed)
+            notes.append(f"unbounded N_I: {m} rays from free space per (c, options) on the unbounded scene "
+                         "(core/measure/unbounded.py)")
+        protocols = protocol_study(out, rows, rays, quick, seed, cap, workers, progress, notes, m)
+        Store(out).write_results(rows)
+        tables_s = time.perf_counter() - t0
+        table_plots = plot_tables(out, rows)  # while the lane, if any, still runs the extras
+        if lane is not None:
+            sections = lane.result()
+            notes.append("extras (ablations, growth, accuracy) ran in a second process beside the tables "
+                         "(sweep.paper.lane_of); they share no structure with them")
+        else:
+            sections = run_extras(out, seed, quick, workers, progress, cap) if extras else {}
     text = side_by_side(rows, protocols)
-    from .paper_report import write_paper_report
     write_paper_report(out, rows, notes, sections, protocols, {"rays": rays, "quick": quick, "tables_s": tables_s,
                                                      "total_s": time.perf_counter() - t0, "target_ci": target_ci,
-                                                     "cap": cap})
+                                                     "cap": cap}, table_plots)
     capped = [r for r in rows if r.get("time_capped")]
     if capped:
         notes.append(f"{len(capped)} rows stopped at the {cap:g} s cap per row, with fewer rays than asked (marked *): "
                      + ", ".join(sorted({r['algorithm'] for r in capped})))
     return "\n".join(notes + ["", text, "", f"tables: {tables_s:.0f} s; total {time.perf_counter() - t0:.0f} s; "
                               f"report: {out / 'report.md'}"])
+
+
+@contextlib.contextmanager
+def lane_of(on: bool, fn, *args):
+    """``on``: ``fn(*args)`` in a spawned process (spawn, not fork: this process may already run
+    kernel threads), as a future; the block's end waits for the process, an error in the block
+    kills it.  Off: None (the caller runs ``fn`` itself)."""
+    if not on:
+        yield None
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from .execute import die_with_parent
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=die_with_parent)
+    try:
+        yield pool.submit(fn, *args)
+    except BaseException:
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):  # no public kill
+            proc.kill()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
 
 
 def _unbounded(r: dict) -> str:

@@ -18,12 +18,36 @@ COLUMNS = [("c", "c [%]", ".3g"), ("n", "n", "d"),
            ("query_s", "query [s]", ".3g"), ("rays", "rays", "d")]
 
 
-def write_paper_report(out, rows, notes, sections, protocols, info) -> None:
-    """report.md: per table its default protocol's rows and plots, then its protocol section
-    (``protocols[k]["text"]``, :func:`.paper.protocol_study`), then the extras' ``sections``."""
-    out = Path(out)
+def plot_tables(out, rows) -> dict[int, list[str]]:
+    """Per table, its default protocol's plots of N_I and memory against n, drawn into ``out``/plots;
+    returns {table: the report's image lines}."""
+    plots, made = Path(out) / "plots", {}
     rows = [r for r in rows if r.get("protocol", "default") == "default"]
-    plots = out / "plots"
+    for k in sorted({r["table"] for r in rows}):
+        rs, lines = [r for r in rows if r["table"] == k], []
+        if plot_vs_n(rs, plots / f"table{k}_n_i.png", "N_I_mean", "N_I", "N_I_ci95", f"Table {k}: N_I against n (dotted: paper)"):
+            lines += ["", f"![Table {k} N_I](plots/table{k}_n_i.png)"]
+        if plot_vs_n(rs, plots / f"table{k}_memory.png", "memory_mb", "M [MB]", None, f"Table {k}: memory against n (dotted: paper)"):
+            lines += ["", f"![Table {k} memory](plots/table{k}_memory.png)"]
+        made[k] = lines
+    return made
+
+
+def plot_extras(out, sections) -> None:
+    """The extras' plot: the accuracy section's trajectories (``out``/plots/accuracy_vs_time.png)."""
+    acc = sections.get("accuracy")
+    if acc:
+        plot_accuracy([r for r in acc["rows"] if r.get("target_ci")], Path(out) / "plots" / "accuracy_vs_time.png")
+
+
+def write_paper_report(out, rows, notes, sections, protocols, info, table_plots=None) -> None:
+    """report.md: per table its default protocol's rows and plots (``table_plots``: from
+    :func:`plot_tables`, else drawn here), then its protocol section (``protocols[k]["text"]``,
+    :func:`.paper.protocol_study`), then the extras' ``sections`` (their plot: :func:`plot_extras`)."""
+    out = Path(out)
+    if table_plots is None:
+        table_plots = plot_tables(out, rows)
+    rows = [r for r in rows if r.get("protocol", "default") == "default"]
     lines = ["# Reproduction of the paper's Tables 3 to 6", "",
              f"{info['rays']} rays per row{' (target relative half-width ' + str(info['target_ci']) + ')' if info.get('target_ci') else ''}; "
              f"{'quick run (reduced rows); ' if info['quick'] else ''}tables in {info['tables_s']:.0f} s, everything in "
@@ -39,18 +63,11 @@ def write_paper_report(out, rows, notes, sections, protocols, info) -> None:
     for k in sorted({r["table"] for r in rows}):
         rs = [r for r in rows if r["table"] == k]
         opts = ", ".join(f"{a} = {b}" for a, b in rs[0]["set_options"].items())
-        lines += ["", f"## Table {k}: {rs[0]['algorithm']} ({opts})", "", md_table(rs, COLUMNS)]
-        if plot_vs_n(rs, plots / f"table{k}_n_i.png", "N_I_mean", "N_I", "N_I_ci95", f"Table {k}: N_I against n (dotted: paper)"):
-            lines += ["", f"![Table {k} N_I](plots/table{k}_n_i.png)"]
-        if plot_vs_n(rs, plots / f"table{k}_memory.png", "memory_mb", "M [MB]", None, f"Table {k}: memory against n (dotted: paper)"):
-            lines += ["", f"![Table {k} memory](plots/table{k}_memory.png)"]
+        lines += ["", f"## Table {k}: {rs[0]['algorithm']} ({opts})", "", md_table(rs, COLUMNS)] + table_plots.get(k, [])
         if k in (protocols or {}):
             lines += ["", f"### Table {k}: protocol", "", protocols[k]["text"]]
     for key in ("ablations", "growth", "accuracy"):
         sec = sections.get(key)
         if sec:
             lines += ["", f"## {sec['title']}", "", sec["text"]]
-    acc = sections.get("accuracy")
-    if acc:
-        plot_accuracy([r for r in acc["rows"] if r.get("target_ci")], plots / "accuracy_vs_time.png")
     atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
