@@ -100,6 +100,20 @@ def test_default_options_spelled_out_share_one_structure():
     assert (again["t_error_max"], again["index_mismatches"]) == (row["t_error_max"], row["index_mismatches"])
 
 
+def test_cells_on_one_scene_and_rays_draw_their_ray_blocks_once():
+    # a table's protocols on one row shoot the same rays: drawn once ('outside' rejection: ~0.3 s a block)
+    text = SPEC.replace("c = [5.0, 30.0]", "c = 5.0").replace("count = 600", "count = 600\norigins = \"outside\"")
+    grid, naive = spec(text).cells
+    runner = Runner()
+    rows = [runner.measure(grid), runner.measure(naive)]
+    assert runner.ray_blocks.draws == 1 and runner.ray_blocks.hits >= 1  # 600 rays: one block, three batches
+    alone = [Runner().measure(grid), Runner().measure(naive)]  # the same numbers as rays drawn afresh
+    assert [(r["N_I_mean"], r["hit_rate"]) for r in rows] == [(r["N_I_mean"], r["hit_rate"]) for r in alone]
+    other = spec(text.replace("seed = 5", "seed = 6")).cells[0]  # another seed: other rays
+    runner.measure(other)
+    assert runner.ray_blocks.draws == 2
+
+
 def test_rows_carry_full_provenance():
     row = Runner(context={"spec_path": "t.toml", "spec_sha256": "abc"}).measure(spec().cells[0])
     prov = row["provenance"]

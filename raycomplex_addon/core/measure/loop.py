@@ -67,17 +67,52 @@ class Tally:
         return int(self.tests.size)
 
 
-def ray_span(scene: Scene, model: str, seed: int, a: int, b: int, eye=None, blocks: dict | None = None,
+class RayBlocks:
+    """Ray blocks kept across measurements: the same blocks (scene, origin model, seed, eye, block,
+    size) are drawn once, so rows sharing a scene and rays (a table's protocols on one row, a float32
+    cell and its float64 reference) do not draw them again ('outside' origins cost ~0.3 s a block by
+    rejection).  A least-recently-used store of at most ``max_blocks`` blocks (BLOCK rays each,
+    ~3.5 MB); ``draws`` and ``hits`` count.  The arrays are shared, so nobody writes into rays (the
+    algorithms do not: --quick ran with them read-only; they are not kept read-only because numba
+    compiles every kernel again for read-only array types)."""
+
+    def __init__(self, max_blocks: int = 40):
+        from collections import OrderedDict
+        self.max_blocks = int(max_blocks)
+        self._store: OrderedDict = OrderedDict()
+        self.draws = self.hits = 0
+
+    def get(self, scene: Scene, model: str, seed: int, blk: int, eye, size: int) -> Rays:
+        at = None if eye is None else tuple(np.asarray(eye, dtype=float).ravel().tolist())
+        key = (id(scene), model, int(seed), blk, at, int(size))
+        kept = self._store.get(key)
+        if kept is not None and kept[0] is scene:  # the same object (an id may be reused)
+            self._store.move_to_end(key)
+            self.hits += 1
+            return kept[1]
+        rays = ray_block(scene, model, seed, blk, eye, size)
+        self.draws += 1
+        self._store[key] = (scene, rays)
+        while len(self._store) > self.max_blocks:
+            self._store.popitem(last=False)
+        return rays
+
+
+def ray_span(scene: Scene, model: str, seed: int, a: int, b: int, eye=None, blocks: dict | RayBlocks | None = None,
              limit: int | None = None) -> Rays:
     """Rays ``a`` to ``b`` of :func:`..model.rays.random_rays` (the same rays), drawn block by block;
-    ``blocks`` keeps the last block drawn (rays are consumed in order); no block is drawn beyond ray
-    ``limit`` (blocks are prefix-stable, so this changes no ray)."""
+    ``blocks`` keeps the last block drawn (rays are consumed in order), or is a :class:`RayBlocks`
+    shared across measurements; no block is drawn beyond ray ``limit`` (blocks are prefix-stable, so
+    this changes no ray)."""
     blocks = {} if blocks is None else blocks
     parts = []
     for blk in range(a // BLOCK, (b - 1) // BLOCK + 1):
+        size = BLOCK if limit is None else min(BLOCK, max(limit, b) - blk * BLOCK)
+        if isinstance(blocks, RayBlocks):
+            parts.append(blocks.get(scene, model, seed, blk, eye, size)[max(a - blk * BLOCK, 0):min(b - blk * BLOCK, BLOCK)])
+            continue
         if blk not in blocks:
             blocks.clear()
-            size = BLOCK if limit is None else min(BLOCK, max(limit, b) - blk * BLOCK)
             blocks[blk] = ray_block(scene, model, seed, blk, eye, size)
         lo, hi = max(a - blk * BLOCK, 0), min(b - blk * BLOCK, BLOCK)
         parts.append(blocks[blk][lo:hi])
@@ -91,20 +126,21 @@ def measure_steps(acc: Accelerator, scene: Scene, *, origins: str, seed: int, co
                   max_count: int | None = None, batch: int | None = BLOCK, max_seconds: float | None = None,
                   step_s: float | None = None, eye=None, cancel: Callable[[], bool] | None = None,
                   started: float | None = None, source: Callable[[int, int], Rays] | None = None,
-                  check: int = CHECK) -> Iterator[Step]:
+                  check: int = CHECK, ray_blocks: RayBlocks | None = None) -> Iterator[Step]:
     """Shoot rays of model ``origins`` (seed ``seed``; ``source(a, b)`` instead gives rays a to b)
     at ``acc``: ``count`` rays, or with ``target_ci`` up to ``max_count`` rays, stopping after the
     first check (every ``min(batch, check)`` rays) whose relative half-width of N_I is at most ``target_ci``;
     or after the sub-batch passing ``max_seconds`` of wall time since ``started`` (``time_capped``);
     or when ``cancel()`` is true before a sub-batch.  Sub-batches: whole batches, or sized to take
     about ``step_s`` seconds (or a twentieth of the cap).  Yields a :class:`Step` per sub-batch
-    (none after the one meeting the target); returns the :class:`Tally` (StopIteration.value)."""
+    (none after the one meeting the target); returns the :class:`Tally` (StopIteration.value).
+    ``ray_blocks``: the blocks are taken from (and kept in) it, else drawn for this call alone."""
     wall0 = time.perf_counter() if started is None else started
     total = int(max_count if target_ci else count)
     batch = int(batch or BLOCK)
     if target_ci:  # the stop is checked per block, not per batch (the per-ray counters do not change)
         batch = max(1, min(batch, int(check)))
-    blocks: dict[int, Rays] = {}
+    blocks: dict[int, Rays] | RayBlocks = {} if ray_blocks is None else ray_blocks
     shoot = source or (lambda a, b: ray_span(scene, origins, seed, a, b, eye, blocks, total))
     tests, steps, index, t = (np.zeros(total, np.int64), np.zeros(total, np.int64), np.zeros(total, np.int64),
                               np.zeros(total))

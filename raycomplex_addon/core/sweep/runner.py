@@ -34,7 +34,7 @@ from ..model.rays import random_rays, ray_block
 from ..model.scene import Scene, poisson_scene
 from ..model.spec import SceneSpec, make_scene
 from ..measure.cache import Cache
-from ..measure.loop import CHECK, measure_steps, run
+from ..measure.loop import CHECK, RayBlocks, measure_steps, run
 from ..measure.stats import mean_ci
 from .spec import EXECUTION_OPTIONS, Cell
 
@@ -145,6 +145,7 @@ class Runner:
         self.cache = Cache({"scene": max_scenes, "structure": max_structures}, max_bytes={"structure": cache_bytes})
         self.shoots: Counter = Counter()
         self.rays_shot: Counter = Counter()
+        self.ray_blocks = RayBlocks()  # cells on one scene with one origin model and seed share their rays
         self._env = None
 
     # -- caches ----------------------------------------------------------------------------------
@@ -180,6 +181,7 @@ class Runner:
 
     def clear(self) -> None:
         self.cache.clear()
+        self.ray_blocks = RayBlocks()
 
     # -- one cell --------------------------------------------------------------------------------
     def cell_steps(self, cell: Cell, step_s: float | None = None) -> Iterator[float]:
@@ -216,7 +218,7 @@ class Runner:
         steps_gen = measure_steps(acc, scene, origins=ry["origins"], seed=seed, count=ry.get("count"),
                                   target_ci=target, max_count=ry.get("max_count"), batch=ry.get("batch"),
                                   max_seconds=ry.get("max_seconds"), step_s=step_s, eye=eye, started=wall0,
-                                  check=ry.get("check", CHECK))
+                                  check=ry.get("check", CHECK), ray_blocks=self.ray_blocks)
         tally = yield from _fractions(steps_gen)
         done, query_s, n_shoots = tally.rays, tally.query_s, tally.shoots
         self.shoots[cell.algorithm] += n_shoots
@@ -346,7 +348,8 @@ class Runner:
         ref_opts = dict(opts, dtype="float64")
         ref, _ = self.structure(cell.algorithm, cell.scene, scene, ref_opts)
         # the same rays, in whole blocks (the reference's timing is its own)
-        tally = run(measure_steps(ref, scene, origins=cell.rays["origins"], seed=seed, count=m, eye=eye))
+        tally = run(measure_steps(ref, scene, origins=cell.rays["origins"], seed=seed, count=m, eye=eye,
+                                  ray_blocks=self.ray_blocks))
         ref_s = tally.query_s
         self.shoots[cell.algorithm] += tally.shoots
         rt, ri = tally.t, tally.index
