@@ -34,7 +34,7 @@ from ..model.rays import random_rays, ray_block
 from ..model.scene import Scene, poisson_scene
 from ..model.spec import SceneSpec, make_scene
 from ..measure.cache import Cache
-from ..measure.loop import CHECK, measure_steps, run
+from ..measure.loop import CHECK, RayBlocks, measure_steps, run
 from ..measure.stats import mean_ci
 from .spec import EXECUTION_OPTIONS, Cell
 
@@ -145,6 +145,7 @@ class Runner:
         self.cache = Cache({"scene": max_scenes, "structure": max_structures}, max_bytes={"structure": cache_bytes})
         self.shoots: Counter = Counter()
         self.rays_shot: Counter = Counter()
+        self.ray_blocks = RayBlocks()  # cells on one scene with one origin model and seed share their rays
         self._env = None
 
     # -- caches ----------------------------------------------------------------------------------
@@ -174,11 +175,13 @@ class Runner:
 
     def structure(self, algorithm: str, sc: SceneSpec, scene: Scene, opts: dict):
         """The structure of ``algorithm`` with ``opts`` on scene ``sc``: cached, else built (and
-        counted).  Returns (structure, built_now)."""
-        return self.cache.structure(sc.key(), algorithm, scene, opts)
+        counted).  Returns (structure, built_now).  Options set to their default are left out of the
+        key, so ``{}`` and ``{"dtype": "float64"}`` (a float32 cell's t_error reference) are one build."""
+        return self.cache.structure(sc.key(), algorithm, scene, explicit_options(algorithm, opts))
 
     def clear(self) -> None:
         self.cache.clear()
+        self.ray_blocks = RayBlocks()
 
     # -- one cell --------------------------------------------------------------------------------
     def cell_steps(self, cell: Cell, step_s: float | None = None) -> Iterator[float]:
@@ -215,7 +218,7 @@ class Runner:
         steps_gen = measure_steps(acc, scene, origins=ry["origins"], seed=seed, count=ry.get("count"),
                                   target_ci=target, max_count=ry.get("max_count"), batch=ry.get("batch"),
                                   max_seconds=ry.get("max_seconds"), step_s=step_s, eye=eye, started=wall0,
-                                  check=ry.get("check", CHECK))
+                                  check=ry.get("check", CHECK), ray_blocks=self.ray_blocks)
         tally = yield from _fractions(steps_gen)
         done, query_s, n_shoots = tally.rays, tally.query_s, tally.shoots
         self.shoots[cell.algorithm] += n_shoots
@@ -345,7 +348,8 @@ class Runner:
         ref_opts = dict(opts, dtype="float64")
         ref, _ = self.structure(cell.algorithm, cell.scene, scene, ref_opts)
         # the same rays, in whole blocks (the reference's timing is its own)
-        tally = run(measure_steps(ref, scene, origins=cell.rays["origins"], seed=seed, count=m, eye=eye))
+        tally = run(measure_steps(ref, scene, origins=cell.rays["origins"], seed=seed, count=m, eye=eye,
+                                  ray_blocks=self.ray_blocks))
         ref_s = tally.query_s
         self.shoots[cell.algorithm] += tally.shoots
         rt, ri = tally.t, tally.index
@@ -391,6 +395,22 @@ class Runner:
                 on_row(row)
             f = w_done / all_w
             yield Progress(done, total, f, _eta(t_start, f), row, cell.label())
+
+
+def explicit_options(algorithm: str, opts: dict) -> dict:
+    """``opts`` without the options whose parsed value is ``algorithm``'s default (``workers`` kept):
+    the same structure under one key however its options are spelled.  Unparsable options are
+    kept as they are (the build names the bad value)."""
+    cls = ALGORITHMS.get(algorithm)
+    if cls is None:
+        return dict(opts)
+    spec = cls.all_options()
+    try:
+        parsed = cls.resolve_options({k: (tuple(v) if isinstance(v, list) else v) for k, v in opts.items()
+                                      if k != "workers"})
+    except ValueError:
+        return dict(opts)
+    return {k: v for k, v in opts.items() if k == "workers" or k not in spec or parsed[k] != spec[k].default}
 
 
 def _fractions(steps):
