@@ -16,6 +16,7 @@ each block from its own seed, so the first m rays of a larger batch are the same
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -159,23 +160,38 @@ OUTSIDE_ROUND = 4096  # candidates per rejection round (fixed, for prefix stabil
 
 def _outside(scene: Scene, k: int, rng: np.random.Generator):
     """k rays with origins uniform in the cube and outside every sphere, by rejection in rounds of
-    fixed size (so the accepted sequence does not depend on k)."""
+    fixed size (so the accepted sequence does not depend on k).  The rounds a block is expected to
+    need are drawn and tested at once (the same numbers: a Generator's draws concatenate), more if
+    short; the block's generator is not used after it, so drawing ahead changes nothing."""
     lo, hi = scene.box_lo, scene.box_hi
     inside = point_in_spheres(scene) if scene.n else (lambda p: np.zeros(len(p), bool))
-    o, d, have = [], [], 0
-    for _ in range(100000):
-        u = rng.random((OUTSIDE_ROUND, 5))
+    o, d, have, rounds = [], [], 0, 0
+    free = max(np.exp(-scene.c / 100.0), 0.05)  # the Boolean model's free share of space
+    while rounds < 100000:
+        want = min(max(1, int(np.ceil((k - have) / (OUTSIDE_ROUND * free) * 1.05))), 100000 - rounds)
+        u = rng.random((want * OUTSIDE_ROUND, 5))
         cand = lo + (hi - lo) * u[:, 2:5]
         ok = ~inside(cand)
         o.append(cand[ok]), d.append(unit_vectors(u[ok, 0:2]))
-        have += int(ok.sum())
+        have, rounds = have + int(ok.sum()), rounds + want
         if have >= k:
             return np.concatenate(o)[:k], np.concatenate(d)[:k], np.full(k, -1, dtype=np.int64)
     raise ValueError(f"origin model 'outside': the spheres cover the cube (occupancy c={scene.c:.4g} %); no free point found")
 
 
 def point_in_spheres(scene: Scene):
-    """A function telling, for points (m, 3), whether each lies inside (or on) some sphere."""
+    """A function telling, for points (m, 3), whether each lies inside (or on) some sphere; made once
+    per scene (its KD tree: 0.05 s at n = 10^5, once per block of rays before)."""
+    f = _INSIDE.get(scene)
+    if f is None:
+        f = _INSIDE[scene] = _point_in_spheres(scene)
+    return f
+
+
+_INSIDE: "weakref.WeakKeyDictionary[Scene, object]" = weakref.WeakKeyDictionary()
+
+
+def _point_in_spheres(scene: Scene):
     from .._optional import scipy_spatial
 
     cKDTree = scipy_spatial("the 'outside' origin model").cKDTree
@@ -186,7 +202,7 @@ def point_in_spheres(scene: Scene):
         k = 8
         while True:
             kk = min(k, scene.n)
-            dist, idx = tree.query(p, k=kk, distance_upper_bound=rmax)
+            dist, idx = tree.query(p, k=kk, distance_upper_bound=rmax, workers=-1)  # same answer on any count
             dist, idx = dist.reshape(len(p), kk), idx.reshape(len(p), kk)
             found = idx < scene.n
             rad = np.where(found, scene.radii[np.minimum(idx, scene.n - 1)], -np.inf)
