@@ -197,6 +197,7 @@ class RayClassification(Accelerator):
         self.cx, self.cy, self.cz = (np.ascontiguousarray(c_local[:, k]) for k in range(3))
         self.rmax = float(sc.radii.max()) if sc.n else 0.0
         self.cones = _direction_tables(self.M)  # the beam test's cone tables (cell, quarters, sixteenths)
+        self._jit_cones = None  # the same tables as the compiled build reads them (:meth:`_compiled_cones`)
         self._lock = threading.Lock()
         # the candidates' search reach beyond a cell's padded box: lb <= H needs box distance - r
         # < H + tol + q (the key's floor), so a centre within H + r_max + tol + 2 q, padded
@@ -339,6 +340,20 @@ class RayClassification(Accelerator):
         start = np.r_[0, np.cumsum(offsets[:, -1])[:-1]]
         return offsets + start[:, None], entries, keys
 
+    def _compiled_cones(self):
+        """The cone tables as the compiled build reads them: the cell's and the quarters' as
+        :func:`_direction_tables` makes them, the sixteenths' as one (D, 5, 16) table (the axes' x,
+        y, z, the cos and the sin per sixteenth, in rows: one straight loop over 16 columns); the same
+        numbers, made once."""
+        if self._jit_cones is None:
+            cell_a, cell_c, cell_s, quad_a, quad_c, quad_s, sub_a, sub_c, sub_s = self.cones
+            D = cell_c.shape[0]
+            sub_t = np.concatenate([sub_a.reshape(D, 16, 3), sub_c.reshape(D, 16, 1), sub_s.reshape(D, 16, 1)], axis=2)
+            cell_t = np.concatenate([cell_a.T, cell_c[None], cell_s[None]], axis=0)
+            self._jit_cones = (np.ascontiguousarray(cell_t), quad_a, quad_c, quad_s,
+                               np.ascontiguousarray(sub_t.transpose(0, 2, 1)))
+        return self._jit_cones
+
     def _build_cells_numba(self, oc: np.ndarray, out=None):
         """:meth:`_build_cells` compiled, parallel over origin cells, in three passes (the near
         candidates' count; their order and a mask of direction cells per candidate; the entries): the
@@ -356,7 +371,7 @@ class RayClassification(Accelerator):
         near, mask = np.empty(int(near_off[-1]), np.int64), np.zeros(int(near_off[-1]) * W, np.uint64)
         near_sph, near_key = np.empty(near.size, self.pool.dtype), np.empty(near.size, np.uint16)
         counts = np.zeros((oc.size, D), np.int64)
-        jit_runtime.parallel_for(jit.classify, oc.size, oc, *geo, *self.cones, near_off, near, near_sph, near_key,
+        jit_runtime.parallel_for(jit.classify, oc.size, oc, *geo, *self._compiled_cones(), near_off, near, near_sph, near_key,
                                  mask, counts, grain=BUILD_GRAIN)
         del near
         offsets = np.zeros((oc.size, D + 1), np.int64)

@@ -109,18 +109,40 @@ for _i in range(64):
     _DEBRUIJN[((1 << _i) * 0x03F79D71B4CB0A89 % (1 << 64)) >> 58] = _i
 
 
+@njit(inline="always", cache=True)
+def _refined(dc, quad_a, quad_c, quad_s, sub_t, wx, wy, wz, dist, sa, ca):
+    """Whether one quarter's cone of direction cell dc and one of that quarter's sixteenths' pass the beam
+    test: the sixteenths first, all 16 in one straight loop over the table's columns (no branch per
+    cone), then the quarters only of those with a sixteenth passing (the same tests, operands and
+    order of operations as ``_build_cells``, so the same bits; a sixteenth passes without its quarter
+    for 3e-5 of the pairs, so the first quarter tested nearly always decides)."""
+    f = 0
+    row = sub_t[dc]
+    for t in range(16):
+        f |= np.int64(_beam(row[0, t], row[1, t], row[2, t], row[3, t], row[4, t], wx, wy, wz, dist, sa, ca)) << t
+    for qd in range(4):
+        if (f >> (4 * qd)) & 15 and _beam(quad_a[dc, qd, 0], quad_a[dc, qd, 1], quad_a[dc, qd, 2],
+                                          quad_c[dc, qd], quad_s[dc, qd], wx, wy, wz, dist, sa, ca):
+            return True
+    return False
+
+
 @njit(nogil=True, cache=True)
 def classify(c0, c1, oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H,
-             cell_a, cell_c, cell_s, quad_a, quad_c, quad_s, sub_a, sub_c, sub_s, near_off, near, near_sph, near_key,
-             mask, counts):
+             cell_t, quad_a, quad_c, quad_s, sub_t, near_off, near, near_sph, near_key, mask, counts):
     """The build's second pass, for the origin cells oc[c0:c1], one at a time: its near candidates sorted by
     (key, index) (``near``: key * n + index, scratch) into ``near_sph`` and ``near_key`` from
     near_off[c]; per candidate e a mask of W = ceil(D / 64) words (from mask[(near_off[c] + e) W]),
     bit dc set when the candidate is on direction cell dc's list (the balls overlap, or the cell's cone
     passes the beam test and the cap holds the cone whole (:func:`_deep`) or one quarter's cone and one
-    of that quarter's sixteenths' pass too, as ``_build_cells``), and counts[c, dc] the list's length."""
-    D = cell_c.shape[0]
+    of that quarter's sixteenths' pass too, as ``_build_cells``), and counts[c, dc] the list's length.
+    ``cell_t`` (5, D): the cells' cone axes x, y, z, cos and sin in rows, so that the beam and deep
+    tests of one candidate run over all direction cells in one straight loop (a branch per pair, 30 %
+    taken, cost more than the test); then only the set bits are visited (refinement, counts)."""
+    D = cell_t.shape[1]
     W = (D + 63) // 64
+    passes = np.zeros(W * 64, np.uint64)
+    deep = np.zeros(W * 64, np.uint64)
     for c in range(c0, c1):
         blx, bly, blz, bhx, bhy, bhz = _cell_box(oc[c], lo, width, cells, pad)
         ex, ey, ez = bhx - blx, bhy - bly, bhz - blz  # _bounding_ball
@@ -146,25 +168,27 @@ def classify(c0, c1, oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, bo
                     mask[base + (dc >> 6)] |= np.uint64(1) << np.uint64(dc & 63)
                     counts[c, dc] += 1
                 continue
-            for dc in range(D):
-                ax, ay, az, cd, sd = cell_a[dc, 0], cell_a[dc, 1], cell_a[dc, 2], cell_c[dc], cell_s[dc]
-                if not _beam(ax, ay, az, cd, sd, wx, wy, wz, dist, sa, ca):
-                    continue
-                ok = _deep(ax, ay, az, cd, sd, wx, wy, wz, dist, sa, ca)
-                if not ok:
-                    for qd in range(4):
-                        if _beam(quad_a[dc, qd, 0], quad_a[dc, qd, 1], quad_a[dc, qd, 2], quad_c[dc, qd], quad_s[dc, qd],
-                                 wx, wy, wz, dist, sa, ca):
-                            for j in range(4):
-                                if _beam(sub_a[dc, qd, j, 0], sub_a[dc, qd, j, 1], sub_a[dc, qd, j, 2], sub_c[dc, qd, j],
-                                         sub_s[dc, qd, j], wx, wy, wz, dist, sa, ca):
-                                    ok = True
-                                    break
-                            if ok:
-                                break
-                if ok:
-                    mask[base + (dc >> 6)] |= np.uint64(1) << np.uint64(dc & 63)
-                    counts[c, dc] += 1
+            for dc in range(D):  # _beam and _deep, without a branch
+                cosb = (cell_t[0, dc] * wx + cell_t[1, dc] * wy) + cell_t[2, dc] * wz
+                cd, sd = cell_t[3, dc], cell_t[4, dc]
+                passes[dc] = np.uint64(cosb >= dist * ((ca * cd - sa * sd) - 1e-9))
+                deep[dc] = np.uint64((sa >= sd) & (cosb >= dist * ((ca * cd + sa * sd) + 1e-9)))
+            for wd in range(W):
+                pw, dw = np.uint64(0), np.uint64(0)
+                for b in range(min(64, D - 64 * wd)):
+                    pw |= passes[64 * wd + b] << np.uint64(b)
+                    dw |= deep[64 * wd + b] << np.uint64(b)
+                ok = pw & dw
+                todo = pw & ~dw
+                while todo != 0:
+                    low = _lowest_bit(todo)
+                    todo &= todo - np.uint64(1)
+                    if _refined(64 * wd + low, quad_a, quad_c, quad_s, sub_t, wx, wy, wz, dist, sa, ca):
+                        ok |= np.uint64(1) << np.uint64(low)
+                mask[base + wd] |= ok
+                while ok != 0:
+                    counts[c, 64 * wd + _lowest_bit(ok)] += 1
+                    ok &= ok - np.uint64(1)
 
 
 @njit(nogil=True, cache=True)
