@@ -61,7 +61,8 @@ def _cell_box(cell, lo, width, cells, pad):
 @njit(cache=True)
 def _near(cell, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H, out):
     """The candidates of one origin cell with lb <= H (``_candidates``, ``_box_lb``), written to
-    ``out`` as key * n + index (out too short: counted only); returns their number."""
+    ``out`` as key * n + index (``out`` empty: counted only; else exactly as long as their number);
+    returns their number."""
     nx, ny, nz = cells[0], cells[1], cells[2]
     blx, bly, blz, bhx, bhy, bhz = _cell_box(cell, lo, width, cells, pad)
     i0, i1 = _bucket(blx - reach, lo[0], width[0], nx), _bucket(bhx + reach, lo[0], width[0], nx)
@@ -82,10 +83,12 @@ def _near(cell, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol
                 g = max(max(blz - sz, sz - bhz), 0.0)
                 d2 += g * g
                 key = min(np.floor(max(np.sqrt(d2) - r[s], 0.0) / q), 65535.0)
-                if key * q - tol <= H:
-                    if nk < out.shape[0]:
-                        out[nk] = np.int64(key) * big + s
-                    nk += 1
+                # no branch on the test (a quarter of the candidates pass, at random): every candidate
+                # is written at the next free place, which a candidate that passes takes; the last
+                # place is taken by the last candidate that passes, so nothing after it is written
+                if nk < out.shape[0]:
+                    out[nk] = np.int64(key) * big + s
+                nk += np.int64(key * q - tol <= H)
     return nk
 
 
@@ -113,17 +116,20 @@ for _i in range(64):
 def _refined(dc, quad_a, quad_c, quad_s, sub_t, wx, wy, wz, dist, sa, ca):
     """Whether one quarter's cone of direction cell dc and one of that quarter's sixteenths' pass the beam
     test: the sixteenths first, all 16 in one straight loop over the table's columns (no branch per
-    cone), then the quarters only of those with a sixteenth passing (the same tests, operands and
-    order of operations as ``_build_cells``, so the same bits; a sixteenth passes without its quarter
-    for 3e-5 of the pairs, so the first quarter tested nearly always decides)."""
+    cone), then the quarter of the lowest passing sixteenth, the next quarter with one only if it
+    fails (the same tests, operands and order of operations as ``_build_cells``, so the same bits; a
+    sixteenth passes without its quarter for 3e-5 of the pairs, so the first quarter tested nearly
+    always decides: one branch that is taken at random, f = 0, against two or three)."""
     f = 0
     row = sub_t[dc]
     for t in range(16):
         f |= np.int64(_beam(row[0, t], row[1, t], row[2, t], row[3, t], row[4, t], wx, wy, wz, dist, sa, ca)) << t
-    for qd in range(4):
-        if (f >> (4 * qd)) & 15 and _beam(quad_a[dc, qd, 0], quad_a[dc, qd, 1], quad_a[dc, qd, 2],
-                                          quad_c[dc, qd], quad_s[dc, qd], wx, wy, wz, dist, sa, ca):
+    while f != 0:
+        qd = _lowest_bit(np.uint64(f)) >> 2
+        if _beam(quad_a[dc, qd, 0], quad_a[dc, qd, 1], quad_a[dc, qd, 2], quad_c[dc, qd], quad_s[dc, qd],
+                 wx, wy, wz, dist, sa, ca):
             return True
+        f &= ~(15 << (4 * qd))
     return False
 
 
