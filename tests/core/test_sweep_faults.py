@@ -21,6 +21,8 @@ SCRIPT = str(ROOT / "scripts" / "sweep.py")
 LINUX = sys.platform.startswith("linux")
 
 # 8 cells in 8 structure groups, about a second each on a loaded 2-core machine
+# slow enough (NumPy backend: about 0.5 s a cell) that a second process, started after the first
+# cell, finds the run still going: the compiled grid finished all 8 cells before it had started
 SLOW = textwrap.dedent("""\
     [sweep]
     seed = 3
@@ -28,9 +30,11 @@ SLOW = textwrap.dedent("""\
     c = [2.0, 20.0]
     n = [1000, 2000, 3000, 4000]
     [rays]
-    count = 30000
+    count = 150000
     [[algorithm]]
     name = "grid"
+    [algorithm.options]
+    backend = "numpy"
     """)
 
 TINY = textwrap.dedent("""\
