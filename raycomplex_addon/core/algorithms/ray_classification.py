@@ -568,8 +568,13 @@ class RayClassification(Accelerator):
                                  self.M, frame.FAR * self.scale, world_at, far, s, t1, dc, inbox, grain=1 << 14)
         self._brute(rays, far, best_t, best_i, tests)
         need = np.empty(m, np.int64)
-        raw = (orig if dt == np.float64 else np.ascontiguousarray(rays.origins, dtype=dt),
-               d if dt == np.float64 else np.ascontiguousarray(rays.directions, dtype=dt), self._spheres(dt))
+        # the exact test's raw rays and spheres: float64 ones, or float32 copies (one kernel signature
+        # serves both dtypes; the unused arrays are empty)
+        single = dt == np.float32
+        none32, none64 = np.empty((0, 3), np.float32), np.empty((0, 4))
+        raw = ((none64,) + (np.ascontiguousarray(rays.origins, dtype=dt), np.ascontiguousarray(rays.directions, dtype=dt),
+                            self._spheres(dt), True) if single else
+               (self._spheres(dt), none32, none32, none64.astype(np.float32), False))
         own = rays.origin_sphere.astype(np.int64, copy=False)
         act = np.flatnonzero(inbox)
         cells = self.cells.astype(np.int64)

@@ -273,6 +273,17 @@ def _disc(ox, oy, oz, dx, dy, dz, cx, cy, cz, r):
 
 
 @njit(inline="always", cache=True)
+def _disc4(ox, oy, oz, dx, dy, dz, sp, s0, s1, s2, s3):
+    """Whether any of spheres s0..s3 (rows of ``sp``) has a discriminant >= 0 (:func:`_disc`): one branch
+    for four entries."""
+    g0 = _disc(ox, oy, oz, dx, dy, dz, sp[s0, 0], sp[s0, 1], sp[s0, 2], sp[s0, 3])
+    g1 = _disc(ox, oy, oz, dx, dy, dz, sp[s1, 0], sp[s1, 1], sp[s1, 2], sp[s1, 3])
+    g2 = _disc(ox, oy, oz, dx, dy, dz, sp[s2, 0], sp[s2, 1], sp[s2, 2], sp[s2, 3])
+    g3 = _disc(ox, oy, oz, dx, dy, dz, sp[s3, 0], sp[s3, 1], sp[s3, 2], sp[s3, 3])
+    return (g0 >= 0) | (g1 >= 0) | (g2 >= 0) | (g3 >= 0)
+
+
+@njit(inline="always", cache=True)
 def _guess(k, orig, ref, d, s, lo, width, cells, row):
     """The row of ray k's origin cell at s[k], about (multiplying by 1 / width: a cache hint only)."""
     sk = s[k]
@@ -291,12 +302,13 @@ def _guess_at(x, y, z, lo, width, cells, row):
 
 
 @njit(nogil=True, cache=True)
-def legs(a0, a1, act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, pool, keys, stamp, tick,
-         lo, hi, width, cells, tol, q, H, best_t, best_i, tests, steps, need, mailbox, prev):
+def legs(a0, a1, act, orig, ref, d, sp, o_s, d_s, sp_s, single, own, dc, s, t1, row, offsets, pool, keys, stamp,
+         tick, lo, hi, width, cells, tol, q, H, best_t, best_i, tests, steps, need, mailbox, prev):
     """Run rays act[a0:a1] from their leg start s (m,) until done (need = -1) or at an unbuilt origin cell
     (need = its id).  orig (m, 3) the raw origins (local: orig - ref) and d (m, 3) the directions,
-    float64 (cells, bounds); o_k/d_k the raw rays and ``sp`` (n, 4) the raw spheres (x, y, z, r) in
-    the kernel's dtype; own (m,) origin sphere; dc (m,) direction cell; t1 (m,) box exit;
+    float64 (cells, bounds, and the raw rays of the float64 test); ``sp`` (n, 4) the raw spheres (x, y, z,
+    r) in float64, or, ``single``, o_s/d_s the raw rays and sp_s the raw spheres in float32 (one
+    compiled signature serves both dtypes: the unused arrays are empty); own (m,) origin sphere; dc (m,) direction cell; t1 (m,) box exit;
     row/offsets/pool/keys the built lists and their lb keys (lb = key q - tol, non-decreasing along a
     list); stamp (cells,) set to ``tick`` for every cell used (the eviction order).  Per chunk the
     entries with lb <= the best hit are tested (lb being a lower bound of t, an entry past the current
@@ -314,7 +326,7 @@ def legs(a0, a1, act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, 
     first.  Updates s, best_t, best_i, tests, steps, prev in place."""
     nx, ny, nz = cells[0], cells[1], cells[2]
     step = H * (1.0 - 1e-9)
-    mark = np.zeros(sp.shape[0] if mailbox else 0, np.int32)
+    mark = np.zeros(max(sp.shape[0], sp_s.shape[0]) if mailbox else 0, np.int32)
     serial = 0
     flat = offsets.reshape(offsets.size)
     D1 = offsets.shape[1]
@@ -335,7 +347,11 @@ def legs(a0, a1, act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, 
         need[k] = -1
         ox, oy, oz = orig[k, 0] - ref[0], orig[k, 1] - ref[1], orig[k, 2] - ref[2]
         dx, dy, dz = d[k, 0], d[k, 1], d[k, 2]
-        rx, ry, rz, ex, ey, ez = o_k[k, 0], o_k[k, 1], o_k[k, 2], d_k[k, 0], d_k[k, 1], d_k[k, 2]
+        if single:
+            fx, fy, fz, gx, gy, gz = o_s[k, 0], o_s[k, 1], o_s[k, 2], d_s[k, 0], d_s[k, 1], d_s[k, 2]
+        else:
+            fx = fy = fz = gx = gy = gz = np.float32(0.0)
+        rx, ry, rz = orig[k, 0], orig[k, 1], orig[k, 2]
         mine = own[k]
         dck = dc[k]
         sk = s[k]
@@ -382,22 +398,29 @@ def legs(a0, a1, act, orig, ref, d, o_k, d_k, sp, own, dc, s, t1, row, offsets, 
                         break
                     if e + 4 <= stop:
                         s0, s1, s2, s3 = pool[e], pool[e + 1], pool[e + 2], pool[e + 3]
-                        g0 = _disc(rx, ry, rz, ex, ey, ez, sp[s0, 0], sp[s0, 1], sp[s0, 2], sp[s0, 3])
-                        g1 = _disc(rx, ry, rz, ex, ey, ez, sp[s1, 0], sp[s1, 1], sp[s1, 2], sp[s1, 3])
-                        g2 = _disc(rx, ry, rz, ex, ey, ez, sp[s2, 0], sp[s2, 1], sp[s2, 2], sp[s2, 3])
-                        g3 = _disc(rx, ry, rz, ex, ey, ez, sp[s3, 0], sp[s3, 1], sp[s3, 2], sp[s3, 3])
-                        if (g0 >= 0) | (g1 >= 0) | (g2 >= 0) | (g3 >= 0):
+                        if single:
+                            hit4 = _disc4(fx, fy, fz, gx, gy, gz, sp_s, s0, s1, s2, s3)
+                        else:
+                            hit4 = _disc4(rx, ry, rz, dx, dy, dz, sp, s0, s1, s2, s3)
+                        if hit4:
                             for u in range(e, e + 4):
                                 sph = pool[u]
                                 if sph != mine and (cur < 0 or mark[sph] != cur):
-                                    t = pair_hit(rx, ry, rz, ex, ey, ez, sp[sph, 0], sp[sph, 1], sp[sph, 2], sp[sph, 3])
+                                    if single:
+                                        t = pair_hit(fx, fy, fz, gx, gy, gz, sp_s[sph, 0], sp_s[sph, 1], sp_s[sph, 2],
+                                                     sp_s[sph, 3])
+                                    else:
+                                        t = pair_hit(rx, ry, rz, dx, dy, dz, sp[sph, 0], sp[sph, 1], sp[sph, 2], sp[sph, 3])
                                     if closer(t, sph, bt, bi):
                                         bt, bi = t, sph
                         e += 4
                     else:  # a list's tail: one entry
                         sph = pool[e]
                         if sph != mine and (cur < 0 or mark[sph] != cur):
-                            t = pair_hit(rx, ry, rz, ex, ey, ez, sp[sph, 0], sp[sph, 1], sp[sph, 2], sp[sph, 3])
+                            if single:
+                                t = pair_hit(fx, fy, fz, gx, gy, gz, sp_s[sph, 0], sp_s[sph, 1], sp_s[sph, 2], sp_s[sph, 3])
+                            else:
+                                t = pair_hit(rx, ry, rz, dx, dy, dz, sp[sph, 0], sp[sph, 1], sp[sph, 2], sp[sph, 3])
                             if closer(t, sph, bt, bi):
                                 bt, bi = t, sph
                         e += 1
