@@ -376,11 +376,18 @@ class Octree(Accelerator):
             # a chunk has at least n / 16 rays (the clearing a small part of its work)
             grain = max(256, n // 16) if mailbox else 256
             c64 = lambda a, t=np.float64: np.ascontiguousarray(a, dtype=t)  # one layout: one compiled signature
+            # the exact test's spheres in float64, or rays and spheres in float32 (one signature for both
+            # dtypes: the unused arrays empty)
+            single = self.dtype == np.float32
+            none = lambda *shape, t=np.float64: np.empty((0,) + shape, t)
+            exact = ((none(3), none(), c64(rays.origins, dt), c64(rays.directions, dt), c64(self.scene.centres, dt),
+                      c64(self.scene.radii, dt)) if single else
+                     (c64(self.scene.centres), c64(self.scene.radii), none(3, t=np.float32), none(3, t=np.float32),
+                      none(3, t=np.float32), none(t=np.float32)))
             jit_runtime.parallel_for(
                 self._kernels().intersect, m,
-                c64(rays.origins), c64(rays.directions), c64(rays.origins, dt), c64(rays.directions, dt),
-                c64(self.scene.centres, dt), c64(self.scene.radii, dt), c64(rays.origin_sphere, np.int64),
-                c64(self.ref), frame.FAR_OCTREE * scale, world_limit, self.dtype == np.float32,
+                c64(rays.origins), c64(rays.directions), *exact, single, c64(rays.origin_sphere, np.int64),
+                c64(self.ref), frame.FAR_OCTREE * scale, world_limit, single,
                 self._root_lo, self._root_hi, 2.0 * GAMMA3, self.cen, self.half, self._scale, self.first_child,
                 self.parent, self.depth, self.offsets, self.spheres, self.top, self.top_depth, mailbox, n,
                 best_t, best_i, counts[0], counts[1], counts[2], far, grain=grain)

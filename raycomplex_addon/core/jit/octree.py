@@ -67,13 +67,15 @@ def _descend(node, level, i, j, l, tc, ox, oy, oz, ix, iy, iz, zx, zy, zz, gx, g
 
 
 @njit(nogil=True, cache=True)
-def intersect(lo, hi, o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_limit, world_limit, check_world,
+def intersect(lo, hi, o_world, d_world, c_ex, r_ex, o_s, d_s, c_s, r_s, single, own, ref, far_limit, world_limit, check_world,
               root_lo, root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets, spheres, top, top_depth,
               mailbox, n, t_out, i_out, tests_out, leaves_out, internal_out, far_out):
     """First hits of rays lo .. hi - 1 (``o_world``, ``d_world``: float64 world origins, unit directions)
     in the octree: one chunk of ``runtime.parallel_for``.
 
-    ``o_ex``, ``d_ex``, ``c_ex``, ``r_ex``: the exact test's inputs in its dtype; ``own`` the sphere a
+    The exact test's inputs: the world rays and ``c_ex``, ``r_ex`` (float64), or, ``single``, ``o_s``,
+    ``d_s``, ``c_s``, ``r_s`` in float32 (one compiled signature serves both dtypes; the unused arrays
+    are empty: a second specialisation of this kernel cost more compile than both tests in one); ``own`` the sphere a
     ray leaves (-1: none); ``ref`` the local origin; a ray with max |o - ref| > ``far_limit`` (or, with
     ``check_world``, max |o| > ``world_limit``) is flagged in ``far_out`` and left to the brute force.
     ``root_lo``/``root_hi`` the root box (local), ``gamma2`` = 2 gamma(3) (the slab test's widening),
@@ -113,7 +115,11 @@ def intersect(lo, hi, o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_li
         iz = 1.0 / dz if dz != 0 else np.inf
         zx, zy, zz = not np.isfinite(ix), not np.isfinite(iy), not np.isfinite(iz)
         gx, gy, gz = dx < 0, dy < 0, dz < 0  # -0.0 is not negative
-        ex, ey, ez, vx, vy, vz = o_ex[k, 0], o_ex[k, 1], o_ex[k, 2], d_ex[k, 0], d_ex[k, 1], d_ex[k, 2]
+        ex, ey, ez, vx, vy, vz = o_world[k, 0], o_world[k, 1], o_world[k, 2], dx, dy, dz
+        if single:
+            sx, sy, sz, wx, wy, wz = o_s[k, 0], o_s[k, 1], o_s[k, 2], d_s[k, 0], d_s[k, 1], d_s[k, 2]
+        else:
+            sx = sy = sz = wx = wy = wz = np.float32(0.0)
         me = own[k]
         best_t, best_i = np.inf, np.int64(-1)
         node, level, i, j, l = np.int64(0), np.int64(0), np.int64(0), np.int64(0), np.int64(0)
@@ -178,7 +184,10 @@ def intersect(lo, hi, o_world, d_world, o_ex, d_ex, c_ex, r_ex, own, ref, far_li
                         continue
                     stamp[sph] = k
                 ntest += 1
-                t = pair_hit(ex, ey, ez, vx, vy, vz, c_ex[sph, 0], c_ex[sph, 1], c_ex[sph, 2], r_ex[sph])
+                if single:
+                    t = pair_hit(sx, sy, sz, wx, wy, wz, c_s[sph, 0], c_s[sph, 1], c_s[sph, 2], r_s[sph])
+                else:
+                    t = pair_hit(ex, ey, ez, vx, vy, vz, c_ex[sph, 0], c_ex[sph, 1], c_ex[sph, 2], r_ex[sph])
                 if closer(t, sph, best_t, best_i):
                     best_t, best_i = t, sph
             # stop when the best hit lies in this leaf, or the ray leaves the root
