@@ -48,7 +48,9 @@ def token_orders(lo, hi, X, rho, p0, p1, obj_tok, starts, tokens_out, totals_out
     chunks c = lo .. hi - 1 of ``starts``."""
     B = X.shape[0]
     for c in range(lo, hi):
-        order = np.arange(B)
+        order = np.empty(B, np.int64)
+        for j in range(B):  # np.arange by a loop: its generic code cost 0.24 CPU-s of compile
+            order[j] = j
         V = np.empty(B)
         rank = np.empty(B, np.int64)
         swaps = 0
