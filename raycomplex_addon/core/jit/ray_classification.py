@@ -133,6 +133,35 @@ def _refined(dc, quad_a, quad_c, quad_s, sub_t, wx, wy, wz, dist, sa, ca):
     return False
 
 
+@njit(cache=True)
+def _sift(a, i, n):
+    """Move a[i] down the max-heap a[:n] to its place."""
+    x = a[i]
+    while True:
+        j = 2 * i + 1
+        if j >= n:
+            break
+        if j + 1 < n and a[j + 1] > a[j]:
+            j += 1
+        if not a[j] > x:
+            break
+        a[i] = a[j]
+        i = j
+    a[i] = x
+
+
+@njit(cache=True)
+def _heapsort(a):
+    """Sort the int64 array ``a`` in place, ascending (heap sort: numba's ``ndarray.sort``, a generic
+    quicksort, cost 0.8 CPU-s of compile; the values here are distinct, so any sort gives one order)."""
+    n = a.shape[0]
+    for i in range(n // 2 - 1, -1, -1):
+        _sift(a, i, n)
+    for end in range(n - 1, 0, -1):
+        a[0], a[end] = a[end], a[0]
+        _sift(a, np.int64(0), end)
+
+
 @njit(nogil=True, cache=True)
 def classify(c0, c1, oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H,
              cell_t, quad_a, quad_c, quad_s, sub_t, near_off, near, near_sph, near_key, mask, counts):
@@ -147,8 +176,8 @@ def classify(c0, c1, oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, bo
     taken, cost more than the test); then only the set bits are visited (refinement, counts)."""
     D = cell_t.shape[1]
     W = (D + 63) // 64
-    passes = np.zeros(W * 64, np.uint64)
-    deep = np.zeros(W * 64, np.uint64)
+    passes = np.empty(W * 64, np.uint64)  # entries 0 .. D - 1 written before they are read
+    deep = np.empty(W * 64, np.uint64)
     for c in range(c0, c1):
         blx, bly, blz, bhx, bhy, bhz = _cell_box(oc[c], lo, width, cells, pad)
         ex, ey, ez = bhx - blx, bhy - bly, bhz - blz  # _bounding_ball
@@ -158,7 +187,7 @@ def classify(c0, c1, oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, bo
         nk = n1 - n0
         mine = near[n0:n1]
         _near(oc[c], lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H, mine)
-        mine.sort()  # (key, index), all distinct
+        _heapsort(mine)  # (key, index), all distinct: the one order whatever the sort
         big = np.int64(cx.shape[0])
         for e in range(nk):
             s = mine[e] % big
@@ -326,7 +355,9 @@ def legs(a0, a1, act, orig, ref, d, sp, o_s, d_s, sp_s, single, own, dc, s, t1, 
     first.  Updates s, best_t, best_i, tests, steps, prev in place."""
     nx, ny, nz = cells[0], cells[1], cells[2]
     step = H * (1.0 - 1e-9)
-    mark = np.zeros(max(sp.shape[0], sp_s.shape[0]) if mailbox else 0, np.int32)
+    mark = np.empty(max(sp.shape[0], sp_s.shape[0]) if mailbox else 0, np.int32)
+    for e in range(mark.size):  # np.zeros by a loop: its code costs compile time
+        mark[e] = 0
     serial = 0
     flat = offsets.reshape(offsets.size)
     D1 = offsets.shape[1]
