@@ -225,21 +225,28 @@ class Provocative(Accelerator):
         m, n, dt = len(rays), self.scene.n, self.dtype
         t, i, k, tests = np.empty(m), np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
         o, d = rays.origins.astype(dt, copy=False), rays.directions.astype(dt, copy=False)
+        # one kernel signature for both dtypes: the exact test's arrays in float64, or in float32 beside
+        # empty float64 ones (and the other way round)
+        single = dt == np.float32
+        e64, e32 = np.empty((0, 3)), np.empty((0, 3), np.float32)
+        exact = (e64, e64, o, d) if single else (o, d, e32, e32)
         own = rays.origin_sphere.astype(np.int64, copy=False)
         jit, todo, p = self._kernels(), np.arange(m), self._prefix
         while todo.size:
             size = n if p.size == n else p.size - p.size % jit.BLOCK
             axes = self._axes(p)
             if todo.size < m:
-                sub = [a[todo] for a in (o, d, rays.directions, own)]
+                sub = [a[todo] if len(a) else a for a in (*exact, rays.directions, own)]
             else:
-                sub = [o, d, rays.directions, own]
+                sub = [*exact, rays.directions, own]
+            c, r = p.centres[:size].astype(dt, copy=False), p.radii[:size].astype(dt, copy=False)
+            spheres = (e64, np.empty(0), c, r) if single else (c, r, e32, np.empty(0, np.float32))
             tt, ii, kk, nn = (np.empty(todo.size), np.empty(todo.size, np.int64), np.empty(todo.size, np.int64),
                               np.empty(todo.size, np.int64))
             jit_runtime.parallel_for(
-                jit.intersect, todo.size, sub[0], sub[1], sub[2], p.centres[:size].astype(dt, copy=False),
-                p.radii[:size].astype(dt, copy=False), *(a[:size] for a in axes), p.w[:size], p.b_min[:size],
-                float(self._filter_margin), p.order[:size], sub[3], p.suffix_min[:size + 1], self._stop_margin,
+                jit.intersect, todo.size, sub[0], sub[1], sub[4], spheres[0], spheres[1], sub[2], sub[3], spheres[2],
+                spheres[3], single, *(a[:size] for a in axes), p.w[:size], p.b_min[:size],
+                float(self._filter_margin), p.order[:size], sub[5], p.suffix_min[:size + 1], self._stop_margin,
                 tt, ii, kk, nn, grain=GRAIN)
             t[todo], i[todo], k[todo], tests[todo] = tt, ii, kk, nn
             if size == n:

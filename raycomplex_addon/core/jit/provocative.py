@@ -35,20 +35,27 @@ def _count_at_most(a, x):
 
 
 @njit(nogil=True, cache=True)
-def intersect(lo, hi, o, d, dk, c, r, cx, cy, cz, w, b_min, filter_margin, order, own, suffix_min, stop_margin,
-              t_out, i_out, k_out, tests_out):
+def intersect(lo, hi, o, d, dk, c, r, o_s, d_s, c_s, r_s, single, cx, cy, cz, w, b_min, filter_margin, order, own,
+              suffix_min, stop_margin, t_out, i_out, k_out, tests_out):
     """First hits of rays lo .. hi - 1 of (o, d) (m, 3) from the eye among the spheres in test order (c (n, 3), r (n,),
     ``order[k]`` the scene index of position k), skipping sphere ``own[q]``.  ``dk`` (m, 3) the float64
     directions and ``cx``, ``cy``, ``cz`` (the centres relative to the eye, one array per axis),
     ``w``, ``b_min``, ``filter_margin`` the filter's terms (:func:`..geometry.kernel.eye_filter_terms`);
     writes t, index, the order position of the hit and N_I: the spheres whose ``suffix_min`` lies at
     or below t (at least up to the hit), as :meth:`..algorithms.provocative.Provocative._intersect_numba`
-    counted it with one NumPy pass (the same exact comparisons).  One chunk of ``runtime.parallel_for``."""
-    n = c.shape[0]
+    counted it with one NumPy pass (the same exact comparisons).  One chunk of ``runtime.parallel_for``.
+    The exact test in float64 (o, d, c, r) or, ``single``, in float32 (o_s, d_s, c_s, r_s): one compiled
+    signature serves both dtypes (the unused arrays are empty), both tests in one compile."""
+    n = order.shape[0]
     smin = suffix_min[:n]
     keep = np.empty(BLOCK, np.bool_)
     for q in range(lo, hi):
-        ox, oy, oz, dx, dy, dz = o[q, 0], o[q, 1], o[q, 2], d[q, 0], d[q, 1], d[q, 2]
+        if single:
+            sx, sy, sz, vx, vy, vz = o_s[q, 0], o_s[q, 1], o_s[q, 2], d_s[q, 0], d_s[q, 1], d_s[q, 2]
+            ox = oy = oz = dx = dy = dz = 0.0
+        else:
+            ox, oy, oz, dx, dy, dz = o[q, 0], o[q, 1], o[q, 2], d[q, 0], d[q, 1], d[q, 2]
+            sx = sy = sz = vx = vy = vz = np.float32(0.0)
         ex, ey, ez = dk[q, 0], dk[q, 1], dk[q, 2]
         best_t, best_i, best_k = np.inf, -1, -1
         for k0 in range(0, n, BLOCK):
@@ -67,7 +74,10 @@ def intersect(lo, hi, o, d, dk, c, r, cx, cy, cz, w, b_min, filter_margin, order
                 if keep[k - k0]:
                     j = order[k]
                     if j != own[q]:
-                        t = pair_hit(ox, oy, oz, dx, dy, dz, c[k, 0], c[k, 1], c[k, 2], r[k])
+                        if single:
+                            t = pair_hit(sx, sy, sz, vx, vy, vz, c_s[k, 0], c_s[k, 1], c_s[k, 2], r_s[k])
+                        else:
+                            t = pair_hit(ox, oy, oz, dx, dy, dz, c[k, 0], c[k, 1], c[k, 2], r[k])
                         if closer(t, j, best_t, best_i):
                             best_t, best_i, best_k = t, j, k
         t_out[q], i_out[q], k_out[q] = best_t, best_i, best_k
