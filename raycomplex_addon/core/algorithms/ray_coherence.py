@@ -501,9 +501,16 @@ class RayCoherence(Accelerator):
             offsets, lists = self._eye_cube_for(rays.directions[from_eye])
             # the whole batch, the sphere rays skipped inside (no gather, no NumPy pass for the cells)
             d64 = np.require(rays.directions, np.float64, "C")
-            jit_runtime.parallel_for(jit.eye_rays, m, self.eye.astype(dt), d64, d64.astype(dt, copy=False),
+            # one kernel signature for both dtypes: the exact test's eye, directions and spheres in
+            # float64, or float32 copies beside empty float64 ones
+            single = dt == np.float32
+            e64, e32 = np.empty((0, 3)), np.empty((0, 3), np.float32)
+            eye64 = np.require(self.eye, np.float64, "C")
+            exact = ((eye64, d64, e64, np.empty(0), self.eye.astype(dt), d64.astype(dt), c, r) if single else
+                     (eye64, d64, c, r, np.zeros(3, np.float32), e32, e32, np.empty(0, np.float32)))
+            jit_runtime.parallel_for(jit.eye_rays, m, *exact, single,
                                      np.require(rays.origin_sphere, np.int64, "C"), int(self.N), offsets, lists, self.eye_lb,
-                                     c, r, best_t, best_i, tests, grain=EYE_GRAIN)
+                                     best_t, best_i, tests, grain=EYE_GRAIN)
         from_sphere = np.flatnonzero(rays.origin_sphere >= 0)
         K = self.sphere_lists.shape[1]
         for s in range(0, from_sphere.size, NUMBA_SPHERE_BLOCK):
@@ -512,9 +519,12 @@ class RayCoherence(Accelerator):
             if K:
                 i, _, J, member, lb_m = self._sphere_rows(rays, sel)
                 t, bi, nt = best_t[sel], best_i[sel], np.empty(sel.size, np.int64)
-                jit_runtime.parallel_for(jit.sphere_rays, sel.size, rays.origins[sel].astype(dt),
-                                         rays.directions[sel].astype(dt), J, lb_m, member, c, r, t, bi, nt,
-                                         grain=SPHERE_GRAIN)
+                o_sel, d_sel = rays.origins[sel].astype(dt), rays.directions[sel].astype(dt)
+                e64, e32 = np.empty((0, 3)), np.empty((0, 3), np.float32)
+                exact = ((e64, e64, e64, np.empty(0), o_sel, d_sel, c, r) if dt == np.float32 else
+                         (o_sel, d_sel, c, r, e32, e32, e32, np.empty(0, np.float32)))
+                jit_runtime.parallel_for(jit.sphere_rays, sel.size, *exact, dt == np.float32, J, lb_m, member,
+                                         t, bi, nt, grain=SPHERE_GRAIN)
                 best_t[sel], best_i[sel], tests[sel] = t, bi, tests[sel] + nt
                 h = self.horizon[i]
                 late = sel[(t >= h) & np.isfinite(h)]

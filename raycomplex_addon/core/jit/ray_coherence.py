@@ -38,18 +38,25 @@ def cube_cell(x, y, z, N):
 
 
 @njit(nogil=True, cache=True)
-def eye_rays(lo, hi, eye, d64, d, own, N, offsets, lists, lb, c, r, t_out, i_out, tests_out):
+def eye_rays(lo, hi, eye, d64, c, r, eye_s, d_s, c_s, r_s, single, own, N, offsets, lists, lb, t_out, i_out, tests_out):
     """The rays k with ``own[k] < 0`` among lo .. hi - 1 of a batch, from the eye (3,) with directions d (m, 3) (``d64``
     the float64 directions, whose direction-cube cell, N x N per face, picks the list): cell k's list is
     ``lists[offsets[k]:offsets[k + 1]]`` (sphere ids in lb order), ``lb`` (n,) float64 per sphere.
     Writes the first hit (t, sphere) and N_I (the entries tested) of those rays; the others are left
-    as they are.  The cell is found here, not by a NumPy pass, and the batch is not copied."""
+    as they are.  The cell is found here, not by a NumPy pass, and the batch is not copied.  The exact
+    test in float64 (eye, d64, c, r) or, ``single``, in float32 (eye_s, d_s, c_s, r_s): one compiled
+    signature serves both dtypes (the unused arrays are empty)."""
     ex, ey, ez = eye[0], eye[1], eye[2]
+    fx, fy, fz = eye_s[0], eye_s[1], eye_s[2]
     for k in range(lo, hi):
         if own[k] >= 0:
             continue
         cell = cube_cell(d64[k, 0], d64[k, 1], d64[k, 2], N)
-        dx, dy, dz = d[k, 0], d[k, 1], d[k, 2]
+        dx, dy, dz = d64[k, 0], d64[k, 1], d64[k, 2]
+        if single:
+            gx, gy, gz = d_s[k, 0], d_s[k, 1], d_s[k, 2]
+        else:
+            gx = gy = gz = np.float32(0.0)
         first, stop = offsets[cell], offsets[cell + 1]
         bt, bi = np.inf, -1
         pos = first
@@ -57,7 +64,10 @@ def eye_rays(lo, hi, eye, d64, d, own, N, offsets, lists, lb, c, r, t_out, i_out
             j = lists[pos]
             if pos > first and not lb[j] <= bt:  # the next entry cannot beat the best hit
                 break
-            t = pair_hit(ex, ey, ez, dx, dy, dz, c[j, 0], c[j, 1], c[j, 2], r[j])
+            if single:
+                t = pair_hit(fx, fy, fz, gx, gy, gz, c_s[j, 0], c_s[j, 1], c_s[j, 2], r_s[j])
+            else:
+                t = pair_hit(ex, ey, ez, dx, dy, dz, c[j, 0], c[j, 1], c[j, 2], r[j])
             if closer(t, j, bt, bi):
                 bt, bi = t, j
             pos += 1
@@ -65,15 +75,21 @@ def eye_rays(lo, hi, eye, d64, d, own, N, offsets, lists, lb, c, r, t_out, i_out
 
 
 @njit(nogil=True, cache=True)
-def sphere_rays(lo, hi, o, d, J, lb, member, c, r, t_out, i_out, tests_out):
+def sphere_rays(lo, hi, o, d, c, r, o_s, d_s, c_s, r_s, single, J, lb, member, t_out, i_out, tests_out):
     """Rays lo .. hi - 1 of (o, d) (m, 3) leaving a sphere whose row J (m, K) (sphere ids in lb order, -1 padding) has
     lower bounds ``lb`` (m, K, float64, inf for padding) and cone-test results ``member`` (m, K): the
     members are tested in the NumPy code's chunks of 8, 16, 32, ... entries, those with lb <= the best
     hit at the chunk's start (in float32 a hit can fall below a float64 lb, so the schedule matters);
-    N_I counts the members with lb <= the final best hit (the NumPy rounds' count).  ``t_out``/``i_out`` hold the best hit so far and are updated."""
+    N_I counts the members with lb <= the final best hit (the NumPy rounds' count).  ``t_out``/``i_out`` hold the best hit so far and are updated.
+    The exact test in float64 (o, d, c, r) or, ``single``, in float32 (o_s, d_s, c_s, r_s), as :func:`eye_rays`."""
     K = J.shape[1]
     for k in range(lo, hi):
-        ox, oy, oz, dx, dy, dz = o[k, 0], o[k, 1], o[k, 2], d[k, 0], d[k, 1], d[k, 2]
+        if single:
+            fx, fy, fz, gx, gy, gz = o_s[k, 0], o_s[k, 1], o_s[k, 2], d_s[k, 0], d_s[k, 1], d_s[k, 2]
+            ox = oy = oz = dx = dy = dz = 0.0
+        else:
+            ox, oy, oz, dx, dy, dz = o[k, 0], o[k, 1], o[k, 2], d[k, 0], d[k, 1], d[k, 2]
+            fx = fy = fz = gx = gy = gz = np.float32(0.0)
         bt, bi = t_out[k], i_out[k]
         pos, size = 0, 8
         while pos < K:  # the NumPy rounds' chunks (8, 16, 32, ...): a chunk's entries see its start's best hit
@@ -82,7 +98,10 @@ def sphere_rays(lo, hi, o, d, J, lb, member, c, r, t_out, i_out, tests_out):
             for e in range(pos, end):
                 if member[k, e] and lb[k, e] <= start_t:
                     j = J[k, e]
-                    t = pair_hit(ox, oy, oz, dx, dy, dz, c[j, 0], c[j, 1], c[j, 2], r[j])
+                    if single:
+                        t = pair_hit(fx, fy, fz, gx, gy, gz, c_s[j, 0], c_s[j, 1], c_s[j, 2], r_s[j])
+                    else:
+                        t = pair_hit(ox, oy, oz, dx, dy, dz, c[j, 0], c[j, 1], c[j, 2], r[j])
                     if closer(t, j, bt, bi):
                         bt, bi = t, j
             pos, size = end, 2 * size
