@@ -427,34 +427,26 @@ def legs(a0, a1, act, orig, ref, d, sp, o_s, d_s, sp_s, single, own, dc, s, t1, 
                 while e < stop:
                     if (keys[e] * q - tol) + off > bt:  # the build's _box_lb for this cell
                         break
-                    if e + 4 <= stop:
+                    w = 4 if e + 4 <= stop else 1  # four entries, or a list's tail one at a time
+                    hit = True
+                    if w == 4:
                         s0, s1, s2, s3 = pool[e], pool[e + 1], pool[e + 2], pool[e + 3]
                         if single:
-                            hit4 = _disc4(fx, fy, fz, gx, gy, gz, sp_s, s0, s1, s2, s3)
+                            hit = _disc4(fx, fy, fz, gx, gy, gz, sp_s, s0, s1, s2, s3)
                         else:
-                            hit4 = _disc4(rx, ry, rz, dx, dy, dz, sp, s0, s1, s2, s3)
-                        if hit4:
-                            for u in range(e, e + 4):
-                                sph = pool[u]
-                                if sph != mine and (cur < 0 or mark[sph] != cur):
-                                    if single:
-                                        t = pair_hit(fx, fy, fz, gx, gy, gz, sp_s[sph, 0], sp_s[sph, 1], sp_s[sph, 2],
-                                                     sp_s[sph, 3])
-                                    else:
-                                        t = pair_hit(rx, ry, rz, dx, dy, dz, sp[sph, 0], sp[sph, 1], sp[sph, 2], sp[sph, 3])
-                                    if closer(t, sph, bt, bi):
-                                        bt, bi = t, sph
-                        e += 4
-                    else:  # a list's tail: one entry
-                        sph = pool[e]
-                        if sph != mine and (cur < 0 or mark[sph] != cur):
-                            if single:
-                                t = pair_hit(fx, fy, fz, gx, gy, gz, sp_s[sph, 0], sp_s[sph, 1], sp_s[sph, 2], sp_s[sph, 3])
-                            else:
-                                t = pair_hit(rx, ry, rz, dx, dy, dz, sp[sph, 0], sp[sph, 1], sp[sph, 2], sp[sph, 3])
-                            if closer(t, sph, bt, bi):
-                                bt, bi = t, sph
-                        e += 1
+                            hit = _disc4(rx, ry, rz, dx, dy, dz, sp, s0, s1, s2, s3)
+                    if hit:  # one exact test site per dtype (each inlined copy costs compile time)
+                        for u in range(e, e + w):
+                            sph = pool[u]
+                            if sph != mine and (cur < 0 or mark[sph] != cur):
+                                if single:
+                                    t = pair_hit(fx, fy, fz, gx, gy, gz, sp_s[sph, 0], sp_s[sph, 1], sp_s[sph, 2],
+                                                 sp_s[sph, 3])
+                                else:
+                                    t = pair_hit(rx, ry, rz, dx, dy, dz, sp[sph, 0], sp[sph, 1], sp[sph, 2], sp[sph, 3])
+                                if closer(t, sph, bt, bi):
+                                    bt, bi = t, sph
+                    e += w
                 if nxt >= 0 and bt > sk + step:  # the ray may go on: hint the next list's head
                     h = flat[nxt * D1 + dck]
                     prefetch(pool, h)
