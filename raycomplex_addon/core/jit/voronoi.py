@@ -12,13 +12,40 @@ instead of a check and branch per division.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from .sphere import closer, pair_hit
 
 RAY_BLOCK = 4096  # rays per chunk (its own mailbox buffers)
 MAILBOX = 48  # spheres a ray's mailbox scans before it spills to a stamp array of n int32
+AHEAD = 12  # cache lines of the next cell's record asked for once its exit is known (a record: ~88 float64 at n = 10^5)
 SPHERE_BLOCK = 64  # spheres per chunk of the build (one mark and one queue array of S int64 each)
+
+
+@intrinsic
+def _prefetch(typingctx, arr, idx):
+    """A hint to fetch the cache line holding arr[idx] (x86 ``prefetcht0``; never faults, no result)."""
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, signature.args[0], ary, [args[1]], wraparound=False)
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0i8")
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])  # read, keep in every cache level
+        return context.get_dummy_value()
+    return types.void(arr, idx), codegen
+
+
+@njit(inline="always", cache=True)
+def _ahead(rec, rc):
+    """Ask for the next cell's record rec[rc:] (AHEAD lines) at once, while this cell's list is tested:
+    all its lines in flight together instead of a miss on its first line, then on the others."""
+    last = rec.size - 1
+    for q in range(AHEAD):
+        _prefetch(rec, min(rc + 8 * q, last))
 
 
 # -- the walk ------------------------------------------------------------------------------------
@@ -120,6 +147,8 @@ def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode,
                 t_exit, nxt = np.inf, np.int64(-1)
                 if not single:  # the exit first: the next record's loads overlap the list's tests
                     t_exit, nxt = _exit(rec, f0, nf, ox, oy, oz, dx, dy, dz, t_cur, np.int64(rec[rc + 2]), px, py, pz, tk)
+                    if nxt >= 0:  # a hint only: answers unchanged
+                        _ahead(rec, nxt)
                 l0 = f0 + FACE * nf
                 for q in range(nl):
                     p = l0 + ENTRY * q
