@@ -12,11 +12,9 @@ instead of a check and branch per division.
 from __future__ import annotations
 
 import numpy as np
-from llvmlite import ir
-from numba import njit, types
-from numba.core import cgutils
-from numba.extending import intrinsic
+from numba import njit
 
+from .prefetch import prefetch
 from .sphere import closer, pair_hit
 
 RAY_BLOCK = 4096  # rays per chunk (its own mailbox buffers)
@@ -25,27 +23,13 @@ AHEAD = 12  # cache lines of the next cell's record asked for once its exit is k
 SPHERE_BLOCK = 64  # spheres per chunk of the build (one mark and one queue array of S int64 each)
 
 
-@intrinsic
-def _prefetch(typingctx, arr, idx):
-    """A hint to fetch the cache line holding arr[idx] (x86 ``prefetcht0``; never faults, no result)."""
-    def codegen(context, builder, signature, args):
-        ary = context.make_array(signature.args[0])(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, signature.args[0], ary, [args[1]], wraparound=False)
-        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
-        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
-                                            "llvm.prefetch.p0i8")
-        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])  # read, keep in every cache level
-        return context.get_dummy_value()
-    return types.void(arr, idx), codegen
-
-
 @njit(inline="always", cache=True)
 def _ahead(rec, rc):
     """Ask for the next cell's record rec[rc:] (AHEAD lines) at once, while this cell's list is tested:
     all its lines in flight together instead of a miss on its first line, then on the others."""
     last = rec.size - 1
     for q in range(AHEAD):
-        _prefetch(rec, min(rc + 8 * q, last))
+        prefetch(rec, min(rc + 8 * q, last))
 
 
 # -- the walk ------------------------------------------------------------------------------------
