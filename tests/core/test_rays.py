@@ -90,3 +90,21 @@ def test_scene_and_rays_do_not_depend_on_the_algorithm(scene):
     build("naive", scene).intersect(a)
     b = random_rays(scene, 1000, "volume", seed=9)
     assert np.array_equal(a.origins, b.origins) and np.array_equal(a.directions, b.directions)
+
+
+def test_the_outside_models_tree_is_cached_per_scene_and_freed_with_it():
+    """The KD tree behind 'outside' origins is made once per scene (not per block of rays) and does
+    not keep the scene alive: a weakly keyed cache whose value held the scene would never empty."""
+    import gc
+
+    from raycomplex_addon.core.model import rays as rays_module
+
+    scene = poisson_scene(n=500, c=10.0, seed=2)
+    first = rays_module.point_in_spheres(scene)
+    assert rays_module.point_in_spheres(scene) is first
+    a = random_rays(scene, 70_000, "outside", seed=1)  # two blocks, one tree
+    assert rays_module.point_in_spheres(scene) is first and not first(a.origins).any()
+    before = len(rays_module._INSIDE)
+    del scene, first
+    gc.collect()
+    assert len(rays_module._INSIDE) == before - 1

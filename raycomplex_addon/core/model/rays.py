@@ -196,19 +196,20 @@ def _point_in_spheres(scene: Scene):
 
     cKDTree = scipy_spatial("the 'outside' origin model").cKDTree
     tree = cKDTree(scene.centres)
-    rmax = float(scene.radii.max())
+    n, radii = scene.n, scene.radii  # not the scene: the cache's value must not keep its key alive
+    rmax = float(radii.max())
 
     def inside(p: np.ndarray) -> np.ndarray:
         k = 8
         while True:
-            kk = min(k, scene.n)
+            kk = min(k, n)
             dist, idx = tree.query(p, k=kk, distance_upper_bound=rmax, workers=-1)  # same answer on any count
             dist, idx = dist.reshape(len(p), kk), idx.reshape(len(p), kk)
-            found = idx < scene.n
-            rad = np.where(found, scene.radii[np.minimum(idx, scene.n - 1)], -np.inf)
+            found = idx < n
+            rad = np.where(found, radii[np.minimum(idx, n - 1)], -np.inf)
             hit = np.any(found & (dist <= rad), axis=1)
             # a point whose k nearest all lie within rmax may have a farther, larger sphere
-            if kk == scene.n or not np.any(found.all(axis=1) & ~hit):
+            if kk == n or not np.any(found.all(axis=1) & ~hit):
                 return hit
             k *= 4
     return inside
