@@ -97,3 +97,36 @@ def test_every_number_of_a_result_row_fits_the_default_sidebar(panels, r):
     hit = "miss" if r.rays == 1 and r.hit < 0 else (str(r.hit) if r.rays == 1 else f"{r.hit_rate:.2f}")
     for want in (hit, "N_I", "steps", "ms", "theory"):
         assert want in shown, (want, shown)
+
+
+ICON = 20  # px: a label's icon with its gap
+
+
+def shot(**kw):
+    base = dict(algorithm="ray_classification", backend="numba", n_i=77.0, steps=2.0, hit=2084, ms=7.18)
+    return SimpleNamespace(**(base | kw))
+
+
+@pytest.mark.parametrize("results", [
+    [shot(), shot(algorithm="ray_coherence", n_i=1.0, steps=1.0, ms=2.47),
+     shot(algorithm="provocative", n_i=89.0, steps=0.0, ms=0.52)],
+    [shot(algorithm="naive", n_i=100000.0, steps=0.0, hit=123456, ms=123.45),
+     shot(algorithm="voronoi", backend="numpy", n_i=99999.0, steps=99999.0, hit=-1, ms=99.99)],
+    [shot(algorithm="naive", n_i=2000000.0, steps=0.0, hit=999999, ms=12345.6)],
+])
+def test_every_cell_of_the_shot_table_fits_the_default_sidebar(panels, results):
+    layout = Layout()
+    panels.shot_rows(layout, results)
+    labels = layout.widths(SIDEBAR - MARGINS)
+    for text, icon, width in labels:
+        assert text_px(text) + PAD + (ICON if icon != "NONE" else 0) <= width, (text, round(text_px(text)), round(width))
+    names = [t for t, icon, _ in labels if icon != "NONE"]
+    assert names == [panels.named(r) for r in results]  # every name whole, on a line of its own
+    cells = [(t, w) for t, icon, w in labels if icon == "NONE"]
+    assert len(cells) == 4 * (len(results) + 1)
+    rows = [cells[i:i + 4] for i in range(0, len(cells), 4)]
+    assert [t for t, _ in rows[0]] == ["N_I", "steps", "hit", "ms"]
+    for line in rows[1:]:  # each value under its heading, as wide as it
+        assert [w for _, w in line] == pytest.approx([w for _, w in rows[0]])
+    for r, line in zip(results, rows[1:]):
+        assert line[2][0] == (str(r.hit) if r.hit >= 0 else "miss")

@@ -12,16 +12,35 @@ def named(r) -> str:
     return f"{r.algorithm} · {r.backend}" if r.backend else r.algorithm
 
 
-def table(layout, heads, rows):
-    """A table of labels: one row per entry, the first column wider."""
+SHOT_COLUMNS = (("N_I", 0.245), ("steps", 0.245), ("hit", 0.285), ("ms", 0.225))  # shares of the width
+
+
+def columns(layout, cells, shares):
+    """One line of labels, the k-th given ``shares[k]`` of the width (nested splits: a row shares
+    its width equally, which cuts a six-digit N_I beside a short ms in the sidebar's default width)."""
+    rest = 1.0
+    for cell, share in zip(cells[:-1], shares):
+        layout = layout.split(factor=share / rest, align=True)
+        layout.label(text=cell)
+        rest -= share
+    layout.label(text=cells[-1])
+
+
+def whole(x, digits=5) -> str:
+    """A count for a narrow column: in full below 10^digits, in thousands from there ("123k")."""
+    return f"{x:.0f}" if x < 10 ** digits else f"{x / 1e3:.0f}k"
+
+
+def shot_rows(layout, results):
+    """The shot ray's answers: per algorithm its name (and backend) on a line of its own, then its
+    N_I, steps, hit sphere and ms under one heading, so names are never cut and columns compare."""
     col = layout.column(align=True)
-    for cells in (heads, *rows):
-        row = col.row(align=True)
-        split = row.split(factor=0.34, align=True)
-        split.label(text=cells[0])
-        rest = split.row(align=True)
-        for cell in cells[1:]:
-            rest.label(text=cell)
+    shares = [share for _, share in SHOT_COLUMNS]
+    columns(col.row(align=True), [head for head, _ in SHOT_COLUMNS], shares)
+    for r in results:
+        col.label(text=named(r), icon="DOT")
+        columns(col.row(align=True), [whole(r.n_i), whole(r.steps), str(r.hit) if r.hit >= 0 else "miss",
+                                      f"{r.ms:.2f}" if r.ms < 100 else whole(r.ms, 4)], shares)
 
 
 class _Panel:
@@ -173,9 +192,7 @@ class RAYCOMPLEX_PT_shot(_Panel, bpy.types.Panel):
 
     def draw(self, context):
         s = context.scene.raycomplex
-        table(self.layout.box(), ("Algorithm", "N_I", "Steps", "Hit", "ms"),
-              [(named(r), str(int(r.n_i)), str(int(r.steps)), str(r.hit) if r.hit >= 0 else "miss",
-                f"{r.ms:.2f}") for r in s.results])
+        shot_rows(self.layout.box(), s.results)
 
 
 # Deliberately parallel: every panel here has Blender's skeleton (ids, label, parent, a draw of its own
