@@ -147,9 +147,9 @@ class RAYCOMPLEX_PT_lesson(_Panel, bpy.types.Panel):
     def draw(self, context):
         s = context.scene.raycomplex
         layout = self.layout
-        row = layout.row(align=True)
-        row.prop(s, "preset", text="")
-        row.operator("raycomplex.lesson_start", text="Start", icon="PLAY")
+        col = layout.column(align=True)  # one above the other: side by side cut the lesson's name
+        col.prop(s, "preset", text="")
+        col.operator("raycomplex.lesson_start", text="Start", icon="PLAY")
         if s.lesson_step >= 0 and s.explanation:
             layout.label(text=f"Step {s.lesson_title}", icon="INFO")
             paragraph(layout, context, s.explanation)
@@ -174,7 +174,9 @@ class RAYCOMPLEX_PT_ray(_Panel, bpy.types.Panel):
             layout.prop(s, "ray_direction")
         elif s.ray_source == "CAMERA":
             layout.prop(s, "ray_camera")
-        layout.prop(s, "algorithms")
+        col = layout.column(align=True)  # the label above its field: beside it, it was cut to "Algorith..."
+        col.label(text="Algorithms (empty: every one)")
+        col.prop(s, "algorithms", text="")
         layout.prop(s, "coherent")
         row = layout.row(align=True)
         row.operator("raycomplex.shoot_ray", icon="LIGHT_SUN")
@@ -230,9 +232,9 @@ class RAYCOMPLEX_PT_measure(_Panel, bpy.types.Panel):
     def draw(self, context):
         s = context.scene.raycomplex
         layout = self.layout
-        row = layout.row(align=True)
-        row.prop(s, "measure_rays")
-        row.prop(s, "target_ci")
+        col = layout.column(align=True)  # one above the other: side by side cut "Target half-width"
+        col.prop(s, "measure_rays")
+        col.prop(s, "target_ci")
         layout.operator("raycomplex.measure", icon="SORTTIME")
         if s.last_measure:
             paragraph(layout, context, s.last_measure)
