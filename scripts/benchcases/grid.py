@@ -78,19 +78,18 @@ rays = random_rays(scene, 1000, "volume", seed=1)
 ready = time.perf_counter()
 print(ready - start)
 for dtype in ("float64", "float32"):
-    acc = build("grid", scene, backend="numba", dtype=dtype)
-    cpu, wall = time.process_time(), time.perf_counter()
-    acc.intersect(rays)
-    first = (time.process_time() - cpu, time.perf_counter() - wall)
-    cpu, wall = time.process_time(), time.perf_counter()
-    acc.intersect(rays)
-    print(first[0] - (time.process_time() - cpu), first[1] - (time.perf_counter() - wall))
+    times = []
+    for _ in range(2):  # build and query (the build compiles too), then the same again: the work itself
+        cpu, wall = time.process_time(), time.perf_counter()
+        build("grid", scene, backend="numba", dtype=dtype).intersect(rays)
+        times.append((time.process_time() - cpu, time.perf_counter() - wall))
+    print(times[0][0] - times[1][0], times[0][1] - times[1][1])
 """
 
 
 def compile_times(args):
     """Cold compile (an empty NUMBA_CACHE_DIR) and warm start (the same directory again) of the grid's
-    kernels, float64 then float32: the first call's seconds less the second's, CPU and wall (a loaded
+    kernels, float64 then float32: the first build and query's seconds less the second's, CPU and wall (a loaded
     machine stretches the wall time; the CPU time is the compile work), in fresh processes."""
     root = Path(__file__).resolve().parents[2]
     out = []

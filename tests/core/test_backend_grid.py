@@ -6,9 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from agreement import lattice_scene
 from raycomplex_addon.core import build, make_rays, user_scene
 from raycomplex_addon.core.geometry import frame
 from raycomplex_addon.core.geometry.slab import clip
+from raycomplex_addon.core.jit import grid as grid_jit
 from raycomplex_addon.core.jit import runtime
 from raycomplex_addon.core.model.rays import random_rays
 from raycomplex_addon.core.model.scene import poisson_scene
@@ -75,3 +77,70 @@ def test_far_origins_get_the_brute_force(dtype):
         ref = assert_same(scene, rays, dtype=dtype, **options)
         assert np.all(ref[2][far] == scene.n) and np.all(ref[3][far] == 0)
         assert np.any(ref[0][far] >= 0) and np.all(ref[3][~far] > 0)
+
+
+STRUCTURE = ("offsets", "lists", "entry", "skips", "ambiguous", "boxes")
+
+
+def build_scenes():
+    rng = np.random.default_rng(21)
+    big = user_scene(rng.uniform(0, 10, (40, 3)), rng.uniform(1.0, 5.0, 40))  # spheres over many cells
+    mixed = user_scene(rng.uniform(-3, 3, (300, 3)), rng.uniform(0.01, 1.5, 300), box=([-1, -1, -1], [1, 1, 1]))
+    shifted = user_scene(rng.uniform(1e4, 1e4 + 20, (500, 3)), 0.4)  # local coordinates far from 0
+    return {"poisson": poisson_scene(n=3000, c=10.0, seed=5), "lattice": lattice_scene(5, 2.0, 1.0), "big": big,
+            "mixed": mixed, "shifted": shifted}
+
+
+GRIDS = [dict(), dict(resolution="proportional", k=4.0), dict(resolution="explicit", cells=1),
+         dict(resolution="explicit", cells="9,2,5"), dict(resolution="explicit", cells=16)]
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("name", ["poisson", "lattice", "big", "mixed", "shifted"])
+def test_compiled_build_makes_the_numpy_builds_structure(monkeypatch, name, dtype):
+    """The numba backend builds its lists in compiled code (core/jit/grid.list_entries: a counting
+    sort); the NumPy build is the reference: the same arrays (dtype and bytes), margin and
+    memory_bytes for every grid rule and option, and the same kernel layout (the ambiguity bits made
+    by the build equal those entry_masks derives from the NumPy build's lists)."""
+    scene = build_scenes()[name]
+    calls = []
+    compiled = grid_jit.list_entries
+    monkeypatch.setattr(grid_jit, "list_entries", lambda *a: calls.append(a[0]) or compiled(*a))
+    ambiguous = 0
+    for grid in GRIDS:
+        for options in OPTIONS:
+            opts = dict(dtype=dtype, **grid, **options)
+            calls.clear()
+            ref, got = build("grid", scene, backend="numpy", **opts), build("grid", scene, backend="numba", **opts)
+            assert calls == [False, True], f"{opts}: the numba backend did not use the compiled build ({calls})"
+            for key in STRUCTURE:
+                a, b = getattr(ref, key), getattr(got, key)
+                if a is None:
+                    assert b is None, f"{opts}: {key}"
+                    continue
+                assert b is not None and a.dtype == b.dtype and a.shape == b.shape, f"{opts}: {key} {a.dtype}{a.shape} vs {b}"
+                assert np.array_equal(a.view(np.uint8), b.view(np.uint8)), f"{opts}: {key} differs"
+            assert ref.margin == got.margin and ref.memory_bytes == got.memory_bytes, opts
+            k_ref, k_got = ref._kernel_structure, got._kernel_structure
+            assert k_ref.keys() == k_got.keys()
+            for key, a in k_ref.items():
+                b = k_got[key]
+                if isinstance(a, np.ndarray):
+                    assert a.dtype == b.dtype and np.array_equal(a, b), f"{opts}: kernel layout {key} differs"
+                else:
+                    assert a == b, f"{opts}: kernel layout {key}"
+            assert ref.kernel_bytes == got.kernel_bytes
+            if options["cell_test"] == "exact" and options["mailbox"]:
+                ambiguous += int(np.count_nonzero(k_got["amb_mask"]))
+    assert ambiguous > 0  # the ambiguity bits are exercised
+
+
+def test_compiled_build_of_an_empty_scene():
+    """No sphere: the compiled backend takes the reference build (one cell, empty lists)."""
+    scene = user_scene(np.zeros((0, 3)), np.zeros(0), box=([0, 0, 0], [1, 1, 1]))
+    for options in OPTIONS:
+        ref, got = build("grid", scene, backend="numpy", **options), build("grid", scene, backend="numba", **options)
+        for key in STRUCTURE:
+            a, b = getattr(ref, key), getattr(got, key)
+            assert (a is None and b is None) or (a.dtype == b.dtype and np.array_equal(a, b)), key
+        assert got.lists.size == 0 and ref.memory_bytes == got.memory_bytes

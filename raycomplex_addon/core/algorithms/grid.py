@@ -310,6 +310,59 @@ class Grid(frame.WorldBox, Accelerator):
         n, ncell = sc.n, int(np.prod(self.cells))
         exact = self.options["cell_test"] == "exact"
         mailbox = self.options["mailbox"]
+        if self.backend == "numba" and n:
+            self._build_lists_numba(ncell, exact, mailbox)
+        else:
+            self._build_lists_numpy(ncell, exact, mailbox)
+        # the filter's margin on r^2 - |l|^2 (see _cell_tests): 1e-5 of the squared size of an entry
+        # (cell diagonal plus the largest radius, both sides), a few hundred float32 roundings
+        size = float(np.sqrt(np.sum(self.width**2))) + 2.0 * (float(sc.radii.max()) if n else 0.0)
+        self.margin = 1e-5 * size * size
+        if self.dtype == np.float32:  # r^2 - |l|^2 moves by < 2 (size + shift) shift when inputs shift
+            shift = frame.float32_shift(self.scale, self.ref)
+            self.margin += 4.0 * (size + shift) * shift
+
+    def _build_lists_numba(self, ncell, exact, mailbox) -> None:
+        """:meth:`_build_lists_numpy` compiled (core/jit/grid.list_entries, a counting sort in two
+        passes over the spheres): the same arrays, dtypes and values."""
+        sc, jit = self.scene, self._kernels()
+        n = sc.n
+        c, r = _c_array(self._c, np.float64), _c_array(sc.radii, np.float64)
+        lo, width = _c_array(self._lo, np.float64), _c_array(self.width, np.float64)
+        cells, poff = _c_array(self.cells, np.int64), np.array([self._poff(a) for a in range(3)], np.int64)
+        boxes = np.empty((6, n), np.int64)
+        counts = np.zeros(ncell, np.int64)
+        tables = [np.zeros(6 * ncell if mailbox else 1, np.int64), np.zeros(6 * ncell if mailbox and exact else 1, np.int64)]
+        none_i, none_f, none_m = np.zeros(1, np.int32), np.zeros((4, 1), np.float32), np.zeros(1, np.uint8)
+        jit.list_entries(False, c, r, float(self.pad), lo, width, cells, self._planes, poff, exact, mailbox, boxes,
+                         counts, tables[0], tables[1], counts, none_i, none_f, none_m)
+        entries = int(counts.sum())
+        self.offsets = np.zeros(ncell + 1, dtype=index_dtype(entries))
+        np.cumsum(counts, out=self.offsets[1:])
+        cursor = counts  # reused: the next free entry of each cell, from its offset
+        cursor[:] = self.offsets[:-1]
+        lists = np.empty(entries, np.int32 if n <= 2**31 else np.int64)
+        self.entry = np.empty((4, entries), np.float32)
+        # the kernel's ambiguity bits per entry (exact mailbox), made here: a copy for the compiled
+        # query (:meth:`_kernel_structure`), not part of the structure
+        mask = np.zeros(entries, np.uint8) if exact and mailbox else none_m
+        jit.list_entries(True, c, r, float(self.pad), lo, width, cells, self._planes, poff, exact, mailbox, boxes,
+                         counts, tables[0], tables[1], cursor, lists, self.entry, mask)
+        self._amb_mask = mask if exact and mailbox else None
+        self.lists = lists.astype(index_dtype(max(n - 1, 0)), copy=False)
+        self.skips = self.ambiguous = None
+        if mailbox:
+            for key, table in (("skips", tables[0]), ("ambiguous", tables[1] if exact else None)):
+                if table is not None:
+                    setattr(self, key, table.astype(index_dtype(int(table.max(initial=0)), np.uint8)))
+        self.boxes = None
+        if exact and mailbox:
+            self.boxes = boxes.astype(index_dtype(int(self.cells.max()), np.uint8))
+
+    def _build_lists_numpy(self, ncell, exact, mailbox) -> None:
+        """The reference build, vectorised (the lists of :meth:`_build_lists`)."""
+        sc = self.scene
+        n = sc.n
         lo_i, hi_i = self._sphere_boxes(self._c, sc.radii) if n else (np.zeros((0, 3), np.int64),) * 2
         # chunks of at most BUILD_CHUNK spheres and about BUILD_ENTRIES candidate entries (one big
         # sphere may exceed it alone), so the temporaries stay bounded even for the worst cases
@@ -347,13 +400,6 @@ class Grid(frame.WorldBox, Accelerator):
                 table = np.bincount(keys, minlength=6 * ncell)
                 del keys
                 setattr(self, key, table.astype(index_dtype(int(table.max(initial=0)), np.uint8)))
-        # the filter's margin on r^2 - |l|^2 (see _cell_tests): 1e-5 of the squared size of an entry
-        # (cell diagonal plus the largest radius, both sides), a few hundred float32 roundings
-        size = float(np.sqrt(np.sum(self.width**2))) + 2.0 * (float(sc.radii.max()) if n else 0.0)
-        self.margin = 1e-5 * size * size
-        if self.dtype == np.float32:  # r^2 - |l|^2 moves by < 2 (size + shift) shift when inputs shift
-            shift = frame.float32_shift(self.scale, self.ref)
-            self.margin += 4.0 * (size + shift) * shift
         self.boxes = None
         if exact and mailbox:  # the ambiguous entries and the walk back of the exact mailbox need B_s
             bdt = index_dtype(int(self.cells.max()), np.uint8)
@@ -640,8 +686,7 @@ class Grid(frame.WorldBox, Accelerator):
                          mailbox, resolve, rec)
         lists = _c_array(self.lists, np.int32)
         sph = _aligned_empty((entries, 4), np.float64)
-        sph[:, :3] = self.scene.centres.take(lists, axis=0)
-        sph[:, 3] = self.scene.radii.take(lists)
+        jit.sphere_rows(lists, _c_array(self.scene.centres, np.float64), _c_array(self.scene.radii, np.float64), sph)
         sph_s = None
         if single:
             sph_s = _aligned_empty((entries, 4), np.float32)
@@ -649,8 +694,9 @@ class Grid(frame.WorldBox, Accelerator):
         cells, poff = _c_array(self.cells, np.int64), np.array([self._poff(a) for a in range(3)], np.int64)
         c_local, r = _c_array(self._c, np.float64), _c_array(self.scene.radii, np.float64)
         boxes = _c_array(self.boxes, np.int32) if resolve else np.zeros((6, 1), np.int32)
-        amb_mask = np.zeros(entries if resolve else 1, np.uint8)
-        if resolve:
+        amb_mask = self.__dict__.pop("_amb_mask", None) if resolve else np.zeros(1, np.uint8)
+        if amb_mask is None:  # the NumPy build's structure: the bits from the lists
+            amb_mask = np.zeros(entries, np.uint8)
             jit.entry_masks(_c_array(self.offsets, np.int64), lists, cells, boxes, c_local, r, self._planes, poff,
                             float(self.pad), amb_mask)
         return {

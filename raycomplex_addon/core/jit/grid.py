@@ -121,6 +121,103 @@ def cell_index(x, lo, width, cells):
     return int(v)
 
 
+@njit(cache=True, error_model="numpy")
+def list_entries(fill, c, r, pad, lo, width, cells, planes, poff, exact, mailbox, boxes, counts, skips, amb, cursor,
+                 lists, entry, mask):
+    """The lists of :meth:`..algorithms.grid.Grid._build_lists`, compiled: a counting sort in two calls,
+    spheres in index order (so a cell lists them in index order, as the NumPy build's stable sort).
+
+    ``fill`` False: each sphere's index box B_s into ``boxes`` (6, n) (:func:`index_box`), the entries
+    per cell into ``counts`` and, with ``mailbox``, per (6 cell + direction) the skipped entries into
+    ``skips`` and (exact criterion) the ambiguous ones into ``amb`` (all int64, zeroed by the caller).
+    ``fill`` True: entry p = ``cursor[cell]`` (then incremented; the offsets) gets its sphere in
+    ``lists`` and its filter copy in ``entry`` (4, entries) float32 (centre less the cell's lower
+    corner, r^2) and, exact criterion with the mailbox, its ambiguity bits in ``mask`` (those of
+    :func:`entry_masks`).  Arvo's test per axis as ``_chunk_entries`` (the same floats in the same order:
+    (g_x^2 + g_y^2) + g_z^2 <= (r + pad)^2), so the lists are the NumPy build's bit for bit."""
+    n = c.shape[0]
+    n1, n2 = cells[1], cells[2]
+    box = np.empty(6, np.int64)
+    span = 1
+    for s in range(n):
+        if not fill:
+            index_box(s, c, r, pad, lo, width, cells, planes, poff, box)
+            for a in range(6):
+                boxes[a, s] = box[a]
+        for a in range(3):
+            span = max(span, boxes[3 + a, s] - boxes[a, s] + 1)
+    g2 = np.empty((3, span), np.float64)  # per axis the squared distance to each slab of B_s
+    for s in range(n):
+        rp = r[s] + pad
+        rp2 = rp * rp
+        l0, l1, l2 = boxes[0, s], boxes[1, s], boxes[2, s]
+        m0, m1, m2 = boxes[3, s] - l0 + 1, boxes[4, s] - l1 + 1, boxes[5, s] - l2 + 1
+        for a in range(3):
+            x = c[s, a]
+            for t in range(boxes[3 + a, s] - boxes[a, s] + 1):
+                idx = poff[a] + boxes[a, s] + t
+                g = planes[idx] - x
+                h = x - planes[idx + 1]
+                g = g if g >= h else h
+                g = g if g >= 0.0 else 0.0
+                g2[a, t] = g * g
+        for t0 in range(m0):
+            for t1 in range(m1):
+                d01 = g2[0, t0] + g2[1, t1]
+                for t2 in range(m2):
+                    if exact and not d01 + g2[2, t2] <= rp2:
+                        continue
+                    cell = ((l0 + t0) * n1 + l1 + t1) * n2 + l2 + t2
+                    p = 0
+                    if fill:
+                        p = cursor[cell]
+                        cursor[cell] = p + 1
+                        lists[p] = s
+                        entry[0, p] = c[s, 0] - planes[poff[0] + l0 + t0]
+                        entry[1, p] = c[s, 1] - planes[poff[1] + l1 + t1]
+                        entry[2, p] = c[s, 2] - planes[poff[2] + l2 + t2]
+                        entry[3, p] = r[s] * r[s]
+                        if not (exact and mailbox):
+                            continue
+                    else:
+                        counts[cell] += 1
+                        if not mailbox:
+                            continue
+                    # neighbour k = 2a (lower on axis a) or 2a + 1 (upper) inside B_s: a skip when it
+                    # lists the sphere (weak: always), else (exact) ambiguous
+                    bits = 0
+                    for k in range(6):
+                        a, up = k // 2, k % 2
+                        ta = t0 if a == 0 else (t1 if a == 1 else t2)
+                        ma = m0 if a == 0 else (m1 if a == 1 else m2)
+                        if (up == 0 and ta == 0) or (up == 1 and ta == ma - 1):
+                            continue
+                        on = True
+                        if exact:
+                            dv = 1 if up == 1 else -1
+                            u0 = t0 + (dv if a == 0 else 0)
+                            u1 = t1 + (dv if a == 1 else 0)
+                            u2 = t2 + (dv if a == 2 else 0)
+                            on = g2[0, u0] + g2[1, u1] + g2[2, u2] <= rp2
+                        if fill:
+                            if not on:
+                                bits |= 1 << k
+                        elif on:
+                            skips[6 * cell + k] += 1
+                        else:
+                            amb[6 * cell + k] += 1
+                    if fill:
+                        mask[p] = bits
+
+
+@njit(cache=True)
+def sphere_rows(lists, centres, radii, sph):
+    """``sph[p]`` = (x, y, z, r) of the sphere of entry p (the kernel's copy of the list's spheres)."""
+    for p in range(lists.shape[0]):
+        s = lists[p]
+        sph[p, 0], sph[p, 1], sph[p, 2], sph[p, 3] = centres[s, 0], centres[s, 1], centres[s, 2], radii[s]
+
+
 @njit(cache=True)
 def cell_records(offsets, skips, ambiguous, mailbox, resolve, rec):
     """``rec`` (cells, 8): list start, list stop and per neighbour direction k (0..5) the mailbox's
@@ -240,18 +337,6 @@ def intersect(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo
         p_ijk[0, 0], p_ijk[0, 1], p_ijk[0, 2] = i, j, k
         head = 0
         scout = p_flat[0]
-        for _ in range(AHEAD):
-            if scout >= 0:
-                ci, cj, ck, cnx, cny, cnz, scout, t_exit, came = scout_step(
-                    ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, bx, by, bz, ox, oy, oz, dx, dy, dz, planes,
-                    p0, p1, p2, n0, n1, n2)
-                p_exit[head & 7] = t_exit
-                head += 1
-                h8 = head & 7
-                p_flat[h8], p_came[h8] = scout, came
-                p_ijk[h8, 0], p_ijk[h8, 1], p_ijk[h8, 2] = ci, cj, ck
-                if scout >= 0:
-                    prefetch(rec, scout)
         s_own = own[q]
         if s_own >= 0:
             index_box(s_own, c_loc, r, pad, lo, width, cells, planes, poff, obox)
@@ -268,6 +353,25 @@ def intersect(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo
         came = 0
         cur = 0
         while True:
+            # the scout keeps AHEAD + 1 cells ahead of the walk (on the first cell it steps AHEAD + 1
+            # times); before its last step it prefetches the spheres of the cell it is in (the record
+            # prefetched when it got there)
+            while scout >= 0 and head <= cur + AHEAD:
+                if head == cur + AHEAD:
+                    if single:
+                        prefetch_rows(sph_s, rec[scout, 0], 4)
+                    else:
+                        prefetch_rows(sph, rec[scout, 0], 2)
+                ci, cj, ck, cnx, cny, cnz, scout, t_exit, step_came = scout_step(
+                    ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, bx, by, bz, ox, oy, oz, dx, dy, dz, planes,
+                    p0, p1, p2, n0, n1, n2)
+                p_exit[head & 7] = t_exit
+                head += 1
+                h8 = head & 7
+                p_flat[h8], p_came[h8] = scout, step_came
+                p_ijk[h8, 0], p_ijk[h8, 1], p_ijk[h8, 2] = ci, cj, ck
+                if scout >= 0:
+                    prefetch(rec, scout)
             slot = cur & 7
             flat = p_flat[slot]
             i, j, k = p_ijk[slot, 0], p_ijk[slot, 1], p_ijk[slot, 2]
@@ -300,21 +404,6 @@ def intersect(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo
                     own_seen = True
             if resolve:
                 hist[cur, 0], hist[cur, 1], hist[cur, 2] = i, j, k
-            if scout >= 0:  # the spheres of the scout's cell (its record prefetched a cell ago), then on
-                if single:
-                    prefetch_rows(sph_s, rec[scout, 0], 4)
-                else:
-                    prefetch_rows(sph, rec[scout, 0], 2)
-                ci, cj, ck, cnx, cny, cnz, scout, t_exit, came = scout_step(
-                    ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, bx, by, bz, ox, oy, oz, dx, dy, dz, planes,
-                    p0, p1, p2, n0, n1, n2)
-                p_exit[head & 7] = t_exit
-                head += 1
-                h8 = head & 7
-                p_flat[h8], p_came[h8] = scout, came
-                p_ijk[h8, 0], p_ijk[h8, 1], p_ijk[h8, 2] = ci, cj, ck
-                if scout >= 0:
-                    prefetch(rec, scout)
             if nflat >= 0 and cur == 0:  # the next ray's first spheres
                 if single:
                     prefetch_rows(sph_s, rec[nflat, 0], 4)
