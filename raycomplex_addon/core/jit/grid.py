@@ -337,6 +337,18 @@ def intersect(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo
         p_ijk[0, 0], p_ijk[0, 1], p_ijk[0, 2] = i, j, k
         head = 0
         scout = p_flat[0]
+        for _ in range(AHEAD):
+            if scout >= 0:
+                ci, cj, ck, cnx, cny, cnz, scout, t_exit, came = scout_step(
+                    ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, bx, by, bz, ox, oy, oz, dx, dy, dz, planes,
+                    p0, p1, p2, n0, n1, n2)
+                p_exit[head & 7] = t_exit
+                head += 1
+                h8 = head & 7
+                p_flat[h8], p_came[h8] = scout, came
+                p_ijk[h8, 0], p_ijk[h8, 1], p_ijk[h8, 2] = ci, cj, ck
+                if scout >= 0:
+                    prefetch(rec, scout)
         s_own = own[q]
         if s_own >= 0:
             index_box(s_own, c_loc, r, pad, lo, width, cells, planes, poff, obox)
@@ -353,25 +365,6 @@ def intersect(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo
         came = 0
         cur = 0
         while True:
-            # the scout keeps AHEAD + 1 cells ahead of the walk (on the first cell it steps AHEAD + 1
-            # times); before its last step it prefetches the spheres of the cell it is in (the record
-            # prefetched when it got there)
-            while scout >= 0 and head <= cur + AHEAD:
-                if head == cur + AHEAD:
-                    if single:
-                        prefetch_rows(sph_s, rec[scout, 0], 4)
-                    else:
-                        prefetch_rows(sph, rec[scout, 0], 2)
-                ci, cj, ck, cnx, cny, cnz, scout, t_exit, step_came = scout_step(
-                    ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, bx, by, bz, ox, oy, oz, dx, dy, dz, planes,
-                    p0, p1, p2, n0, n1, n2)
-                p_exit[head & 7] = t_exit
-                head += 1
-                h8 = head & 7
-                p_flat[h8], p_came[h8] = scout, step_came
-                p_ijk[h8, 0], p_ijk[h8, 1], p_ijk[h8, 2] = ci, cj, ck
-                if scout >= 0:
-                    prefetch(rec, scout)
             slot = cur & 7
             flat = p_flat[slot]
             i, j, k = p_ijk[slot, 0], p_ijk[slot, 1], p_ijk[slot, 2]
@@ -404,6 +397,21 @@ def intersect(q0, q1, o, d_k, o_s, d_s, own, ref, far_lim, world_lim, lo, hi, lo
                     own_seen = True
             if resolve:
                 hist[cur, 0], hist[cur, 1], hist[cur, 2] = i, j, k
+            if scout >= 0:  # the spheres of the scout's cell (its record prefetched a cell ago), then on
+                if single:
+                    prefetch_rows(sph_s, rec[scout, 0], 4)
+                else:
+                    prefetch_rows(sph, rec[scout, 0], 2)
+                ci, cj, ck, cnx, cny, cnz, scout, t_exit, came = scout_step(
+                    ci, cj, ck, cnx, cny, cnz, sx, sy, sz, ux, uy, uz, bx, by, bz, ox, oy, oz, dx, dy, dz, planes,
+                    p0, p1, p2, n0, n1, n2)
+                p_exit[head & 7] = t_exit
+                head += 1
+                h8 = head & 7
+                p_flat[h8], p_came[h8] = scout, came
+                p_ijk[h8, 0], p_ijk[h8, 1], p_ijk[h8, 2] = ci, cj, ck
+                if scout >= 0:
+                    prefetch(rec, scout)
             if nflat >= 0 and cur == 0:  # the next ray's first spheres
                 if single:
                     prefetch_rows(sph_s, rec[nflat, 0], 4)
