@@ -1,6 +1,7 @@
 """Cases of the uniform grid (issue 3): throughput at n = 100,000 (the numba backend beside the NumPy
 reference, issue 13), scaling in n, the paper's Table 3 rows, the worst cases of section 2 against the
-Poisson scene, and the kernels' cold compile and warm start (``grid-compile``)."""
+Poisson scene, the kernels' cold compile and warm start (``grid-compile``), and the build on Table 3's
+scenes, NumPy against compiled (``grid-build``)."""
 from __future__ import annotations
 
 import math
@@ -177,4 +178,41 @@ def worst(args):
     return out
 
 
-CASES = {"grid": throughput, "grid-scaling": scaling, "grid-paper": paper, "grid-worst": worst, "grid-compile": compile_times}
+def builds(args):
+    """The build on Table 3's scenes (n = 20,000 to 500,000, c = 0.5 to 50 %, default options): CPU
+    seconds of the NumPy build against the compiled one (backend numba), each with the kernel layout a
+    numba query makes (``_kernel_structure``), one thread; the lists are checked equal."""
+    ns = [20000, 100000] if args.quick else [20000, 50000, 100000, 200000, 500000]
+    warm = build("grid", poisson_scene(n=400, c=10.0, seed=1), backend="numba")  # load the kernels first
+    warm._kernel_structure
+    out, total = [], {"numpy": 0.0, "numba": 0.0}
+    for n in ns:
+        for c in (0.5, 1.0, 5.0, 10.0, 50.0):
+            scene = poisson_scene(n=n, c=c, seed=1)
+            rec = {"case": "grid-build", "algorithm": "grid", "n": n, "c": c}
+            accs = {}
+            for backend in ("numpy", "numba"):
+                cpu = time.process_time()
+                acc = accs[backend] = build("grid", scene, backend=backend, workers=1)
+                built = time.process_time() - cpu
+                acc._kernel_structure
+                layout = time.process_time() - cpu - built
+                rec[f"{backend}_build_s"], rec[f"{backend}_layout_s"] = built, layout
+                total[backend] += built + layout
+            same = all(np.array_equal(getattr(accs["numpy"], k), getattr(accs["numba"], k)) for k in ("offsets", "lists", "entry"))
+            rec.update(entries=int(accs["numba"].lists.size), memory_bytes=accs["numba"].memory_bytes,
+                       x_numpy=(rec["numpy_build_s"] + rec["numpy_layout_s"]) / (rec["numba_build_s"] + rec["numba_layout_s"]),
+                       note="same lists" if same else "LISTS DIFFER")
+            out.append(rec)
+    out.append({"case": "grid-build", "algorithm": "grid", "n": ns[-1], "c": float("nan"), "numpy_build_s": total["numpy"],
+                "numba_build_s": total["numba"], "x_numpy": total["numpy"] / total["numba"],
+                "note": "all scenes: build + layout CPU-s"})
+    return out
+
+
+CASES = {"grid": throughput, "grid-scaling": scaling, "grid-paper": paper, "grid-worst": worst, "grid-compile": compile_times,
+         "grid-build": builds}
+COLUMNS = {"grid-build": [("n", "n", "d"), ("c", "c [%]", ".3g"), ("entries", "entries", "d"),
+                          ("numpy_build_s", "numpy build [CPU-s]", ".3g"), ("numpy_layout_s", "+ layout", ".3g"),
+                          ("numba_build_s", "numba build [CPU-s]", ".3g"), ("numba_layout_s", "+ layout", ".3g"),
+                          ("x_numpy", "x numpy", ".3g"), ("note", "note", "s")]}

@@ -147,11 +147,13 @@ def list_entries(fill, c, r, pad, lo, width, cells, planes, poff, exact, mailbox
         for a in range(3):
             span = max(span, boxes[3 + a, s] - boxes[a, s] + 1)
     g2 = np.empty((3, span), np.float64)  # per axis the squared distance to each slab of B_s
+    tv, mv = np.empty(3, np.int64), np.empty(3, np.int64)  # an entry's place in B_s per axis, B_s's spans
     for s in range(n):
         rp = r[s] + pad
         rp2 = rp * rp
         l0, l1, l2 = boxes[0, s], boxes[1, s], boxes[2, s]
         m0, m1, m2 = boxes[3, s] - l0 + 1, boxes[4, s] - l1 + 1, boxes[5, s] - l2 + 1
+        mv[0], mv[1], mv[2] = m0, m1, m2
         for a in range(3):
             x = c[s, a]
             for t in range(boxes[3 + a, s] - boxes[a, s] + 1):
@@ -186,19 +188,15 @@ def list_entries(fill, c, r, pad, lo, width, cells, planes, poff, exact, mailbox
                     # neighbour k = 2a (lower on axis a) or 2a + 1 (upper) inside B_s: a skip when it
                     # lists the sphere (weak: always), else (exact) ambiguous
                     bits = 0
+                    tv[0], tv[1], tv[2] = t0, t1, t2
                     for k in range(6):
-                        a, up = k // 2, k % 2
-                        ta = t0 if a == 0 else (t1 if a == 1 else t2)
-                        ma = m0 if a == 0 else (m1 if a == 1 else m2)
-                        if (up == 0 and ta == 0) or (up == 1 and ta == ma - 1):
+                        a = k >> 1
+                        ta = tv[a]
+                        if ta == (mv[a] - 1 if k & 1 else 0):
                             continue
-                        on = True
-                        if exact:
-                            dv = 1 if up == 1 else -1
-                            u0 = t0 + (dv if a == 0 else 0)
-                            u1 = t1 + (dv if a == 1 else 0)
-                            u2 = t2 + (dv if a == 2 else 0)
-                            on = g2[0, u0] + g2[1, u1] + g2[2, u2] <= rp2
+                        tv[a] = ta + (1 if k & 1 else -1)
+                        on = not exact or g2[0, tv[0]] + g2[1, tv[1]] + g2[2, tv[2]] <= rp2
+                        tv[a] = ta
                         if fill:
                             if not on:
                                 bits |= 1 << k
