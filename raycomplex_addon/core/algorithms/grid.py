@@ -5,7 +5,8 @@ the paper's rule a in [1, 2) rho^(-1/3) behind Table 3's sawtooth; ``proportiona
 each listing the spheres meeting it (``cell_test``: ``exact``, Arvo's test, or ``weak``, the paper's
 section 5.3 criterion) in one CSR array.  Rays are walked cell by cell by the 3DDDA of Amanatides and
 Woo (1987), vectorised over a working set of rays; with ``backend="numba"`` the same walk runs compiled,
-one ray at a time (core/jit/grid.py), with the same answers and counters bit for bit.
+one ray at a time (core/jit/grid.py), with the same answers and counters bit for bit, and the same lists
+are built compiled (a counting sort; the vectorised build stays the reference).
 
 Invariants: answers bit-identical to the brute force (:func:`kernel.pair_hits` on the scene's own
 coordinates; lists built with a radius padded by 2^-30 of the grid's scale); a ray stops only in the

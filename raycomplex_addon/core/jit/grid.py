@@ -9,7 +9,9 @@ axis (nearest next plane, ties x before y before z) unless the best hit lies in 
 (t_best <= t_exit) or the ray leaves the grid.  Rays whose origin is beyond the pad's cover are
 flagged ``far`` (the caller answers them by the brute force).  Lengths in the scene's unit.
 
-Layout (made once per structure by the caller, :func:`cell_records` and :func:`entry_masks` here):
+The build with the numba backend: :func:`list_entries` (the NumPy build's lists by a counting sort).
+Layout (made once per structure by the caller, :func:`cell_records`, :func:`sphere_rows` and the build's
+ambiguity bits, or :func:`entry_masks` on a NumPy-built structure):
 one record per cell (list start and stop, the mailbox's six counts with the ambiguity flag), so a cell
 visit reads one record; the spheres' (x, y, z, r) in list order, so a cell's spheres are contiguous
 and the exact test needs no gather (the NumPy path's float32 line filter only saves NumPy gathers: a
