@@ -9,7 +9,9 @@ axis (nearest next plane, ties x before y before z) unless the best hit lies in 
 (t_best <= t_exit) or the ray leaves the grid.  Rays whose origin is beyond the pad's cover are
 flagged ``far`` (the caller answers them by the brute force).  Lengths in the scene's unit.
 
-Layout (made once per structure by the caller, :func:`cell_records` and :func:`entry_masks` here):
+The build with the numba backend: :func:`list_entries` (the NumPy build's lists by a counting sort).
+Layout (made once per structure by the caller, :func:`cell_records`, :func:`sphere_rows` and the build's
+ambiguity bits, or :func:`entry_masks` on a NumPy-built structure):
 one record per cell (list start and stop, the mailbox's six counts with the ambiguity flag), so a cell
 visit reads one record; the spheres' (x, y, z, r) in list order, so a cell's spheres are contiguous
 and the exact test needs no gather (the NumPy path's float32 line filter only saves NumPy gathers: a
@@ -119,6 +121,101 @@ def cell_index(x, lo, width, cells):
     top = cells - 1
     v = 0.0 if v < 0.0 else (float(top) if v > top else v)
     return int(v)
+
+
+@njit(cache=True, error_model="numpy")
+def list_entries(fill, c, r, pad, lo, width, cells, planes, poff, exact, mailbox, boxes, counts, skips, amb, cursor,
+                 lists, entry, mask):
+    """The lists of :meth:`..algorithms.grid.Grid._build_lists`, compiled: a counting sort in two calls,
+    spheres in index order (so a cell lists them in index order, as the NumPy build's stable sort).
+
+    ``fill`` False: each sphere's index box B_s into ``boxes`` (6, n) (:func:`index_box`), the entries
+    per cell into ``counts`` and, with ``mailbox``, per (6 cell + direction) the skipped entries into
+    ``skips`` and (exact criterion) the ambiguous ones into ``amb`` (all int64, zeroed by the caller).
+    ``fill`` True: entry p = ``cursor[cell]`` (then incremented; the offsets) gets its sphere in
+    ``lists`` and its filter copy in ``entry`` (4, entries) float32 (centre less the cell's lower
+    corner, r^2) and, exact criterion with the mailbox, its ambiguity bits in ``mask`` (those of
+    :func:`entry_masks`).  Arvo's test per axis as ``_chunk_entries`` (the same floats in the same order:
+    (g_x^2 + g_y^2) + g_z^2 <= (r + pad)^2), so the lists are the NumPy build's bit for bit."""
+    n = c.shape[0]
+    n1, n2 = cells[1], cells[2]
+    box = np.empty(6, np.int64)
+    span = 1
+    for s in range(n):
+        if not fill:
+            index_box(s, c, r, pad, lo, width, cells, planes, poff, box)
+            for a in range(6):
+                boxes[a, s] = box[a]
+        for a in range(3):
+            span = max(span, boxes[3 + a, s] - boxes[a, s] + 1)
+    g2 = np.empty((3, span), np.float64)  # per axis the squared distance to each slab of B_s
+    tv, mv = np.empty(3, np.int64), np.empty(3, np.int64)  # an entry's place in B_s per axis, B_s's spans
+    for s in range(n):
+        rp = r[s] + pad
+        rp2 = rp * rp
+        l0, l1, l2 = boxes[0, s], boxes[1, s], boxes[2, s]
+        m0, m1, m2 = boxes[3, s] - l0 + 1, boxes[4, s] - l1 + 1, boxes[5, s] - l2 + 1
+        mv[0], mv[1], mv[2] = m0, m1, m2
+        for a in range(3):
+            x = c[s, a]
+            for t in range(boxes[3 + a, s] - boxes[a, s] + 1):
+                idx = poff[a] + boxes[a, s] + t
+                g = planes[idx] - x
+                h = x - planes[idx + 1]
+                g = g if g >= h else h
+                g = g if g >= 0.0 else 0.0
+                g2[a, t] = g * g
+        for t0 in range(m0):
+            for t1 in range(m1):
+                d01 = g2[0, t0] + g2[1, t1]
+                for t2 in range(m2):
+                    if exact and not d01 + g2[2, t2] <= rp2:
+                        continue
+                    cell = ((l0 + t0) * n1 + l1 + t1) * n2 + l2 + t2
+                    p = 0
+                    if fill:
+                        p = cursor[cell]
+                        cursor[cell] = p + 1
+                        lists[p] = s
+                        entry[0, p] = c[s, 0] - planes[poff[0] + l0 + t0]
+                        entry[1, p] = c[s, 1] - planes[poff[1] + l1 + t1]
+                        entry[2, p] = c[s, 2] - planes[poff[2] + l2 + t2]
+                        entry[3, p] = r[s] * r[s]
+                        if not (exact and mailbox):
+                            continue
+                    else:
+                        counts[cell] += 1
+                        if not mailbox:
+                            continue
+                    # neighbour k = 2a (lower on axis a) or 2a + 1 (upper) inside B_s: a skip when it
+                    # lists the sphere (weak: always), else (exact) ambiguous
+                    bits = 0
+                    tv[0], tv[1], tv[2] = t0, t1, t2
+                    for k in range(6):
+                        a = k >> 1
+                        ta = tv[a]
+                        if ta == (mv[a] - 1 if k & 1 else 0):
+                            continue
+                        tv[a] = ta + (1 if k & 1 else -1)
+                        on = not exact or g2[0, tv[0]] + g2[1, tv[1]] + g2[2, tv[2]] <= rp2
+                        tv[a] = ta
+                        if fill:
+                            if not on:
+                                bits |= 1 << k
+                        elif on:
+                            skips[6 * cell + k] += 1
+                        else:
+                            amb[6 * cell + k] += 1
+                    if fill:
+                        mask[p] = bits
+
+
+@njit(cache=True)
+def sphere_rows(lists, centres, radii, sph):
+    """``sph[p]`` = (x, y, z, r) of the sphere of entry p (the kernel's copy of the list's spheres)."""
+    for p in range(lists.shape[0]):
+        s = lists[p]
+        sph[p, 0], sph[p, 1], sph[p, 2], sph[p, 3] = centres[s, 0], centres[s, 1], centres[s, 2], radii[s]
 
 
 @njit(cache=True)
