@@ -108,3 +108,114 @@ def test_the_outside_models_tree_is_cached_per_scene_and_freed_with_it():
     del scene, first
     gc.collect()
     assert len(rays_module._INSIDE) == before - 1
+
+
+def _bits(r):
+    return [np.ascontiguousarray(a).view(np.uint8) for a in (r.origins, r.directions, r.origin_sphere)]
+
+
+def _same_bits(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(_bits(a), _bits(b)))
+
+
+def _has_numba():
+    from raycomplex_addon.core.jit import runtime
+    return runtime.available()
+
+
+needs_numba = pytest.mark.skipif(not _has_numba(), reason="numba cannot be imported")
+
+
+@needs_numba
+@pytest.mark.parametrize("model", ORIGIN_MODELS)
+def test_compiled_draws_are_the_numpy_draws_bit_for_bit(scene, model):
+    """The compiled draws (core/jit/rays.py: the grid inside test, one-pass directions) give the NumPy
+    path's rays exactly: a sweep resumed on the other backend (or without numba) must see the same rays."""
+    from raycomplex_addon.core.model import rays as rays_module
+
+    with rays_module.draws_on("numpy"):
+        ref = random_rays(scene, 70_000, model, seed=4)
+    with rays_module.draws_on("numba"):
+        got = random_rays(scene, 70_000, model, seed=4)
+    assert _same_bits(ref, got)
+
+
+@needs_numba
+@pytest.mark.parametrize("c, radii", [(0.5, None), (50.0, None), (30.0, [0.2, 3.0])])
+def test_compiled_outside_origins_match_the_kd_tree_at_any_occupancy_and_radii(c, radii):
+    from raycomplex_addon.core.model import rays as rays_module
+
+    kw = {"radii": radii, "proportions": [0.95, 0.05]} if radii else {}
+    s = poisson_scene(n=4000, c=c, seed=6, **kw)
+    with rays_module.draws_on("numpy"):
+        ref = random_rays(s, 70_000, "outside", seed=3)
+    with rays_module.draws_on("numba"):
+        got = random_rays(s, 70_000, "outside", seed=3)
+    assert _same_bits(ref, got)
+
+
+@needs_numba
+def test_points_on_a_sphere_within_rounding_are_settled_by_the_kd_tree(monkeypatch):
+    """A candidate whose squared distance lies within a relative 1e-12 of r^2 is left to the KD tree
+    (the reference), so points exactly on, one ulp inside and one ulp outside a surface get its answer."""
+    from raycomplex_addon.core import user_scene
+    from raycomplex_addon.core.model import rays as rays_module
+
+    s = user_scene([[2.0, 2.0, 2.0], [1.0, 3.0, 2.5]], [1.0, 0.75], box=([0.0] * 3, [4.0] * 3))
+    lo, span = s.box_lo, s.box_hi - s.box_lo  # candidates lo + span u: exactly the points below
+    x = [3.0, np.nextafter(3.0, 0.0), np.nextafter(3.0, 4.0), 3.0 + 1e-9, 3.0 - 1e-9, 2.5, 3.5]
+    p = np.array([[v, 2.0, 2.0] for v in x] + [[1.0, 3.0 + 0.75, 2.5], [1.0, 3.0 + 0.75 + 4e-16, 2.5]])
+    u = np.zeros((len(p), 5))
+    u[:, 2:5] = (p - lo) / span
+    asked = []
+    tree = rays_module.point_in_spheres
+
+    def spy(scene):
+        f = tree(scene)
+        return lambda q: asked.append(len(q)) or f(q)
+
+    monkeypatch.setattr(rays_module, "point_in_spheres", spy)
+    with rays_module.draws_on("numpy"):
+        cand_ref, free_ref = rays_module._free_test(s)(u)
+    asked.clear()
+    with rays_module.draws_on("numba"):
+        cand, free = rays_module._free_test(s)(u)
+    assert np.array_equal(cand.view(np.uint8), cand_ref.view(np.uint8))
+    assert np.array_equal(free, free_ref)
+    assert np.array_equal(cand, p)
+    assert sum(asked) == 5  # on, one ulp either side, the second sphere's top and 4e-16 above it: the tree's
+    # the tree's rule: distance < r_max (its strict upper bound) and <= r: exactly on the largest
+    # sphere's surface is free, on a smaller one's inside
+    assert free_ref.tolist() == [True, False, True, True, False, False, True, False, True]
+
+
+@needs_numba
+def test_compiled_draws_do_not_depend_on_the_thread_count(scene):
+    from raycomplex_addon.core.jit import runtime
+    from raycomplex_addon.core.model import rays as rays_module
+
+    with rays_module.draws_on("numba"):
+        with runtime.launch(1):
+            one = random_rays(scene, 70_000, "outside", seed=8)
+        with runtime.launch(4):
+            four = random_rays(scene, 70_000, "outside", seed=8)
+    assert _same_bits(one, four)
+
+
+@needs_numba
+def test_the_compiled_inside_grid_is_cached_per_scene_and_freed_with_it():
+    import gc
+
+    from raycomplex_addon.core.model import rays as rays_module
+
+    s = poisson_scene(n=500, c=10.0, seed=2)
+    with rays_module.draws_on("numba"):
+        random_rays(s, 100, "outside", seed=1)
+        first = rays_module._GRIDS[s]
+        random_rays(s, 70_000, "outside", seed=1)
+        assert rays_module._GRIDS[s] is first
+    gc.collect()
+    before = len(rays_module._GRIDS)
+    del s, first
+    gc.collect()
+    assert len(rays_module._GRIDS) == before - 1

@@ -16,6 +16,7 @@ each block from its own seed, so the first m rays of a larger batch are the same
 """
 from __future__ import annotations
 
+import contextlib
 import weakref
 from dataclasses import dataclass
 
@@ -123,28 +124,29 @@ def ray_block(scene: Scene, model: str, seed: int, block: int, eye=None, count: 
         eye_pt = scene.centre.astype(float) if eye is None else np.asarray(eye, dtype=float)
     rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(RAY_STREAM, block))))
     o, d, i = _draw(scene, model, count, rng, eye_pt)
-    r = make_rays(o, d, i, model=model)
-    return Rays(r.origins, r.directions, r.origin_sphere, model, eye_pt)
+    # our own draws: finite, non-zero, normalised once by _draw as make_rays would (not validated again)
+    return Rays(np.ascontiguousarray(np.asarray(o, np.float64) + 0.0), d, i, model, eye_pt)
 
 
 def _draw(scene: Scene, model: str, k: int, rng: np.random.Generator, eye):
-    """One block of k rays.  Each ray takes its uniforms from its own row (one draw of (k, 7)), so a
-    block's first rays do not depend on k (prefix stability)."""
+    """One block of k rays, directions normalised as :func:`make_rays` does (once).  Each ray takes its
+    uniforms from its own row (one draw of (k, 7)), so a block's first rays do not depend on k (prefix
+    stability)."""
     lo, hi = scene.box_lo, scene.box_hi
     none = np.full(k, -1, dtype=np.int64)
     if model == "outside":
         return _outside(scene, k, rng)
     u = rng.random((k, 7))
-    d = unit_vectors(u[:, 0:2])
     if model == "volume":
-        return lo + (hi - lo) * u[:, 2:5], d, none
+        return lo + (hi - lo) * u[:, 2:5], _directions(u[:, 0:2]), none
     if model == "eye":
-        return np.broadcast_to(eye, (k, 3)).copy(), d, none
+        return np.broadcast_to(eye, (k, 3)).copy(), _directions(u[:, 0:2]), none
+    d = unit_vectors(u[:, 0:2])
     if model == "surface":
         idx = np.minimum((u[:, 2] * scene.n).astype(np.int64), scene.n - 1)
         normal = unit_vectors(u[:, 3:5])
         d = np.where((dot3(d, normal) < 0)[:, None], -d, d)
-        return scene.centres[idx] + scene.radii[idx, None] * normal, d, idx
+        return scene.centres[idx] + scene.radii[idx, None] * normal, _normalised(d), idx
     # boundary: a face (all six have the same area for a cube), a point on it, an inward direction
     face = np.minimum((u[:, 2] * 6).astype(np.int64), 5)
     axis, upper = face % 3, face >= 3
@@ -152,7 +154,63 @@ def _draw(scene: Scene, model: str, k: int, rng: np.random.Generator, eye):
     rows = np.arange(k)
     o[rows, axis] = np.where(upper, hi[axis], lo[axis])
     d[rows, axis] = np.where(upper, -1.0, 1.0) * np.abs(d[rows, axis])
-    return o, d, none
+    return o, _normalised(d), none
+
+
+# -- the draws' backend: core/jit/rays.py where numba is (the same bits), else NumPy -------------------
+_BACKEND = ["auto"]
+GRAIN = 1 << 13  # candidates or rays per chunk of the compiled draws (about 0.1-0.5 ms)
+
+
+@contextlib.contextmanager
+def draws_on(backend: str):
+    """Draw rays with ``backend`` (auto, numba or numpy) inside the block: the same rays either way."""
+    from ..jit import runtime
+
+    resolved = runtime.resolve_backend("the ray draws", backend, ("numpy", "numba"))
+    old, _BACKEND[0] = _BACKEND[0], resolved
+    try:
+        yield resolved
+    finally:
+        _BACKEND[0] = old
+
+
+def _jit():
+    """The compiled draws, or None for the NumPy path."""
+    from ..jit import runtime
+
+    if _BACKEND[0] == "numpy" or (_BACKEND[0] == "auto" and not runtime.available()):
+        return None
+    return runtime.kernels("rays")
+
+
+def _parallel(kernel, n: int, *args) -> None:
+    from ..jit import runtime
+
+    runtime.parallel_for(kernel, n, *args, grain=GRAIN)
+
+
+def _normalised(d: np.ndarray) -> np.ndarray:
+    """:func:`make_rays`' normalisation of directions we drew (finite, non-zero: not checked again)."""
+    jit = _jit()
+    if jit is not None:
+        out = np.empty(d.shape)
+        _parallel(jit.normalise, d.shape[0], np.ascontiguousarray(d, np.float64), out)
+        return out
+    big = np.max(np.abs(d), axis=1)
+    d = d / big[:, None]
+    return d / norm3(d)[:, None] + 0.0
+
+
+def _directions(u: np.ndarray) -> np.ndarray:
+    """``_normalised(unit_vectors(u))`` for uniforms u (k, 2); compiled, one pass after NumPy's cos and sin."""
+    jit = _jit()
+    if jit is None:
+        return _normalised(unit_vectors(u))
+    phi = 2.0 * np.pi * u[:, 1]
+    out = np.empty((u.shape[0], 3))
+    _parallel(jit.unit_directions, u.shape[0], np.ascontiguousarray(u[:, 0]), np.cos(phi), np.sin(phi), out)
+    return out
 
 
 OUTSIDE_ROUND = 4096  # candidates per rejection round (fixed, for prefix stability)
@@ -164,19 +222,66 @@ def _outside(scene: Scene, k: int, rng: np.random.Generator):
     need are drawn and tested at once (the same numbers: a Generator's draws concatenate), more if
     short; the block's generator is not used after it, so drawing ahead changes nothing."""
     lo, hi = scene.box_lo, scene.box_hi
-    inside = point_in_spheres(scene) if scene.n else (lambda p: np.zeros(len(p), bool))
-    o, d, have, rounds = [], [], 0, 0
+    free_of = _free_test(scene)
+    o, du, have, rounds = [], [], 0, 0
     free = max(np.exp(-scene.c / 100.0), 0.05)  # the Boolean model's free share of space
     while rounds < 100000:
         want = min(max(1, int(np.ceil((k - have) / (OUTSIDE_ROUND * free) * 1.05))), 100000 - rounds)
         u = rng.random((want * OUTSIDE_ROUND, 5))
-        cand = lo + (hi - lo) * u[:, 2:5]
-        ok = ~inside(cand)
-        o.append(cand[ok]), d.append(unit_vectors(u[ok, 0:2]))
+        cand, ok = free_of(u)
+        o.append(cand[ok]), du.append(u[ok, 0:2])
         have, rounds = have + int(ok.sum()), rounds + want
         if have >= k:
-            return np.concatenate(o)[:k], np.concatenate(d)[:k], np.full(k, -1, dtype=np.int64)
+            return np.concatenate(o)[:k], _directions(np.concatenate(du)[:k]), np.full(k, -1, dtype=np.int64)
     raise ValueError(f"origin model 'outside': the spheres cover the cube (occupancy c={scene.c:.4g} %); no free point found")
+
+
+def _free_test(scene: Scene):
+    """A function of candidate uniforms u (m, 5): (points lo + (hi - lo) u[:, 2:5], whether each lies
+    outside every sphere), by the KD tree (:func:`point_in_spheres`, the reference) or, compiled, by a
+    uniform grid of the spheres whose undecided points (on a sphere within rounding) the tree settles."""
+    lo, hi = scene.box_lo, scene.box_hi
+    jit = _jit() if scene.n else None
+    if jit is None:
+        inside = point_in_spheres(scene) if scene.n else (lambda p: np.zeros(len(p), bool))
+
+        def free_numpy(u):
+            cand = lo + (hi - lo) * u[:, 2:5]
+            return cand, ~inside(cand)
+        return free_numpy
+    grid = _sphere_grid(scene, jit)
+    blo, span = np.ascontiguousarray(lo, np.float64), np.ascontiguousarray(hi - lo, np.float64)
+
+    def free_numba(u):
+        cand, state = np.empty((u.shape[0], 3)), np.empty(u.shape[0], np.uint8)
+        _parallel(jit.outside_test, u.shape[0], u, blo, span, *grid, cand, state)
+        undecided = np.flatnonzero(state == jit.UNDECIDED)
+        if undecided.size:
+            state[undecided] = point_in_spheres(scene)(cand[undecided])
+        return cand, state == jit.FREE
+    return free_numba
+
+
+def _sphere_grid(scene: Scene, jit):
+    """The compiled inside test's grid of ``scene``'s spheres, (glo, s, g, starts, items, xyzr) of
+    core/jit/rays.sphere_grid; made once per scene (cached with it, as the KD tree).  Cells of width
+    s >= 2 (r_max + pad), so a sphere meets at most 2 per axis, and about 2 n cells at most."""
+    got = _GRIDS.get(scene)
+    if got is None:
+        c, r = np.ascontiguousarray(scene.centres, np.float64), np.ascontiguousarray(scene.radii, np.float64)
+        glo = np.ascontiguousarray(scene.box_lo, np.float64)
+        side = np.maximum(np.asarray(scene.box_hi, np.float64) - glo, 0.0)
+        # a sphere's box grows by pad: far beyond any rounding of a point within MARGIN of its surface
+        pad = 1e-9 * (float(r.max()) + float(np.abs(c).max()) + float(np.abs(glo).max()))
+        s = max(2.0 * (float(r.max()) + pad), (float(np.prod(side)) / (2 * scene.n)) ** (1.0 / 3.0))
+        while np.prod(np.ceil(side / s) + 1) > 4 * scene.n + 64:  # a flat or thin box: fewer, wider cells
+            s *= 1.25
+        g = np.maximum(np.ceil(side / s), 1).astype(np.int64)
+        got = _GRIDS[scene] = (glo, s, g, *jit.sphere_grid(c, r, glo, s, g, pad))
+    return got
+
+
+_GRIDS: "weakref.WeakKeyDictionary[Scene, tuple]" = weakref.WeakKeyDictionary()
 
 
 def point_in_spheres(scene: Scene):
