@@ -445,3 +445,46 @@ def test_compiled_draws_do_not_depend_on_the_chunks(monkeypatch):
     assert len(ref) == len(got)
     for a, b in zip(ref, got):
         assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("c", [0.5, 50.0])
+def test_free_draws_only_the_cells_within_r_of_each_point_and_agrees_with_a_full_scan(monkeypatch, c):
+    """free() asks the field only for the cells the cube of half-side r around a point meets (at most
+    8: a cell is wider than 2r), without sphere ids, and answers as a scan of the 27 cells around the
+    point does, for points on, just inside and just outside sphere surfaces too."""
+    f = PoissonField.from_c(c, seed=2)
+    rng = np.random.default_rng(1)
+    centres, _, _ = f.spheres(_region((-2, -2, -2), (2, 2, 2)))
+    on = centres[:200] + f.r * np.eye(3)[rng.integers(0, 3, 200)] * rng.choice([-1.0, 1.0], (200, 1))
+    p = np.concatenate([(rng.random((3000, 3)) - 0.5) * 3 * f.cell, on, np.nextafter(on, 0.0), np.nextafter(on, 1e9),
+                        centres[:50]])
+    cell = f.cells_of(p)
+    offs = _region((-1, -1, -1), (2, 2, 2))  # the 27 cells around: every centre within r (r < cell)
+    qc = (cell[:, None, :] + offs[None]).reshape(-1, 3)
+    c27, _, owner = f.spheres(qc, with_ids=False)
+    point = owner // 27
+    inside = np.sum((c27 - p[point]) ** 2, axis=1) <= f.r * f.r
+    want = np.bincount(point[inside], minlength=len(p)) == 0
+    asked = []
+    spheres = PoissonField.spheres
+
+    def spy(self, cells, counts=None, with_ids=True):
+        asked.append((len(cells), with_ids))
+        return spheres(self, cells, counts, with_ids)
+
+    monkeypatch.setattr(PoissonField, "spheres", spy)
+    got = f.free(p)
+    assert np.array_equal(got, want) and 0 < want.sum() < len(p)
+    assert sum(n for n, _ in asked) <= 8 * len(p) and not any(w for _, w in asked)
+
+
+def test_the_paper_column_draws_the_rays_of_a_c_and_origin_model_once(monkeypatch):
+    """Rows of one c and origin model with other options (mailbox, cell test) are measured on one draw."""
+    calls = []
+    draw = ub.unbounded_rays_for
+    monkeypatch.setattr(ub, "unbounded_rays_for", lambda *a, **k: calls.append(a[1:]) or draw(*a, **k))
+    rows = [{"algorithm": "grid", "c": 50.0, "origins": "outside", "set_options": {"cell_test": "weak", "mailbox": m}}
+            for m in (True, False)] + [{"algorithm": "grid", "c": 50.0, "origins": "volume", "options": {}}]
+    done = ub.paper_column(rows, rays=2000)
+    assert len(done) == 3 and len(calls) == 2
+    assert rows[0]["unbounded_N_I"] < rows[1]["unbounded_N_I"]  # the mailbox counts a sphere once

@@ -519,6 +519,7 @@ def paper_column(rows: list[dict], *, rays: int = 20000, seed: int = 1) -> dict:
     from ..model.spec import SceneSpec, make_field
 
     done: dict = {}
+    drawn: dict = {}  # the rays of (c, origins, count): one draw for every option set measured on them
     for r in rows:
         alg = r.get("algorithm")
         if alg not in ("provocative", "grid"):  # the paper's tables' algorithms that run without walls at any c
@@ -530,7 +531,9 @@ def paper_column(rows: list[dict], *, rays: int = 20000, seed: int = 1) -> dict:
         if key not in done:
             field = make_field(SceneSpec(kind="poisson", c=float(r["c"]), extent="unbounded", seed=seed))
             m = rays // 10 if alg == "provocative" and r["c"] < 2 else rays
-            rec = measure_unbounded(alg, field, unbounded_rays_for(field, m, seed, origins), options=opts)
+            if (field, m, origins) not in drawn:
+                drawn[field, m, origins] = unbounded_rays_for(field, m, seed, origins)
+            rec = measure_unbounded(alg, field, drawn[field, m, origins], options=opts)
             done[key] = {k: v for k, v in rec.items() if not k.startswith("_")}
         r["unbounded_N_I"], r["unbounded_ci95"] = done[key]["N_I_mean"], done[key]["N_I_ci95"]
     return done

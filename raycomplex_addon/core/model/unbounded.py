@@ -251,15 +251,21 @@ class PoissonField:
         return centres, sphere_ids(cells[owner], rank) if with_ids else None, owner
 
     def free(self, p: np.ndarray) -> np.ndarray:
-        """Whether each point (m, 3) lies outside every sphere."""
+        """Whether each point (m, 3) lies outside every sphere: no centre with |c - p|^2 <= r^2, among
+        the field cells that the cube of half-side r (grown by a rounding pad) around the point meets."""
         p = np.asarray(p, float).reshape(-1, 3)
-        c = self.cells_of(p)
-        span = int(math.ceil(self.r / self.cell))
-        offs = np.stack(np.meshgrid(*[np.arange(-span, span + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
-        qc = (c[:, None, :] + offs[None]).reshape(-1, 3)
-        centres, _, owner = self.spheres(qc)
-        point = owner // offs.shape[0]
-        inside = np.sum((centres - p[point]) ** 2, axis=1) <= self.r * self.r
+        b, r = self.cell, self.r
+        reach = r + 1e-9 * (np.max(np.abs(p), axis=1, initial=0.0) + r + b)  # a centre within r lies within reach
+        lo = np.floor((p - reach[:, None]) / b).astype(np.int64)
+        hi = np.floor((p + reach[:, None]) / b).astype(np.int64)
+        k = int(np.max(hi - lo, initial=0)) + 1
+        offs = np.stack(np.meshgrid(*[np.arange(k)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        cells = lo[:, None, :] + offs[None]
+        ok = np.all(cells <= hi[:, None, :], axis=2)
+        point = np.broadcast_to(np.arange(p.shape[0])[:, None], ok.shape)[ok]
+        centres, _, owner = self.spheres(cells[ok], with_ids=False)
+        point = point[owner]
+        inside = np.sum((centres - p[point]) ** 2, axis=1) <= r * r
         return np.bincount(point[inside], minlength=p.shape[0]) == 0
 
 
