@@ -175,13 +175,13 @@ def test_points_on_a_sphere_within_rounding_are_settled_by_the_kd_tree(monkeypat
         return lambda q: asked.append(len(q)) or f(q)
 
     monkeypatch.setattr(rays_module, "point_in_spheres", spy)
-    with rays_module.draws_on("numpy"):
-        cand_ref, free_ref = rays_module._free_test(s)(u)
+    cand_ref, state_ref = rays_module._free_test(s, None)(u)
     asked.clear()
     with rays_module.draws_on("numba"):
-        cand, free = rays_module._free_test(s)(u)
+        cand, state = rays_module._free_test(s, rays_module._jit())(u)
     assert np.array_equal(cand.view(np.uint8), cand_ref.view(np.uint8))
-    assert np.array_equal(free, free_ref)
+    assert np.array_equal(state, state_ref)
+    free_ref = state_ref == 0
     assert np.array_equal(cand, p)
     assert sum(asked) == 5  # on, one ulp either side, the second sphere's top and 4e-16 above it: the tree's
     # the tree's rule: distance < r_max (its strict upper bound) and <= r: exactly on the largest

@@ -128,3 +128,17 @@ def normalise(lo, hi, d, out):
     """out[i] = make_rays' normalisation of d[i] (non-zero, finite: directions drawn here)."""
     for i in range(lo, hi):
         _unit(d[i, 0], d[i, 1], d[i, 2], out, i)
+
+
+@njit(nogil=True, cache=True)
+def accept(lo, hi, state, cand, u, have, k, o_out, zu_out, pu_out):
+    """Append the FREE candidates lo..hi-1, in order, after the ``have`` accepted so far (at most k):
+    the origin and the two direction uniforms u[i, 0:2]; returns the new count."""
+    for i in range(lo, hi):
+        if have >= k:
+            break
+        if state[i] == FREE:
+            o_out[have, 0], o_out[have, 1], o_out[have, 2] = cand[i, 0], cand[i, 1], cand[i, 2]
+            zu_out[have], pu_out[have] = u[i, 0], u[i, 1]
+            have += 1
+    return have

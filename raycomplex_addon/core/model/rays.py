@@ -195,7 +195,7 @@ def _normalised(d: np.ndarray) -> np.ndarray:
     jit = _jit()
     if jit is not None:
         out = np.empty(d.shape)
-        _parallel(jit.normalise, d.shape[0], np.ascontiguousarray(d, np.float64), out)
+        jit.normalise(0, d.shape[0], np.ascontiguousarray(d, np.float64), out)  # ~5 ns a ray: one thread
         return out
     big = np.max(np.abs(d), axis=1)
     d = d / big[:, None]
@@ -207,9 +207,13 @@ def _directions(u: np.ndarray) -> np.ndarray:
     jit = _jit()
     if jit is None:
         return _normalised(unit_vectors(u))
-    phi = 2.0 * np.pi * u[:, 1]
-    out = np.empty((u.shape[0], 3))
-    _parallel(jit.unit_directions, u.shape[0], np.ascontiguousarray(u[:, 0]), np.cos(phi), np.sin(phi), out)
+    return _unit_directions(jit, np.ascontiguousarray(u[:, 0]), u[:, 1])
+
+
+def _unit_directions(jit, zu: np.ndarray, pu: np.ndarray) -> np.ndarray:
+    phi = 2.0 * np.pi * pu  # as unit_vectors
+    out = np.empty((zu.shape[0], 3))
+    jit.unit_directions(0, zu.shape[0], zu, np.cos(phi), np.sin(phi), out)  # ~5 ns a ray: one thread
     return out
 
 
@@ -220,46 +224,56 @@ def _outside(scene: Scene, k: int, rng: np.random.Generator):
     """k rays with origins uniform in the cube and outside every sphere, by rejection in rounds of
     fixed size (so the accepted sequence does not depend on k).  The rounds a block is expected to
     need are drawn and tested at once (the same numbers: a Generator's draws concatenate), more if
-    short; the block's generator is not used after it, so drawing ahead changes nothing."""
-    lo, hi = scene.box_lo, scene.box_hi
-    free_of = _free_test(scene)
+    short; the block's generator is not used after it, so drawing ahead changes nothing.  Compiled,
+    the accepted candidates go straight into the block's arrays (the first k, in order)."""
+    jit = _jit() if scene.n else None
+    test = _free_test(scene, jit)
     o, du, have, rounds = [], [], 0, 0
+    if jit is not None:
+        o_out, zu, pu = np.empty((k, 3)), np.empty(k), np.empty(k)
     free = max(np.exp(-scene.c / 100.0), 0.05)  # the Boolean model's free share of space
     while rounds < 100000:
         want = min(max(1, int(np.ceil((k - have) / (OUTSIDE_ROUND * free) * 1.05))), 100000 - rounds)
         u = rng.random((want * OUTSIDE_ROUND, 5))
-        cand, ok = free_of(u)
-        o.append(cand[ok]), du.append(u[ok, 0:2])
-        have, rounds = have + int(ok.sum()), rounds + want
+        cand, state = test(u)
+        if jit is None:
+            ok = state == 0
+            o.append(cand[ok]), du.append(u[ok, 0:2])
+            have += int(ok.sum())
+        else:
+            have = jit.accept(0, u.shape[0], state, cand, u, have, k, o_out, zu, pu)
+        rounds += want
         if have >= k:
+            if jit is not None:
+                return o_out, _unit_directions(jit, zu, pu), np.full(k, -1, dtype=np.int64)
             return np.concatenate(o)[:k], _directions(np.concatenate(du)[:k]), np.full(k, -1, dtype=np.int64)
     raise ValueError(f"origin model 'outside': the spheres cover the cube (occupancy c={scene.c:.4g} %); no free point found")
 
 
-def _free_test(scene: Scene):
-    """A function of candidate uniforms u (m, 5): (points lo + (hi - lo) u[:, 2:5], whether each lies
-    outside every sphere), by the KD tree (:func:`point_in_spheres`, the reference) or, compiled, by a
-    uniform grid of the spheres whose undecided points (on a sphere within rounding) the tree settles."""
+def _free_test(scene: Scene, jit):
+    """A function of candidate uniforms u (m, 5): (points lo + (hi - lo) u[:, 2:5], each one's state:
+    0 outside every sphere, 1 inside one), by the KD tree (:func:`point_in_spheres`, the reference) or,
+    with ``jit`` (core/jit/rays.py), by a uniform grid of the spheres whose undecided points (on a
+    sphere within rounding) the tree settles."""
     lo, hi = scene.box_lo, scene.box_hi
-    jit = _jit() if scene.n else None
     if jit is None:
         inside = point_in_spheres(scene) if scene.n else (lambda p: np.zeros(len(p), bool))
 
-        def free_numpy(u):
+        def test_numpy(u):
             cand = lo + (hi - lo) * u[:, 2:5]
-            return cand, ~inside(cand)
-        return free_numpy
+            return cand, inside(cand).view(np.uint8)
+        return test_numpy
     grid = _sphere_grid(scene, jit)
     blo, span = np.ascontiguousarray(lo, np.float64), np.ascontiguousarray(hi - lo, np.float64)
 
-    def free_numba(u):
+    def test_numba(u):
         cand, state = np.empty((u.shape[0], 3)), np.empty(u.shape[0], np.uint8)
         _parallel(jit.outside_test, u.shape[0], u, blo, span, *grid, cand, state)
         undecided = np.flatnonzero(state == jit.UNDECIDED)
         if undecided.size:
             state[undecided] = point_in_spheres(scene)(cand[undecided])
-        return cand, state == jit.FREE
-    return free_numba
+        return cand, state
+    return test_numba
 
 
 def _sphere_grid(scene: Scene, jit):
