@@ -28,13 +28,9 @@ def _cell(x, lo, s, g):
     return np.int64(q)
 
 
-@njit(inline="always", cache=True)
-def _box(xyzr, j, pad, glo, s, g):
-    """The cells (x0, x1, y0, y1, z0, z1) that sphere j's box, grown by pad, meets."""
-    e = xyzr[j, 3] + pad
-    return (_cell(xyzr[j, 0] - e, glo[0], s, g[0]), _cell(xyzr[j, 0] + e, glo[0], s, g[0]),
-            _cell(xyzr[j, 1] - e, glo[1], s, g[1]), _cell(xyzr[j, 1] + e, glo[1], s, g[1]),
-            _cell(xyzr[j, 2] - e, glo[2], s, g[2]), _cell(xyzr[j, 2] + e, glo[2], s, g[2]))
+@njit(cache=True)  # not inlined: the build calls it at seven sites, once per sphere (short to compile)
+def _cell_of(x, lo, s, g):
+    return _cell(x, lo, s, g)
 
 
 @njit(cache=True)
@@ -43,41 +39,41 @@ def sphere_grid(centres, radii, glo, s, g, pad):
     items (E,) int32, xyzr (n, 4)), cell c listing items[starts[c]:starts[c + 1]], the rows of xyzr
     (centre, radius) whose box grown by ``pad`` meets the cell.  xyzr holds the spheres sorted by the
     cell of their centre, so that a cell's list reads a few runs of memory (which sphere it is does
-    not matter to an inside test); counting sorts throughout."""
+    not matter to an inside test); counting sorts throughout (loops only: short to compile)."""
     n = centres.shape[0]
     ncell = g[0] * g[1] * g[2]
     home = np.empty(n, np.int64)
-    first = np.zeros(ncell + 1, np.int64)
+    fill = np.zeros(ncell + 1, np.int64)
     for j in range(n):
-        home[j] = (_cell(centres[j, 0], glo[0], s, g[0]) * g[1] + _cell(centres[j, 1], glo[1], s, g[1])) * g[2] \
-            + _cell(centres[j, 2], glo[2], s, g[2])
-        first[home[j] + 1] += 1
+        home[j] = (_cell_of(centres[j, 0], glo[0], s, g[0]) * g[1] + _cell_of(centres[j, 1], glo[1], s, g[1])) * g[2] \
+            + _cell_of(centres[j, 2], glo[2], s, g[2])
+        fill[home[j] + 1] += 1
     for c in range(ncell):
-        first[c + 1] += first[c]
+        fill[c + 1] += fill[c]
     xyzr = np.empty((n, 4))
     for j in range(n):
-        k = first[home[j]]
-        first[home[j]] = k + 1
+        k = fill[home[j]]
+        fill[home[j]] = k + 1
         xyzr[k, 0], xyzr[k, 1], xyzr[k, 2], xyzr[k, 3] = centres[j, 0], centres[j, 1], centres[j, 2], radii[j]
     starts = np.zeros(ncell + 1, np.int64)
-    for j in range(n):
-        x0, x1, y0, y1, z0, z1 = _box(xyzr, j, pad, glo, s, g)
-        for x in range(x0, x1 + 1):
-            for y in range(y0, y1 + 1):
-                for z in range(z0, z1 + 1):
-                    starts[(x * g[1] + y) * g[2] + z + 1] += 1
-    for c in range(ncell):
-        starts[c + 1] += starts[c]
-    fill = starts[:-1].copy()
-    items = np.empty(starts[ncell], np.int32)
-    for j in range(n):
-        x0, x1, y0, y1, z0, z1 = _box(xyzr, j, pad, glo, s, g)
-        for x in range(x0, x1 + 1):
-            for y in range(y0, y1 + 1):
-                for z in range(z0, z1 + 1):
-                    c = (x * g[1] + y) * g[2] + z
-                    items[fill[c]] = j
-                    fill[c] += 1
+    items = np.empty(0, np.int32)
+    for rep in range(2):  # count the entries of each cell, then place them
+        if rep == 1:
+            for c in range(ncell):
+                starts[c + 1] += starts[c]
+                fill[c] = starts[c]
+            items = np.empty(starts[ncell], np.int32)
+        for j in range(n):
+            e = xyzr[j, 3] + pad
+            for x in range(_cell_of(xyzr[j, 0] - e, glo[0], s, g[0]), _cell_of(xyzr[j, 0] + e, glo[0], s, g[0]) + 1):
+                for y in range(_cell_of(xyzr[j, 1] - e, glo[1], s, g[1]), _cell_of(xyzr[j, 1] + e, glo[1], s, g[1]) + 1):
+                    for z in range(_cell_of(xyzr[j, 2] - e, glo[2], s, g[2]), _cell_of(xyzr[j, 2] + e, glo[2], s, g[2]) + 1):
+                        c = (x * g[1] + y) * g[2] + z
+                        if rep == 0:
+                            starts[c + 1] += 1
+                        else:
+                            items[fill[c]] = j
+                            fill[c] += 1
     return starts, items, xyzr
 
 
