@@ -155,6 +155,22 @@ def test_compiled_outside_origins_match_the_kd_tree_at_any_occupancy_and_radii(c
 
 
 @needs_numba
+def test_compiled_outside_origins_in_a_flat_box_match_the_kd_tree():
+    """A box with no depth (centres on a plane) gets a grid of wide cells, the same answers."""
+    from raycomplex_addon.core import user_scene
+    from raycomplex_addon.core.model import rays as rays_module
+
+    rng = np.random.default_rng(3)
+    c = np.column_stack([rng.random((3000, 2)) * 200.0, np.zeros(3000)])
+    s = user_scene(c, np.full(3000, 0.5))
+    with rays_module.draws_on("numpy"):
+        ref = random_rays(s, 70_000, "outside", seed=2)
+    with rays_module.draws_on("numba"):
+        got = random_rays(s, 70_000, "outside", seed=2)
+    assert _same_bits(ref, got) and np.all(ref.origins[:, 2] == 0.0)
+
+
+@needs_numba
 def test_points_on_a_sphere_within_rounding_are_settled_by_the_kd_tree(monkeypatch):
     """A candidate whose squared distance lies within a relative 1e-12 of r^2 is left to the KD tree
     (the reference), so points exactly on, one ulp inside and one ulp outside a surface get its answer."""

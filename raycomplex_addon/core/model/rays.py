@@ -12,7 +12,9 @@ and recorded in every result (``Rays.model``):
 
 Rays depend only on the seed, the scene and the ray options, never on the algorithm, so results of
 different algorithms on one seed are paired ray for ray.  They are drawn in blocks of ``BLOCK`` rays,
-each block from its own seed, so the first m rays of a larger batch are the same m rays.
+each block from its own seed, so the first m rays of a larger batch are the same m rays.  Where numba
+is, the draws are compiled (core/jit/rays.py: the same bits; ``draws_on`` picks the backend); their cost
+and how the bits are kept: docs/model.md, "Drawing rays: cost".
 """
 from __future__ import annotations
 
@@ -287,7 +289,7 @@ def _sphere_grid(scene: Scene, jit):
         side = np.maximum(np.asarray(scene.box_hi, np.float64) - glo, 0.0)
         # a sphere's box grows by pad: far beyond any rounding of a point within MARGIN of its surface
         pad = 1e-9 * (float(r.max()) + float(np.abs(c).max()) + float(np.abs(glo).max()))
-        s = max(2.0 * (float(r.max()) + pad), (float(np.prod(side)) / (2 * scene.n)) ** (1.0 / 3.0))
+        s = max(2.0 * (float(r.max()) + pad), (float(np.prod(side)) / (2 * scene.n)) ** (1.0 / 3.0)) or 1.0
         while np.prod(np.ceil(side / s) + 1) > 4 * scene.n + 64:  # a flat or thin box: fewer, wider cells
             s *= 1.25
         g = np.maximum(np.ceil(side / s), 1).astype(np.int64)
