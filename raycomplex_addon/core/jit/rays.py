@@ -4,7 +4,8 @@ Every operation is the NumPy path's, in its order (no fastmath, so no fused mult
 bits (tests/core/test_rays.py).  The inside test walks a uniform grid of the spheres instead of a KD
 tree; a point whose squared distance to a sphere lies within a relative 1e-12 of r^2 is left
 *undecided* (state 2) for the KD tree to settle, so the answer is the tree's whatever its summation
-order.  Each kernel is serial over items lo .. hi - 1, run in chunks by ``runtime.parallel_for``.
+order.  Each kernel is serial over items lo .. hi - 1: the inside test runs in chunks on the core's
+threads (``runtime.parallel_for``), the others (a few ns an item) on the caller's thread.
 """
 from __future__ import annotations
 
