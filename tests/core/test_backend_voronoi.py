@@ -118,8 +118,9 @@ def test_start_cells_at_ties(cell_test):
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 def test_cell_records_hold_the_structure(dtype):
     """The compiled walk's cell records (one float64 array) hold each cell's walk planes bit for bit,
-    its neighbours' record offsets (sentinels as -1 - k) and its list with the spheres in the kernel's
-    dtype, in the structure's order; they are a kernel copy (kernel_bytes), outside memory_bytes."""
+    its neighbours' record offsets (sentinels as -1 - k) and its list with the scene's float64 spheres
+    (for both dtypes: the float32 walk rounds them as it reads, as astype does), in the structure's
+    order; they are a kernel copy (kernel_bytes), outside memory_bytes."""
     from raycomplex_addon.core.jit import voronoi as K
 
     scene = poisson_scene(n=300, c=10.0, seed=5)
@@ -128,8 +129,6 @@ def test_cell_records_hold_the_structure(dtype):
     ks = b._kernel_structure
     rec, roff = ks["rec"], ks["roff"]
     assert b.kernel_bytes == rec.nbytes + roff.nbytes > 0
-    dt = np.dtype(dtype)
-    c_hit, r_hit = scene.centres.astype(dt), scene.radii.astype(dt)
     assert ks["faces_max"] == np.diff(b.nbr_off).max()
     for i in range(b.S):
         lo, hi, la, lb = b.nbr_off[i], b.nbr_off[i + 1], b.list_off[i], b.list_off[i + 1]
@@ -144,6 +143,66 @@ def test_cell_records_hold_the_structure(dtype):
         ent = rec[r0 + K.HEAD + K.FACE * nf:r0 + K.HEAD + K.FACE * nf + K.ENTRY * nl].reshape(nl, K.ENTRY)
         j = b.lists[la:lb]
         assert np.array_equal(ent[:, 4], j)
-        assert np.array_equal(ent[:, :3].astype(dt), c_hit[j]) and np.array_equal(ent[:, 3].astype(dt), r_hit[j])
-        assert np.array_equal(ent[:, :4], ent[:, :4].astype(dt).astype(np.float64))  # exact copies of dtype values
+        assert np.array_equal(ent[:, :3].view(np.int64), scene.centres[j].view(np.int64))
+        assert np.array_equal(ent[:, 3].view(np.int64), scene.radii[j].view(np.int64))
     assert roff[-1] + K.HEAD + K.FACE * (b.nbr_off[-1] - b.nbr_off[-2]) + K.ENTRY * (b.list_off[-1] - b.list_off[-2]) == rec.size
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_prepare_forms_what_the_numpy_walk_forms(dtype):
+    """The compiled pass before the walk (jit.voronoi.prepare) gives the NumPy walk's clip (t0, t1 bits,
+    the widened exit), far-ray rule, entry points and the Morton codes of numpy's formula, also for
+    zero direction components (either sign), origins on the box's faces, outside it, and far away."""
+    from raycomplex_addon.core.geometry import frame
+    from raycomplex_addon.core.geometry.slab import clip
+    from raycomplex_addon.core.jit import voronoi as K
+
+    scene = poisson_scene(n=200, c=10.0, seed=3)
+    acc = build("voronoi", scene, backend="numba", dtype=dtype)
+    rng = np.random.default_rng(8)
+    m = 4000
+    lo, hi = acc._lo + acc.ref, acc._hi + acc.ref
+    o = lo + (hi - lo) * rng.uniform(-0.5, 1.5, size=(m, 3))
+    o[:300, 0] = lo[0]  # on a face
+    o[300:600, 1] = hi[1]
+    o[600:700] *= 1e12  # far (both rules)
+    o[700:800] += 3.0 * (float(np.max(np.abs(acc.ref))) + acc.scale)  # beyond float32's world cover only
+    d = rng.normal(size=(m, 3))
+    d[np.arange(800, 1600), rng.integers(0, 3, 800)] = 0.0
+    d[1600:2000, 2] = -0.0
+    d[2000:2200, :2] = 0.0
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    rays = make_rays(o, d)
+    origins, dirs = rays.origins, rays.directions
+    o_local, d_all = origins - acc.ref, dirs + 0.0
+    t0, t1, inside = clip(o_local, d_all, acc._lo, acc._hi)
+    far = frame.far_rays(o_local, acc.scale, ref=acc.ref, dtype=acc.dtype)
+    mode = np.where(far, 2, np.where(inside, 1, 0))
+    world = 2.0 * (float(np.max(np.abs(acc.ref))) + acc.scale) if dtype == "float32" else np.inf
+    inv = 1.0 / np.maximum(acc._hi - acc._lo, 1e-300)
+    got = [np.empty(m), np.empty(m), np.empty(m, np.int8), np.empty((m, 3)), np.empty(m, np.int64)]
+    K.prepare(0, m, origins, dirs, acc.ref, acc._lo, acc._hi, inv, frame.FAR * acc.scale, world, *got)
+    assert np.array_equal(got[2], mode) and 0 < np.sum(mode == 1) < m and np.any(mode == 2) and np.any(mode == 0)
+    assert (dtype == "float32") == bool(np.any(mode[700:800] == 2))
+    assert np.array_equal(got[0], t0) and np.array_equal(got[1].view(np.int64), t1.view(np.int64))
+    w = mode == 1
+    p0 = o_local[w] + t0[w][:, None] * d_all[w]
+    assert np.array_equal(got[3][w].view(np.int64), p0.view(np.int64))
+    q = np.clip(((p0 - acc._lo) * inv * 1024.0).astype(np.int64), 0, 1023)
+    code = sum(((q[:, a] >> b) & 1) << (3 * b + a) for b in range(10) for a in range(3))
+    assert np.array_equal(got[4][w], code) and np.all(got[4][~w] == 1 << 30)
+
+
+def test_ray_order_is_numpys_stable_argsort():
+    """jit.voronoi.ray_order (a two-digit radix sort) orders rays as np.argsort(kind="stable"): ties
+    (many rays per code) in index order, the rays that do not walk (code 2^30) last; it counts the rest."""
+    from raycomplex_addon.core.jit import voronoi as K
+
+    rng = np.random.default_rng(4)
+    for m, top in ((1, 8), (5000, 1 << 30), (20000, 300), (20000, 1 << 17)):
+        code = rng.integers(0, top, m)
+        code[rng.random(m) < 0.2] = 1 << 30
+        order = np.empty(m, np.int64)
+        walking = K.ray_order(code, order)
+        assert np.array_equal(order, np.argsort(code, kind="stable")), (m, top)
+        assert walking == np.sum(code < 1 << 30)

@@ -561,42 +561,45 @@ class Voronoi(frame.WorldBox, Accelerator):
         return Hits(best_t, best_i, tests, steps)
 
     def _intersect_numba(self, rays: Rays) -> Hits:
-        """:meth:`_intersect` compiled (core/jit/voronoi.py ``walk``): the same clip, far-ray rule and
-        start cells (the same KD-tree query on the same entry points), then one kernel over the batch."""
-        m, n, dt = len(rays), self.scene.n, self.dtype
-        best_t, best_i = np.full(m, np.inf), np.full(m, -1, np.int64)
-        tests, steps = np.zeros(m, np.int64), np.zeros(m, np.int64)
+        """:meth:`_intersect` compiled (core/jit/voronoi.py): one pass forms what the NumPy walk forms
+        before it walks (the clip, the far-ray rule, the entry points; ``prepare``), rays are ordered
+        by the Morton code of their entry point (``ray_order``), start cells found (``locate``; the same
+        KD-tree for near-ties), then one kernel walks the batch (``walk``).  Both dtypes run through
+        one compiled signature (float64 arrays, rounded to float32 in the kernel where ``f32``)."""
+        m, n = len(rays), self.scene.n
         if n == 0:
-            return Hits(best_t, best_i, tests, steps)
-        d_all = rays.directions + 0.0
-        o_local = rays.origins - self.ref
-        t0, t1, inside = clip(o_local, d_all, self._lo, self._hi)
-        far = frame.far_rays(o_local, self.scale, ref=self.ref, dtype=dt)
-        mode = np.where(far, 2, np.where(inside, 1, 0)).astype(np.int8)
+            return Hits(np.full(m, np.inf), np.full(m, -1, np.int64), np.zeros(m, np.int64), np.zeros(m, np.int64))
         K = self._kernels()
-        hit = self._hit_arrays()
-        start = np.zeros(m, np.int64)
-        walking = np.flatnonzero(mode == 1)
-        p0 = o_local[walking] + t0[walking][:, None] * d_all[walking]  # as in _intersect's enter()
-        code = np.zeros(walking.size, np.int64)
-        K.morton(p0, self._lo, 1.0 / np.maximum(self._hi - self._lo, 1e-300), code)
-        sub = np.argsort(code, kind="stable")
-        if walking.size and not self.fallback:
-            site = np.empty(walking.size, np.int64)
-            jit_runtime.parallel_for(K.locate, sub.size, sub, p0, self.nbr_off, self._nbr64, self.points, self.S,
-                                     1e-12 * self.scale * self.scale, site, grain=K.RAY_BLOCK)
-            unclear = np.flatnonzero(site < 0)
+        origins = np.ascontiguousarray(rays.origins, dtype=np.float64)
+        directions = np.ascontiguousarray(rays.directions, dtype=np.float64)
+        f32 = self.dtype == np.float32
+        world = 2.0 * (float(np.max(np.abs(self.ref))) + self.scale) if f32 else np.inf  # frame.far_rays
+        t0, t1, mode = np.empty(m), np.empty(m), np.empty(m, np.int8)
+        p0, code = np.empty((m, 3)), np.empty(m, np.int64)
+        inv = 1.0 / np.maximum(self._hi - self._lo, 1e-300)
+        jit_runtime.parallel_for(K.prepare, m, origins, directions, self.ref, self._lo, self._hi, inv,
+                                 frame.FAR * self.scale, world, t0, t1, mode, p0, code, grain=K.RAY_BLOCK)
+        order = np.empty(m, np.int64)
+        walking = K.ray_order(code, order)
+        start = np.empty(m, np.int64)
+        if walking and not self.fallback:
+            jit_runtime.parallel_for(K.locate, walking, order, p0, self.nbr_off, self._nbr64, self.points, self.S,
+                                     1e-12 * self.scale * self.scale, start, grain=K.RAY_BLOCK)
+            walk = order[:walking]
+            unclear = walk[start[walk] < 0]
             if unclear.size:  # near-ties: the KD-tree's answer, as the NumPy walk takes it
-                site[unclear] = self.tree.query(p0[unclear], k=1, workers=1)[1]
-            start[walking] = site
-        order = np.concatenate([walking[sub], np.flatnonzero(mode != 1)])
+                start[unclear] = self.tree.query(p0[unclear], k=1, workers=1)[1]
+        elif walking:
+            start[:] = 0
         cap = self.MAX_STEPS[0] * self.S + self.MAX_STEPS[1]
         ks = self._kernel_structure
-        jit_runtime.parallel_for(K.walk, m, order, o_local, d_all, rays.origins.astype(dt), d_all.astype(dt), hit[0], hit[1],
-                                 rays.origin_sphere.astype(np.int64), t0, t1, mode, start, ks["roff"], ks["rec"],
-                                 ks["faces_max"], self.px, self.py, self.pz, cap, bool(self.options["mailbox"]),
-                                 STOPS.index(self.options["stop"]), bool(self.fallback), best_t, best_i, tests, steps,
-                                 grain=K.RAY_BLOCK)
+        best_t, best_i, tests, steps = np.empty(m), np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
+        c, r = (np.ascontiguousarray(a, dtype=np.float64) for a in (self.scene.centres, self.scene.radii))
+        jit_runtime.parallel_for(K.walk, m, order, origins, directions, self.ref, c, r,
+                                 np.ascontiguousarray(rays.origin_sphere, dtype=np.int64), t0, t1, mode, start,
+                                 ks["roff"], ks["rec"], ks["faces_max"], self.px, self.py, self.pz, cap,
+                                 bool(self.options["mailbox"]), STOPS.index(self.options["stop"]), bool(self.fallback),
+                                 f32, best_t, best_i, tests, steps, grain=K.RAY_BLOCK)
         return Hits(best_t, best_i, tests, steps)
 
     @functools.cached_property
@@ -604,18 +607,18 @@ class Voronoi(frame.WorldBox, Accelerator):
         """The structure in the compiled walk's layout (core/jit/voronoi.py ``cell_records``), made once
         on the first numba batch: one float64 array of cell records in site (Morton) order, each its
         header, its faces (the walk planes, bit for bit, each with the neighbour's record offset) and its
-        list (the spheres' x, y, z, r in the kernel's dtype, and index), so a walk step reads one run of
+        list (the spheres' x, y, z, r, float64 for both dtypes, and index), so a walk step reads one run of
         memory instead of gathering offsets, planes, neighbours, lists and spheres from six arrays.  A
         copy kept beside the structure (:attr:`kernel_bytes`), not in :attr:`memory_bytes` (the
         structure both backends share)."""
         K = self._kernels()
         S = self.S
-        c_hit, r_hit = self._hit_arrays()
         nf, nl = np.diff(self.nbr_off), np.diff(self.list_off)
         size = K.HEAD + K.FACE * nf + K.ENTRY * nl
         roff = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64)
         rec = np.empty(int(size.sum()), np.float64)
-        K.cell_records(self.nbr_off, self._nbr64, self.planes, self.list_off, self.lists, c_hit, r_hit, S, roff, rec)
+        c, r = (np.ascontiguousarray(a, dtype=np.float64) for a in (self.scene.centres, self.scene.radii))
+        K.cell_records(self.nbr_off, self._nbr64, self.planes, self.list_off, self.lists, c, r, S, roff, rec)
         return {"roff": roff, "rec": rec, "faces_max": int(nf.max(initial=0))}
 
     @property
@@ -624,12 +627,10 @@ class Voronoi(frame.WorldBox, Accelerator):
         k = self.__dict__.get("_kernel_structure")
         return 0 if k is None else int(k["roff"].nbytes + k["rec"].nbytes)
 
-    def _hit_arrays(self):
-        """Centres and radii in the kernel's dtype (cast once; not part of the structure)."""
-        if getattr(self, "_hit", None) is None:
-            self._hit = (self.scene.centres.astype(self.dtype), self.scene.radii.astype(self.dtype))
-            self._nbr64 = self.nbr.astype(np.int64)
-        return self._hit
+    @functools.cached_property
+    def _nbr64(self) -> np.ndarray:
+        """The neighbour ids as int64 (the compiled kernels' index type)."""
+        return self.nbr.astype(np.int64)
 
     def _chunks(self, cell):
         """Slices of the active rays whose cell lists hold at most CHUNK entries together (one slice

@@ -14,7 +14,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..geometry.slab import GAMMA3
 from .prefetch import prefetch
+from .slab import slab
 from .sphere import closer, pair_hit
 
 RAY_BLOCK = 4096  # rays per chunk (its own mailbox buffers)
@@ -34,12 +36,20 @@ def _ahead(rec, rc):
 
 # -- the walk ------------------------------------------------------------------------------------
 @njit(cache=True, error_model="numpy")
-def _brute(k, o, d, c, r, own, best_t, best_i):
-    """Every sphere but the ray's own (the brute force): the best (t, index) folded in."""
+def _brute(k, o, d, c, r, own, f32, best_t, best_i):
+    """Every sphere but the ray's own (the brute force): the best (t, index) folded in.  ``o``, ``d``,
+    ``c``, ``r`` float64; with ``f32`` each value is rounded to float32 first (as ``astype``) and the
+    test runs in float32: one compiled signature for both dtypes."""
+    ox, oy, oz, dx, dy, dz = o[k, 0], o[k, 1], o[k, 2], d[k, 0] + 0.0, d[k, 1] + 0.0, d[k, 2] + 0.0
+    sx, sy, sz, ex, ey, ez = np.float32(ox), np.float32(oy), np.float32(oz), np.float32(dx), np.float32(dy), np.float32(dz)
     for j in range(c.shape[0]):
         if j == own:
             continue
-        t = pair_hit(o[k, 0], o[k, 1], o[k, 2], d[k, 0], d[k, 1], d[k, 2], c[j, 0], c[j, 1], c[j, 2], r[j])
+        if f32:
+            t = pair_hit(sx, sy, sz, ex, ey, ez, np.float32(c[j, 0]), np.float32(c[j, 1]), np.float32(c[j, 2]),
+                         np.float32(r[j]))
+        else:
+            t = pair_hit(ox, oy, oz, dx, dy, dz, c[j, 0], c[j, 1], c[j, 2], r[j])
         if closer(t, j, best_t, best_i):
             best_t, best_i = t, j
     return best_t, best_i
@@ -48,7 +58,7 @@ def _brute(k, o, d, c, r, own, best_t, best_i):
 # -- the cell records -----------------------------------------------------------------------------
 HEAD = 4  # a cell record's header: its faces, its list entries, its site id, 0
 FACE = 5  # a face: the walk plane n . x = h (n_x, n_y, n_z, h) and the neighbour's record offset, stored by component
-ENTRY = 5  # a list entry: the sphere's x, y, z, r (values of the kernel's dtype), then its index
+ENTRY = 5  # a list entry: the sphere's x, y, z, r (float64, the scene's values), then its index
 
 
 @njit(cache=True, error_model="numpy")
@@ -88,8 +98,8 @@ def _exit(rec, f0, nf, ox, oy, oz, dx, dy, dz, t_in, site, px, py, pz, tk):
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode, start, roff, rec, faces_max,
-         px, py, pz, cap, mailbox, stop, single, t_out, i_out, tests_out, steps_out):
+def walk(lo, hi, order, origins, directions, ref, c, r, own, t0, t1, mode, start, roff, rec, faces_max,
+         px, py, pz, cap, mailbox, stop, single, f32, t_out, i_out, tests_out, steps_out):
     """First hits by the Voronoi walk (``Voronoi._intersect``) of rays order[lo..hi-1], one ray at a
     time (chunks of RAY_BLOCK rays in parallel: ``runtime.parallel_for``).
 
@@ -97,33 +107,36 @@ def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode,
     cell (site order) a header (HEAD), its faces (FACE each: the walk plane and the neighbour's record)
     and its list (ENTRY each: the sphere's coordinates and index), so a step reads one run of memory
     and the next cell's address comes with the plane it is left through; ``roff`` the record of each
-    site, ``faces_max`` the most faces of a cell.  ``o_loc``, ``d`` (float64, local coordinates) drive
-    the walk; ``o_hit``, ``d_hit``, ``c_hit``, ``r_hit`` (the kernel's dtype, world coordinates) the
-    ray-sphere tests (the list entries hold copies of c_hit, r_hit).  ``mode``: 0 the ray misses the
-    box, 1 it walks from site ``start`` over [t0, t1] (``stop`` 0 early: stop in the cell holding the
-    best hit; 1 box: every cell to t1; 2 walk: on to the diagram's end), 2 the brute force (far
-    origin).  ``single``: the one-cell fallback structure.  Rays go in ``order`` (spatially sorted:
-    neighbouring rays share cells in cache); each ray's answer depends on that ray only.  Outputs t,
-    sphere index, N_I and cells visited per ray."""
-    n = c_hit.shape[0]
+    site, ``faces_max`` the most faces of a cell.  The walk runs in local coordinates, origins - ``ref``
+    and directions + 0.0 (float64, as the NumPy walk forms them); the ray-sphere tests on the world
+    ``origins``, ``directions`` and the scene's ``c``, ``r`` (the list entries hold copies), in float64
+    or, ``f32``, on the same values rounded to float32 (as ``astype``): one compiled signature serves
+    both dtypes.  ``mode``: 0 the ray misses the box, 1 it walks from site ``start`` over [t0, t1]
+    (``stop`` 0 early: stop in the cell holding the best hit; 1 box: every cell to t1; 2 walk: on to
+    the diagram's end), 2 the brute force (far origin).  ``single``: the one-cell fallback structure.
+    Rays go in ``order`` (spatially sorted: neighbouring rays share cells in cache); each ray's answer
+    depends on that ray only.  Outputs t, sphere index, N_I and cells visited per ray (every ray of
+    ``order`` is written)."""
+    n = c.shape[0]
     # the mailbox: each ray's tested spheres in a short buffer (scanned; in L1), and past MAILBOX of
     # them in ``stamp`` (the ray that last tested each sphere; allocated on first need)
     buf = np.empty(MAILBOX, np.int64)
     stamp = np.empty(0, np.int32)
     tk = np.empty(max(faces_max, 1), np.float64)
-    cs = np.empty(4, c_hit.dtype)  # a list entry back in the kernel's dtype (exact: stored from it)
     for at in range(lo, hi):
         k = order[at]
         held, spilled = 0, False
         best_t, best_i, nt, ns = np.inf, np.int64(-1), np.int64(0), np.int64(0)
         mine = own[k]
         if mode[k] == 2:
-            best_t, best_i = _brute(k, o_hit, d_hit, c_hit, r_hit, mine, best_t, best_i)
+            best_t, best_i = _brute(k, origins, directions, c, r, mine, f32, best_t, best_i)
             nt = n - (1 if mine >= 0 else 0)
         elif mode[k] == 1:
-            ox, oy, oz, dx, dy, dz = o_loc[k, 0], o_loc[k, 1], o_loc[k, 2], d[k, 0], d[k, 1], d[k, 2]
-            hx, hy, hz = o_hit[k, 0], o_hit[k, 1], o_hit[k, 2]
-            ex, ey, ez = d_hit[k, 0], d_hit[k, 1], d_hit[k, 2]
+            hx, hy, hz = origins[k, 0], origins[k, 1], origins[k, 2]
+            ex, ey, ez = directions[k, 0] + 0.0, directions[k, 1] + 0.0, directions[k, 2] + 0.0
+            ox, oy, oz, dx, dy, dz = hx - ref[0], hy - ref[1], hz - ref[2], ex, ey, ez
+            sx, sy, sz = np.float32(hx), np.float32(hy), np.float32(hz)  # the float32 test's ray (f32)
+            vx, vy, vz = np.float32(ex), np.float32(ey), np.float32(ez)
             rc, t_cur = roff[start[k]], t0[k]
             while True:
                 nf, nl = np.int64(rec[rc]), np.int64(rec[rc + 1])
@@ -165,8 +178,11 @@ def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode,
                                 stamp[j] = k
                                 spilled = True
                     nt += 1
-                    cs[0], cs[1], cs[2], cs[3] = rec[p], rec[p + 1], rec[p + 2], rec[p + 3]
-                    t = pair_hit(hx, hy, hz, ex, ey, ez, cs[0], cs[1], cs[2], cs[3])
+                    if f32:
+                        t = pair_hit(sx, sy, sz, vx, vy, vz, np.float32(rec[p]), np.float32(rec[p + 1]),
+                                     np.float32(rec[p + 2]), np.float32(rec[p + 3]))
+                    else:
+                        t = pair_hit(hx, hy, hz, ex, ey, ez, rec[p], rec[p + 1], rec[p + 2], rec[p + 3])
                     if closer(t, j, best_t, best_i):
                         best_t, best_i = t, j
                 ns += 1
@@ -175,7 +191,7 @@ def walk(lo, hi, order, o_loc, d, o_hit, d_hit, c_hit, r_hit, own, t0, t1, mode,
                 if not (nxt >= 0 and (stop == 2 or (t_exit < t1[k] and (stop == 1 or best_t > t_exit)))):
                     break
                 if ns >= cap:  # the step cap: the brute force keeps the answer exact
-                    best_t, best_i = _brute(k, o_hit, d_hit, c_hit, r_hit, mine, best_t, best_i)
+                    best_t, best_i = _brute(k, origins, directions, c, r, mine, f32, best_t, best_i)
                     nt += n - (1 if mine >= 0 else 0)
                     break
                 rc, t_cur = nxt, t_exit
@@ -242,19 +258,75 @@ def locate(lo, hi, order, p, nbr_off, nbr, pts, S, tol, site):
             a = np.int64(0) if a >= S else a
 
 
-@njit(cache=True, error_model="numpy")
-def morton(p, lo, inv, out):
-    """30-bit Morton codes of points p (10 bits per axis of the box lo + [0, 1/inv))."""
-    for k in range(p.shape[0]):
-        code = np.int64(0)
-        q = np.empty(3, np.int64)
+@njit(nogil=True, cache=True, error_model="numpy")
+def prepare(lo, hi, origins, directions, ref, box_lo, box_hi, inv, far_limit, world_limit, t0, t1, mode, p0, code):
+    """Rays lo..hi-1 (chunks in parallel: ``runtime.parallel_for``), what :meth:`..algorithms.voronoi.
+    Voronoi._intersect` forms with NumPy before it walks, operation for operation: the clip of o =
+    origins - ``ref``, d = directions + 0.0 to the box (:func:`..geometry.slab.clip`: t0, t1, the
+    exit widened by 2 gamma(3)), the far rule (:func:`..geometry.frame.far_rays`: max |o| beyond
+    ``far_limit``, or max |o + ref| beyond ``world_limit``), ``mode`` (2 far, 1 walks, 0 misses), the
+    entry point p0 = o + t0 d and its 30-bit Morton code in the box lo + [0, 1/inv) (10 bits per
+    axis; 2^30, past every code, for a ray that does not walk)."""
+    for k in range(lo, hi):
+        near, far = -np.inf, np.inf
+        big, world = 0.0, 0.0
         for a in range(3):
-            v = (p[k, a] - lo[a]) * inv[a]
-            q[a] = min(max(np.int64(v * 1024.0) if v == v else 0, 0), 1023)
-        for b in range(10):
+            o = origins[k, a] - ref[a]
+            n_a, f_a = slab(o, directions[k, a] + 0.0, box_lo[a], box_hi[a])
+            near = n_a if n_a >= near else near
+            far = f_a if f_a <= far else far
+            big = max(big, abs(o))
+            world = max(world, abs(o + ref[a]))
+        ta = near if near >= 0.0 else 0.0
+        if far - far == 0.0:  # finite
+            far = far + abs(far) * (2.0 * GAMMA3)
+        t0[k], t1[k] = ta, far
+        m = 2 if (big > far_limit or world > world_limit) else (1 if ta <= far else 0)
+        mode[k] = m
+        c = np.int64(1 << 30)
+        if m == 1:
+            c = np.int64(0)
             for a in range(3):
-                code |= ((q[a] >> b) & 1) << (3 * b + a)
-        out[k] = code
+                x = (origins[k, a] - ref[a]) + ta * (directions[k, a] + 0.0)
+                p0[k, a] = x
+                v = (x - box_lo[a]) * inv[a]
+                q = min(max(np.int64(v * 1024.0) if v == v else 0, 0), 1023)
+                for b in range(10):
+                    c |= ((q >> b) & 1) << (3 * b + a)
+        code[k] = c
+
+
+@njit(cache=True)
+def ray_order(code, order):
+    """``order``: the rays by ascending code, ties in index order (a stable LSD radix sort, two
+    16-bit digits: the order of ``np.argsort(code, kind="stable")`` for codes below 2^32, in linear
+    time).  Returns how many codes lie below 2^30 (the rays that walk: they come first)."""
+    m = code.size
+    tmp = np.empty(m, np.int64)
+    cnt = np.empty(65537, np.int64)
+    for digit in range(2):
+        shift = 16 * digit
+        for b in range(65537):
+            cnt[b] = 0
+        for i in range(m):
+            cnt[((code[i] >> shift) & 0xFFFF) + 1] += 1
+        for b in range(65536):
+            cnt[b + 1] += cnt[b]
+        if digit == 0:
+            for i in range(m):
+                key = code[i] & 0xFFFF
+                tmp[cnt[key]] = i
+                cnt[key] += 1
+        else:
+            for at in range(m):
+                i = tmp[at]
+                key = (code[i] >> 16) & 0xFFFF
+                order[cnt[key]] = i
+                cnt[key] += 1
+    walking = 0
+    for i in range(m):
+        walking += code[i] < (1 << 30)
+    return walking
 
 
 # -- the cell lists ------------------------------------------------------------------------------
