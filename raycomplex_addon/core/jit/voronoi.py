@@ -34,6 +34,24 @@ def _ahead(rec, rc):
         prefetch(rec, min(rc + 8 * q, last))
 
 
+@njit(inline="always", cache=True)
+def _next_ray(k, origins, directions, t0, t1, mode, start, own, t_out, i_out, tests_out, steps_out):
+    """Ask for ray k's rows of every per-ray array while this ray walks (hints only): rays go in the
+    spatial order of their entry points, so ray k's rows are a memory miss each, which this overlaps
+    with the walk instead of stalling the next ray's start."""
+    prefetch(origins, k)
+    prefetch(directions, k)
+    prefetch(t0, k)
+    prefetch(t1, k)
+    prefetch(mode, k)
+    prefetch(start, k)
+    prefetch(own, k)
+    prefetch(t_out, k)
+    prefetch(i_out, k)
+    prefetch(tests_out, k)
+    prefetch(steps_out, k)
+
+
 # -- the walk ------------------------------------------------------------------------------------
 @njit(cache=True, error_model="numpy")
 def _brute(k, o, d, c, r, own, f32, best_t, best_i):
@@ -125,6 +143,8 @@ def walk(lo, hi, order, origins, directions, ref, c, r, own, t0, t1, mode, start
     tk = np.empty(max(faces_max, 1), np.float64)
     for at in range(lo, hi):
         k = order[at]
+        if at + 1 < hi:  # the next ray's inputs and outputs: rays in spatial order lie scattered in memory
+            _next_ray(order[at + 1], origins, directions, t0, t1, mode, start, own, t_out, i_out, tests_out, steps_out)
         held, spilled = 0, False
         best_t, best_i, nt, ns = np.inf, np.int64(-1), np.int64(0), np.int64(0)
         mine = own[k]
@@ -239,6 +259,9 @@ def locate(lo, hi, order, p, nbr_off, nbr, pts, S, tol, site):
     limit = 4 * S + 64
     for at in range(lo, hi):
         k = order[at]
+        if at + 1 < hi:  # the next point's row and output (scattered: points in spatial order): hints
+            prefetch(p, order[at + 1])
+            prefetch(site, order[at + 1])
         x, y, z = p[k, 0], p[k, 1], p[k, 2]
         best = _d2(x, y, z, pts, a)
         for _ in range(limit):
