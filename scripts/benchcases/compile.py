@@ -66,9 +66,16 @@ def unbounded(dtype):  # the field's draws and walks (core/jit/unbounded.py): fi
         ub.provocative(field, BlockCache(field), rays, dtype)
 
 
-SPECIAL = {"complementer": complementer, "unbounded": unbounded}
+def rays(dtype):  # the ray draws (core/jit/rays.py: the 'outside' model's inside test); float64 only
+    from raycomplex_addon.core.model.rays import ORIGIN_MODELS, draws_on
+    with draws_on(backend):
+        for model in ORIGIN_MODELS:
+            random_rays(free if model == "eye" else scene, 256, model, seed=1)
+
+
+SPECIAL = {"complementer": complementer, "unbounded": unbounded, "rays": rays}
 for group in groups:
-    for dtype in (("float64",) if group == "complementer" else ("float64", "float32")):
+    for dtype in (("float64",) if group in ("complementer", "rays") else ("float64", "float32")):
         run = (lambda: SPECIAL[group](dtype)) if group in SPECIAL else (lambda: work(group, dtype))
         times = []
         for _ in range(2):
@@ -83,7 +90,7 @@ print(json.dumps({"what": "total", "wall_s": time.perf_counter() - t0}), flush=T
 
 def kernel_groups() -> list[str]:
     from raycomplex_addon.core import ALGORITHMS
-    return sorted(a for a, cls in ALGORITHMS.items() if "numba" in cls.BACKENDS) + ["complementer", "unbounded"]
+    return sorted(a for a, cls in ALGORITHMS.items() if "numba" in cls.BACKENDS) + ["complementer", "unbounded", "rays"]
 
 
 def _child(env, backend, groups):
