@@ -89,6 +89,8 @@ def test_protocols_are_compared_on_the_rows_they_all_ran():
 
 def test_a_subset_run_makes_rows_of_every_protocol_and_resumes(tmp_path, monkeypatch):
     out = tmp_path / "p"
+    # outside is the full run's best match (its effects include switches to two other protocols' rows)
+    monkeypatch.setattr(pp, "best_protocol", lambda by: "outside")
     text = run_paper(out, tables=(3,), cs=[10.0], ns=[20000], rays=400, extras=False, seed=2)
     rows = json.loads((out / "results.json").read_text())
     names = {r["protocol"] for r in rows}
@@ -102,6 +104,17 @@ def test_a_subset_run_makes_rows_of_every_protocol_and_resumes(tmp_path, monkeyp
     base = next(r for r in rows if r["protocol"] == best)
     mbox = next(r for r in rows if r["protocol"] == f"{best}:mailbox")
     assert f"| {mbox['N_I_mean'] / base['N_I_mean']:.3f} |" in report
+
+    # an effect that switches to another protocol's structure and rays (the origin model back to the
+    # default's, the resolution rule to outside_width2's) is that table row's rays: its prefix, not shot again
+    by_key = {r["cell"]: r for r in rows if not r.get("effect_name")}
+    prefixed = [r for r in rows if r.get("effect_name") and r["provenance"]["timings"].get("prefix_of")]
+    assert {r["effect_name"] for r in prefixed} >= {"origin_model", "resolution_rule"}
+    for r in prefixed:
+        twin = by_key[r["provenance"]["timings"]["prefix_of"]]
+        assert (r["N_I_mean"], r["N_I_ci95"], r["hit_rate"], r["origins"]) == (
+            twin["N_I_mean"], twin["N_I_ci95"], twin["hit_rate"], twin["origins"])
+        assert r["counters"]["shoots"] == 0 and not r["counters"]["structure_built"]
 
     # the finite scene's factor: the best protocol's row measured on the unbounded scene too
     assert base["unbounded_N_I"] > 0 and f"| {base['unbounded_N_I'] / base['N_I_mean']:.3f} |" in report

@@ -240,3 +240,71 @@ def test_a_wall_time_cap_stops_a_cell_and_says_so():
     assert row["time_capped"] is True and 0 < row["rays"] < 100000 and row["trajectory"][-1][0] == row["rays"]
     row = Runner().measure(spec().cells[0])
     assert row["time_capped"] is False and row["rays"] == 600
+
+
+def test_cells_run_scene_by_scene_so_a_scene_and_its_rays_are_made_once():
+    # a table's effect rows come effect by effect (every scene per effect): run in that order, each
+    # evicted the scene and rays the next row on its scene needed; scene-major order makes them once
+    text = SPEC.replace('[[algorithm]]\nname = "naive"\n', "").replace('cell_test = "weak"', 'cell_test = ["weak", "exact"]')
+    text = text.replace("count = 600", 'count = 600\norigins = "outside"')
+    cells = spec(text).cells
+    effect_major = sorted(cells, key=lambda c: c.options["cell_test"] != "weak")
+    assert [c.scene.c for c in effect_major] == [5.0, 30.0, 5.0, 30.0]
+    runner = Runner(max_structures=1, max_scenes=1)
+    runner.ray_blocks = type(runner.ray_blocks)(max_blocks=1)
+    rows = [p.row for p in runner.steps(effect_major, step_s=None) if p.row is not None]
+    assert [r["cell"] for r in rows] == [c.key for c in sorted(cells, key=lambda c: c.scene.c)]
+    assert runner.scene_builds == 2 and runner.ray_blocks.draws == 2 and runner.structure_builds == {"grid": 4}
+    alone = {r["cell"]: r["N_I_mean"] for r in (Runner().measure(c) for c in cells)}
+    assert {r["cell"]: r["N_I_mean"] for r in rows} == alone
+
+
+def test_ray_blocks_serve_a_shorter_block_from_a_longer_one_and_stay_within_their_bytes():
+    from raycomplex_addon.core.measure.loop import RayBlocks
+    scene = poisson_scene(n=50, c=10.0, seed=2)
+    blocks = RayBlocks()
+    long = blocks.get(scene, "outside", 7, 1, None, 1000)
+    short = blocks.get(scene, "outside", 7, 1, None, 300)  # an effect row's 10^5 rays after its table row's 10^6
+    assert blocks.draws == 1 and blocks.hits == 1
+    np.testing.assert_array_equal(short.origins, ray_block(scene, "outside", 7, 1, None, 300).origins)
+    np.testing.assert_array_equal(short.directions, long.directions[:300])
+    blocks.get(scene, "outside", 7, 1, None, 2000)  # longer than kept: drawn again, kept in its place
+    assert blocks.draws == 2 and len(blocks) == 1
+    one = blocks.nbytes
+    small = RayBlocks(max_bytes=int(2.5 * one))
+    for b in range(5):
+        small.get(scene, "volume", 7, b, None, 2000)
+    assert len(small) == 2 and small.nbytes <= 2.5 * one
+    small.get(scene, "volume", 7, 4, None, 2000)
+    assert small.hits == 1  # the most recent blocks are the ones kept
+
+
+def prefix_spec():
+    return spec(SPEC.replace("count = 600", "count = [1800, 600]").replace("c = [5.0, 30.0]", "c = 5.0")
+                .replace('[[algorithm]]\nname = "naive"\n', ""))
+
+
+def test_a_row_on_the_first_rays_of_a_longer_row_is_its_prefix_with_the_same_numbers():
+    # a table's effect row (10^5 rays) on a table row's structure and rays (10^6): nothing built or shot
+    long, short = prefix_spec().cells
+    runner = Runner()
+    runner.prefix_counts = (600,)
+    runner.measure(long)
+    before = (dict(runner.structure_builds), runner.ray_blocks.draws, dict(runner.shoots))
+    row = runner.measure(short)
+    assert runner.prefix_rows == 1 and before == (dict(runner.structure_builds), runner.ray_blocks.draws, dict(runner.shoots))
+    assert row["provenance"]["timings"]["prefix_of"] == long.key and row["counters"]["shoots"] == 0
+    assert not row["counters"]["structure_built"] and row["query_s"] > 0
+    ref = Runner().measure(short)  # measured on its own
+    timing = {"provenance", "counters", "query_s", "rays_per_s", "build_s", "trajectory"}
+    assert {k: v for k, v in row.items() if k not in timing} == {k: v for k, v in ref.items() if k not in timing}
+    assert [e[:2] for e in row["trajectory"]] == [e[:2] for e in ref["trajectory"]]
+    # the longer row's numbers do not change with its mark at 600 rays
+    plain = Runner().measure(long)
+    marked = Runner()
+    marked.prefix_counts = (600,)
+    assert numbers([marked.measure(long)]) == numbers([plain])
+    # off by default: a runner kept alive (the Blender UI) measures a cell again
+    again = Runner()
+    again.measure(long), again.measure(short)
+    assert again.prefix_rows == 0

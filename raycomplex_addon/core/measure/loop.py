@@ -61,6 +61,7 @@ class Tally:
     trajectory: list = field(default_factory=list)
     time_capped: bool = False
     cancelled: bool = False
+    marks: dict = field(default_factory=dict)  # ray count of a mark -> (query_s, shoots, trajectory entries) there
 
     @property
     def rays(self) -> int:
@@ -68,54 +69,66 @@ class Tally:
 
 
 class RayBlocks:
-    """Ray blocks kept across measurements: the same blocks (scene, origin model, seed, eye, block,
-    size) are drawn once, so rows sharing a scene and rays (a table's protocols on one row, a float32
-    cell and its float64 reference) do not draw them again ('outside' origins cost ~0.3 s a block by
-    rejection).  A least-recently-used store of at most ``max_blocks`` blocks (BLOCK rays each,
-    ~3.5 MB); ``draws`` and ``hits`` count.  The arrays are shared, so nobody writes into rays (the
-    algorithms do not: --quick ran with them read-only; they are not kept read-only because numba
-    compiles every kernel again for read-only array types)."""
+    """Ray blocks kept across measurements: the same blocks (scene, origin model, seed, eye, block)
+    are drawn once, so rows sharing a scene and rays (a table's protocols on one row, an effect row
+    of 10^5 rays after its table's row of 10^6, a float32 cell and its float64 reference) do not
+    draw them again ('outside' origins cost ~0.06 s a block by rejection).  A block is kept at the
+    largest size drawn; a shorter request is its prefix (blocks are prefix-stable: :func:`ray_block`),
+    a longer one draws it again.  A least-recently-used store of at most ``max_bytes`` of ray arrays
+    (default :data:`RAY_BLOCK_BYTES`; ~3.5 MB a full block) and ``max_blocks`` blocks (None: no
+    count bound; the newest block is always kept); ``draws`` and ``hits`` count.  The arrays are
+    shared, so nobody writes into rays (the algorithms do not: --quick ran with them read-only; they
+    are not kept read-only because numba compiles every kernel again for read-only array types)."""
 
-    def __init__(self, max_blocks: int = 40):
+    def __init__(self, max_blocks: int | None = None, max_bytes: int | None = None):
         from collections import OrderedDict
-        self.max_blocks = int(max_blocks)
+        self.max_blocks = None if max_blocks is None else int(max_blocks)
+        self.max_bytes = RAY_BLOCK_BYTES if max_bytes is None else int(max_bytes)
         self._store: OrderedDict = OrderedDict()
         self.draws = self.hits = 0
+        self.nbytes = 0
 
     def get(self, scene: Scene, model: str, seed: int, blk: int, eye, size: int) -> Rays:
         at = None if eye is None else tuple(np.asarray(eye, dtype=float).ravel().tolist())
-        key = (id(scene), model, int(seed), blk, at, int(size))
+        key = (id(scene), model, int(seed), blk, at)
         kept = self._store.get(key)
-        if kept is not None and kept[0] is scene:  # the same object (an id may be reused)
+        if kept is not None and kept[0] is scene and len(kept[1]) >= size:  # the same object (an id may be reused)
             self._store.move_to_end(key)
             self.hits += 1
-            return kept[1]
+            return kept[1] if len(kept[1]) == size else kept[1][:size]
         rays = ray_block(scene, model, seed, blk, eye, size)
         self.draws += 1
+        if kept is not None:
+            self.nbytes -= _nbytes(self._store.pop(key)[1])
         self._store[key] = (scene, rays)
-        while len(self._store) > self.max_blocks:
-            self._store.popitem(last=False)
+        self.nbytes += _nbytes(rays)
+        while len(self._store) > 1 and (self.nbytes > self.max_bytes or
+                                        (self.max_blocks is not None and len(self._store) > self.max_blocks)):
+            self.nbytes -= _nbytes(self._store.popitem(last=False)[1][1])
         return rays
 
+    def __len__(self) -> int:
+        return len(self._store)
 
-def ray_span(scene: Scene, model: str, seed: int, a: int, b: int, eye=None, blocks: dict | RayBlocks | None = None,
+
+RAY_BLOCK_BYTES = 160 << 20  # ~45 full blocks: a 10^6-ray row's 16 blocks for three origin models of one scene
+
+
+def _nbytes(rays: Rays) -> int:
+    return int(rays.origins.nbytes + rays.directions.nbytes + rays.origin_sphere.nbytes)
+
+
+def ray_span(scene: Scene, model: str, seed: int, a: int, b: int, eye=None, blocks: RayBlocks | None = None,
              limit: int | None = None) -> Rays:
-    """Rays ``a`` to ``b`` of :func:`..model.rays.random_rays` (the same rays), drawn block by block;
-    ``blocks`` keeps the last block drawn (rays are consumed in order), or is a :class:`RayBlocks`
-    shared across measurements; no block is drawn beyond ray ``limit`` (blocks are prefix-stable, so
-    this changes no ray)."""
-    blocks = {} if blocks is None else blocks
+    """Rays ``a`` to ``b`` of :func:`..model.rays.random_rays` (the same rays), drawn block by block
+    from ``blocks`` (a :class:`RayBlocks` shared across measurements; None: a store of one block, the
+    rays being consumed in order); no block is drawn beyond ray ``limit`` (blocks are prefix-stable,
+    so this changes no ray)."""
+    blocks = RayBlocks(max_blocks=1) if blocks is None else blocks
     parts = []
     for blk in range(a // BLOCK, (b - 1) // BLOCK + 1):
         size = BLOCK if limit is None else min(BLOCK, max(limit, b) - blk * BLOCK)
-        if isinstance(blocks, RayBlocks):
-            parts.append(blocks.get(scene, model, seed, blk, eye, size)[max(a - blk * BLOCK, 0):min(b - blk * BLOCK, BLOCK)])
-            continue
-        if blk not in blocks:
-            blocks.clear()
-            blocks[blk] = ray_block(scene, model, seed, blk, eye, size)
-        lo, hi = max(a - blk * BLOCK, 0), min(b - blk * BLOCK, BLOCK)
-        parts.append(blocks[blk][lo:hi])
+        parts.append(blocks.get(scene, model, seed, blk, eye, size)[max(a - blk * BLOCK, 0):min(b - blk * BLOCK, BLOCK)])
     if len(parts) == 1:
         return parts[0]
     return Rays(np.concatenate([p.origins for p in parts]), np.concatenate([p.directions for p in parts]),
@@ -126,7 +139,7 @@ def measure_steps(acc: Accelerator, scene: Scene, *, origins: str, seed: int, co
                   max_count: int | None = None, batch: int | None = BLOCK, max_seconds: float | None = None,
                   step_s: float | None = None, eye=None, cancel: Callable[[], bool] | None = None,
                   started: float | None = None, source: Callable[[int, int], Rays] | None = None,
-                  check: int = CHECK, ray_blocks: RayBlocks | None = None) -> Iterator[Step]:
+                  check: int = CHECK, ray_blocks: RayBlocks | None = None, marks=()) -> Iterator[Step]:
     """Shoot rays of model ``origins`` (seed ``seed``; ``source(a, b)`` instead gives rays a to b)
     at ``acc``: ``count`` rays, or with ``target_ci`` up to ``max_count`` rays, stopping after the
     first check (every ``min(batch, check)`` rays) whose relative half-width of N_I is at most ``target_ci``;
@@ -134,13 +147,16 @@ def measure_steps(acc: Accelerator, scene: Scene, *, origins: str, seed: int, co
     or when ``cancel()`` is true before a sub-batch.  Sub-batches: whole batches, or sized to take
     about ``step_s`` seconds (or a twentieth of the cap).  Yields a :class:`Step` per sub-batch
     (none after the one meeting the target); returns the :class:`Tally` (StopIteration.value).
-    ``ray_blocks``: the blocks are taken from (and kept in) it, else drawn for this call alone."""
+    ``ray_blocks``: the blocks are taken from (and kept in) it, else drawn for this call alone.
+    ``marks``: ray counts where a sub-batch ends, whose (query seconds, shoots, trajectory entries)
+    so far are in ``Tally.marks`` (a shorter row on the same rays is the prefix up to a mark: the
+    runner's prefix rows); no number changes, the sub-batches only split there."""
     wall0 = time.perf_counter() if started is None else started
     total = int(max_count if target_ci else count)
     batch = int(batch or BLOCK)
     if target_ci:  # the stop is checked per block, not per batch (the per-ray counters do not change)
         batch = max(1, min(batch, int(check)))
-    blocks: dict[int, Rays] | RayBlocks = {} if ray_blocks is None else ray_blocks
+    blocks = RayBlocks(max_blocks=1) if ray_blocks is None else ray_blocks
     shoot = source or (lambda a, b: ray_span(scene, origins, seed, a, b, eye, blocks, total))
     tests, steps, index, t = (np.zeros(total, np.int64), np.zeros(total, np.int64), np.zeros(total, np.int64),
                               np.zeros(total))
@@ -148,6 +164,7 @@ def measure_steps(acc: Accelerator, scene: Scene, *, origins: str, seed: int, co
     done, rel = 0, None
     sub = batch if step_s is None and max_seconds is None else min(batch, 1024 if step_s else 64)
     next_check = min(batch, total)
+    pending = sorted({int(x) for x in marks if 0 < int(x) <= total})
 
     def check():
         mean, hw = mean_ci(tests[:done])
@@ -159,7 +176,7 @@ def measure_steps(acc: Accelerator, scene: Scene, *, origins: str, seed: int, co
         if cancel is not None and cancel():
             tally.cancelled = True
             break
-        k = min(sub, next_check - done)
+        k = min(sub, next_check - done, (pending[0] if pending else total) - done)
         rays = shoot(done, done + k)
         t0 = time.perf_counter()
         hits = acc.intersect(rays)
@@ -169,6 +186,8 @@ def measure_steps(acc: Accelerator, scene: Scene, *, origins: str, seed: int, co
         sl = slice(done, done + k)
         tests[sl], steps[sl], index[sl], t[sl] = hits.tests, hits.steps, hits.index, hits.t
         done += k
+        if pending and done == pending[0]:
+            tally.marks[pending.pop(0)] = (tally.query_s, tally.shoots, len(tally.trajectory))
         if step_s is not None and dt > 0:
             sub = int(min(batch, max(256, k * step_s / dt)))
         elif max_seconds is not None and dt > 0:

@@ -235,6 +235,8 @@ def _run_paper(out, tables, cs, ns, rays, target_ci, quick, workers, seed, extra
         ns = ns or list(QUICK_NS)
     rays = int(rays or (10000 if quick else 1_000_000))
     t0 = time.perf_counter()
+    if shared_runner() is not None:  # an effect row that shoots a table row's first rays on its structure is its prefix
+        shared_runner().prefix_counts = (min(rays, QUICK_PROTOCOL_RAYS if quick else EFFECT_RAYS),)
     from .paper_report import plot_tables, write_paper_report
     # the extras share no scene or structure with the tables: with lanes, on the other core meanwhile
     with lane_of(extras and lanes > 1, run_extras, out, seed, quick, 1, None, cap, True) as lane:

@@ -22,7 +22,7 @@ import os
 import platform
 import sys
 import time
-from collections import Counter
+from collections import Counter, OrderedDict
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Callable, Iterable, Iterator
@@ -32,7 +32,7 @@ import numpy as np
 from ..accelerator import ALGORITHMS, MemoryLimitError, build
 from ..model.rays import random_rays, ray_block
 from ..model.scene import Scene, poisson_scene
-from ..model.spec import SceneSpec, make_scene
+from ..model.spec import SceneSpec, canonical, make_scene
 from ..measure.cache import Cache
 from ..measure.loop import CHECK, RayBlocks, measure_steps, run
 from ..measure.stats import mean_ci
@@ -146,6 +146,11 @@ class Runner:
         self.shoots: Counter = Counter()
         self.rays_shot: Counter = Counter()
         self.ray_blocks = RayBlocks()  # cells on one scene with one origin model and seed share their rays
+        # prefix rows (off while empty): ray counts at which every measured cell also leaves its prefix
+        # (a table's effect rows: 10^5 of its 10^6 rays), its own count always
+        self.prefix_counts: tuple[int, ...] = ()
+        self._prefixes: OrderedDict = OrderedDict()  # prefix key -> what a row of those rays needs (no arrays)
+        self.prefix_rows = 0  # rows answered from a prefix
         self._env = None
 
     # -- caches ----------------------------------------------------------------------------------
@@ -182,6 +187,7 @@ class Runner:
     def clear(self) -> None:
         self.cache.clear()
         self.ray_blocks = RayBlocks()
+        self._prefixes.clear()
 
     # -- one cell --------------------------------------------------------------------------------
     def cell_steps(self, cell: Cell, step_s: float | None = None) -> Iterator[float]:
@@ -199,6 +205,10 @@ class Runner:
         if cell.scene.extent == "unbounded":  # the lazily generated field: its own rays, the same loop and row
             return (yield from self._unbounded_steps(cell, step_s))
         started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        kept = self._prefixes.get(_prefix_key(cell, cell.rays.get("count"))) if self._prefix_on(cell) else None
+        if kept is not None:  # the same rays on the same structure were shot by a longer cell: its prefix
+            self._prefixes.move_to_end(_prefix_key(cell, cell.rays.get("count")))
+            return self._prefix_row(cell, kept, started)
         own = cell.options.get("dtype", "float64")  # t_error also runs a float64 reference
         compile_s = warm_kernels(cell.algorithm, dict(cell.options), cell.rays["origins"],
                                  dtypes=[own] + (["float64"] if "t_error" in cell.metrics and own != "float64" else []))
@@ -218,7 +228,8 @@ class Runner:
         steps_gen = measure_steps(acc, scene, origins=ry["origins"], seed=seed, count=ry.get("count"),
                                   target_ci=target, max_count=ry.get("max_count"), batch=ry.get("batch"),
                                   max_seconds=ry.get("max_seconds"), step_s=step_s, eye=eye, started=wall0,
-                                  check=ry.get("check", CHECK), ray_blocks=self.ray_blocks)
+                                  check=ry.get("check", CHECK), ray_blocks=self.ray_blocks,
+                                  marks=self.prefix_counts if self._prefix_on(cell) else ())
         tally = yield from _fractions(steps_gen)
         done, query_s, n_shoots = tally.rays, tally.query_s, tally.shoots
         self.shoots[cell.algorithm] += n_shoots
@@ -232,6 +243,60 @@ class Runner:
         if "theory" in metrics:
             row.update(_theory(scene, cell))
         row["counters"]["after"] = self.counters()
+        if self._prefix_on(cell) and not (tally.time_capped or tally.cancelled):
+            self._keep_prefixes(cell, scene, acc, opts, tally)
+        return row
+
+    # -- prefix rows -----------------------------------------------------------------------------
+    def _prefix_on(self, cell: Cell) -> bool:
+        return bool(self.prefix_counts) and _prefix_ok(cell)
+
+    def _keep_prefixes(self, cell: Cell, scene: Scene, acc, opts: dict, tally) -> None:
+        """Keep what the rows of the first m rays of ``cell`` need, for m its ray count and each
+        :attr:`prefix_counts` mark passed: the per-ray counters summed up (not the arrays), the query
+        seconds, shoots and trajectory up to m, the structure's and scene's facts (not the objects)."""
+        from types import SimpleNamespace
+        facts = SimpleNamespace(options=dict(acc.options), backend=acc.backend, memory_bytes=int(acc.memory_bytes),
+                                build_s=float(acc.build_s))
+        view = SimpleNamespace(c=scene.c if cell.scene.kind == "worst" else None, model={"c": scene.model.get("c")},
+                               rho=scene.rho, n=scene.n)
+        marks = dict(tally.marks)
+        marks[tally.rays] = (tally.query_s, tally.shoots, len(tally.trajectory))
+        for m, (query_s, shoots, n_traj) in marks.items():
+            tests, steps, index = tally.tests[:m], tally.steps[:m], tally.index[:m]
+            traj = [e for e in tally.trajectory[:n_traj] if e[0] < m]
+            mean, hw = mean_ci(tests)
+            traj.append([m, hw / mean if mean > 0 else float("inf"), query_s])
+            hit = index >= 0
+            counts = {"m": m, "tests": (mean, hw), "steps": mean_ci(steps) if "steps" in cell.metrics else None,
+                      "hit": (float(hit.mean()) if m else float("nan"),
+                              float(tests[hit].mean()) if hit.any() else float("nan"),
+                              float(tests[~hit].mean()) if (~hit).any() else float("nan"))}
+            self._prefixes[_prefix_key(cell, m)] = {"of": cell.key, "acc": facts, "scene": view, "opts": dict(opts),
+                                                    "counts": counts, "query_s": query_s, "shoots": shoots,
+                                                    "trajectory": traj}
+            self._prefixes.move_to_end(_prefix_key(cell, m))
+        while len(self._prefixes) > MAX_PREFIXES:
+            self._prefixes.popitem(last=False)
+
+    def _prefix_row(self, cell: Cell, kept: dict, started: str) -> dict:
+        """The row of ``cell`` from a longer cell's prefix (:meth:`_keep_prefixes`): every number
+        as measuring it would give (the same rays on the same structure), no build, no ray shot; its
+        query seconds are those the longer cell took for these rays (``timings.prefix_of``: its key;
+        ``timings.prefix_shoots``: its intersect calls up to them; the row's own ``shoots``: 0)."""
+        wall0 = time.perf_counter()
+        before = self.counters()
+        c = kept["counts"]
+        row = self._row(cell, kept["scene"], kept["acc"], kept["opts"], False, before, started, wall0, c["m"],
+                        None, None, None, kept["query_s"], 0, [list(e) for e in kept["trajectory"]], counts=c)
+        row["provenance"]["timings"]["compile_s"] = 0.0
+        row["provenance"]["timings"]["prefix_of"] = kept["of"]
+        row["provenance"]["timings"]["prefix_shoots"] = kept["shoots"]
+        row["time_capped"] = False
+        if "theory" in cell.metrics:
+            row.update(_theory(kept["scene"], cell))
+        row["counters"]["after"] = self.counters()
+        self.prefix_rows += 1
         return row
 
     def _unbounded_steps(self, cell: Cell, step_s: float | None = None) -> Iterator[float]:
@@ -286,14 +351,15 @@ class Runner:
         return run(self.cell_steps(cell))
 
     def _row(self, cell, scene, acc, opts, built, before, started, wall0, m, tests, steps, index, query_s,
-             n_shoots, traj) -> dict:
+             n_shoots, traj, counts=None) -> dict:
         """The result row of a measured cell: identity (cell key, algorithm, c [%], rho [1/unit^3], n,
         seed, origins, rays), the options recorded and set, the effects, and the requested metrics.
 
         ``tests``/``steps``/``index`` are the per-ray counters and hit indices of the ``m`` rays shot
         (N_I and steps as batch-means means with 95 % half-widths, hit rate and N_I of hits and misses),
         ``query_s`` the query seconds, ``built`` whether this call built the structure; memory in bytes,
-        times in seconds.  Invariant: a row depends on the cell and its rays only (timings aside)."""
+        times in seconds.  ``counts``: those counters already summed up (a prefix row).  Invariant: a
+        row depends on the cell and its rays only (timings aside)."""
         metrics = cell.metrics
         sc = cell.scene
         if self._env is None:
@@ -313,16 +379,18 @@ class Runner:
                "rays": int(m), "target_ci": cell.rays.get("target_ci"), "options": recorded,
                "set_options": dict(cell.options), "effects": effects}
         if "N_I" in metrics:
-            mean, hw = mean_ci(tests)
+            mean, hw = mean_ci(tests) if counts is None else counts["tests"]
             row.update(N_I_mean=mean, N_I_ci95=hw, N_I_rel_hw=hw / mean if mean > 0 else float("inf"))
-        if steps is not None:
-            smean, shw = mean_ci(steps)
+        if (steps if counts is None else counts["steps"]) is not None:
+            smean, shw = mean_ci(steps) if counts is None else counts["steps"]
             row.update(steps_mean=smean, steps_ci95=shw)
         if "hit_rate" in metrics:
-            hit = index >= 0
-            row.update(hit_rate=float(hit.mean()) if m else float("nan"),
-                       N_I_hit_mean=float(tests[hit].mean()) if hit.any() else float("nan"),
-                       N_I_miss_mean=float(tests[~hit].mean()) if (~hit).any() else float("nan"))
+            if counts is None:
+                hit = index >= 0
+                counts = {"hit": (float(hit.mean()) if m else float("nan"),
+                                  float(tests[hit].mean()) if hit.any() else float("nan"),
+                                  float(tests[~hit].mean()) if (~hit).any() else float("nan"))}
+            row.update(hit_rate=counts["hit"][0], N_I_hit_mean=counts["hit"][1], N_I_miss_mean=counts["hit"][2])
         if "memory" in metrics:
             row.update(memory_bytes=int(acc.memory_bytes), memory_mb=acc.memory_bytes / MIB)
         if "time" in metrics:
@@ -397,6 +465,24 @@ class Runner:
             yield Progress(done, total, f, _eta(t_start, f), row, cell.label())
 
 
+MAX_PREFIXES = 4096  # prefix entries kept (a few hundred bytes each)
+
+
+def _prefix_ok(cell: Cell) -> bool:
+    """Whether ``cell``'s rows can be a prefix or come from one: a fixed ray count (no target, which
+    checks every block), a bounded scene, no t_error (it needs the per-ray t)."""
+    return (cell.scene.extent != "unbounded" and not cell.rays.get("target_ci") and cell.rays.get("count") is not None
+            and "t_error" not in cell.metrics)
+
+
+def _prefix_key(cell: Cell, count) -> str:
+    """The rays and structure of a row: the first ``count`` rays of ``cell``'s origin model and seed (in
+    its scene key) on its structure, checked every ``batch`` rays, with its metrics."""
+    ry = cell.rays
+    return canonical({"structure": cell.structure_key, "origins": ry["origins"], "count": count,
+                      "batch": ry.get("batch"), "check": ry.get("check", CHECK), "metrics": list(cell.metrics)})
+
+
 def explicit_options(algorithm: str, opts: dict) -> dict:
     """``opts`` without the options whose parsed value is ``algorithm``'s default (``workers`` kept):
     the same structure under one key however its options are spelled.  Unparsable options are
@@ -447,12 +533,22 @@ def _eta(t_start: float, fraction: float) -> float | None:
 
 
 def order_cells(cells: list[Cell]) -> list[Cell]:
-    """Cells sharing a structure made consecutive (first appearance order), so each structure is
-    built once even with a small cache."""
-    first: dict[str, int] = {}
+    """Cells grouped scene by scene, inside a scene structure by structure, inside a structure by
+    their rays (origin model), each in order of first appearance: every structure's cells are
+    consecutive, so it is built once even with a small cache, and a scene's cells are consecutive, so
+    its scene, structures and ray blocks are used while they are kept (a table's effect rows come
+    effect by effect: run in that order, each row evicted what the next row on its scene needed)."""
+    first: dict = {}
     for i, c in enumerate(cells):
-        first.setdefault(c.structure_key, i)
-    return sorted(cells, key=lambda c: first[c.structure_key])
+        for k in _order_keys(c):
+            first.setdefault(k, i)
+    return sorted(cells, key=lambda c: tuple(first[k] for k in _order_keys(c)))
+
+
+def _order_keys(cell: Cell) -> tuple:
+    scene = cell.scene.key()
+    return (("scene", scene), ("structure", cell.structure_key),
+            ("rays", scene, cell.rays.get("origins"), cell.structure_key))
 
 
 def _theory(scene: Scene, cell: Cell) -> dict:
