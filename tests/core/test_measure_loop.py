@@ -70,6 +70,24 @@ def test_steps_come_per_sub_batch_with_a_check_per_batch():
     assert steps[1].rel_hw == tally.trajectory[1][1] == hw / mean
 
 
+def test_checks_from_running_sums_are_mean_ci_of_the_prefix_bit_for_bit():
+    from raycomplex_addon.core.measure.stats import prefix_mean_ci
+    rng = np.random.default_rng(3)
+    for m in (0, 1, 2, 59, 60, 61, 1000, 65537):
+        x = rng.geometric(0.01, m).astype(np.int64) * 977
+        csum = np.concatenate(([0], np.cumsum(x)))
+        for k in {k for k in (0, 1, m // 3, m - 1, m) if 0 <= k <= m}:
+            a, b = mean_ci(x[:k]), prefix_mean_ci(csum, k)
+            assert all(u == v or (math.isnan(u) and math.isnan(v)) for u, v in zip(a, b)), (m, k)
+    # the loop's trajectory: mean_ci of the rays shot so far at each check
+    acc = build("grid", SCENE)
+    tally = run(measure_steps(acc, SCENE, origins="volume", seed=3, count=2500, batch=700, step_s=1e-4))
+    assert [e[0] for e in tally.trajectory] == [700, 1400, 2100, 2500]
+    for done, rel, _ in tally.trajectory:
+        mean, hw = mean_ci(tally.tests[:done])
+        assert rel == hw / mean
+
+
 def test_target_ci_stops_at_the_first_check_meeting_it_even_with_small_sub_batches():
     acc = build("grid", SCENE)
     _, full = drain(measure_steps(acc, SCENE, origins="volume", seed=2, count=None, target_ci=1e-9, max_count=6000,

@@ -22,7 +22,7 @@ import numpy as np
 from ..accelerator import ALGORITHMS, Accelerator, build
 from ..model.rays import BLOCK, Rays, random_rays, ray_block
 from ..model.scene import Scene, poisson_scene
-from .stats import mean_ci
+from .stats import mean_ci, prefix_mean_ci
 
 RECORD_KEYS = ("algorithm", "backend", "options", "origins", "c", "rho", "r", "n", "rays", "seed", "N_I_mean", "N_I_ci95",
                "steps_mean", "hit_rate", "memory_bytes", "build_s", "query_s", "rays_per_s")
@@ -161,13 +161,14 @@ def measure_steps(acc: Accelerator, scene: Scene, *, origins: str, seed: int, co
     tests, steps, index, t = (np.zeros(total, np.int64), np.zeros(total, np.int64), np.zeros(total, np.int64),
                               np.zeros(total))
     tally = Tally(tests, steps, index, t)
+    csum = np.zeros(total + 1, np.int64)  # running sums of N_I: a check costs O(batches), not O(rays so far)
     done, rel = 0, None
     sub = batch if step_s is None and max_seconds is None else min(batch, 1024 if step_s else 64)
     next_check = min(batch, total)
     pending = sorted({int(x) for x in marks if 0 < int(x) <= total})
 
     def check():
-        mean, hw = mean_ci(tests[:done])
+        mean, hw = prefix_mean_ci(csum, done)
         r = hw / mean if mean > 0 else float("inf")
         tally.trajectory.append([done, r, tally.query_s])
         return r
@@ -185,6 +186,8 @@ def measure_steps(acc: Accelerator, scene: Scene, *, origins: str, seed: int, co
         tally.shoots += 1
         sl = slice(done, done + k)
         tests[sl], steps[sl], index[sl], t[sl] = hits.tests, hits.steps, hits.index, hits.t
+        np.cumsum(tests[sl], out=csum[done + 1:done + k + 1])
+        csum[done + 1:done + k + 1] += csum[done]
         done += k
         if pending and done == pending[0]:
             tally.marks[pending.pop(0)] = (tally.query_s, tally.shoots, len(tally.trajectory))

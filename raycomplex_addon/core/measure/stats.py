@@ -43,3 +43,22 @@ def mean_ci(x, batches: int = BATCHES) -> tuple[float, float]:
     b = batches if m >= 2 * batches else m
     means = np.array([part.mean() for part in np.array_split(x, b)])
     return mean, float(t975(b - 1) * means.std(ddof=1) / math.sqrt(b))
+
+
+def prefix_mean_ci(csum: np.ndarray, m: int, batches: int = BATCHES) -> tuple[float, float]:
+    """:func:`mean_ci` of the first ``m`` of integer counts x, from their running sums ``csum``
+    (``csum[i]`` = x[0] + ... + x[i-1], int64): O(batches) instead of O(m), for a measure loop that
+    checks its growing prefix every block.  The batches are :func:`mean_ci`'s (np.array_split: the
+    first m % B one longer) and, the sums being exact integers below 2^53, the means are the same
+    bits as its float sums give."""
+    if m == 0:
+        return math.nan, math.nan
+    mean = float(int(csum[m]) / m)
+    if m == 1:
+        return mean, math.inf
+    b = batches if m >= 2 * batches else m
+    counts = np.full(b, m // b, dtype=np.int64)
+    counts[: m % b] += 1
+    ends = np.cumsum(counts)
+    means = (csum[ends] - csum[ends - counts]).astype(float) / counts
+    return mean, float(t975(b - 1) * means.std(ddof=1) / math.sqrt(b))
