@@ -127,3 +127,34 @@ def test_quick_extras_share_no_scene_with_the_tables(monkeypatch, tmp_path):
     tables = paper.table_cells((3, 4, 5, 6), paper.QUICK_CS, paper.QUICK_NS, 10000, None, 1, [], quick=True)
     assert len(seen) > 30 and tables
     assert not {c.scene.key() for c in seen} & {c.scene.key() for c in tables}
+
+
+def test_each_table_runs_its_effect_rows_right_after_its_rows_and_the_results_stay_whole(tmp_path, monkeypatch):
+    # Table 6's effects answer on the structures of its rows (early stop, mailbox: views; the origin
+    # model: other rays): run after every other table's rows, the cache had evicted them
+    import json
+
+    from raycomplex_addon.core.sweep.paper import run_paper
+    order = []
+    steps = runner_mod.Runner.cell_steps
+
+    def record(self, cell, step_s=None):
+        order.append((cell.meta["table"], bool(cell.meta.get("effect_name"))))
+        return (yield from steps(self, cell, step_s))
+
+    monkeypatch.setattr(runner_mod.Runner, "cell_steps", record)
+    out = tmp_path / "p"
+    run_paper(out, tables=(6, 3), cs=[10.0], ns=[2000], rays=200, extras=False, unbounded=False, seed=2)
+    tables = [t for t, _ in order]
+    assert tables == sorted(tables)  # table 3 with its effects, then table 6 with its effects
+    for t in (3, 6):
+        mine = [e for k, e in order if k == t]
+        assert mine == sorted(mine) and mine[-1]  # its rows, then its effect rows
+    # the sweep folders hold every row: the tables' in DIR, the effects' of both tables in DIR/protocol
+    rows = json.loads((out / "results.json").read_text())
+    effects = json.loads((out / "protocol" / "results.json").read_text())
+    assert len(rows) == len(order) and len(effects) == sum(e for _, e in order)
+    assert {r["table"] for r in effects} == {3, 6}
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["cells"] == sum(not e for _, e in order)
+    assert [r["table"] for r in rows[:manifest["cells"]]] == sorted(r["table"] for r in rows[:manifest["cells"]])

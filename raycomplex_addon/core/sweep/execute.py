@@ -139,7 +139,9 @@ def run_sweep(spec: Spec, out, *, workers: int | None = None, scheduler: str | N
               progress: Callable[[Progress], None] | None = None, runner: Runner | None = None,
               report: bool = True, cells: list[Cell] | None = None, note: Callable[[str], None] | None = None,
               wait: bool = True) -> list[dict]:
-    """Run ``spec`` (or the given ``cells``) into folder ``out``; returns the rows in spec order.
+    """Run ``spec`` (or only the given ``cells`` of it) into folder ``out``; returns their rows (in
+    spec order, or in the order given).  The results files (and report) cover every cell of ``spec``
+    finished in ``out``, so a spec run part by part (the paper: table by table) keeps them whole.
 
     ``workers``: processes (None: all cores; 1: this process); ``scheduler``: a Dask scheduler
     address (overrides ``workers``); ``progress``: called with every :class:`Progress`;
@@ -153,8 +155,10 @@ def run_sweep(spec: Spec, out, *, workers: int | None = None, scheduler: str | N
 RESULTS_EVERY_S = 5.0  # results.json/csv rewritten at most this often during a run (and always at its end)
 
 
-def _run_locked(spec, out, workers, scheduler, progress, runner, report, cells, note) -> list[dict]:
-    cells = list(spec.cells if cells is None else cells)
+def _run_locked(spec, out, workers, scheduler, progress, runner, report, given, note) -> list[dict]:
+    given = list(spec.cells if given is None else given)
+    known = {c.key for c in spec.cells}
+    cells = list(spec.cells) + [c for c in given if c.key not in known]  # what the results files cover
     store = Store(out)
     context = {"spec_path": spec.path, "spec_name": spec.name, "spec_sha256": spec.sha256}
     for line in spec.skipped:
@@ -167,8 +171,9 @@ def _run_locked(spec, out, workers, scheduler, progress, runner, report, cells, 
     keys = [c.key for c in cells]
     # capped and failed (e.g. refused by the memory limit) cells are redone
     rows = {k: finished[k] for k in keys if k in finished and not finished[k].get("time_capped") and not finished[k].get("failed")}
-    if rows:
-        note(f"resuming: {len(rows)} of {len(cells)} cells already finished in {out}")
+    mine = [c.key for c in given]
+    if any(k in rows for k in mine):
+        note(f"resuming: {sum(k in rows for k in mine)} of {len(mine)} cells already finished in {out}")
     progress = progress or (lambda p: None)
 
     last = [time.perf_counter()]
@@ -180,7 +185,7 @@ def _run_locked(spec, out, workers, scheduler, progress, runner, report, cells, 
             store.write_results([rows[k] for k in keys if k in rows])
             last[0] = time.perf_counter()
 
-    todo = [c for c in cells if c.key not in rows]
+    todo = [c for c in given if c.key not in rows]
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers!r}")
@@ -202,7 +207,7 @@ def _run_locked(spec, out, workers, scheduler, progress, runner, report, cells, 
         if report and ordered:
             from .report import write_report
             write_report(out, ordered, spec)
-    return ordered
+    return [rows[k] for k in mine if k in rows]
 
 
 def _run_pool(todo, context, workers, take, progress, total, done0):

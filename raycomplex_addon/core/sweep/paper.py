@@ -138,13 +138,14 @@ def _ratios(rows) -> None:
         r["ratio_M"] = r["memory_mb"] / r["paper_M_MB"] if r.get("paper_M_MB") and r.get("memory_mb") else None
 
 
-def protocol_study(out, rows, rays, quick, seed, cap, workers, progress, notes, unbounded_rays) -> dict:
+def protocol_study(out, rows, rays, quick, seed, cap, workers, progress, notes, unbounded_rays, earlier=None) -> dict:
     """Per table: the best-matching protocol of ``rows`` (the tables' cells, every protocol), its
     effects run one at a time into ``out``/protocol (a resumable sweep; ``quick``: one row, the median c
     of those with a paper value, QUICK_PROTOCOL_RAYS rays; else every row of the best protocol,
     at most EFFECT_RAYS rays), the finite scene's unbounded column of those rows (``unbounded_rays``;
     0: none), and the report's section.  Appends the effect rows to ``rows``;
-    returns {table: {best, summary, summaries, text}}."""
+    returns {table: {best, summary, summaries, text}}.  ``earlier``: the effect cells of the tables
+    studied before (in the same sweep folder; this call's are appended to it)."""
     spec_tables, found = paper_tables(), {}
     for k in sorted({r["table"] for r in rows}):
         by = {}
@@ -166,7 +167,11 @@ def protocol_study(out, rows, rays, quick, seed, cap, workers, progress, notes, 
                                  seed, cap or None, quick)
         cells += more
         notes += why
-    eff = run_cells(out / "protocol", "protocol-effects", cells, workers, progress)
+    spec_cells = None
+    if earlier is not None:
+        earlier += cells
+        spec_cells = list(earlier)
+    eff = run_cells(out / "protocol", "protocol-effects", cells, workers, progress, spec_cells=spec_cells)
     _ratios(eff)
     rows += eff
     sections = {}
@@ -193,13 +198,14 @@ def run_paper(out, *, tables=(3, 4, 5, 6), cs=None, ns=None, rays=None, target_c
     if lanes is None:
         lanes = LANES if quick and workers is None and (os.cpu_count() or 1) >= 2 and "bpy" not in sys.modules else 1
     if workers in (None, 1):
-        with one_runner(Runner(max_structures=32, max_scenes=8)):
+        with one_runner(Runner(max_structures=PAPER_STRUCTURES, max_scenes=8)):
             return _run_paper(out, tables, cs, ns, rays, target_ci, quick, 1, seed, extras, progress,
                               max_row_seconds, unbounded, lanes)
     return _run_paper(out, tables, cs, ns, rays, target_ci, quick, workers, seed, extras, progress, max_row_seconds,
                       unbounded, 1)
 
 
+PAPER_STRUCTURES = 256  # a table's structures, kept for its effect rows (the cache's 1 GiB bounds them first)
 LANES = 2  # processes of a default --quick run: the tables (and their protocol study) in this one, the extras in a second
 
 
@@ -215,7 +221,7 @@ def run_extras(out, seed, quick, workers, progress, cap, plots=True) -> dict:
                 "growth": ex.growth(out / "growth", seed, quick, workers, progress, **each),
                 "accuracy": ex.accuracy(out / "accuracy", seed, quick, workers, progress, **each)}
     if shared_runner() is None and workers == 1:
-        with one_runner(Runner(max_structures=32, max_scenes=8)):
+        with one_runner(Runner(max_structures=PAPER_STRUCTURES, max_scenes=8)):
             sections = run()
     else:
         sections = run()
@@ -241,15 +247,24 @@ def _run_paper(out, tables, cs, ns, rays, target_ci, quick, workers, seed, extra
     # the extras share no scene or structure with the tables: with lanes, on the other core meanwhile
     with lane_of(extras and lanes > 1, run_extras, out, seed, quick, 1, None, cap, True) as lane:
         cells = table_cells(tables, cs, ns, rays, target_ci, seed, notes, cap or None, quick)
-        rows = run_sweep(paper_spec("paper-tables", cells, notes), out, workers=workers, runner=shared_runner(),
-                         progress=progress, report=False, note=lambda s: None)
-        _ratios(rows)
+        spec = paper_spec("paper-tables", cells, notes)
         m = min(rays, QUICK_UNBOUNDED_RAYS if quick else UNBOUNDED_RAYS) if unbounded else 0
-        if unbounded:  # the finite-scene effect as a measured difference, row by row
-            unbounded_column(out, [r for r in rows if r.get("protocol") == pp.DEFAULT], m, seed)
+        if unbounded:
             notes.append(f"unbounded N_I: {m} rays from free space per (c, options) on the unbounded scene "
                          "(core/measure/unbounded.py)")
-        protocols = protocol_study(out, rows, rays, quick, seed, cap, workers, progress, notes, m)
+        rows, effect_rows, protocols, effects = [], [], {}, []
+        # table by table, its effect rows right after its rows, while the structures they share are kept
+        for k in sorted({c.meta["table"] for c in cells}) or [None]:
+            rk = run_sweep(spec, out, workers=workers, runner=shared_runner(), progress=progress, report=False,
+                           cells=[c for c in cells if c.meta["table"] == k], note=lambda s: None)
+            _ratios(rk)
+            if unbounded:  # the finite-scene effect as a measured difference, row by row
+                unbounded_column(out, [r for r in rk if r.get("protocol") == pp.DEFAULT], m, seed)
+            rows += rk
+            more = list(rk)
+            protocols.update(protocol_study(out, more, rays, quick, seed, cap, workers, progress, notes, m, effects))
+            effect_rows += more[len(rk):]
+        rows += effect_rows
         Store(out).write_results(rows)
         tables_s = time.perf_counter() - t0
         table_plots = plot_tables(out, rows)  # while the lane, if any, still runs the extras

@@ -108,13 +108,16 @@ def paper_spec(name: str, cells: list[Cell], skipped: list[str]) -> Spec:
     return Spec({"sweep": {"name": name}}, f"paper:{name}", text, cells, skipped)
 
 
-def run_cells(out, name, cells, workers, progress, notes=None) -> list[dict]:
-    """Run ``cells`` as the resumable sweep ``name`` into ``out``; returns their rows."""
+def run_cells(out, name, cells, workers, progress, notes=None, spec_cells=None) -> list[dict]:
+    """Run ``cells`` as the resumable sweep ``name`` into ``out``; returns their rows.  ``spec_cells``
+    (default ``cells``): the sweep's cells so far, ``cells`` among them, whose finished rows the
+    results files hold (a sweep run part by part)."""
     if not cells:
         return []
     runner = shared_runner()
-    return run_sweep(paper_spec(name, cells, []), out, workers=1 if runner is not None else workers, runner=runner,
-                     progress=progress, report=False, note=(notes.append if notes is not None else (lambda s: None)))
+    return run_sweep(paper_spec(name, spec_cells or cells, []), out, workers=1 if runner is not None else workers,
+                     runner=runner, progress=progress, report=False, cells=cells if spec_cells else None,
+                     note=(notes.append if notes is not None else (lambda s: None)))
 
 
 def log_slope(x, y) -> float | None:
