@@ -308,3 +308,26 @@ def test_a_row_on_the_first_rays_of_a_longer_row_is_its_prefix_with_the_same_num
     again = Runner()
     again.measure(long), again.measure(short)
     assert again.prefix_rows == 0
+
+
+def test_results_files_are_rewritten_at_most_a_share_of_the_run(tmp_path, monkeypatch):
+    # a write of a few hundred rows takes 0.1-0.5 s on a loaded machine: every 5 s it was a tenth of the run
+    import time as time_mod
+
+    from raycomplex_addon.core.sweep import execute
+    writes = []
+    slow = store_mod.Store.write_results
+
+    def write(self, rows):
+        writes.append(len(rows))
+        time_mod.sleep(0.2)
+        slow(self, rows)
+
+    monkeypatch.setattr(store_mod.Store, "write_results", write)
+    monkeypatch.setattr(execute, "RESULTS_EVERY_S", 0.0)  # was: after every row
+    text = SPEC.replace("c = [5.0, 30.0]", "c = [5.0, 10.0, 20.0, 30.0, 40.0]").replace("count = 600", "count = [100, 200]")
+    s = spec(text.replace("n = 400", "n = 50"))
+    rows = run_sweep(s, tmp_path, workers=1, report=False, note=lambda m: None)
+    assert len(rows) == 20 and writes[-1] == 20
+    assert len(writes) <= 3  # the first row's write, perhaps one more, the end's
+    assert len(json.loads((tmp_path / "results.json").read_text())) == 20

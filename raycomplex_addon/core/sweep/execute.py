@@ -153,6 +153,7 @@ def run_sweep(spec: Spec, out, *, workers: int | None = None, scheduler: str | N
 
 
 RESULTS_EVERY_S = 5.0  # results.json/csv rewritten at most this often during a run (and always at its end)
+RESULTS_SHARE = 0.05  # ... and, since a write of hundreds of rows takes 0.1-0.5 s, at most this share of the run
 
 
 def _run_locked(spec, out, workers, scheduler, progress, runner, report, given, note) -> list[dict]:
@@ -176,14 +177,16 @@ def _run_locked(spec, out, workers, scheduler, progress, runner, report, given, 
         note(f"resuming: {sum(k in rows for k in mine)} of {len(mine)} cells already finished in {out}")
     progress = progress or (lambda p: None)
 
-    last = [time.perf_counter()]
+    last = [time.perf_counter(), 0.0]  # end of the last results write, its seconds
 
     def take(row):
         store.write_cell(row)  # what a resume reads: at once
         rows[row["cell"]] = row
-        if time.perf_counter() - last[0] >= RESULTS_EVERY_S:  # the whole file again: not after every row
+        # the whole file again: not after every row, nor more than RESULTS_SHARE of the time
+        if time.perf_counter() - last[0] >= max(RESULTS_EVERY_S, last[1] / RESULTS_SHARE):
+            t0 = time.perf_counter()
             store.write_results([rows[k] for k in keys if k in rows])
-            last[0] = time.perf_counter()
+            last[:] = [time.perf_counter(), time.perf_counter() - t0]
 
     todo = [c for c in given if c.key not in rows]
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
