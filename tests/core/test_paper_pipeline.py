@@ -47,7 +47,7 @@ def test_quick_growth_skips_a_size_whose_extrapolated_time_passes_the_budget(mon
 
     ran = []
 
-    def fake(out, name, cells, workers, progress, notes=None):  # a row whose time grows like n^2
+    def fake(out, name, cells, workers, progress, notes=None, spec_cells=None):  # a row whose time grows like n^2
         (cell,) = cells
         ran.append((cell.algorithm, cell.scene.kind, cell.scene.case, cell.scene.n))
         n = cell.scene.n
@@ -114,7 +114,7 @@ def test_quick_extras_share_no_scene_with_the_tables(monkeypatch, tmp_path):
 
     seen = []
 
-    def fake(out, name, cells, workers, progress, notes=None):  # rows enough for the sections' text
+    def fake(out, name, cells, workers, progress, notes=None, spec_cells=None):  # rows enough for the sections' text
         seen.extend(cells)
         return [{"algorithm": c.algorithm, "n": c.scene.n, "c": c.scene.c, "rays": 10, "N_I_mean": 1.0,
                  "N_I_ci95": 0.1, "build_s": 0.0, "query_s": 0.01, "memory_bytes": 1, "rays_per_s": 1e3,
@@ -158,3 +158,19 @@ def test_each_table_runs_its_effect_rows_right_after_its_rows_and_the_results_st
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["cells"] == sum(not e for _, e in order)
     assert [r["table"] for r in rows[:manifest["cells"]]] == sorted(r["table"] for r in rows[:manifest["cells"]])
+
+
+def test_an_extra_run_part_by_part_keeps_its_folders_results_whole(tmp_path):
+    # the ablations ran one sweep per c, the growth one per cell, the accuracy two, into one folder:
+    # each overwrote results.json with its own rows (growth/results.json held its last cell only)
+    import json
+
+    cells = [paper_cell("grid", {"cell_test": "weak"}, c, 400, 3, "volume", 300) for c in (5.0, 10.0, 20.0)]
+    with one_runner(Runner()):
+        so_far = []
+        for c in cells:
+            so_far.append(c)
+            run_cells(tmp_path, f"part-{c.scene.c:g}", [c], None, None, spec_cells=list(so_far))
+    rows = json.loads((tmp_path / "results.json").read_text())
+    assert [r["cell"] for r in rows] == [c.key for c in cells]
+    assert json.loads((tmp_path / "manifest.json").read_text())["cells"] == 3

@@ -34,7 +34,7 @@ def ablations(out, seed, small, workers, progress, max_seconds=None) -> dict:
     low, high = (8**4 - 200, 8**4) if small else (8**6 - 20000, 8**6)  # the pow2 rule's widest and narrowest cells
     ref = {"cell_test": "exact", "mailbox": True, "dtype": "float64"}
     metrics = ("N_I", "steps", "hit_rate", "memory", "time", "theory", "t_error")
-    text, all_rows = [], []
+    text, all_rows, so_far = [], [], []  # so_far: the folder's cells, so its results files hold every row
 
     def unb(c):
         return SceneSpec(kind="poisson", c=c, extent="unbounded", seed=seed)
@@ -56,7 +56,8 @@ def ablations(out, seed, small, workers, progress, max_seconds=None) -> dict:
                   paper_cell("provocative", {}, c, n, seed, "eye", prov_rays, meta={"ablation": "finite_scene"},
                              metrics=metrics, max_seconds=max_seconds,
                              scene=SceneSpec(kind="poisson", c=c, n=n, free_eye=True, seed=seed))]
-        rows = run_cells(out, f"one-effect-c{c:g}", cells, workers, progress)
+        so_far += cells
+        rows = run_cells(out, f"one-effect-c{c:g}", cells, workers, progress, spec_cells=list(so_far))
         for r in rows:
             r["effects_on"] = effects_on({**r, "extent": r.get("extent", "finite")})
             base = next((q for q in rows if q["algorithm"] == r["algorithm"] and q["ablation"] == "reference"), None)
@@ -120,7 +121,7 @@ def growth(out, seed, small, workers, progress, max_seconds=None) -> dict:
     poisson_n = [1000, 4000] if small else [2000, 8000, 32000, 128000]
     worst_n = [100, 400] if small else [200, 800, 3200]
     budget = 20.0 if small else 60.0  # seconds of build + query above which larger n are skipped
-    rows, skipped = [], []
+    rows, skipped, so_far = [], [], []
     for alg in sorted(ALGORITHMS):
         origins = ALGORITHMS[alg].DEFAULT_ORIGINS
         for kind, ns, cases in (("poisson", poisson_n, [None]), ("worst", worst_n, ["packed", "common_point"])):
@@ -154,7 +155,8 @@ def growth(out, seed, small, workers, progress, max_seconds=None) -> dict:
                     cell = paper_cell(alg, {}, 10.0, n, seed, origins, rays, meta={"growth": kind}, scene=sc,
                                       max_seconds=max_seconds)
                     try:
-                        rows += run_cells(out, f"growth-{alg}", [cell], workers, progress)
+                        so_far.append(cell)
+                        rows += run_cells(out, f"growth-{alg}", [cell], workers, progress, spec_cells=list(so_far))
                     except MemoryError as exc:  # a worst-case build can ask for more than the machine has
                         skipped.append(f"{alg} {kind} {case or ''} n={n}: skipped ({type(exc).__name__}: {exc})")
     fits = []
@@ -199,7 +201,8 @@ def accuracy(out, seed, small, workers, progress, max_seconds=None) -> dict:
                           scene=sc, max_seconds=max_seconds)
         cell.rays["batch"] = 8192 if small else 32768
         cells.append(cell)
-    traj = run_cells(out, "target", cells, workers, progress)
+    so_far = list(cells)  # the folder's cells, so its results files hold every row
+    traj = run_cells(out, "target", cells, workers, progress, spec_cells=list(so_far))
     rows += traj
     from .report import accuracy_table
     text += [f"### Relative half-width against time (c = 10 %, n = {n}, target {target}, at most {max_rays} rays)", "",
@@ -215,7 +218,8 @@ def accuracy(out, seed, small, workers, progress, max_seconds=None) -> dict:
         cells.append(paper_cell(alg, {"dtype": "float32"}, 10.0, n, seed, origins, m if alg != "naive" else m // 20,
                                 meta={"accuracy": "dtype"}, metrics=("N_I", "hit_rate", "memory", "time", "t_error"),
                                 scene=sc, max_seconds=max_seconds))
-    f32 = run_cells(out, "dtype", cells, workers, progress)  # section parallel to the finite-scene one
+    so_far += cells
+    f32 = run_cells(out, "dtype", cells, workers, progress, spec_cells=list(so_far))  # parallel to the finite-scene one
     rows += f32
     text += ["### float32 against float64", "",
              "The same structure built with the kernel in float32 and in float64 (the reference, built only for this "
