@@ -146,3 +146,51 @@ def test_ray_classification_compiled_first_legs_match_numpy():
     assert np.array_equal(np.flatnonzero(got[3]), idx)
     for a, b in zip((s, t1, dc), got[:3]):
         assert np.array_equal(a.view(np.int64) if a.dtype.kind == "f" else a, b[idx].view(np.int64) if b.dtype.kind == "f" else b[idx])
+
+
+@pytest.mark.skipif("numba" not in BACKENDS, reason="numba cannot be imported")
+def test_ray_classification_eviction_compacts_in_place():
+    """With no reader holding the lists, an eviction moves the kept cells down inside the lists' own
+    buffers (no index over the entries, no fresh buffers: issue 13's Table 5 run spent 282 s making
+    them); the answers are the unbounded structure's.  (The NumPy query holds a round's lists while
+    it builds the next, so its evictions compact into fresh buffers: the reader's case below.)"""
+    import weakref
+
+    backend = "numba"
+    scene, rays = _scene_and_rays()
+    ref = build("ray_classification", scene, backend=backend).intersect(rays)
+    acc = build("ray_classification", scene, backend=backend, list_budget=150_000, block=64)
+    h = [acc.intersect(rays[:3000])]  # the buffers grow to a round's cells beyond the budget
+    bufs = [weakref.ref(b) for b in (acc._pool_buf, acc._keys_buf, acc._off_buf)]
+    before = acc.evictions
+    h += [acc.intersect(rays[s:s + 1000]) for s in range(3000, len(rays), 1000)]
+    assert acc.evictions > before
+    assert acc.fresh_compactions == 0
+    assert bufs[0]() is acc._pool_buf and bufs[1]() is acc._keys_buf and bufs[2]() is acc._off_buf
+    _same(ref, h[0].concat(h))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_ray_classification_eviction_leaves_a_readers_lists_intact(backend):
+    """A reader holding the lists (another thread between taking them and walking them) keeps them
+    whole through an eviction: the kept cells are compacted into fresh buffers then; once it lets go,
+    evictions are in place again (the compiled query; the NumPy one holds its lists through a round).
+    The answers stay the unbounded structure's."""
+    scene, rays = _scene_and_rays()
+    ref = build("ray_classification", scene, backend=backend).intersect(rays)
+    acc = build("ray_classification", scene, backend=backend, list_budget=150_000, block=64)
+    first = acc.intersect(rays[:1000])
+    held = acc._lists
+    snap = [a.copy() for a in held]
+    second = acc.intersect(rays[1000:3000])
+    for a, b in zip(held, snap):
+        assert np.array_equal(a, b)
+    assert acc.evictions > 0 and acc.fresh_compactions > 0
+    del held
+    fresh = acc.fresh_compactions
+    evictions = acc.evictions
+    third = acc.intersect(rays[3000:])
+    assert acc.evictions > evictions
+    if backend == "numba":
+        assert acc.fresh_compactions == fresh
+    _same(ref, first.concat([first, second, third]))

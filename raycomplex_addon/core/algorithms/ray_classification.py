@@ -16,6 +16,7 @@ lists), sort keys, float32 pads, memory and cost against Table 5: docs/algorithm
 """
 from __future__ import annotations
 
+import sys
 import threading
 
 import numpy as np
@@ -39,6 +40,7 @@ BUDGET_PER_SPHERE, MIN_BUDGET = 4096, 64 << 20  # [bytes] the default list budge
 BUILD_GROUP = 256  # origin cells built per vectorised pass (bounds the build's temporaries)
 EVICT_TO = 0.75  # an eviction frees the least recently used cells down to this share of the budget
 LEG_GRAIN = 2048  # rays per chunk of the compiled walk (at least n / 64: a chunk zeroes n mailbox stamps)
+_ARG = sys.getrefcount(object())  # what sys.getrefcount adds for its argument (1 on CPython 3.11-3.13)
 BUILD_GRAIN = 8  # origin cells per chunk of the compiled build (a cell's lists: ~0.25 ms at n = 20,000)
 
 
@@ -221,6 +223,8 @@ class RayClassification(Accelerator):
         self._demanded = np.zeros(ncells, bool)  # cells ever built (memory_bytes: their lists' bytes, capped)
         self._demanded_bytes = 0
         self.evictions = 0
+        self.fresh_compactions = 0  # evictions compacted into fresh buffers (a reader held the lists)
+        self.rebuilt = 0  # cells built again after an eviction freed them
 
     @property
     def row(self):
@@ -402,21 +406,33 @@ class RayClassification(Accelerator):
         row, old_off, pool, old_keys = self._lists
         new = total * (pool.itemsize + 2) + offsets.nbytes
         held = pool.nbytes + old_keys.nbytes + old_off.nbytes
+        del row, old_off, pool, old_keys  # no views of ours while _evict asks whether a reader holds one
         if held + new > self.budget:
-            self._buffers(*self._evict(held + new - int(EVICT_TO * self.budget), keep))
-            row, old_off, pool, old_keys = self._lists
-        self._grow(pool.size + total, old_off.shape[0] + oc.size)
+            self._evict(held + new - int(EVICT_TO * self.budget), keep)
+        pool, off = self._lists[2], self._lists[1]
+        self._grow(pool.size + total, off.shape[0] + oc.size)
         return self._pool_buf, self._keys_buf, pool.size
 
-    def _buffers(self, row, offsets, pool, keys):
-        """Make (row, offsets, pool, keys) the lists, copied into fresh buffers of the same capacity (a
-        reader may still hold the old ones)."""
-        cap, rcap = max(pool.size, self._pool_buf.size), max(offsets.shape[0], self._off_buf.shape[0])
-        self._pool_buf, self._keys_buf = np.empty(cap, pool.dtype), np.empty(cap, np.uint16)
-        self._off_buf = np.empty((rcap, self.D + 1), np.int64)
-        self._pool_buf[:pool.size], self._keys_buf[:pool.size] = pool, keys
-        self._off_buf[:offsets.shape[0]] = offsets
-        self._lists = (row, self._off_buf[:offsets.shape[0]], self._pool_buf[:pool.size], self._keys_buf[:pool.size])
+    def _buffers(self):
+        """The buffers an eviction compacts into (pool, keys, offsets): the lists' own, moved in place,
+        when no reader holds them; else fresh ones of the same capacity, and a reader keeps its old
+        lists intact (untouched room of a fresh buffer costs no memory, the move touches its pages
+        once).  A reader holds the ``_lists`` tuple, its views (unpacked) or views of those (slices,
+        whose base is the buffer): ``sys.getrefcount`` of each against our own references (the
+        tuple's attribute, the tuple's items, the buffers' attributes and the views' bases).  Readers
+        take ``_lists`` under ``_lock``, which the caller holds, so none starts meanwhile."""
+        lists = self._lists
+        # no loops here: a loop's tuple and variable would hold references too
+        free = (sys.getrefcount(lists) <= 2 + _ARG  # the attribute, the local
+                and sys.getrefcount(lists[1]) <= 1 + _ARG and sys.getrefcount(lists[2]) <= 1 + _ARG
+                and sys.getrefcount(lists[3]) <= 1 + _ARG  # the tuple (a view that is the buffer fails)
+                and sys.getrefcount(self._off_buf) <= 2 + _ARG  # the attribute, the view's base
+                and sys.getrefcount(self._pool_buf) <= 2 + _ARG and sys.getrefcount(self._keys_buf) <= 2 + _ARG)
+        del lists
+        if free:
+            return self._pool_buf, self._keys_buf, self._off_buf
+        self.fresh_compactions += 1
+        return (np.empty_like(self._pool_buf), np.empty_like(self._keys_buf), np.empty_like(self._off_buf))
 
     def _grow(self, entries: int, rows: int) -> None:
         """Buffers with room for ``entries`` list entries and ``rows`` offset rows (doubling; the old
@@ -446,13 +462,16 @@ class RayClassification(Accelerator):
         row[oc] = rows + np.arange(oc.size, dtype=np.int32)
         self._lists = (row, self._off_buf[:rows + oc.size], self._pool_buf[:size], self._keys_buf[:size])
         fresh = ~self._demanded[oc]  # first builds only: a cell freed and built again counts once
+        self.rebuilt += int(oc.size - np.count_nonzero(fresh))
         self._demanded[oc] = True
         per_cell = (offsets[:, -1] - offsets[:, 0]) * (pool.itemsize + 2) + offsets.shape[1] * 8
         self._demanded_bytes += int(per_cell[fresh].sum())
 
-    def _evict(self, free: int, keep):
-        """The lists with the least recently used origin cells (oldest ``stamp`` first, then cell id;
-        never those in ``keep``) dropped until ``free`` bytes are freed, compacted."""
+    def _evict(self, free: int, keep) -> None:
+        """Drop the least recently used origin cells (oldest ``stamp`` first, then cell id; never those in
+        ``keep``) until ``free`` bytes are freed, and compact the lists: the kept cells' segments move
+        down in pool order (:meth:`_buffers`: in place unless a reader holds the lists; compiled
+        ``compact``, or NumPy slices per run of adjacent kept cells), with no index over the entries."""
         row, offsets, pool, keys = self._lists
         built = np.flatnonzero(row >= 0)
         cand = built[~np.isin(built, keep)]
@@ -462,16 +481,30 @@ class RayClassification(Accelerator):
         drop = cand[order[:int(np.searchsorted(np.cumsum(size[order]), free)) + 1]]
         self.evictions += 1
         live = np.setdiff1d(built, drop)
-        r = row[live]
-        r = r[np.argsort(r)]  # keep the pool's order
+        r = np.sort(row[live])  # the kept rows in the pool's order
         first, length = offsets[r, 0], offsets[r, -1] - offsets[r, 0]
-        new_first = np.cumsum(length) - length
-        idx = np.repeat(first - new_first, length) + np.arange(int(length.sum()))
+        to = np.cumsum(length) - length
+        new_off = offsets[r] - (first - to)[:, None]  # a copy: safe to write into the offsets' buffer
         new_row = np.full(row.size, -1, np.int32)
         inv = np.full(offsets.shape[0], -1, np.int64)
         inv[r] = np.arange(r.size)
         new_row[live] = inv[row[live]]
-        return new_row, offsets[r] - (first - new_first)[:, None], pool[idx], keys[idx]
+        total = int(length.sum())
+        del row, offsets, pool, keys
+        out_pool, out_keys, out_off = self._buffers()
+        src_pool, src_keys = self._pool_buf, self._keys_buf
+        inplace = out_pool is src_pool  # then the cells before the first freed one stay where they are
+        if self.backend == "numba":
+            self._kernels().compact(first, length, to, src_pool, src_keys, out_pool, out_keys, inplace)
+        elif r.size:  # one slice per run of cells adjacent in the pool (a run's move is one memmove)
+            brk = np.flatnonzero(first[1:] != first[:-1] + length[:-1]) + 1
+            for g0, g1 in zip(np.r_[0, brk].tolist(), np.r_[brk, r.size].tolist()):
+                f, t, e = int(first[g0]), int(to[g0]), int(to[g1 - 1] + length[g1 - 1])
+                if f != t or not inplace:
+                    out_pool[t:e], out_keys[t:e] = src_pool[f:f + e - t], src_keys[f:f + e - t]
+        out_off[:r.size] = new_off
+        self._pool_buf, self._keys_buf, self._off_buf = out_pool, out_keys, out_off
+        self._lists = (new_row, out_off[:r.size], out_pool[:total], out_keys[:total])
 
     def _resident(self, oc: np.ndarray, keep=None):
         """(row, offsets, pool) with origin cells ``oc`` built (in groups of BUILD_GROUP cells, each one
