@@ -194,3 +194,23 @@ def test_ray_classification_eviction_leaves_a_readers_lists_intact(backend):
     if backend == "numba":
         assert acc.fresh_compactions == fresh
     _same(ref, first.concat([first, second, third]))
+
+
+@pytest.mark.skipif("numba" not in BACKENDS, reason="numba cannot be imported")
+def test_ray_classification_volume_batches_rebuild_few_cells_under_a_budget():
+    """Batches of volume rays meet every origin cell, so lists a little larger than the budget
+    (Table 5's M = 5 at the default budget: 99 MiB for 78 at n = 20,000) are freed and rebuilt each
+    batch; an eviction that frees only a little (EVICT_TO) keeps most of them: here at most 45 % of
+    the cells are built again per batch (60 % when an eviction freed down to 3/4 of the budget), with
+    the unbounded structure's answers."""
+    scene = poisson_scene(n=3000, c=5.0, seed=4)
+    rays = random_rays(scene, 24000, "volume", seed=6)
+    free = build("ray_classification", scene, backend="numba", M=5)
+    ref = free.intersect(rays)
+    full = free.pool.nbytes + free.keys.nbytes + free.offsets.nbytes
+    acc = build("ray_classification", scene, backend="numba", M=5, list_budget=int(0.78 * full), block=4000)
+    got = [acc.intersect(rays[s:s + 4000]) for s in range(0, len(rays), 4000)]
+    cells = int(acc._demanded.sum())
+    assert cells == acc.row.size and acc.evictions > 0
+    assert acc.rebuilt <= 0.45 * cells * len(got), (acc.rebuilt, cells)
+    _same(ref, got[0].concat(got))
