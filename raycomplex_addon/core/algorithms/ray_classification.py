@@ -41,7 +41,7 @@ BUILD_GROUP = 256  # origin cells built per vectorised pass (bounds the build's 
 EVICT_TO = 0.95  # an eviction frees the least recently used cells down to this share of the budget (0.75: a
 # cyclic batch of volume rays, lists 1.3x the budget, rebuilt 60 % of the cells a block; 0.95: 37 %)
 LEG_GRAIN = 2048  # rays per chunk of the compiled walk (at least n / 64: a chunk zeroes n mailbox stamps)
-_ARG = sys.getrefcount(object())  # what sys.getrefcount adds for its argument (1 on CPython 3.11, checked by the tests)
+_ARG = sys.getrefcount(object())  # what getrefcount adds for its argument (1 on CPython 3.11; tests check)
 BUILD_GRAIN = 8  # origin cells per chunk of the compiled build (a cell's lists: ~0.25 ms at n = 20,000)
 
 
