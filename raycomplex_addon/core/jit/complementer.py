@@ -40,7 +40,7 @@ def _before(ka, oa, kb, ob):
     return bn
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, error_model="numpy")
 def token_orders(lo, hi, X, rho, p0, p1, obj_tok, starts, tokens_out, totals_out, swaps_out):
     """Per diagram k (direction p = (p0[k], p1[k])): the tokens sorted by value (ties: lower index),
     into ``tokens_out[k]``; ``totals_out[k]`` its list entries (sum over objects of the territories

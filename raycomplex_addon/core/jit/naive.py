@@ -55,7 +55,7 @@ def four_rays(k, o, d, c, r, own, t_out, i_out):
     i_out[k], i_out[k + 1], i_out[k + 2], i_out[k + 3] = ia, ib, ic, ie
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, error_model="numpy")
 def intersect(lo, hi, o, d, c, r, own, t_out, i_out):
     """First hits of rays lo..hi-1 of (o, d) (m, 3) among spheres (c (n, 3), r (n,)), skipping sphere
     ``own[k]``; spheres in index order, so a tie keeps the lower index (rays in parallel chunks:

@@ -6,7 +6,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def slab(o, d, lo, hi):
     """(near, far) parameters of the slab lo <= x <= hi along one axis (a parallel ray: the whole line
     or nothing)."""
