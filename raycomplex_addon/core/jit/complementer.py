@@ -40,7 +40,7 @@ def _before(ka, oa, kb, ob):
     return bn
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def token_orders(lo, hi, X, rho, p0, p1, obj_tok, starts, tokens_out, totals_out, swaps_out):
     """Per diagram k (direction p = (p0[k], p1[k])): the tokens sorted by value (ties: lower index),
     into ``tokens_out[k]``; ``totals_out[k]`` its list entries (sum over objects of the territories
@@ -79,7 +79,7 @@ def token_orders(lo, hi, X, rho, p0, p1, obj_tok, starts, tokens_out, totals_out
         swaps_out[c] = swaps
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def territory_lists(lo, hi, X, rho, p0, p1, d0, d1, tokens, obj_tok, tok_ptr, tok_obj, kind, P, Ev, starts, base,
                     offsets_out, entries_out):
     """Per diagram k: territory t (between sorted breakpoints t - 1 and t) lists the objects whose

@@ -30,7 +30,7 @@ def _past(o, inv, zero, neg, plane, tc):
     return ((plane - o) * inv <= tc) != neg
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _top_index(o, d, inv, zero, neg, tc, c, h, side, sc):
     """``Octree._start`` on one axis: the number of depth-D0 planes the ray at t_cur is past (the
     predicate is monotone over them), from the entry point's estimate, corrected until it agrees."""
@@ -45,7 +45,7 @@ def _top_index(o, d, inv, zero, neg, tc, c, h, side, sc):
             return i
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _descend(node, level, i, j, l, tc, ox, oy, oz, ix, iy, iz, zx, zy, zz, gx, gy, gz, cen, half, scale, first_child, anc):
     """From ``node`` (integer coordinates i, j, l at ``level``) down to the leaf holding the ray at
     t_cur; the nodes entered go on the ancestor stack.  (leaf, level, i, j, l, internal nodes entered)."""
@@ -66,7 +66,7 @@ def _descend(node, level, i, j, l, tc, ox, oy, oz, ix, iy, iz, zx, zy, zz, gx, g
     return node, level, i, j, l, entered
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def intersect(lo, hi, o_world, d_world, c_ex, r_ex, o_s, d_s, c_s, r_s, single, own, ref, far_limit, world_limit, check_world,
               root_lo, root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets, spheres, top, top_depth,
               mailbox, n, t_out, i_out, tests_out, leaves_out, internal_out, far_out):

@@ -34,7 +34,7 @@ def _count_at_most(a, x):
     return lo
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def intersect(lo, hi, o, d, dk, c, r, o_s, d_s, c_s, r_s, single, cx, cy, cz, w, b_min, filter_margin, order, own,
               suffix_min, stop_margin, t_out, i_out, k_out, tests_out):
     """First hits of rays lo .. hi - 1 of (o, d) (m, 3) from the eye among the spheres in test order (c (n, 3), r (n,),

@@ -58,7 +58,7 @@ def _cell_box(cell, lo, width, cells, pad):
     return blx, bly, blz, blx + width[0] + 2 * pad, bly + width[1] + 2 * pad, blz + width[2] + 2 * pad
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _near(cell, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H, out):
     """The candidates of one origin cell with lb <= H (``_candidates``, ``_box_lb``), written to
     ``out`` as key * n + index (``out`` empty: counted only; else exactly as long as their number);
@@ -92,7 +92,7 @@ def _near(cell, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol
     return nk
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def near_counts(c0, c1, oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H, nnear):
     """How many candidates of the origin cells oc[c0:c1] have lb <= H (the first pass of the build)."""
     none = np.empty(0, np.int64)
@@ -133,7 +133,7 @@ def _refined(dc, quad_a, quad_c, quad_s, sub_t, wx, wy, wz, dist, sa, ca):
     return False
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _sift(a, i, n):
     """Move a[i] down the max-heap a[:n] to its place."""
     x = a[i]
@@ -150,7 +150,7 @@ def _sift(a, i, n):
     a[i] = x
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _heapsort(a):
     """Sort the int64 array ``a`` in place, ascending (heap sort: numba's ``ndarray.sort``, a generic
     quicksort, cost 0.8 CPU-s of compile; the values here are distinct, so any sort gives one order)."""
@@ -162,7 +162,7 @@ def _heapsort(a):
         _sift(a, np.int64(0), end)
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def classify(c0, c1, oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, border, tol, q, H,
              cell_t, quad_a, quad_c, quad_s, sub_t, near_off, near, near_sph, near_key, mask, counts):
     """The build's second pass, for the origin cells oc[c0:c1], one at a time: its near candidates sorted by
@@ -226,7 +226,7 @@ def classify(c0, c1, oc, lo, width, cells, pad, reach, cx, cy, cz, r, bstart, bo
                     ok &= ok - np.uint64(1)
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def fill(c0, c1, near_off, near_sph, near_key, mask, offsets, entries, keys):
     """The build's last pass for the origin cells c0..c1-1: each list's entries and keys, candidate by candidate ((key, index)
     order) through the set bits of its mask, each appended at its list's cursor (from offsets[c, dc])."""
@@ -246,7 +246,7 @@ def fill(c0, c1, near_off, near_sph, near_key, mask, offsets, entries, keys):
                     at[dc] += 1
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def first_legs(k0, k1, orig, ref, d, lo, hi, pad, M, far_at, world_at, far, s, t1, dc, inbox):
     """``RayClassification._first_legs`` (rays k0..k1-1) without the brute force, from the raw origins ``orig`` (local:
     orig - ref): far[k] when the ray is beyond the pad's cover (:func:`..geometry.frame.far_rays`: the
@@ -330,7 +330,7 @@ def _guess_at(x, y, z, lo, width, cells, row):
     return row[(i * ny + j) * nz + l]
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def legs(a0, a1, act, orig, ref, d, sp, o_s, d_s, sp_s, single, own, dc, s, t1, row, offsets, pool, keys, stamp,
          tick, lo, hi, width, cells, tol, q, H, best_t, best_i, tests, steps, need, mailbox, prev):
     """Run rays act[a0:a1] from their leg start s (m,) until done (need = -1) or at an unbuilt origin cell

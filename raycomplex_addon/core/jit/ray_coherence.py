@@ -37,7 +37,7 @@ def cube_cell(x, y, z, N):
     return (face * N + iu) * N + iv
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def eye_rays(lo, hi, eye, d64, c, r, eye_s, d_s, c_s, r_s, single, own, N, offsets, lists, lb, t_out, i_out, tests_out):
     """The rays k with ``own[k] < 0`` among lo .. hi - 1 of a batch, from the eye (3,) with directions d (m, 3) (``d64``
     the float64 directions, whose direction-cube cell, N x N per face, picks the list): cell k's list is
@@ -74,7 +74,7 @@ def eye_rays(lo, hi, eye, d64, c, r, eye_s, d_s, c_s, r_s, single, own, N, offse
         t_out[k], i_out[k], tests_out[k] = bt, bi, pos - first
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def sphere_rays(lo, hi, o, d, c, r, o_s, d_s, c_s, r_s, single, J, lb, member, t_out, i_out, tests_out):
     """Rays lo .. hi - 1 of (o, d) (m, 3) leaving a sphere whose row J (m, K) (sphere ids in lb order, -1 padding) has
     lower bounds ``lb`` (m, K, float64, inf for padding) and cone-test results ``member`` (m, K): the

@@ -6,7 +6,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def slab(o, d, lo, hi):
     """(near, far) parameters of the slab lo <= x <= hi along one axis (a parallel ray: the whole line
     or nothing)."""

@@ -36,7 +36,7 @@ def _mulhi(a, m):
     return hi
 
 
-@njit(cache=True, error_model="numpy")  # not inlined at numba's level: one body for its nine call sites keeps the compile short
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)  # not inlined at numba's level: one body for its nine call sites keeps the compile short
 def philox(x0, x1, x2, x3, k0, k1):
     """Philox4x64-10 of one counter under key (k0, k1) (all uint64): four words."""
     for _ in range(10):
@@ -58,28 +58,28 @@ def _count(w, cdf):
     return k
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def philox4x64(lo, hi, c0, c1, c2, c3, k0, k1, out):
     """out (4, n) = Philox4x64-10 of counters (c0[i], c1[i], c2[i], c3[i]) under key (k0, k1)."""
     for i in range(lo, hi):
         out[0, i], out[1, i], out[2, i], out[3, i] = philox(c0[i], c1[i], c2[i], c3[i], k0, k1)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _cell_count(x, y, z, k0, k1, cdf):
     w = philox(np.uint64(x), np.uint64(y), np.uint64(z >> 2), np.uint64(0), k0, k1)
     lane = z & 3
     return _count(w[0] if lane == 0 else (w[1] if lane == 1 else (w[2] if lane == 2 else w[3])), cdf)
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def counts(lo, hi, cells, k0, k1, cdf, out):
     """Centres in each cell (K, 3) int64: word z mod 4 of counter (x, y, z div 4, 0), through the table."""
     for i in range(lo, hi):
         out[i] = _cell_count(cells[i, 0], cells[i, 1], cells[i, 2], k0, k1, cdf)
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def centres(lo, hi, cells, n, start, k0, k1, b, out):
     """Centre q of cell i is words 3q..3q+2 of counters (x, y, z, 1), (x, y, z, 2), ...: (cell + u) b."""
     for i in range(lo, hi):
@@ -96,7 +96,7 @@ def centres(lo, hi, cells, n, start, k0, k1, b, out):
                     out[start[i] + c, a] = (np.float64(cells[i, a]) + u) * b
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def run_counts(lo, hi, ix, iy, zlo, zhi, k0, k1, cdf, out):
     """Centres in the z-runs of cells (ix, iy, zlo..zhi) (0 when zlo > zhi): four cells per counter."""
     for i in range(lo, hi):
@@ -111,7 +111,7 @@ def run_counts(lo, hi, ix, iy, zlo, zhi, k0, k1, cdf, out):
         out[i] = total
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _near(ix, iy, iz, e0, e1, e2, ts, dh, r, b, k0c, k0p, k1c, k1p, cdf):
     """Centres of cell (ix, iy, iz) with |c - eye| - r <= t* or |c - eye| <= d_hit (as _shell_rows)."""
     n = _cell_count(ix, iy, iz, k0c, k1c, cdf)
@@ -138,7 +138,7 @@ def _near(ix, iy, iz, e0, e1, e2, ts, dh, r, b, k0c, k0p, k1c, k1p, cdf):
     return found
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def shell_counts(k_lo, k_hi, eyes, t_star, d_hit, t_in, t_out, lo, hi, b, r, k0, k1c, k1p, cdf, out):
     """measure/unbounded._shell_rows for every ray at once: per column (ix, iy) of the eye's disc, the
     cells wholly inside the shell by their counts, those on its surface by their centres; the same
@@ -174,7 +174,7 @@ def shell_counts(k_lo, k_hi, eyes, t_star, d_hit, t_in, t_out, lo, hi, b, r, k0,
         out[k] = total
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def first_hits(k_lo, k_hi, o, d, b, r, horizon, k0, k1c, k1p, cdf, f32, t_out, i_out, n_out):
     """measure/unbounded.first_hits per ray: steps of one field cell along the ray, every sphere of the
     cells within r of the step tested (counted), the nearest kept (smaller t, then lower id), until the
@@ -228,7 +228,7 @@ def first_hits(k_lo, k_hi, o, d, b, r, horizon, k0, k1c, k1p, cdf, f32, t_out, i
         t_out[k], i_out[k], n_out[k] = best_t, best_i, tested
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _test_cell(gx, gy, gz, a, b, r, weak, f32, k0, k1c, k1p, cdf, ox, oy, oz, dx, dy, dz, best, seen, n_seen):
     """One grid cell's list on the field (measure/unbounded._grid_lists: the field cells within its padded
     box, the exact or weak criterion), each listed sphere tested: (best t, best id, listed, new, seen, n_seen)
@@ -305,7 +305,7 @@ def _test_cell(gx, gy, gz, a, b, r, weak, f32, k0, k1c, k1p, cdf, ox, oy, oz, dx
     return best_t, best_i, listed, new, seen, n_seen
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def grid_walk(lo, hi, o, d, a, b, r, horizon, weak, mailbox, f32, k0, k1c, k1p, cdf, t_out, i_out, n_out, s_out):
     """measure/unbounded.grid per ray: the 3DDDA on the lattice of width a, each visited cell's list tested,
     until the best hit lies in the cell just left or the horizon; N_I the listed spheres (each once with the
