@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from agreement import assert_same_hits, axis_rays, brute_force, lattice_scene
 from raycomplex_addon.core import build, make_rays, poisson_scene, random_rays, user_scene
 from raycomplex_addon.core.geometry.kernel import pair_hits
+from raycomplex_addon.core.jit import runtime
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -48,6 +49,23 @@ def test_naive_matches_the_dense_reference(model):
     t, idx = dense_reference(scene, rays)
     assert np.array_equal(got.index, idx) and np.array_equal(got.t, t)
     assert np.all(got.tests == scene.n - (rays.origin_sphere >= 0))
+
+
+@pytest.mark.skipif(not runtime.available(), reason="numba cannot be imported")
+def test_compiled_naive_chunks_of_every_length_give_the_reference_bits():
+    """The compiled kernel takes rays four at a time, a chunk's last one to three repeating its last
+    ray: every chunk, at every offset and length, gives the dense reference's bits and writes only
+    its own rays."""
+    from raycomplex_addon.core.jit import naive as kernels
+    scene = poisson_scene(n=60, c=10.0, seed=3)
+    rays = random_rays(scene, 23, "surface", seed=4)
+    ref_t, ref_i = dense_reference(scene, rays)
+    own = rays.origin_sphere.astype(np.int64)
+    for lo, hi in [(0, 1), (0, 2), (0, 3), (0, 4), (0, 5), (3, 10), (5, 12), (0, 23), (21, 23)]:
+        t, i = np.full(23, -7.0), np.full(23, -9, np.int64)
+        kernels.intersect(lo, hi, rays.origins, rays.directions, scene.centres, scene.radii, own, t, i)
+        assert t[lo:hi].tobytes() == ref_t[lo:hi].tobytes() and (i[lo:hi] == ref_i[lo:hi]).all(), (lo, hi)
+        assert (t[:lo] == -7.0).all() and (t[hi:] == -7.0).all() and (i[:lo] == -9).all() and (i[hi:] == -9).all()
 
 
 def test_surface_rays_exclude_their_own_sphere_by_index():
