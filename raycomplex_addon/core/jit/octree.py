@@ -19,7 +19,7 @@ from numba import njit
 
 from .prefetch import prefetch
 from .slab import slab as _slab
-from .sphere import closer, pair_hit
+from .sphere import closer, pair_hit, row3
 
 
 @njit(inline="always", cache=True)
@@ -116,10 +116,8 @@ def intersect(lo, hi, o_world, d_world, c_ex, r_ex, o_s, d_s, c_s, r_s, single, 
         zx, zy, zz = not np.isfinite(ix), not np.isfinite(iy), not np.isfinite(iz)
         gx, gy, gz = dx < 0, dy < 0, dz < 0  # -0.0 is not negative
         ex, ey, ez, vx, vy, vz = o_world[k, 0], o_world[k, 1], o_world[k, 2], dx, dy, dz
-        if single:
-            sx, sy, sz, wx, wy, wz = o_s[k, 0], o_s[k, 1], o_s[k, 2], d_s[k, 0], d_s[k, 1], d_s[k, 2]
-        else:
-            sx = sy = sz = wx = wy = wz = np.float32(0.0)
+        sx, sy, sz = row3(o_s, k, single)
+        wx, wy, wz = row3(d_s, k, single)
         me = own[k]
         best_t, best_i = np.inf, np.int64(-1)
         node, level, i, j, l = np.int64(0), np.int64(0), np.int64(0), np.int64(0), np.int64(0)

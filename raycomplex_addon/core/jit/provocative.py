@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .sphere import closer, pair_hit
+from .sphere import closer, pair_hit, row3
 
 
 BLOCK = 8  # spheres filtered per step: one stop check, one branch on "any survivor", a SIMD loop
@@ -50,12 +50,10 @@ def intersect(lo, hi, o, d, dk, c, r, o_s, d_s, c_s, r_s, single, cx, cy, cz, w,
     smin = suffix_min[:n]
     keep = np.empty(BLOCK, np.bool_)
     for q in range(lo, hi):
-        if single:
-            sx, sy, sz, vx, vy, vz = o_s[q, 0], o_s[q, 1], o_s[q, 2], d_s[q, 0], d_s[q, 1], d_s[q, 2]
-            ox = oy = oz = dx = dy = dz = 0.0
-        else:
-            ox, oy, oz, dx, dy, dz = o[q, 0], o[q, 1], o[q, 2], d[q, 0], d[q, 1], d[q, 2]
-            sx = sy = sz = vx = vy = vz = np.float32(0.0)
+        ox, oy, oz = row3(o, q, not single)
+        dx, dy, dz = row3(d, q, not single)
+        sx, sy, sz = row3(o_s, q, single)
+        vx, vy, vz = row3(d_s, q, single)
         ex, ey, ez = dk[q, 0], dk[q, 1], dk[q, 2]
         best_t, best_i, best_k = np.inf, -1, -1
         for k0 in range(0, n, BLOCK):

@@ -23,7 +23,7 @@ from numba import njit
 from ..geometry.slab import GAMMA3
 from .slab import slab
 from .prefetch import prefetch
-from .sphere import closer, pair_hit
+from .sphere import closer, pair_hit, row3
 
 
 @njit(inline="always", cache=True)
@@ -378,10 +378,8 @@ def legs(a0, a1, act, orig, ref, d, sp, o_s, d_s, sp_s, single, own, dc, s, t1, 
         need[k] = -1
         ox, oy, oz = orig[k, 0] - ref[0], orig[k, 1] - ref[1], orig[k, 2] - ref[2]
         dx, dy, dz = d[k, 0], d[k, 1], d[k, 2]
-        if single:
-            fx, fy, fz, gx, gy, gz = o_s[k, 0], o_s[k, 1], o_s[k, 2], d_s[k, 0], d_s[k, 1], d_s[k, 2]
-        else:
-            fx = fy = fz = gx = gy = gz = np.float32(0.0)
+        fx, fy, fz = row3(o_s, k, single)
+        gx, gy, gz = row3(d_s, k, single)
         rx, ry, rz = orig[k, 0], orig[k, 1], orig[k, 2]
         mine = own[k]
         dck = dc[k]

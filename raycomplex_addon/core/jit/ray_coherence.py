@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .sphere import closer, pair_hit
+from .sphere import closer, pair_hit, row3
 
 
 @njit(inline="always", cache=True)
@@ -53,10 +53,7 @@ def eye_rays(lo, hi, eye, d64, c, r, eye_s, d_s, c_s, r_s, single, own, N, offse
             continue
         cell = cube_cell(d64[k, 0], d64[k, 1], d64[k, 2], N)
         dx, dy, dz = d64[k, 0], d64[k, 1], d64[k, 2]
-        if single:
-            gx, gy, gz = d_s[k, 0], d_s[k, 1], d_s[k, 2]
-        else:
-            gx = gy = gz = np.float32(0.0)
+        gx, gy, gz = row3(d_s, k, single)
         first, stop = offsets[cell], offsets[cell + 1]
         bt, bi = np.inf, -1
         pos = first
@@ -84,12 +81,10 @@ def sphere_rays(lo, hi, o, d, c, r, o_s, d_s, c_s, r_s, single, J, lb, member, t
     The exact test in float64 (o, d, c, r) or, ``single``, in float32 (o_s, d_s, c_s, r_s), as :func:`eye_rays`."""
     K = J.shape[1]
     for k in range(lo, hi):
-        if single:
-            fx, fy, fz, gx, gy, gz = o_s[k, 0], o_s[k, 1], o_s[k, 2], d_s[k, 0], d_s[k, 1], d_s[k, 2]
-            ox = oy = oz = dx = dy = dz = 0.0
-        else:
-            ox, oy, oz, dx, dy, dz = o[k, 0], o[k, 1], o[k, 2], d[k, 0], d[k, 1], d[k, 2]
-            fx = fy = fz = gx = gy = gz = np.float32(0.0)
+        ox, oy, oz = row3(o, k, not single)
+        dx, dy, dz = row3(d, k, not single)
+        fx, fy, fz = row3(o_s, k, single)
+        gx, gy, gz = row3(d_s, k, single)
         bt, bi = t_out[k], i_out[k]
         pos, size = 0, 8
         while pos < K:  # the NumPy rounds' chunks (8, 16, 32, ...): a chunk's entries see its start's best hit

@@ -32,3 +32,14 @@ def pair_hit(ox, oy, oz, dx, dy, dz, cx, cy, cz, r):
 def closer(t, i, best_t, best_i) -> bool:
     """Whether hit (t, i) replaces (best_t, best_i): smaller t, then lower index (kernel.nearest)."""
     return t < best_t or (t == best_t and i < best_i and t < np.inf)
+
+
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def row3(a, k, on):
+    """Row k of the (m, 3) array ``a`` as three scalars of its dtype when ``on``, else three zeros of that
+    dtype (``a`` may then be empty): a ray's origin or direction in the exact test's dtype, where one
+    kernel signature serves float64 and float32 (the unused dtype's arrays are empty)."""
+    if on:
+        return a[k, 0], a[k, 1], a[k, 2]
+    z = a.dtype.type(0)
+    return z, z, z
