@@ -43,3 +43,13 @@ def row3(a, k, on):
         return a[k, 0], a[k, 1], a[k, 2]
     z = a.dtype.type(0)
     return z, z, z
+
+
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def held(buf, n, j):
+    """Whether ``j`` is among ``buf[:n]``: a small mailbox of the spheres a ray has tested, searched in
+    order (the unbounded grid walk's; Voronoi's walk holds the same before it spills to stamps)."""
+    for q in range(n):
+        if buf[q] == j:
+            return True
+    return False

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .sphere import closer, pair_hit
+from .sphere import closer, held, pair_hit
 
 _M0, _M1 = np.uint64(0xD2E7470EE14C6C93), np.uint64(0xCA5A826395121157)
 _W0, _W1 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBB67AE8584CAA73B)
@@ -279,21 +279,15 @@ def _test_cell(gx, gy, gz, a, b, r, weak, f32, k0, k1c, k1p, cdf, ox, oy, oz, dx
                             continue
                         listed += 1
                         sid = base | (f // 3)
-                        if n_seen >= 0:
-                            fresh = True
-                            for j in range(n_seen):
-                                if seen[j] == sid:
-                                    fresh = False
-                                    break
-                            if fresh:
-                                if n_seen == seen.size:
-                                    grown = np.empty(2 * seen.size, np.int64)
-                                    for j in range(n_seen):  # a loop, not a slice copy: the slice's shape
-                                        grown[j] = seen[j]  # check pulls string formatting into the compile
-                                    seen = grown
-                                seen[n_seen] = sid
-                                n_seen += 1
-                                new += 1
+                        if n_seen >= 0 and not held(seen, n_seen, sid):
+                            if n_seen == seen.size:
+                                grown = np.empty(2 * seen.size, np.int64)
+                                for j in range(n_seen):  # a loop, not a slice copy: the slice's shape
+                                    grown[j] = seen[j]  # check pulls string formatting into the compile
+                                seen = grown
+                            seen[n_seen] = sid
+                            n_seen += 1
+                            new += 1
                         if f32:
                             t = pair_hit(np.float32(ox), np.float32(oy), np.float32(oz), np.float32(dx),
                                          np.float32(dy), np.float32(dz), np.float32(c[0]), np.float32(c[1]),
