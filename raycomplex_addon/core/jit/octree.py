@@ -19,7 +19,7 @@ from numba import njit
 
 from .prefetch import prefetch
 from .slab import slab as _slab
-from .sphere import closer, pair_hit
+from .sphere import closer, pair_hit, row3
 
 
 @njit(inline="always", cache=True)
@@ -30,7 +30,7 @@ def _past(o, inv, zero, neg, plane, tc):
     return ((plane - o) * inv <= tc) != neg
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _top_index(o, d, inv, zero, neg, tc, c, h, side, sc):
     """``Octree._start`` on one axis: the number of depth-D0 planes the ray at t_cur is past (the
     predicate is monotone over them), from the entry point's estimate, corrected until it agrees."""
@@ -45,7 +45,7 @@ def _top_index(o, d, inv, zero, neg, tc, c, h, side, sc):
             return i
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _descend(node, level, i, j, l, tc, ox, oy, oz, ix, iy, iz, zx, zy, zz, gx, gy, gz, cen, half, scale, first_child, anc):
     """From ``node`` (integer coordinates i, j, l at ``level``) down to the leaf holding the ray at
     t_cur; the nodes entered go on the ancestor stack.  (leaf, level, i, j, l, internal nodes entered)."""
@@ -66,7 +66,7 @@ def _descend(node, level, i, j, l, tc, ox, oy, oz, ix, iy, iz, zx, zy, zz, gx, g
     return node, level, i, j, l, entered
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def intersect(lo, hi, o_world, d_world, c_ex, r_ex, o_s, d_s, c_s, r_s, single, own, ref, far_limit, world_limit, check_world,
               root_lo, root_hi, gamma2, cen, half, scale, first_child, parent, depth, offsets, spheres, top, top_depth,
               mailbox, n, t_out, i_out, tests_out, leaves_out, internal_out, far_out):
@@ -116,10 +116,8 @@ def intersect(lo, hi, o_world, d_world, c_ex, r_ex, o_s, d_s, c_s, r_s, single, 
         zx, zy, zz = not np.isfinite(ix), not np.isfinite(iy), not np.isfinite(iz)
         gx, gy, gz = dx < 0, dy < 0, dz < 0  # -0.0 is not negative
         ex, ey, ez, vx, vy, vz = o_world[k, 0], o_world[k, 1], o_world[k, 2], dx, dy, dz
-        if single:
-            sx, sy, sz, wx, wy, wz = o_s[k, 0], o_s[k, 1], o_s[k, 2], d_s[k, 0], d_s[k, 1], d_s[k, 2]
-        else:
-            sx = sy = sz = wx = wy = wz = np.float32(0.0)
+        sx, sy, sz = row3(o_s, k, single)
+        wx, wy, wz = row3(d_s, k, single)
         me = own[k]
         best_t, best_i = np.inf, np.int64(-1)
         node, level, i, j, l = np.int64(0), np.int64(0), np.int64(0), np.int64(0), np.int64(0)

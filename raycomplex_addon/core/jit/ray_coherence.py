@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .sphere import closer, pair_hit
+from .sphere import closer, pair_hit, row3
 
 
 @njit(inline="always", cache=True)
@@ -37,7 +37,7 @@ def cube_cell(x, y, z, N):
     return (face * N + iu) * N + iv
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def eye_rays(lo, hi, eye, d64, c, r, eye_s, d_s, c_s, r_s, single, own, N, offsets, lists, lb, t_out, i_out, tests_out):
     """The rays k with ``own[k] < 0`` among lo .. hi - 1 of a batch, from the eye (3,) with directions d (m, 3) (``d64``
     the float64 directions, whose direction-cube cell, N x N per face, picks the list): cell k's list is
@@ -53,10 +53,7 @@ def eye_rays(lo, hi, eye, d64, c, r, eye_s, d_s, c_s, r_s, single, own, N, offse
             continue
         cell = cube_cell(d64[k, 0], d64[k, 1], d64[k, 2], N)
         dx, dy, dz = d64[k, 0], d64[k, 1], d64[k, 2]
-        if single:
-            gx, gy, gz = d_s[k, 0], d_s[k, 1], d_s[k, 2]
-        else:
-            gx = gy = gz = np.float32(0.0)
+        gx, gy, gz = row3(d_s, k, single)
         first, stop = offsets[cell], offsets[cell + 1]
         bt, bi = np.inf, -1
         pos = first
@@ -74,7 +71,7 @@ def eye_rays(lo, hi, eye, d64, c, r, eye_s, d_s, c_s, r_s, single, own, N, offse
         t_out[k], i_out[k], tests_out[k] = bt, bi, pos - first
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def sphere_rays(lo, hi, o, d, c, r, o_s, d_s, c_s, r_s, single, J, lb, member, t_out, i_out, tests_out):
     """Rays lo .. hi - 1 of (o, d) (m, 3) leaving a sphere whose row J (m, K) (sphere ids in lb order, -1 padding) has
     lower bounds ``lb`` (m, K, float64, inf for padding) and cone-test results ``member`` (m, K): the
@@ -84,12 +81,10 @@ def sphere_rays(lo, hi, o, d, c, r, o_s, d_s, c_s, r_s, single, J, lb, member, t
     The exact test in float64 (o, d, c, r) or, ``single``, in float32 (o_s, d_s, c_s, r_s), as :func:`eye_rays`."""
     K = J.shape[1]
     for k in range(lo, hi):
-        if single:
-            fx, fy, fz, gx, gy, gz = o_s[k, 0], o_s[k, 1], o_s[k, 2], d_s[k, 0], d_s[k, 1], d_s[k, 2]
-            ox = oy = oz = dx = dy = dz = 0.0
-        else:
-            ox, oy, oz, dx, dy, dz = o[k, 0], o[k, 1], o[k, 2], d[k, 0], d[k, 1], d[k, 2]
-            fx = fy = fz = gx = gy = gz = np.float32(0.0)
+        ox, oy, oz = row3(o, k, not single)
+        dx, dy, dz = row3(d, k, not single)
+        fx, fy, fz = row3(o_s, k, single)
+        gx, gy, gz = row3(d_s, k, single)
         bt, bi = t_out[k], i_out[k]
         pos, size = 0, 8
         while pos < K:  # the NumPy rounds' chunks (8, 16, 32, ...): a chunk's entries see its start's best hit
