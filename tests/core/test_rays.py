@@ -235,3 +235,15 @@ def test_the_compiled_inside_grid_is_cached_per_scene_and_freed_with_it():
     del s, first
     gc.collect()
     assert len(rays_module._GRIDS) == before - 1
+
+
+@pytest.mark.parametrize("module", ["rays", "unbounded"])
+def test_a_draws_backend_that_is_no_backend_is_refused_by_name(module):
+    import importlib
+
+    draws_on = importlib.import_module(f"raycomplex_addon.core.model.{module}").draws_on
+    with pytest.raises(ValueError, match="'numbra'"):
+        with draws_on("numbra"):
+            pass
+    with draws_on("numpy") as chosen:  # and a refused name left the choice as it was
+        assert chosen == "numpy"

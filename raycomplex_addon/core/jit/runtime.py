@@ -201,3 +201,29 @@ def _pool() -> ThreadPoolExecutor:
                                                     thread_name_prefix="raycomplex-kernel")
                 _STATE["pool_pid"] = os.getpid()
     return _STATE["pool"]
+
+
+class DrawBackend:
+    """The backend of a model's draws (the ray draws, the unbounded field): ``auto`` (compiled where
+    numba imports), ``numba`` or ``numpy``, chosen for a block by :meth:`on`; both give the same bits.
+    :meth:`kernels` gives the kernel group, or None for the NumPy path."""
+
+    def __init__(self, what: str, group: str):
+        self.what, self.group, self.backend = what, group, "auto"
+
+    @contextlib.contextmanager
+    def on(self, backend: str):
+        """Draw with ``backend`` inside the block (it is resolved first: a bad name is refused)."""
+        if backend not in ("auto", "numba", "numpy"):
+            raise ValueError(f"{self.what}: backend {backend!r} is not one of auto, numba, numpy")
+        resolved = resolve_backend(self.what, backend, ("numpy", "numba"))
+        old, self.backend = self.backend, resolved
+        try:
+            yield resolved
+        finally:
+            self.backend = old
+
+    def kernels(self):
+        if self.backend == "numpy" or (self.backend == "auto" and not available()):
+            return None
+        return kernels(self.group)

@@ -18,7 +18,6 @@ and how the bits are kept: docs/model.md, "Drawing rays: cost".
 """
 from __future__ import annotations
 
-import contextlib
 import weakref
 from dataclasses import dataclass
 
@@ -26,6 +25,7 @@ import numpy as np
 
 from .._validate import as_finite_array, scaled_directions
 from ..geometry.kernel import dot3, norm3
+from ..jit import runtime
 from .scene import Scene
 
 RAY_STREAM = 1  # spawn key of the rays' random streams (the scene uses 0)
@@ -160,35 +160,13 @@ def _draw(scene: Scene, model: str, k: int, rng: np.random.Generator, eye):
 
 
 # -- the draws' backend: core/jit/rays.py where numba is (the same bits), else NumPy -------------------
-_BACKEND = ["auto"]
+_DRAWS = runtime.DrawBackend("the ray draws", "rays")
+draws_on = _DRAWS.on  # draws_on(backend): the draws of the block with backend (the same rays either way)
+_jit = _DRAWS.kernels  # the compiled draws, or None for the NumPy path
 GRAIN = 1 << 13  # candidates or rays per chunk of the compiled draws (about 0.1-0.5 ms)
 
 
-@contextlib.contextmanager
-def draws_on(backend: str):
-    """Draw rays with ``backend`` (auto, numba or numpy) inside the block: the same rays either way."""
-    from ..jit import runtime
-
-    resolved = runtime.resolve_backend("the ray draws", backend, ("numpy", "numba"))
-    old, _BACKEND[0] = _BACKEND[0], resolved
-    try:
-        yield resolved
-    finally:
-        _BACKEND[0] = old
-
-
-def _jit():
-    """The compiled draws, or None for the NumPy path."""
-    from ..jit import runtime
-
-    if _BACKEND[0] == "numpy" or (_BACKEND[0] == "auto" and not runtime.available()):
-        return None
-    return runtime.kernels("rays")
-
-
 def _parallel(kernel, n: int, *args) -> None:
-    from ..jit import runtime
-
     runtime.parallel_for(kernel, n, *args, grain=GRAIN)
 
 

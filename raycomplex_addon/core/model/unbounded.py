@@ -16,7 +16,6 @@ Lengths in the scene's unit, rho in 1/unit^3.
 """
 from __future__ import annotations
 
-import contextlib
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ import numpy as np
 
 from .._validate import check_positive
 from ..geometry.kernel import norm3
+from ..jit import runtime
 from .scene import check_seed, mean_free_path, rho_from_c
 
 MEAN_PER_CELL = 8.0  # expected centres per field cell (trades count draws inside a shell against positions on it)
@@ -41,36 +41,14 @@ _M0L, _M0H, _M1L, _M1H = _M0 & _LO32, _M0 >> _S32, _M1 & _LO32, _M1 >> _S32
 
 
 PHILOX_CHUNK = 16384  # counters per pass (arrays stay in cache; in-place arithmetic)
-_BACKEND = ["auto"]  # the draws' backend: core/jit/unbounded.py (the same bits) where numba is, else NumPy
-
-
-@contextlib.contextmanager
-def draws_on(backend: str):
-    """Draw the field with ``backend`` (auto, numba or numpy) inside the block: the same bits either way."""
-    from ..jit import runtime
-
-    resolved = runtime.resolve_backend("the unbounded field", backend, ("numpy", "numba"))
-    old, _BACKEND[0] = _BACKEND[0], resolved
-    try:
-        yield resolved
-    finally:
-        _BACKEND[0] = old
-
-
-def _jit():
-    """The compiled draws, or None for the NumPy path."""
-    from ..jit import runtime
-
-    if _BACKEND[0] == "numpy" or (_BACKEND[0] == "auto" and not runtime.available()):
-        return None
-    return runtime.kernels("unbounded")
+_DRAWS = runtime.DrawBackend("the unbounded field", "unbounded")  # core/jit/unbounded.py, the same bits
+draws_on = _DRAWS.on  # draws_on(backend): the field's draws of the block with backend
+_jit = _DRAWS.kernels  # the compiled draws, or None for the NumPy path
 
 
 def _parallel(kernel, n: int, *args, grain: int) -> None:
     """``kernel(lo, hi, *args)`` over [0, n) in chunks of ``grain`` items on all threads
     (``runtime.parallel_for`` inside ``runtime.launch``); a grain keeps a chunk about 0.1-1 ms."""
-    from ..jit import runtime
-
     with runtime.launch(0):
         runtime.parallel_for(kernel, n, *args, grain=grain)
 
