@@ -206,3 +206,38 @@ def test_ray_order_is_numpys_stable_argsort():
         walking = K.ray_order(code, order)
         assert np.array_equal(order, np.argsort(code, kind="stable")), (m, top)
         assert walking == np.sum(code < 1 << 30)
+
+
+LOCATE_CHILD = r"""
+import sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from raycomplex_addon.core import build, make_rays, user_scene
+c = np.array([[3.721769094467163, -2.5725760459899902, 1.510612964630127],
+              [-0.15907616913318634, 2.8853349685668945, 3.8072257041931152]])
+scene = user_scene(c, np.array([1.0424647943235246, 1.928367083136647]))
+g = np.random.default_rng(7)
+rays = make_rays(g.uniform(-6, 6, (400, 3)), g.normal(size=(400, 3)))
+opts = dict(cell_test="oopov", mailbox=False, stop="walk", boundary="simplex")
+ref = build("voronoi", scene, backend="numpy", **opts).intersect(rays)
+got = build("voronoi", scene, backend="numba", **opts).intersect(rays)
+assert np.array_equal(ref.index, got.index) and np.array_equal(ref.t, got.t) and np.array_equal(ref.tests, got.tests)
+print("same")
+"""
+
+
+def test_start_cell_descent_stops_at_a_vertex_of_the_bounding_simplex(tmp_path):
+    """Two sites and a bounding simplex: from an entry point nearer a simplex vertex than any site the
+    compiled descent (jit/voronoi.locate) stepped onto that vertex and read its neighbour rows, which
+    do not exist (nbr_off holds the sites'): a read past the array, a segfault in a test lane.  Run
+    with numba's bounds checks in a child, so the read fails loudly; the KD-tree answers such points."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = dict(os.environ, NUMBA_BOUNDSCHECK="1", NUMBA_CACHE_DIR=str(tmp_path))
+    root = str(Path(__file__).resolve().parents[2])
+    proc = subprocess.run([sys.executable, "-c", LOCATE_CHILD, root], env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip() == "same", proc.stderr[-2000:]

@@ -272,6 +272,8 @@ def locate(lo, hi, order, p, nbr_off, nbr, pts, S, tol, site):
                     second, nxt = v, nbr[e]
             if second < best:
                 a, best = nxt, second
+                if a >= S:  # a vertex of the bounding simplex: no neighbour rows (nbr_off holds the sites')
+                    break
                 continue
             break
         if a < S and second > best + 1e-9 * second + tol:
