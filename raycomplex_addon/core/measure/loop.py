@@ -73,8 +73,8 @@ class RayBlocks:
     are drawn once, so rows sharing a scene and rays (a table's protocols on one row, an effect row
     of 10^5 rays after its table's row of 10^6, a float32 cell and its float64 reference) do not
     draw them again ('outside' origins cost ~0.01-0.02 CPU-s a block by compiled rejection, 0.1-0.2
-    in NumPy).  A block is kept at the largest size drawn; a shorter request is its prefix (blocks are prefix-stable: :func:`ray_block`),
-    a longer one draws it again.  A least-recently-used store of at most ``max_bytes`` of ray arrays
+    in NumPy).  A block is kept at the largest size drawn; a shorter request is its prefix (blocks
+    are prefix-stable: :func:`ray_block`), a longer one draws it again.  A least-recently-used store of at most ``max_bytes`` of ray arrays
     (default :data:`RAY_BLOCK_BYTES`; ~3.5 MB a full block) and ``max_blocks`` blocks (None: no
     count bound; the newest block is always kept); ``draws`` and ``hits`` count.  The arrays are
     shared, so nobody writes into rays (the algorithms do not: --quick ran with them read-only; they
