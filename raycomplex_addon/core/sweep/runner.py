@@ -267,11 +267,8 @@ class Runner:
             traj = [e for e in tally.trajectory[:n_traj] if e[0] < m]
             mean, hw = mean_ci(tests)
             traj.append([m, hw / mean if mean > 0 else float("inf"), query_s])
-            hit = index >= 0
             counts = {"m": m, "tests": (mean, hw), "steps": mean_ci(steps) if "steps" in cell.metrics else None,
-                      "hit": (float(hit.mean()) if m else float("nan"),
-                              float(tests[hit].mean()) if hit.any() else float("nan"),
-                              float(tests[~hit].mean()) if (~hit).any() else float("nan"))}
+                      "hit": _hit_counts(tests, index, m)}
             self._prefixes[_prefix_key(cell, m)] = {"of": cell.key, "acc": facts, "scene": view, "opts": dict(opts),
                                                     "counts": counts, "query_s": query_s, "shoots": shoots,
                                                     "trajectory": traj}
@@ -385,12 +382,8 @@ class Runner:
             smean, shw = mean_ci(steps) if counts is None else counts["steps"]
             row.update(steps_mean=smean, steps_ci95=shw)
         if "hit_rate" in metrics:
-            if counts is None:
-                hit = index >= 0
-                counts = {"hit": (float(hit.mean()) if m else float("nan"),
-                                  float(tests[hit].mean()) if hit.any() else float("nan"),
-                                  float(tests[~hit].mean()) if (~hit).any() else float("nan"))}
-            row.update(hit_rate=counts["hit"][0], N_I_hit_mean=counts["hit"][1], N_I_miss_mean=counts["hit"][2])
+            hit_rate, hit_mean, miss_mean = _hit_counts(tests, index, m) if counts is None else counts["hit"]
+            row.update(hit_rate=hit_rate, N_I_hit_mean=hit_mean, N_I_miss_mean=miss_mean)
         if "memory" in metrics:
             row.update(memory_bytes=int(acc.memory_bytes), memory_mb=acc.memory_bytes / MIB)
         if "time" in metrics:
@@ -466,6 +459,15 @@ class Runner:
 
 
 MAX_PREFIXES = 4096  # prefix entries kept (a few hundred bytes each)
+
+
+def _hit_counts(tests: np.ndarray, index: np.ndarray, m: int) -> tuple[float, float, float]:
+    """(hit rate, mean N_I of the rays that hit, of those that miss) of the ``m`` rays' per-ray ``tests``
+    and hit ``index``: a row's and a kept prefix's, one computation."""
+    hit = index >= 0
+    return (float(hit.mean()) if m else float("nan"),
+            float(tests[hit].mean()) if hit.any() else float("nan"),
+            float(tests[~hit].mean()) if (~hit).any() else float("nan"))
 
 
 def _prefix_ok(cell: Cell) -> bool:
