@@ -488,3 +488,24 @@ def test_the_paper_column_draws_the_rays_of_a_c_and_origin_model_once(monkeypatc
     done = ub.paper_column(rows, rays=2000)
     assert len(done) == 3 and len(calls) == 2
     assert rows[0]["unbounded_N_I"] < rows[1]["unbounded_N_I"]  # the mailbox counts a sphere once
+
+
+@pytest.mark.parametrize("c, width, count", [(1.0, 1.5, 40), (1.0, 6.5, 60)])
+def test_the_compiled_walks_cache_of_drawn_cells_keeps_the_numpy_bits(c, width, count):
+    """The compiled first-hit and grid walks draw each field cell once a ray (a cache of 64 slots by cell
+    mod 4) and mark listed spheres for the mailbox in it.  At c = 1 %: grid cells 1.5 rho^(-1/3) wide (the
+    cache reused over ~20 grid cells a ray), and 6.5 rho^(-1/3) wide (4 to 5 field cells a side: slots
+    evicted mid-ray, so the mailbox must fall back on its list; a walk trusting the marks fails here).
+    Sphere, t bits, N_I and steps are the NumPy path's."""
+    from raycomplex_addon.core.jit import runtime
+
+    if not runtime.available():
+        pytest.skip(f"numba not importable: {runtime.import_error()}")
+    f = PoissonField.from_c(c, seed=7)
+    rays = unbounded_rays(f, count, origins="outside", seed=2)
+    runs = [("naive", {}), ("naive", {"dtype": "float32"}), ("grid", {"width": width, "dtype": "float32"})] + [
+        ("grid", {"width": width, "mailbox": m, "cell_test": t}) for m in (True, False) for t in ("exact", "weak")]
+    for alg, opts in runs:
+        got = [ub.FieldStructure(alg, f, {**opts, "backend": b}).intersect(rays) for b in ("numpy", "numba")]
+        for a, b in zip(*[(_bits(h.t), h.index, h.tests, h.steps) for h in got]):
+            assert np.array_equal(a, b), (alg, opts)
