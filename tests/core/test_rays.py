@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from raycomplex_addon.core import ORIGIN_MODELS, make_rays, poisson_scene, random_rays
+from raycomplex_addon.core.model.rays import BLOCK
 
 
 @pytest.fixture(scope="module")
@@ -247,3 +248,31 @@ def test_a_draws_backend_that_is_no_backend_is_refused_by_name(module):
             pass
     with draws_on("numpy") as chosen:  # and a refused name left the choice as it was
         assert chosen == "numpy"
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_outside_blocks_size_their_rounds_from_the_occupancy_once_per_scene(monkeypatch, backend):
+    """The rounds an 'outside' block draws ahead follow the scene's occupancy, a mean over every radius
+    (0.6 ms at n = 10^5): it is taken once per scene, not once per block, on either backend; the rays
+    are the same as when it was taken per block, and the cache does not keep the scene alive."""
+    import gc
+
+    from raycomplex_addon.core.model import rays as rays_module
+    from raycomplex_addon.core.model.scene import Scene
+
+    if backend == "numba" and not _has_numba():
+        pytest.skip("numba cannot be imported")
+    scene = poisson_scene(n=2000, c=20.0, seed=3)
+    with rays_module.draws_on(backend):
+        ref = random_rays(scene, 3 * BLOCK, "outside", seed=2)
+    calls = []
+    occupancy = Scene.c
+    monkeypatch.setattr(Scene, "c", property(lambda s: calls.append(1) or occupancy.fget(s)))
+    fresh = poisson_scene(n=2000, c=20.0, seed=3)
+    with rays_module.draws_on(backend):
+        got = random_rays(fresh, 3 * BLOCK, "outside", seed=2)
+    assert _same_bits(ref, got) and len(calls) == 1
+    before = len(rays_module._FREE)
+    del fresh
+    gc.collect()
+    assert len(rays_module._FREE) == before - 1

@@ -127,14 +127,19 @@ def _unit(x, y, z, out, i):
     out[i, 0], out[i, 1], out[i, 2] = x / n + 0.0, y / n + 0.0, z / n + 0.0
 
 
-@njit(nogil=True, cache=True)
-def unit_directions(lo, hi, zu, cphi, sphi, out):
-    """out[i] = make_rays' normalisation of model/rays.unit_vectors' direction: z = 2 zu - 1,
-    s = sqrt(max(0, 1 - z z)), (s cos phi, s sin phi, z) (the cosines and sines from NumPy)."""
+@njit(nogil=True, cache=True, error_model="numpy")
+def unit_directions(lo, hi, u, cphi, sphi, out, blo, span, o):
+    """out[i] = make_rays' normalisation of model/rays.unit_vectors' direction of uniforms u[i, 0:2]:
+    z = 2 u[i, 0] - 1, s = sqrt(max(0, 1 - z z)), (s cos phi, s sin phi, z) (the cosines and sines from
+    NumPy); with ``o`` non-empty also the volume model's origin o[i] = blo + span u[i, 2:5] (+ 0.0, as
+    ray_block makes -0.0 +0.0), NumPy's operations in its order."""
     for i in range(lo, hi):
-        z = 2.0 * zu[i] - 1.0
+        z = 2.0 * u[i, 0] - 1.0
         s = np.sqrt(max(0.0, 1.0 - z * z))
         _unit(s * cphi[i], s * sphi[i], z, out, i)
+        if o.shape[0]:
+            for a in range(3):
+                o[i, a] = (blo[a] + span[a] * u[i, 2 + a]) + 0.0
 
 
 @njit(nogil=True, cache=True)
@@ -144,8 +149,8 @@ def normalise(lo, hi, d, out):
         _unit(d[i, 0], d[i, 1], d[i, 2], out, i)
 
 
-@njit(nogil=True, cache=True)
-def accept(lo, hi, state, cand, u, have, k, o_out, zu_out, pu_out):
+@njit(nogil=True, cache=True, error_model="numpy")
+def accept(lo, hi, state, cand, u, have, k, o_out, du_out):
     """Append the FREE candidates lo..hi-1, in order, after the ``have`` accepted so far (at most k):
     the origin and the two direction uniforms u[i, 0:2]; returns the new count."""
     for i in range(lo, hi):
@@ -153,6 +158,6 @@ def accept(lo, hi, state, cand, u, have, k, o_out, zu_out, pu_out):
             break
         if state[i] == FREE:
             o_out[have, 0], o_out[have, 1], o_out[have, 2] = cand[i, 0], cand[i, 1], cand[i, 2]
-            zu_out[have], pu_out[have] = u[i, 0], u[i, 1]
+            du_out[have, 0], du_out[have, 1] = u[i, 0], u[i, 1]
             have += 1
     return have

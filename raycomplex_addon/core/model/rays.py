@@ -140,9 +140,12 @@ def _draw(scene: Scene, model: str, k: int, rng: np.random.Generator, eye):
         return _outside(scene, k, rng)
     u = rng.random((k, 7))
     if model == "volume":
+        jit = _jit()
+        if jit is not None:  # origins and directions in one compiled pass (the same bits)
+            return (*_unit_directions(jit, u, lo, hi - lo), none)
         return lo + (hi - lo) * u[:, 2:5], _directions(u[:, 0:2]), none
     if model == "eye":
-        return np.broadcast_to(eye, (k, 3)).copy(), _directions(u[:, 0:2]), none
+        return np.broadcast_to(eye, (k, 3)).copy(), _directions(u), none
     d = unit_vectors(u[:, 0:2])
     if model == "surface":
         idx = np.minimum((u[:, 2] * scene.n).astype(np.int64), scene.n - 1)
@@ -183,18 +186,27 @@ def _normalised(d: np.ndarray) -> np.ndarray:
 
 
 def _directions(u: np.ndarray) -> np.ndarray:
-    """``_normalised(unit_vectors(u))`` for uniforms u (k, 2); compiled, one pass after NumPy's cos and sin."""
+    """``_normalised(unit_vectors(u[:, 0:2]))`` for uniforms u (k, >= 2); compiled, one pass after NumPy's
+    cos and sin."""
     jit = _jit()
     if jit is None:
-        return _normalised(unit_vectors(u))
-    return _unit_directions(jit, np.ascontiguousarray(u[:, 0]), u[:, 1])
+        return _normalised(unit_vectors(u[:, 0:2]))
+    return _unit_directions(jit, u)[1]
 
 
-def _unit_directions(jit, zu: np.ndarray, pu: np.ndarray) -> np.ndarray:
-    phi = 2.0 * np.pi * pu  # as unit_vectors
-    out = np.empty((zu.shape[0], 3))
-    jit.unit_directions(0, zu.shape[0], zu, np.cos(phi), np.sin(phi), out)  # ~5 ns a ray: one thread
-    return out
+_NONE3, _NONE1 = np.zeros((0, 3)), np.zeros(0)
+
+
+def _unit_directions(jit, u: np.ndarray, lo=None, span=None):
+    """(origins, directions) of uniforms u (k, >= 2; >= 5 with ``lo``): directions from u[:, 0:2] as
+    :func:`_directions`, and with ``lo`` the volume model's origins lo + span u[:, 2:5] (else an empty
+    array), in one pass."""
+    phi = 2.0 * np.pi * u[:, 1]  # as unit_vectors
+    out = np.empty((u.shape[0], 3))
+    o = _NONE3 if lo is None else np.empty((u.shape[0], 3))
+    blo, sp = (_NONE1, _NONE1) if lo is None else (np.ascontiguousarray(lo, np.float64), np.ascontiguousarray(span, np.float64))
+    jit.unit_directions(0, u.shape[0], u, np.cos(phi), np.sin(phi), out, blo, sp, o)  # ~10 ns a ray: one thread
+    return (None if lo is None else o), out
 
 
 OUTSIDE_ROUND = 4096  # candidates per rejection round (fixed, for prefix stability)
@@ -210,8 +222,8 @@ def _outside(scene: Scene, k: int, rng: np.random.Generator):
     test = _free_test(scene, jit)
     o, du, have, rounds = [], [], 0, 0
     if jit is not None:
-        o_out, zu, pu = np.empty((k, 3)), np.empty(k), np.empty(k)
-    free = max(np.exp(-scene.c / 100.0), 0.05)  # the Boolean model's free share of space
+        o_out, du = np.empty((k, 3)), np.empty((k, 2))
+    free = _free_share(scene)
     while rounds < 100000:
         want = min(max(1, int(np.ceil((k - have) / (OUTSIDE_ROUND * free) * 1.05))), 100000 - rounds)
         u = rng.random((want * OUTSIDE_ROUND, 5))
@@ -221,13 +233,25 @@ def _outside(scene: Scene, k: int, rng: np.random.Generator):
             o.append(cand[ok]), du.append(u[ok, 0:2])
             have += int(ok.sum())
         else:
-            have = jit.accept(0, u.shape[0], state, cand, u, have, k, o_out, zu, pu)
+            have = jit.accept(0, u.shape[0], state, cand, u, have, k, o_out, du)
         rounds += want
         if have >= k:
             if jit is not None:
-                return o_out, _unit_directions(jit, zu, pu), np.full(k, -1, dtype=np.int64)
+                return o_out, _unit_directions(jit, du)[1], np.full(k, -1, dtype=np.int64)
             return np.concatenate(o)[:k], _directions(np.concatenate(du)[:k]), np.full(k, -1, dtype=np.int64)
     raise ValueError(f"origin model 'outside': the spheres cover the cube (occupancy c={scene.c:.4g} %); no free point found")
+
+
+def _free_share(scene: Scene) -> float:
+    """The Boolean model's free share of space, at least 0.05: how many rounds a block is expected to
+    need (made once per scene; it only sizes the draws ahead)."""
+    f = _FREE.get(scene)
+    if f is None:
+        f = _FREE[scene] = max(float(np.exp(-scene.c / 100.0)), 0.05)
+    return f
+
+
+_FREE: "weakref.WeakKeyDictionary[Scene, float]" = weakref.WeakKeyDictionary()
 
 
 def _free_test(scene: Scene, jit):
