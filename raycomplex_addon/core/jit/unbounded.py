@@ -100,7 +100,7 @@ def centres(lo, hi, cells, n, start, k0, k1, b, out):
 SLOTS = 64  # a ray's cache of drawn field cells: slot (x mod 4, y mod 4, z mod 4) (see _drawn)
 
 
-@njit(inline="always", cache=True)
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _drawn(ix, iy, iz, ray, b, k0, k1c, k1p, cdf, keys, pool):
     """Slot h of field cell (ix, iy, iz) in one ray's cache of the cells it has drawn: keys[h] = (x, y, z,
     ray, count), pool[h * cap + q] = (centre q, -1: not yet listed for the ray), cap = pool rows / SLOTS.
@@ -121,14 +121,14 @@ def _drawn(ix, iy, iz, ray, b, k0, k1c, k1p, cdf, keys, pool):
     return h
 
 
-@njit(inline="always", cache=True)
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _ray_cache(cdf):
     """A chunk's cache of drawn cells (keys, pool) for _drawn, every slot free (ray -1)."""
     keys = np.full((SLOTS + 1, 5), -1, np.int64)
     return keys, np.empty((SLOTS * max(cdf.size, 1), 4))
 
 
-@njit(inline="always", cache=True)
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _t(pool, j, f32, o, d, k, r):
     """t of ray k on the sphere of pool row j (in float32 when f32)."""
     if f32:
@@ -138,19 +138,23 @@ def _t(pool, j, f32, o, d, k, r):
     return pair_hit(o[k, 0], o[k, 1], o[k, 2], d[k, 0], d[k, 1], d[k, 2], pool[j, 0], pool[j, 1], pool[j, 2], r)
 
 
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _run(ix, iy, zlo, zhi, k0, k1, cdf):
+    """Centres in the cells (ix, iy, zlo..zhi) (0 when zlo > zhi): four cells per counter."""
+    total = 0
+    for q in range(zlo >> 2, (zhi >> 2) + 1):
+        w = philox(np.uint64(ix), np.uint64(iy), np.uint64(q), np.uint64(0), k0, k1)
+        for lane in range(4):
+            if zlo <= 4 * q + lane <= zhi:
+                total += _count(w[lane], cdf)
+    return total
+
+
 @njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def run_counts(lo, hi, ix, iy, zlo, zhi, k0, k1, cdf, out):
-    """Centres in the z-runs of cells (ix, iy, zlo..zhi) (0 when zlo > zhi): four cells per counter."""
+    """Centres in the z-runs of cells (ix, iy, zlo..zhi) (0 when zlo > zhi)."""
     for i in range(lo, hi):
-        total = 0
-        if zhi[i] >= zlo[i]:
-            for q in range(zlo[i] >> 2, (zhi[i] >> 2) + 1):
-                w = philox(np.uint64(ix[i]), np.uint64(iy[i]), np.uint64(q), np.uint64(0), k0, k1)
-                for lane in range(4):
-                    z = 4 * q + lane
-                    if zlo[i] <= z <= zhi[i]:
-                        total += _count(w[lane], cdf)
-        out[i] = total
+        out[i] = _run(ix[i], iy[i], zlo[i], zhi[i], k0, k1, cdf) if zhi[i] >= zlo[i] else 0
 
 
 @njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
@@ -192,12 +196,8 @@ def shell_counts(k_lo, k_hi, eyes, t_star, d_hit, t_in, t_out, lo, hi, b, r, k0,
                 if tin2 > dmax:
                     hin = np.sqrt(max(tin2 - dmax, 0.0))
                     ilo, ihi = np.int64(np.ceil((e2 - hin) / b)), np.int64(np.floor((e2 + hin) / b)) - 1
-                if ilo <= ihi:
-                    for q in range(ilo >> 2, (ihi >> 2) + 1):  # the inside run's counts, four cells per counter
-                        w = philox(np.uint64(ix), np.uint64(iy), np.uint64(q), np.uint64(0), k0, k1c)
-                        for lane in range(4):
-                            if ilo <= 4 * q + lane <= ihi:
-                                total += _count(w[lane], cdf)
+                if ilo <= ihi:  # the inside run's counts
+                    total += _run(ix, iy, ilo, ihi, k0, k1c, cdf)
                 for iz in range(zlo, zhi + 1):  # the surface: the touching run less the inside run
                     if ilo <= iz <= ihi:
                         continue
@@ -242,7 +242,7 @@ def first_hits(k_lo, k_hi, o, d, b, r, horizon, k0, k1c, k1p, cdf, f32, t_out, i
         t_out[k], i_out[k], n_out[k] = best_t, best_i, tested
 
 
-@njit(inline="always", cache=True)
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _test_cell(gx, gy, gz, a, b, r, weak, f32, k0, k1c, k1p, cdf, o, d, k, keys, pool, best, seen, n_seen):
     """One grid cell's list on the field (measure/unbounded._grid_lists: the field cells within its padded
     box, the exact or weak criterion), each listed sphere tested: (best t, best id, listed, new, seen, n_seen)
