@@ -29,12 +29,12 @@ def _cell(x, lo, s, g):
     return np.int64(q)
 
 
-@njit(cache=True)  # not inlined: the build calls it at seven sites, once per sphere (short to compile)
+@njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)  # not inlined: seven sites
 def _cell_of(x, lo, s, g):
     return _cell(x, lo, s, g)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def sphere_grid(centres, radii, glo, s, g, pad):
     """The spheres on a grid of g[0] x g[1] x g[2] cells of width s [unit] from glo: (starts (cells + 1,),
     items (E,) int32, xyzr (n, 4)), cell c listing items[starts[c]:starts[c + 1]], the rows of xyzr
@@ -78,7 +78,7 @@ def sphere_grid(centres, radii, glo, s, g, pad):
     return starts, items, xyzr
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def outside_test(lo, hi, u, blo, span, glo, s, g, starts, items, xyzr, cand, state):
     """Candidates i: cand[i] = blo + span * u[i, 2:5] (model/rays._outside), and state[i] FREE, INSIDE
     (squared distance to some sphere clearly below r^2) or UNDECIDED (within MARGIN of some r^2).
@@ -127,7 +127,7 @@ def _unit(x, y, z, out, i):
     out[i, 0], out[i, 1], out[i, 2] = x / n + 0.0, y / n + 0.0, z / n + 0.0
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def unit_directions(lo, hi, u, cphi, sphi, out, blo, span, o):
     """out[i] = make_rays' normalisation of model/rays.unit_vectors' direction of uniforms u[i, 0:2]:
     z = 2 u[i, 0] - 1, s = sqrt(max(0, 1 - z z)), (s cos phi, s sin phi, z) (the cosines and sines from
@@ -142,14 +142,14 @@ def unit_directions(lo, hi, u, cphi, sphi, out, blo, span, o):
                 o[i, a] = (blo[a] + span[a] * u[i, 2 + a]) + 0.0
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def normalise(lo, hi, d, out):
     """out[i] = make_rays' normalisation of d[i] (non-zero, finite: directions drawn here)."""
     for i in range(lo, hi):
         _unit(d[i, 0], d[i, 1], d[i, 2], out, i)
 
 
-@njit(nogil=True, cache=True, error_model="numpy")
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def accept(lo, hi, state, cand, u, have, k, o_out, du_out):
     """Append the FREE candidates lo..hi-1, in order, after the ``have`` accepted so far (at most k):
     the origin and the two direction uniforms u[i, 0:2]; returns the new count."""
