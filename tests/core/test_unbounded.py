@@ -473,9 +473,17 @@ def test_free_draws_only_the_cells_within_r_of_each_point_and_agrees_with_a_full
         return spheres(self, cells, counts, with_ids)
 
     monkeypatch.setattr(PoissonField, "spheres", spy)
-    got = f.free(p)
+    from raycomplex_addon.core.jit import runtime
+    from raycomplex_addon.core.model.unbounded import draws_on
+
+    with draws_on("numpy"):
+        got = f.free(p)
     assert np.array_equal(got, want) and 0 < want.sum() < len(p)
     assert sum(n for n, _ in asked) <= 8 * len(p) and not any(w for _, w in asked)
+    if runtime.available():  # compiled: the same cells per point, drawn in the kernel (no spheres() call)
+        asked.clear()
+        with draws_on("numba"):
+            assert np.array_equal(f.free(p), want) and not asked
 
 
 def test_the_paper_column_draws_the_rays_of_a_c_and_origin_model_once(monkeypatch):
@@ -502,7 +510,13 @@ def test_the_compiled_walks_cache_of_drawn_cells_keeps_the_numpy_bits(c, width, 
     if not runtime.available():
         pytest.skip(f"numba not importable: {runtime.import_error()}")
     f = PoissonField.from_c(c, seed=7)
-    rays = unbounded_rays(f, count, origins="outside", seed=2)
+    from raycomplex_addon.core.model.unbounded import draws_on
+
+    with draws_on("numpy"):
+        ref = unbounded_rays(f, count, origins="outside", seed=2)
+    with draws_on("numba"):  # 'outside' origins: the compiled free() rejects the same candidates
+        rays = unbounded_rays(f, count, origins="outside", seed=2)
+    assert np.array_equal(_bits(ref.origins), _bits(rays.origins)) and np.array_equal(ref.directions, rays.directions)
     runs = [("naive", {}), ("naive", {"dtype": "float32"}), ("grid", {"width": width, "dtype": "float32"})] + [
         ("grid", {"width": width, "mailbox": m, "cell_test": t}) for m in (True, False) for t in ("exact", "weak")]
     for alg, opts in runs:

@@ -206,6 +206,27 @@ def shell_counts(k_lo, k_hi, eyes, t_star, d_hit, t_in, t_out, lo, hi, b, r, k0,
 
 
 @njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
+def free(lo, hi, p, reach, b, r, k0, k1c, k1p, cdf, out):
+    """model/unbounded.PoissonField.free per point: no centre with |c - p|^2 <= r^2 ((x + y) + z, numpy's
+    row sum) among the field cells that the cube of half-side reach[i] around point i meets."""
+    scratch = np.empty((max(cdf.size, 1), 4))  # the chunk's: a cell's centres
+    for i in range(lo, hi):
+        ok = True
+        for ix in range(np.int64(np.floor((p[i, 0] - reach[i]) / b)), np.int64(np.floor((p[i, 0] + reach[i]) / b)) + 1):
+            for iy in range(np.int64(np.floor((p[i, 1] - reach[i]) / b)), np.int64(np.floor((p[i, 1] + reach[i]) / b)) + 1):
+                for iz in range(np.int64(np.floor((p[i, 2] - reach[i]) / b)),
+                                np.int64(np.floor((p[i, 2] + reach[i]) / b)) + 1):
+                    if ok:
+                        n = _cell_count(ix, iy, iz, k0, k1c, cdf)
+                        _decode(ix, iy, iz, n, b, k0, k1p, scratch, 0)
+                        for q in range(n):
+                            dx, dy, dz = scratch[q, 0] - p[i, 0], scratch[q, 1] - p[i, 1], scratch[q, 2] - p[i, 2]
+                            if (dx * dx + dy * dy) + dz * dz <= r * r:
+                                ok = False
+        out[i] = ok
+
+
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def first_hits(k_lo, k_hi, o, d, b, r, horizon, k0, k1c, k1p, cdf, f32, t_out, i_out, n_out):
     """measure/unbounded.first_hits per ray: steps of one field cell along the ray, every sphere of the
     cells within r of the step tested (counted), the nearest kept (smaller t, then lower id), until the

@@ -234,6 +234,12 @@ class PoissonField:
         p = np.asarray(p, float).reshape(-1, 3)
         b, r = self.cell, self.r
         reach = r + 1e-9 * (np.max(np.abs(p), axis=1, initial=0.0) + r + b)  # a centre within r lies within reach
+        jit = _jit()
+        if jit is not None:  # the same cells and test per point, no (point, cell) arrays
+            out = np.empty(p.shape[0], np.bool_)
+            _parallel(jit.free, p.shape[0], np.ascontiguousarray(p), reach, float(b), float(r), np.uint64(self.seed),
+                      np.uint64(_KEY_COUNT), np.uint64(_KEY_POSITION), self._cdf, out, grain=1 << 11)
+            return out
         lo = np.floor((p - reach[:, None]) / b).astype(np.int64)
         hi = np.floor((p + reach[:, None]) / b).astype(np.int64)
         k = int(np.max(hi - lo, initial=0)) + 1
