@@ -204,7 +204,8 @@ def _unit_directions(jit, u: np.ndarray, lo=None, span=None):
     phi = 2.0 * np.pi * u[:, 1]  # as unit_vectors
     out = np.empty((u.shape[0], 3))
     o = _NONE3 if lo is None else np.empty((u.shape[0], 3))
-    blo, sp = (_NONE1, _NONE1) if lo is None else (np.ascontiguousarray(lo, np.float64), np.ascontiguousarray(span, np.float64))
+    blo, sp = (_NONE1, _NONE1) if lo is None else (np.ascontiguousarray(lo, np.float64),
+                                                   np.ascontiguousarray(span, np.float64))
     jit.unit_directions(0, u.shape[0], u, np.cos(phi), np.sin(phi), out, blo, sp, o)  # ~10 ns a ray: one thread
     return (None if lo is None else o), out
 
