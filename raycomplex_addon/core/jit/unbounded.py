@@ -124,7 +124,9 @@ def _drawn(ix, iy, iz, ray, b, k0, k1c, k1p, cdf, keys, pool):
 @njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _ray_cache(cdf):
     """A chunk's cache of drawn cells (keys, pool) for _drawn, every slot free (ray -1)."""
-    keys = np.full((SLOTS + 1, 5), -1, np.int64)
+    keys = np.empty((SLOTS + 1, 5), np.int64)
+    for h in range(SLOTS + 1):  # a loop, not np.full: its implementation is a compile of its own
+        keys[h, 0], keys[h, 3] = -1, -1
     return keys, np.empty((SLOTS * max(cdf.size, 1), 4))
 
 
@@ -162,7 +164,7 @@ def _near(ix, iy, iz, e0, e1, e2, ts, dh, r, b, k0, k1c, k1p, cdf, scratch):
     """Centres of cell (ix, iy, iz) with |c - eye| - r <= t* or |c - eye| <= d_hit (as _shell_rows);
     ``scratch`` (>= the cell's count, >= 3) holds them."""
     n = _cell_count(ix, iy, iz, k0, k1c, cdf)
-    _decode(ix, iy, iz, n, b, k0, k1p, scratch, 0)
+    _decode(ix, iy, iz, n, b, k0, k1p, scratch, np.int64(0))  # not a literal 0: one signature of _decode
     found = 0
     for q in range(n):
         dx, dy, dz = scratch[q, 0] - e0, scratch[q, 1] - e1, scratch[q, 2] - e2
@@ -218,7 +220,7 @@ def free(lo, hi, p, reach, b, r, k0, k1c, k1p, cdf, out):
                                 np.int64(np.floor((p[i, 2] + reach[i]) / b)) + 1):
                     if ok:
                         n = _cell_count(ix, iy, iz, k0, k1c, cdf)
-                        _decode(ix, iy, iz, n, b, k0, k1p, scratch, 0)
+                        _decode(ix, iy, iz, n, b, k0, k1p, scratch, np.int64(0))
                         for q in range(n):
                             dx, dy, dz = scratch[q, 0] - p[i, 0], scratch[q, 1] - p[i, 1], scratch[q, 2] - p[i, 2]
                             if (dx * dx + dy * dy) + dz * dz <= r * r:
