@@ -144,3 +144,22 @@ def test_compiled_build_of_an_empty_scene():
             a, b = getattr(ref, key), getattr(got, key)
             assert (a is None and b is None) or (a.dtype == b.dtype and np.array_equal(a, b)), key
         assert got.lists.size == 0 and ref.memory_bytes == got.memory_bytes
+
+
+def test_kernel_layout_on_huge_pages_where_offered():
+    """The compiled walk's cell records and sphere rows (read at random over MBs) start on a 64-byte
+    line and, from ``HUGE_FROM`` bytes on a system with ``madvise(MADV_HUGEPAGE)``, on a 2 MB huge
+    page (fewer TLB misses); the answers are the reference's either way (test_backends)."""
+    import mmap
+
+    from raycomplex_addon.core.algorithms import grid as grid_alg
+    scene = poisson_scene(n=40000, c=5.0, seed=4)  # 32^3 cells: a 1 MB record array, 2.8 MB of sphere rows
+    k = build("grid", scene, backend="numba")._kernel_structure
+    offered = hasattr(mmap, "MADV_HUGEPAGE") and hasattr(mmap, "MAP_ANONYMOUS")
+    for key in ("rec", "sph"):
+        a = k[key]
+        assert a.flags.c_contiguous and a.flags.writeable and a.ctypes.data % 64 == 0, key
+        if offered and a.nbytes >= grid_alg.HUGE_FROM:
+            assert a.ctypes.data % grid_alg.HUGE_PAGE == 0, f"{key} ({a.nbytes} bytes) is not on a huge page"
+    small = grid_alg._aligned_empty((100, 8), np.int32)
+    assert small.ctypes.data % 64 == 0 and small.shape == (100, 8) and small.dtype == np.int32

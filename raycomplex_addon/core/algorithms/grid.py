@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import math
+import mmap
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,11 +43,39 @@ def _c_array(a, dtype) -> np.ndarray:
     kernel has one signature."""
     return np.require(a, dtype, ("C", "W"))
 
+HUGE_PAGE = 1 << 21  # bytes: the transparent huge page of x86-64 and arm64 Linux
+HUGE_FROM = 1 << 20  # bytes: arrays from this size get huge pages where the system offers them on request
+# (NumPy madvises its own allocations only from 4 MB, and a huge page only covers a 2 MB-aligned range)
+
+
+def _huge_buffer(nbytes: int) -> np.ndarray | None:
+    """``nbytes`` bytes of anonymous memory the kernel is asked to back by transparent huge pages
+    (``madvise(MADV_HUGEPAGE)``; Linux's default THP mode, ``madvise``, gives them only on request),
+    starting on a huge-page boundary; None where the platform has no such request (then NumPy's).
+    The compiled walk reads a cell's record and spheres at random over several MB: with 4 KB pages
+    nearly every cell visit misses the TLB (a page walk), with 2 MB pages the whole layout fits it."""
+    if not hasattr(mmap, "MADV_HUGEPAGE") or not hasattr(mmap, "MAP_ANONYMOUS"):
+        return None
+    size = -(-(nbytes + HUGE_PAGE) // HUGE_PAGE) * HUGE_PAGE
+    try:
+        m = mmap.mmap(-1, size, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        m.madvise(mmap.MADV_HUGEPAGE)
+    except (OSError, ValueError):
+        return None
+    buf = np.frombuffer(m, np.uint8)  # keeps the map alive (its base)
+    off = (-buf.ctypes.data) % HUGE_PAGE
+    return buf[off:off + nbytes]
+
+
 def _aligned_empty(shape, dtype, align: int = 64) -> np.ndarray:
     """An uninitialised C-ordered array starting on an ``align``-byte boundary (NumPy's large arrays
-    start 16 bytes past one): a cell's 32-byte record then lies in one cache line, not two."""
+    start 16 bytes past one): a cell's 32-byte record then lies in one cache line, not two.  From
+    ``HUGE_FROM`` bytes on huge pages where offered (:func:`_huge_buffer`; the same values, fewer TLB
+    misses and page faults)."""
     dtype = np.dtype(dtype)
     nbytes = int(np.prod(shape)) * dtype.itemsize
+    if nbytes >= HUGE_FROM and (buf := _huge_buffer(nbytes)) is not None:
+        return buf.view(dtype).reshape(shape)
     buf = np.empty(nbytes + align, np.uint8)
     off = (-buf.ctypes.data) % align
     return buf[off:off + nbytes].view(dtype).reshape(shape)
