@@ -129,13 +129,13 @@ def list_entries(fill, c, r, pad, lo, width, cells, planes, poff, exact, mailbox
     """The lists of :meth:`..algorithms.grid.Grid._build_lists`, compiled: a counting sort in two calls,
     spheres in index order (so a cell lists them in index order, as the NumPy build's stable sort).
 
-    ``fill`` False: each sphere's index box B_s into ``boxes`` (6, n) (:func:`index_box`), the entries
-    per cell into ``counts`` and, with ``mailbox``, per (6 cell + direction) the skipped entries into
-    ``skips`` and (exact criterion) the ambiguous ones into ``amb`` (all int64, zeroed by the caller).
-    ``fill`` True: entry p = ``cursor[cell]`` (then incremented; the offsets) gets its sphere in
-    ``lists`` and its filter copy in ``entry`` (4, entries) float32 (centre less the cell's lower
-    corner, r^2) and, exact criterion with the mailbox, its ambiguity bits in ``mask`` (those of
-    :func:`entry_masks`).  Arvo's test per axis as ``_chunk_entries`` (the same floats in the same order:
+    ``fill`` False: each sphere's index box B_s into ``boxes`` (6, n) (:func:`index_box`) and the
+    entries per cell into ``counts`` (int64, zeroed by the caller).  ``fill`` True: entry p =
+    ``cursor[cell]`` (then incremented; the offsets) gets its sphere in ``lists`` and its filter copy
+    in ``entry`` (4, entries) float32 (centre less the cell's lower corner, r^2) and, with ``mailbox``,
+    per (6 cell + direction) the skipped entries go into ``skips`` and (exact criterion) the ambiguous
+    ones into ``amb`` (int64, zeroed by the caller) and the entry's ambiguity bits into ``mask`` (those
+    of :func:`entry_masks`): the neighbour tests once per entry, in the second call only.  Arvo's test per axis as ``_chunk_entries`` (the same floats in the same order:
     (g_x^2 + g_y^2) + g_z^2 <= (r + pad)^2), so the lists are the NumPy build's bit for bit."""
     n = c.shape[0]
     n1, n2 = cells[1], cells[2]
@@ -172,23 +172,20 @@ def list_entries(fill, c, r, pad, lo, width, cells, planes, poff, exact, mailbox
                     if exact and not d01 + g2[2, t2] <= rp2:
                         continue
                     cell = ((l0 + t0) * n1 + l1 + t1) * n2 + l2 + t2
-                    p = 0
-                    if fill:
-                        p = cursor[cell]
-                        cursor[cell] = p + 1
-                        lists[p] = s
-                        entry[0, p] = c[s, 0] - planes[poff[0] + l0 + t0]
-                        entry[1, p] = c[s, 1] - planes[poff[1] + l1 + t1]
-                        entry[2, p] = c[s, 2] - planes[poff[2] + l2 + t2]
-                        entry[3, p] = r[s] * r[s]
-                        if not (exact and mailbox):
-                            continue
-                    else:
+                    if not fill:
                         counts[cell] += 1
-                        if not mailbox:
-                            continue
+                        continue
+                    p = cursor[cell]
+                    cursor[cell] = p + 1
+                    lists[p] = s
+                    entry[0, p] = c[s, 0] - planes[poff[0] + l0 + t0]
+                    entry[1, p] = c[s, 1] - planes[poff[1] + l1 + t1]
+                    entry[2, p] = c[s, 2] - planes[poff[2] + l2 + t2]
+                    entry[3, p] = r[s] * r[s]
+                    if not mailbox:
+                        continue
                     # neighbour k = 2a (lower on axis a) or 2a + 1 (upper) inside B_s: a skip when it
-                    # lists the sphere (weak: always), else (exact) ambiguous
+                    # lists the sphere (weak: always), else (exact) ambiguous, and then the entry's bit k
                     bits = 0
                     tv[0], tv[1], tv[2] = t0, t1, t2
                     for k in range(6):
@@ -199,14 +196,12 @@ def list_entries(fill, c, r, pad, lo, width, cells, planes, poff, exact, mailbox
                         tv[a] = ta + (1 if k & 1 else -1)
                         on = not exact or g2[0, tv[0]] + g2[1, tv[1]] + g2[2, tv[2]] <= rp2
                         tv[a] = ta
-                        if fill:
-                            if not on:
-                                bits |= 1 << k
-                        elif on:
+                        if on:
                             skips[6 * cell + k] += 1
                         else:
                             amb[6 * cell + k] += 1
-                    if fill:
+                            bits |= 1 << k
+                    if exact:
                         mask[p] = bits
 
 
