@@ -163,3 +163,19 @@ def test_kernel_layout_on_huge_pages_where_offered():
             assert a.ctypes.data % grid_alg.HUGE_PAGE == 0, f"{key} ({a.nbytes} bytes) is not on a huge page"
     small = grid_alg._aligned_empty((100, 8), np.int32)
     assert small.ctypes.data % 64 == 0 and small.shape == (100, 8) and small.dtype == np.int32
+
+
+def test_chunk_size_changes_no_answer(monkeypatch):
+    """Rays go to the threads in chunks of ``grid_jit.chunk(m, threads)`` rays (CHUNK to CHUNK_MAX,
+    at least CHUNKS_PER_THREAD a thread); a ray is walked alone, so any chunking gives the same bits."""
+    assert grid_jit.chunk(10**6, 2) == grid_jit.CHUNK_MAX and grid_jit.chunk(100, 2) == grid_jit.CHUNK
+    assert grid_jit.chunk(10**5, 2) == 10**5 // (2 * grid_jit.CHUNKS_PER_THREAD)
+    scene = poisson_scene(n=2000, c=10.0, seed=6)
+    rays = random_rays(scene, 5000, "volume", seed=6)
+    got = []
+    for lo, hi in ((1024, 1024), (7, 7), (4096, 8192)):
+        monkeypatch.setattr(grid_jit, "CHUNK", lo)
+        monkeypatch.setattr(grid_jit, "CHUNK_MAX", hi)
+        got.append(answers(scene, rays, "numba"))
+    for other in got[1:]:
+        assert all(np.array_equal(a, b) for a, b in zip(got[0], other))

@@ -689,7 +689,7 @@ class Grid(frame.WorldBox, Accelerator):
             k["world_lim"], self._lo, self._hi, self._lo - self.pad, self._hi + self.pad, k["width"], k["cells"],
             self._planes, k["poff"], k["rec"], k["lists"], k["sph"], k["sph_s"], k["amb_mask"], k["boxes"],
             k["mailbox"], k["exact"], k["resolve"], k["c_local"], k["r"], float(self.pad), single,
-            best_t, best_i, tests, steps, far, grain=jit.CHUNK)
+            best_t, best_i, tests, steps, far, grain=jit.chunk(m, jit_runtime.threads()))
         if far.any():  # beyond the pad's cover: the brute force, as in _intersect
             ids = np.flatnonzero(far)
             tests[ids] = frame.brute_force(rays.origins, d_k, rays.origin_sphere, self.scene.centres,

@@ -28,8 +28,17 @@ from .prefetch import prefetch, prefetch_rows
 from .slab import slab
 from .sphere import closer, pair_hit
 
-CHUNK = 1024  # rays per work item of runtime.parallel_for (one path buffer each)
+CHUNK = 1024  # rays per work item of runtime.parallel_for (one path buffer each), at least ...
+CHUNK_MAX = 8192  # ... and at most: each chunk returns to Python (the GIL, the next call), which cost
+# about 10 % of the CPU time at 1024 rays a chunk on a loaded machine (docs/algorithms/grid.md)
+CHUNKS_PER_THREAD = 8  # chunks per thread at least (so a late thread leaves little for the others)
 AHEAD = 2  # cells the prefetching scout runs ahead of the walk (at most 6: the path ring holds 8 cells)
+
+
+def chunk(m: int, threads: int) -> int:
+    """Rays per work item for a batch of ``m`` rays on ``threads`` threads: m / (CHUNKS_PER_THREAD
+    threads), within [CHUNK, CHUNK_MAX] (the answers do not depend on it: each ray is walked alone)."""
+    return max(CHUNK, min(CHUNK_MAX, m // (CHUNKS_PER_THREAD * max(1, threads))))
 
 
 @njit(cache=True, error_model="numpy")
