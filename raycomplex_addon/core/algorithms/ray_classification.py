@@ -471,8 +471,8 @@ class RayClassification(Accelerator):
     def _evict(self, free: int, keep) -> None:
         """Drop the least recently used origin cells (oldest ``stamp`` first, then cell id; never those in
         ``keep``) until ``free`` bytes are freed, and compact the lists: the kept cells' segments move
-        down in pool order (:meth:`_buffers`: in place unless a reader holds the lists; compiled
-        ``compact``, or NumPy slices per run of adjacent kept cells), with no index over the entries."""
+        down in pool order (:meth:`_buffers`: in place unless a reader holds the lists; NumPy slices per
+        run of adjacent kept cells, both backends), with no index over the entries."""
         row, offsets, pool, keys = self._lists
         built = np.flatnonzero(row >= 0)
         cand = built[~np.isin(built, keep)]
@@ -495,9 +495,10 @@ class RayClassification(Accelerator):
         out_pool, out_keys, out_off = self._buffers()
         src_pool, src_keys = self._pool_buf, self._keys_buf
         inplace = out_pool is src_pool  # then the cells before the first freed one stay where they are
-        if self.backend == "numba":
-            self._kernels().compact(first, length, to, src_pool, src_keys, out_pool, out_keys, inplace)
-        elif r.size:  # one slice per run of cells adjacent in the pool (a run's move is one memmove)
+        # one slice per run of cells adjacent in the pool: a run's move is one memmove (overlap-safe),
+        # 3x faster than an element loop (the compiled ``compact`` of issue 13's fifth pass: 30 ms a call
+        # in Table 5's M = 5 rows, and 0.65 CPU-s of compile on a structure's first eviction)
+        if r.size:
             brk = np.flatnonzero(first[1:] != first[:-1] + length[:-1]) + 1
             for g0, g1 in zip(np.r_[0, brk].tolist(), np.r_[brk, r.size].tolist()):
                 f, t, e = int(first[g0]), int(to[g0]), int(to[g1 - 1] + length[g1 - 1])

@@ -477,19 +477,3 @@ def legs(a0, a1, act, orig, ref, d, sp, o_s, d_s, sp_s, single, own, dc, s, t1, 
             sk = s_next
         s[k], best_t[k], best_i[k], tests[k], steps[k], prev[k] = sk, bt, bi, nt, ns, last
 
-
-@njit(cache=True)
-def compact(first, length, to, pool, keys, out_pool, out_keys, inplace):
-    """An eviction's move: segment g, pool[first[g]:first[g] + length[g]] and its keys, to out_*[to[g]:],
-    for segments in pool order with to[g] <= first[g] and packed (to = the lengths' running sum), so
-    the move may be in place (out_* the same buffers): each entry is read before any later write
-    reaches it.  Serial and holding the GIL (no ``nogil``): no Python thread runs while the buffers are
-    half moved (the caller moves in place only when no reader holds them).  ``inplace``: the segments
-    already where they belong are not copied."""
-    for g in range(first.size):
-        f, t = first[g], to[g]
-        if inplace and f == t:  # already in place (the cells before the first freed one)
-            continue
-        for e in range(length[g]):
-            out_pool[t + e] = pool[f + e]
-            out_keys[t + e] = keys[f + e]
