@@ -214,3 +214,27 @@ def test_ray_classification_volume_batches_rebuild_few_cells_under_a_budget():
     assert cells == acc.row.size and acc.evictions > 0
     assert acc.rebuilt <= 0.45 * cells * len(got), (acc.rebuilt, cells)
     _same(ref, got[0].concat(got))
+
+
+@pytest.mark.skipif("numba" not in BACKENDS, reason="numba cannot be imported")
+def test_ray_classification_one_compiled_classify_for_both_pool_dtypes():
+    """Lists of 65,536 spheres or more hold int32 ids (uint16 below); the build's candidates are int32
+    scratch whatever the pool's dtype, so ``classify`` compiles once for every scene (a second
+    signature cost 1.1-1.7 CPU-s of compile in a process meeting both sizes), with the NumPy lists and
+    answers on both sides of the line."""
+    jit = runtime.kernels("ray_classification")
+    for n in (3000, 66000):
+        scene = poisson_scene(n=n, c=1.0, seed=3)
+        rays = random_rays(scene, 200, "volume", seed=4)
+        got = build("ray_classification", scene, backend="numba")
+        ref = build("ray_classification", scene, backend="numpy")
+        _same(ref.intersect(rays), got.intersect(rays))
+        assert got.pool.dtype == (np.int32 if n >= 2**16 else np.uint16)
+        cells = np.flatnonzero(got.row >= 0)
+        assert cells.size > 0 and np.array_equal(cells, np.flatnonzero(ref.row >= 0))
+        for c in cells[:: max(1, cells.size // 20)]:  # the same lists, entry for entry, and their keys
+            a, b = got.offsets[got.row[c]], ref.offsets[ref.row[c]]
+            assert np.array_equal(np.diff(a), np.diff(b))
+            assert np.array_equal(got.pool[a[0]:a[-1]], ref.pool[b[0]:b[-1]])
+            assert np.array_equal(got.keys[a[0]:a[-1]], ref.keys[b[0]:b[-1]])
+    assert len(jit.classify.signatures) == 1, jit.classify.signatures

@@ -374,7 +374,10 @@ class RayClassification(Accelerator):
         near_off = np.r_[0, np.cumsum(nnear)].astype(np.int64)
         W = (D + 63) // 64
         near, mask = np.empty(int(near_off[-1]), np.int64), np.zeros(int(near_off[-1]) * W, np.uint64)
-        near_sph, near_key = np.empty(near.size, self.pool.dtype), np.empty(near.size, np.uint16)
+        # the candidates' sphere ids in int32 whatever the pool's dtype (scratch, freed with the round):
+        # one compiled ``classify`` for every scene (uint16 below 65,536 spheres was a second signature,
+        # 1.1-1.7 CPU-s of compile in a process meeting both sizes)
+        near_sph, near_key = np.empty(near.size, np.int32), np.empty(near.size, np.uint16)
         counts = np.zeros((oc.size, D), np.int64)
         jit_runtime.parallel_for(jit.classify, oc.size, oc, *geo, *self._compiled_cones(), near_off, near, near_sph, near_key,
                                  mask, counts, grain=BUILD_GRAIN)
