@@ -374,7 +374,10 @@ class RayClassification(Accelerator):
         near_off = np.r_[0, np.cumsum(nnear)].astype(np.int64)
         W = (D + 63) // 64
         near, mask = np.empty(int(near_off[-1]), np.int64), np.zeros(int(near_off[-1]) * W, np.uint64)
-        near_sph, near_key = np.empty(near.size, self.pool.dtype), np.empty(near.size, np.uint16)
+        # the candidates' sphere ids in int32 whatever the pool's dtype (scratch, freed with the round):
+        # one compiled ``classify`` for every scene (uint16 below 65,536 spheres was a second signature,
+        # 1.1-1.7 CPU-s of compile in a process meeting both sizes)
+        near_sph, near_key = np.empty(near.size, np.int32), np.empty(near.size, np.uint16)
         counts = np.zeros((oc.size, D), np.int64)
         jit_runtime.parallel_for(jit.classify, oc.size, oc, *geo, *self._compiled_cones(), near_off, near, near_sph, near_key,
                                  mask, counts, grain=BUILD_GRAIN)
@@ -471,8 +474,8 @@ class RayClassification(Accelerator):
     def _evict(self, free: int, keep) -> None:
         """Drop the least recently used origin cells (oldest ``stamp`` first, then cell id; never those in
         ``keep``) until ``free`` bytes are freed, and compact the lists: the kept cells' segments move
-        down in pool order (:meth:`_buffers`: in place unless a reader holds the lists; compiled
-        ``compact``, or NumPy slices per run of adjacent kept cells), with no index over the entries."""
+        down in pool order (:meth:`_buffers`: in place unless a reader holds the lists; NumPy slices per
+        run of adjacent kept cells, both backends), with no index over the entries."""
         row, offsets, pool, keys = self._lists
         built = np.flatnonzero(row >= 0)
         cand = built[~np.isin(built, keep)]
@@ -495,9 +498,10 @@ class RayClassification(Accelerator):
         out_pool, out_keys, out_off = self._buffers()
         src_pool, src_keys = self._pool_buf, self._keys_buf
         inplace = out_pool is src_pool  # then the cells before the first freed one stay where they are
-        if self.backend == "numba":
-            self._kernels().compact(first, length, to, src_pool, src_keys, out_pool, out_keys, inplace)
-        elif r.size:  # one slice per run of cells adjacent in the pool (a run's move is one memmove)
+        # one slice per run of cells adjacent in the pool: a run's move is one memmove (overlap-safe),
+        # 3x faster than an element loop (the compiled ``compact`` of issue 13's fifth pass: 30 ms a call
+        # in Table 5's M = 5 rows, and 0.65 CPU-s of compile on a structure's first eviction)
+        if r.size:
             brk = np.flatnonzero(first[1:] != first[:-1] + length[:-1]) + 1
             for g0, g1 in zip(np.r_[0, brk].tolist(), np.r_[brk, r.size].tolist()):
                 f, t, e = int(first[g0]), int(to[g0]), int(to[g1 - 1] + length[g1 - 1])
