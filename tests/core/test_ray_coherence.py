@@ -322,3 +322,27 @@ def test_eye_cube_build_equals_the_reference(case, truncate):
     assert acc.eye_lists.dtype == np.int32 and np.array_equal(acc.eye_lists[:-1], lists) and acc.eye_lists[-1] == 0
     assert np.array_equal(acc.eye_lb, lb) and lists.size > 0
     assert acc.info()["eye_cube_entries"] == lists.size  # same arrays, same dtypes: the same memory_bytes
+
+
+def test_structures_differing_in_n_share_their_rows_and_fallback():
+    """What does not depend on N (the sphere rows, horizons, fallback grid) is built once per scene,
+    list_size, dtype and backend while a structure holding it lives (Table 4's N = 100 and N = 50
+    rows): the same arrays, the same answers and memory as a build of its own."""
+    import gc
+    from raycomplex_addon.core.algorithms import ray_coherence as rc
+    scene = poisson_scene(n=300, c=10.0, seed=4)
+    a = build("ray_coherence", scene, N=10, backend="numpy")
+    b = build("ray_coherence", scene, N=5, eye_cube="cells", backend="numpy")
+    assert b.sphere_lists is a.sphere_lists and b.horizon is a.horizon and b.fallback is a.fallback
+    for other in (dict(list_size=20), dict(dtype="float32")):
+        c = build("ray_coherence", scene, N=5, backend="numpy", **other)
+        assert c.sphere_lists is not a.sphere_lists and c.fallback is not a.fallback
+    rays = random_rays(scene, 400, "surface", seed=2)
+    got = b.intersect(rays)
+    del a, b, c
+    gc.collect()
+    assert not rc._SHARED.get(scene)  # nothing kept once no structure holds the rows
+    alone = build("ray_coherence", scene, N=5, eye_cube="cells", backend="numpy")
+    want = alone.intersect(rays)
+    assert np.array_equal(got.index, want.index) and np.array_equal(got.t.view(np.int64), want.t.view(np.int64))
+    assert np.array_equal(got.tests, want.tests) and np.array_equal(got.steps, want.steps)

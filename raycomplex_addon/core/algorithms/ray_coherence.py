@@ -20,6 +20,7 @@ from __future__ import annotations
 import copy
 import itertools
 import threading
+import weakref
 
 import numpy as np
 
@@ -58,6 +59,21 @@ def _cell_major(key: np.ndarray, b: int, by_lb: np.ndarray, cells: int):
     lists = np.zeros(key.size + 1, np.int32)
     np.take(by_lb.astype(np.int32), key, out=lists[:-1], mode="clip")  # in range; "raise" would buffer out
     return offsets, lists
+
+
+class _Rows:
+    """The part of a structure that depends on the scene, ``list_size``, dtype and backend only (not on
+    N, the eye or the eye cube's options): the sphere rows, their horizons and the fallback grid."""
+
+    def __init__(self, sphere_lists, horizon, fallback):
+        self.sphere_lists, self.horizon, self.fallback = sphere_lists, horizon, fallback
+
+
+# scene -> {(list_size, dtype, backend): _Rows}, both weak: structures of one scene that differ in N
+# (Table 4's N = 100 and N = 50 rows) share their rows while any of them lives, and nothing is kept
+# for a scene or rows no structure holds
+_SHARED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_SHARED_LOCK = threading.Lock()
 
 
 @register
@@ -113,13 +129,29 @@ class RayCoherence(Accelerator):
         self.origin_tol = ORIGIN_TOL * scale + 4.0 * float(np.finfo(np.float64).eps) * world
         self._R = sc.radii + self.origin_tol  # origin balls of the sphere cubes
         self._set_eye(self.options["eye"])
-        self._build_sphere_lists()
-        self.fallback = None
-        if n:
-            from ..accelerator import build
-            self.fallback = build("grid", sc, dtype=self.options["dtype"], workers=1)
+        self._rows = self._shared_rows()
+        self.sphere_lists, self.horizon, self.fallback = self._rows.sphere_lists, self._rows.horizon, self._rows.fallback
         if not self.options["lazy"] and self.options["eye_cube"] == "full":
             self._build_eye_cube()
+
+    def _shared_rows(self) -> _Rows:
+        """The rows of another live structure of this scene with the same list_size, dtype and
+        backend (built the same way from the same inputs), else built now and offered to them."""
+        key = (int(self.options["list_size"]), np.dtype(self.dtype).name, self.backend)
+        with _SHARED_LOCK:
+            rows = _SHARED.setdefault(self.scene, weakref.WeakValueDictionary()).get(key)
+        if rows is not None:
+            return rows
+        self._build_sphere_lists()
+        fallback = None
+        if self.scene.n:
+            from ..accelerator import build
+            # the fallback on this structure's backend: the grid's numba build and walk give its
+            # NumPy structure and answers bit for bit (tests/core/test_backends.py -k grid)
+            fallback = build("grid", self.scene, dtype=self.options["dtype"], workers=1, backend=self.backend)
+        rows = _Rows(self.sphere_lists, self.horizon, fallback)
+        with _SHARED_LOCK:
+            return _SHARED.setdefault(self.scene, weakref.WeakValueDictionary()).setdefault(key, rows)
 
     def _set_eye(self, eye) -> None:
         """The eye and what depends on it: ``eye_tol`` (``tol``, or for an eye beyond the scene's reach
@@ -352,6 +384,11 @@ class RayCoherence(Accelerator):
             arrays += self.fallback._structure_arrays()
         return arrays
 
+    @property
+    def kernel_bytes(self) -> int:
+        """The fallback grid's compiled copy of its structure (the lists are read as they are)."""
+        return 0 if self.fallback is None else self.fallback.kernel_bytes
+
     def info(self) -> dict:
         out = super().info()
         out["eye_cube_entries"] = None if self.eye_lists is None else int(self.eye_offsets[-1])
@@ -394,10 +431,10 @@ class RayCoherence(Accelerator):
         return Hits(best_t, best_i, tests, steps)
 
     def _fall_back(self, rays: Rays, late: np.ndarray, best_t, best_i, tests, steps) -> None:
-        """Rays ``late`` (past their list's horizon) finished by the fallback grid, in place (its NumPy
-        path in both backends: its answers and counters are the reference's)."""
+        """Rays ``late`` (past their list's horizon) finished by the fallback grid, in place, on this
+        structure's backend (the compiled walk inside this batch's launch: the same Hits as the NumPy one)."""
         sub = Rays(rays.origins[late], rays.directions[late], rays.origin_sphere[late], rays.model)
-        h = self.fallback._intersect(sub)
+        h = self.fallback._intersect_numba(sub) if self.backend == "numba" else self.fallback._intersect(sub)
         best_t[late], best_i[late] = h.t, h.index
         tests[late] += h.tests
         steps[late] += h.steps
