@@ -40,6 +40,7 @@ EYE_ENTRIES = 4  # spheres per eye-cube cell in the memory estimate (calibrated 
 EYE_CHUNK = 1 << 16  # eye-cube entries cone-tested together (elementwise: the chunking changes no bit)
 ORIGIN_TOL = 1e-9  # rays from sphere i may start up to this times the scene's scale outside it
 CELL_PAD = 1e-4  # [rad] eye_cube=cells: the cheap candidate pass's pad over the exact test (see _eye_cell)
+LIST_GRID_OCCUPANCY = 2.0  # centres per cell of the compiled sphere-row build's grid (2 to 4: the same time)
 EYE_CELLS_MAX = 1.0 / 64  # eye_cube=cells: a batch needing more than this share of the cells builds them all
 
 
@@ -74,6 +75,23 @@ class _Rows:
 # for a scene or rows no structure holds
 _SHARED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 _SHARED_LOCK = threading.Lock()
+
+
+def _slack(c: np.ndarray) -> float:
+    """Rounding room of a distance between centres ``c`` (a KD-tree's or a cell bound's against d2's):
+    relative 1e-9, and 64 eps of the largest coordinate (the differences' rounding)."""
+    return 1e-9 + 64.0 * float(np.finfo(np.float64).eps) * float(np.max(np.abs(c)))
+
+
+def _nearest_keys(c: np.ndarray, rows: np.ndarray, cand: np.ndarray, K: int):
+    """For sphere rows ``rows`` and candidate ids ``cand`` (rows, q) (-1: none), the K candidates of
+    smallest key (d2, j) other than the row's own sphere: (J, d2), each (rows, K), nearest first."""
+    valid = (cand >= 0) & (cand != rows[:, None])
+    j = np.where(valid, cand, 0)
+    w0, w1, w2 = (c[j, a] - c[rows, a][:, None] for a in range(3))
+    d2 = np.where(valid, w0 * w0 + w1 * w1 + w2 * w2, np.inf)
+    order = np.lexsort((np.where(valid, cand, np.iinfo(np.int64).max), d2), axis=1)[:, :K]
+    return np.take_along_axis(cand, order, 1), np.take_along_axis(d2, order, 1)
 
 
 @register
@@ -178,40 +196,88 @@ class RayCoherence(Accelerator):
         other._set_eye(eye)
         return other
 
-    def _lb(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """Lower bound of the hit distance from origin sphere i to sphere j (with the margin)."""
-        sc = self.scene
-        return np.maximum(_dist(sc.centres[i], sc.centres[j]) - self._R[i] - sc.radii[j], 0.0) - self.tol
-
     def _build_sphere_lists(self) -> None:
+        """Each sphere's row: the K = list_size other spheres nearest to it, by the key (d2, j) with d2 =
+        dx*dx + dy*dy + dz*dz (in that order, float64) of c_j - c_i, sorted by (lb, j), lb =
+        max(sqrt(d2) - R_i - r_j, 0) - tol; and its horizon, from the K-th one's distance (every sphere
+        left out is at least that far).  The keys decide every tie, so the compiled build
+        (jit.ray_coherence.sphere_rows, backend numba) makes the same arrays.  Here: a KD-tree's K + 2
+        nearest, exact for a row whose K-th key is clearly nearer than the last sphere returned;
+        the other rows (ties at the K-th distance: lattices, coincident centres) from a ball query."""
         sc, n = self.scene, self.scene.n
         K = min(int(self.options["list_size"]), max(n - 1, 0))
         self.sphere_lists = np.full((n, K), -1, np.int32)
         self.horizon = np.full(n, np.inf)
         if n < 2 or K == 0:
             return
-        cKDTree = scipy_spatial("ray coherence").cKDTree
-        tree = cKDTree(sc.centres)
-        q = min(K + 1, n)
+        c = np.ascontiguousarray(sc.centres, np.float64)
+        if self.backend == "numba" and self._sphere_rows_numba(c, K):
+            return
+        tree = scipy_spatial("ray coherence").cKDTree(c)
+        q = min(K + 2, n)
+        slack = _slack(c)
         step = 20000
-        rmax = float(sc.radii.max())
         for s in range(0, n, step):
             e = min(s + step, n)
-            dist, idx = tree.query(sc.centres[s:e], k=q)
-            dist, idx = dist.reshape(e - s, q), idx.reshape(e - s, q)
             rows = np.arange(s, e)
-            own = idx == rows[:, None]
-            # drop self (or, for K + 1 coincident centres without self, the last one)
-            drop = np.where(own.any(1), np.argmax(own, 1), q - 1)
-            keep = np.ones_like(own)
-            keep[np.arange(e - s), drop] = False
-            idx = idx[keep].reshape(e - s, q - 1)
-            lb = self._lb(np.repeat(rows, q - 1), idx.ravel()).reshape(e - s, q - 1)
-            order = np.argsort(lb, axis=1, kind="stable")
-            self.sphere_lists[s:e] = np.take_along_axis(idx, order, 1)
-            if q < n:  # spheres not returned are at least dist[:, -1] away (KD-tree rounding: tol)
-                far = dist[:, -1] * (1 - 1e-12) - self._R[s:e] - rmax - 2 * self.tol
-                self.horizon[s:e] = np.maximum(far, 0.0) - self.tol
+            dist, idx = tree.query(c[s:e], k=q)
+            dist, idx = dist.reshape(e - s, q), idx.reshape(e - s, q)
+            J, d2 = _nearest_keys(c, rows, idx, K)
+            if q < n:  # a sphere not returned is at least dist[:, -1] away (the KD-tree's rounding: slack)
+                redo = np.flatnonzero(~(np.sqrt(d2[:, -1]) < dist[:, -1] - slack * (1.0 + dist[:, -1])))
+                if redo.size:
+                    found = tree.query_ball_point(c[rows[redo]], np.sqrt(d2[redo, -1]) + slack * (1.0 + dist[redo, -1]))
+                    width = max(map(len, found))
+                    cand = np.full((redo.size, width), -1, np.int64)  # (the sphere itself among them)
+                    for k, f in enumerate(found):  # rows with ties only: a few, or a lattice's
+                        cand[k, :len(f)] = f
+                    J[redo], d2[redo] = _nearest_keys(c, rows[redo], cand, K)
+            self._finish_rows(rows, J, d2, K < n - 1)
+
+    def _finish_rows(self, rows, J, d2, bounded: bool) -> None:
+        """Rows ``rows`` from their K nearest (J, d2), nearest first: sorted by (lb, j), and the horizon
+        (``bounded``: some sphere is left out)."""
+        sc, R = self.scene, self._R[rows]
+        lb = np.maximum(np.sqrt(d2) - R[:, None] - sc.radii[J], 0.0) - self.tol
+        order = np.lexsort((J, lb), axis=1)
+        self.sphere_lists[rows] = np.take_along_axis(J, order, 1)
+        if bounded:
+            far = np.sqrt(d2[:, -1]) * (1 - 1e-12) - R - float(sc.radii.max()) - 2 * self.tol
+            self.horizon[rows] = np.maximum(far, 0.0) - self.tol
+
+    def _sphere_rows_numba(self, c: np.ndarray, K: int) -> bool:
+        """The rows compiled: a uniform grid of the centres (about 2 a cell), each sphere's K nearest
+        keys found ring by ring around its cell; False (the NumPy build then) for a grid too uneven to
+        pay (one cell holding so many centres that scanning it would cost more than the KD-tree)."""
+        sc, n = self.scene, self.scene.n
+        lo, hi = c.min(0), c.max(0)
+        size = float(np.max(hi - lo))
+        if not size > 0:  # every centre at one point: one cell
+            size = 1.0
+        ext = np.maximum((hi - lo) / size, 1e-9)  # in units of the largest extent
+        target = max(n / LIST_GRID_OCCUPANCY, 1.0)
+        h = float(np.prod(ext) / target) ** (1.0 / 3.0)
+        for _ in range(3):  # flat or thin scenes: one cell across their thin axes
+            thin = ext < h
+            if not thin.any() or thin.all():
+                break
+            h = float(np.prod(ext[~thin]) / target) ** (1.0 / (~thin).sum())
+        ext, h = ext * size, h * size
+        g = np.maximum(np.minimum(np.floor(ext / h), 1 << 10), 1).astype(np.int64)
+        ijk = np.minimum(((c - lo) / h).astype(np.int64), g - 1)
+        cell = (ijk[:, 0] * g[1] + ijk[:, 1]) * g[2] + ijk[:, 2]
+        counts = np.bincount(cell, minlength=int(np.prod(g)))
+        if float(counts.max()) * n > 2e9:
+            return False
+        start = np.zeros(counts.size + 1, np.int64)
+        np.cumsum(counts, out=start[1:])
+        order = np.argsort(cell, kind="stable").astype(np.int64)
+        jit = self._kernels()
+        jit_runtime.parallel_for(jit.sphere_rows, n, c, c[order], np.ascontiguousarray(self._R, np.float64),
+                                 np.ascontiguousarray(sc.radii, np.float64), float(self.tol), float(sc.radii.max()),
+                                 K, K < n - 1, lo, float(h), g, ijk, start, order, _slack(c),
+                                 self.sphere_lists, self.horizon, grain=2048)
+        return True
 
     def _cones(self):
         """Bounding cones (axes, half-angles) of all 6 N^2 cells, in cell-id order: computed once per
