@@ -85,3 +85,29 @@ def test_compiled_build_answers_as_the_numpy_build():
     b = build("ray_coherence", scene, backend="numba", N=20).intersect(rays)
     assert np.array_equal(a.index, b.index) and np.array_equal(a.t.view(np.int64), b.t.view(np.int64))
     assert np.array_equal(a.tests, b.tests) and np.array_equal(a.steps, b.steps)
+
+
+@pytest.mark.parametrize("truncate", [True, False])
+def test_compiled_eye_cube_candidates_give_the_numpy_lists(truncate):
+    """The eye cube with the compiled candidate cells (backend numba) against the KD-tree's (numpy):
+    the same offsets and lists entry for entry, for eyes at the centre, inside a sphere, on a face
+    and far outside, N from 1 to 60, and the worst cases (every sphere wide)."""
+    from raycomplex_addon.core.model.worst_case_scenes import worst_case_scene
+    cases = []
+    sc = poisson_scene(n=4000, c=5.0, seed=8)
+    lo, hi = sc.bounds
+    cases += [(sc, None, N) for N in (1, 2, 7, 60)]
+    cases += [(sc, tuple(sc.centres[3] + 0.3 * sc.radii[3]), 20), (sc, (lo[0], (lo[1] + hi[1]) / 2, hi[2] / 3), 25),
+              (sc, tuple(np.asarray(hi) + 500.0), 40)]
+    cases += [(poisson_scene(n=1500, c=40.0, seed=2, radii=[0.3, 1.0, 3.0]), None, 30)]
+    cases += [(worst_case_scene(case, 50), None, 9) for case in ("packed", "common_point", "line")]
+    rc.RayCoherence._truncate_eye = truncate
+    try:
+        for k, (scene, eye, N) in enumerate(cases):
+            a = build("ray_coherence", scene, backend="numpy", N=N, eye=eye, lazy=False)
+            b = build("ray_coherence", scene, backend="numba", N=N, eye=eye, lazy=False)
+            assert np.array_equal(a.eye_offsets, b.eye_offsets) and a.eye_offsets.dtype == b.eye_offsets.dtype, k
+            assert np.array_equal(a.eye_lists, b.eye_lists) and a.eye_lists.size > 1, k
+            assert np.array_equal(a.eye_lb, b.eye_lb) and a.memory_bytes == b.memory_bytes, k
+    finally:
+        rc.RayCoherence._truncate_eye = True

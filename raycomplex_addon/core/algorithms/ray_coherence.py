@@ -191,6 +191,8 @@ class RayCoherence(Accelerator):
         (eye_cube=cells).  Its answers, N_I and lists are those of a build with ``eye`` and
         eye_cube=cells, which are the full eye cube's (tests/core/test_ray_coherence_cells.py)."""
         self._cones()  # computed once here, shared by every eye
+        if self.backend == "numba":
+            self._axis_buckets()
         other = copy.copy(self)
         other.options = dict(self.options, eye_cube="cells")
         other._set_eye(eye)
@@ -335,8 +337,6 @@ class RayCoherence(Accelerator):
         e = self._eye_terms()
         lb, w, dist = e["lb"], e["w"], e["dist"]
         if sc.n:
-            cKDTree = scipy_spatial("ray coherence").cKDTree
-            tree = cKDTree(axes)
             with np.errstate(divide="ignore", invalid="ignore"):
                 alpha = np.arcsin(np.clip(np.where(dist > 0, sc.radii / np.where(dist > 0, dist, 1), 1.0), 0, 1))
             ang = np.minimum(alpha + float(delta.max()) + 1e-6, np.pi)
@@ -344,10 +344,7 @@ class RayCoherence(Accelerator):
             wide = (dist <= sc.radii) | (ang > 1.0)
             unit = np.where(dist[:, None] > 0, w / np.where(dist > 0, dist, 1)[:, None], 0.0)
             narrow = np.flatnonzero(~wide)
-            found = tree.query_ball_point(unit[narrow], chord[narrow], workers=2) if narrow.size else []
-            counts = np.fromiter(map(len, found), np.int64, count=len(found))
-            sph = np.repeat(narrow, counts)
-            cel = np.fromiter(itertools.chain.from_iterable(found), np.int64, count=int(counts.sum()))
+            sph, cel = self._candidates(axes, unit, chord, narrow)
             blocks = [(sph[k:k + EYE_CHUNK], cel[k:k + EYE_CHUNK]) for k in range(0, sph.size, EYE_CHUNK)]
             every = np.arange(cells, dtype=np.int64)
             blocks += [(np.full(cells, j, np.int64), every) for j in np.flatnonzero(wide)]
@@ -378,6 +375,46 @@ class RayCoherence(Accelerator):
         # one sentinel entry (sphere 0) after the last list: the query reads the entry after a list's end
         self.eye_lists = lists
         self._eye_csr = (self.eye_offsets, lists)  # set last: other threads test it to see the cube is built
+
+    def _candidates(self, axes, unit, chord, narrow):
+        """(sphere, cell) pairs of the narrow spheres: every cell whose axis is within the sphere's
+        ``chord`` of its direction ``unit`` (a superset of the exact test's cells: the chord's 1e-6 rad
+        pad).  Candidates only: the lists do not depend on which superset or its order.  A KD-tree
+        of the axes, or (backend numba) the compiled :func:`jit.ray_coherence.cap_cells`."""
+        if not narrow.size:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        if self.backend != "numba":
+            tree = scipy_spatial("ray coherence").cKDTree(axes)
+            found = tree.query_ball_point(unit[narrow], chord[narrow], workers=2, return_sorted=False)
+            counts = np.fromiter(map(len, found), np.int64, count=len(found))
+            cel = np.fromiter(itertools.chain.from_iterable(found), np.int64, count=int(counts.sum()))
+            return np.repeat(narrow, counts), cel
+        G, start, order, sorted_axes = self._axis_buckets()
+        jit = self._kernels()
+        counts = np.empty(narrow.size, np.int64)
+        args = (np.ascontiguousarray(narrow, np.int64), np.ascontiguousarray(unit), np.ascontiguousarray(chord),
+                sorted_axes, G, start, order)
+        jit_runtime.parallel_for(jit.cap_cells, narrow.size, *args, np.zeros(0, np.int64), np.zeros(0, np.int64),
+                                 counts, grain=4096)
+        first = np.zeros(narrow.size, np.int64)
+        np.cumsum(counts[:-1], out=first[1:])
+        cel = np.empty(int(counts.sum()), np.int64)
+        jit_runtime.parallel_for(jit.cap_cells, narrow.size, *args, first, cel, counts, grain=4096)
+        return np.repeat(narrow, counts), cel
+
+    def _axis_buckets(self):
+        """The cells' axes bucketed in a G^3 grid of [-1, 1]^3 (about 8 axes a bucket on the sphere):
+        (G, start, order, the axes in bucket order), made once per structure as :meth:`_cones`."""
+        if getattr(self, "_buckets", None) is None:
+            axes = self._cones()[0]
+            G = max(2, self.N // 2)
+            ijk = np.clip(np.floor((axes + 1.0) * (G / 2.0)).astype(np.int64), 0, G - 1)
+            b = (ijk[:, 0] * G + ijk[:, 1]) * G + ijk[:, 2]
+            start = np.zeros(G ** 3 + 1, np.int64)
+            np.cumsum(np.bincount(b, minlength=G ** 3), out=start[1:])
+            order = np.argsort(b, kind="stable").astype(np.int64)
+            self._buckets = (G, start, order, np.ascontiguousarray(axes[order]))
+        return self._buckets
 
     def _eye_cell(self, cell: int) -> np.ndarray:
         """One cell's list of the eye cube, alone: the full build's exact tests (:meth:`_met`, on this

@@ -207,3 +207,36 @@ def sphere_rows(lo, hi, c, cs, R, r, tol, rmax, K, bounded, lo3, h, g, ijk, star
         if bounded:
             far = np.sqrt(horizon_d2) * (1 - 1e-12) - R[i] - rmax - 2.0 * tol
             horizon_out[i] = max(far, 0.0) - tol
+
+
+@njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
+def cap_cells(lo, hi, narrow, unit, chord, axes, G, start, order, first, cel_out, count_out):
+    """Candidate cells of the eye cube for spheres ``narrow[lo .. hi - 1]``: the cells whose axis
+    (unit vectors bucketed in a G^3 grid of [-1, 1]^3, bucket m holding the cells
+    ``order[start[m]:start[m + 1]]``, whose axes are ``axes[start[m]:start[m + 1]]``) is within ``chord[j]`` (with 1e-9 to spare) of the sphere's
+    direction ``unit[j]``: the KD-tree ball query of the NumPy build, a superset of the cells the
+    exact test keeps.  Counts into ``count_out[k]`` when ``first`` < 0, else writes the cells from
+    ``cel_out[first[k]]`` on."""
+    inv = G / 2.0
+    for k in range(lo, hi):
+        j = narrow[k]
+        ux, uy, uz = unit[j, 0], unit[j, 1], unit[j, 2]
+        rr = chord[j] * (1.0 + 1e-9)
+        r2 = rr * rr
+        span = rr + 1e-12  # the buckets of [u - rr, u + rr], with room for the rounding of the bounds
+        x0, x1 = max(int(np.floor((ux - span + 1.0) * inv)), 0), min(int(np.floor((ux + span + 1.0) * inv)), G - 1)
+        y0, y1 = max(int(np.floor((uy - span + 1.0) * inv)), 0), min(int(np.floor((uy + span + 1.0) * inv)), G - 1)
+        z0, z1 = max(int(np.floor((uz - span + 1.0) * inv)), 0), min(int(np.floor((uz + span + 1.0) * inv)), G - 1)
+        cnt = 0
+        pos = first[k] if first.size else 0
+        for cx in range(x0, x1 + 1):
+            for cy in range(y0, y1 + 1):
+                for cz in range(z0, z1 + 1):
+                    m = (cx * G + cy) * G + cz
+                    for p in range(start[m], start[m + 1]):
+                        dx, dy, dz = axes[p, 0] - ux, axes[p, 1] - uy, axes[p, 2] - uz
+                        if dx * dx + dy * dy + dz * dz <= r2:
+                            if first.size:
+                                cel_out[pos + cnt] = order[p]
+                            cnt += 1
+        count_out[k] = cnt
