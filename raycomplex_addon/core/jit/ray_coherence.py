@@ -107,29 +107,13 @@ def sphere_rays(lo, hi, o, d, c, r, o_s, d_s, c_s, r_s, single, J, lb, member, t
         t_out[k], i_out[k], tests_out[k] = bt, bi, count
 
 
-@njit(inline="always", cache=True)
-def _sift(bd2, bj, k, size, d2, j):
-    """Put key (d2, j) at slot k of the max-heap bd2/bj[:size] (its root the largest key) and sift it down."""
-    while True:
-        u = 2 * k + 1
-        if u >= size:
-            break
-        if u + 1 < size and (bd2[u + 1] > bd2[u] or (bd2[u + 1] == bd2[u] and bj[u + 1] > bj[u])):
-            u += 1
-        if not (bd2[u] > d2 or (bd2[u] == d2 and bj[u] > j)):
-            break
-        bd2[k], bj[k] = bd2[u], bj[u]
-        k = u
-    bd2[k], bj[k] = d2, j
-
-
 @njit(nogil=True, cache=True, error_model="numpy", no_cfunc_wrapper=True)
 def sphere_rows(lo, hi, c, cs, R, r, tol, rmax, K, bounded, lo3, h, g, ijk, start, order, slack, lists_out, horizon_out):
     """Rows order[lo .. hi - 1] (the spheres in cell order, so neighbours share the cache) of :meth:`..algorithms.ray_coherence.RayCoherence._build_sphere_lists`: sphere i's
     K nearest others by the key (d2, j), d2 = dx*dx + dy*dy + dz*dz of c_j - c_i, found in the cells
     (a uniform grid of cell width h from lo3, g cells per axis; centre k in cell ``ijk[k]``, the
     centres of cell m ``order[start[m]:start[m + 1]]``, ``cs`` = c[order]) ring by ring around i's cell, until the K-th
-    key (a heap's root) is nearer than any cell not visited (less ``slack`` for the rounding); then sorted by (lb, j),
+    key is nearer than any cell not visited (less ``slack`` for the rounding); then sorted by (lb, j),
     lb = max(sqrt(d2) - R_i - r_j, 0) - tol, into ``lists_out[i]``, and, if ``bounded``, the horizon."""
     gx, gy, gz = g[0], g[1], g[2]
     bd2 = np.empty(K)
@@ -159,18 +143,15 @@ def sphere_rows(lo, hi, c, cs, R, r, tol, rmax, K, bounded, lo3, h, g, ijk, star
                                 continue
                             dx, dy, dz = cs[p, 0] - px, cs[p, 1] - py, cs[p, 2] - pz
                             d2 = dx * dx + dy * dy + dz * dz
-                            if cnt < K:  # a max-heap of the K best keys: the worst at its root
-                                k = cnt
+                            if cnt == K and not (d2 < bd2[K - 1] or (d2 == bd2[K - 1] and j < bj[K - 1])):
+                                continue
+                            k = cnt if cnt < K else K - 1  # insert in key order (the K best so far, sorted)
+                            while k > 0 and (bd2[k - 1] > d2 or (bd2[k - 1] == d2 and bj[k - 1] > j)):
+                                bd2[k], bj[k] = bd2[k - 1], bj[k - 1]
+                                k -= 1
+                            bd2[k], bj[k] = d2, j
+                            if cnt < K:
                                 cnt += 1
-                                while k > 0:
-                                    u = (k - 1) >> 1
-                                    if not (bd2[u] < d2 or (bd2[u] == d2 and bj[u] < j)):
-                                        break
-                                    bd2[k], bj[k] = bd2[u], bj[u]
-                                    k = u
-                                bd2[k], bj[k] = d2, j
-                            elif d2 < bd2[0] or (d2 == bd2[0] and j < bj[0]):
-                                _sift(bd2, bj, 0, K, d2, j)
             if ix - ring <= 0 and iy - ring <= 0 and iz - ring <= 0 and ix + ring >= gx - 1 and iy + ring >= gy - 1 and iz + ring >= gz - 1:
                 break  # every cell visited
             if cnt == K:
@@ -187,15 +168,10 @@ def sphere_rows(lo, hi, c, cs, R, r, tol, rmax, K, bounded, lo3, h, g, ijk, star
                     bound = min(bound, pz - (lo3[2] + (iz - ring) * h))
                 if iz + ring < gz - 1:
                     bound = min(bound, lo3[2] + (iz + ring + 1) * h - pz)
-                dk = np.sqrt(bd2[0])
+                dk = np.sqrt(bd2[K - 1])
                 if dk < bound - slack * (1.0 + bound):
                     break
             ring += 1
-        horizon_d2 = bd2[0]
-        for end in range(K - 1, 0, -1):  # heapsort: the keys in increasing order (so lb nearly is)
-            d2, j = bd2[end], bj[end]
-            bd2[end], bj[end] = bd2[0], bj[0]
-            _sift(bd2, bj, 0, end, d2, j)
         for k in range(K):  # the row by (lb, j): an insertion sort, a few moves on a row in key order
             j = bj[k]
             v = max(np.sqrt(bd2[k]) - R[i] - r[j], 0.0) - tol
@@ -205,7 +181,7 @@ def sphere_rows(lo, hi, c, cs, R, r, tol, rmax, K, bounded, lo3, h, g, ijk, star
                 q -= 1
             lbv[q], lists_out[i, q] = v, j
         if bounded:
-            far = np.sqrt(horizon_d2) * (1 - 1e-12) - R[i] - rmax - 2.0 * tol
+            far = np.sqrt(bd2[K - 1]) * (1 - 1e-12) - R[i] - rmax - 2.0 * tol
             horizon_out[i] = max(far, 0.0) - tol
 
 
