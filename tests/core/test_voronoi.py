@@ -371,3 +371,39 @@ def test_memory_counts_the_structure():
     assert acc.memory_bytes == sum(a.nbytes for a in acc._structure_arrays())
     assert acc.memory_bytes >= acc.planes.nbytes + acc.lists.nbytes > 0
     assert acc.info()["neighbours_mean"] == pytest.approx(15.54, rel=0.1)  # Poisson-Voronoi: 2 + 48 pi^2 / 35
+
+
+def test_builds_of_one_scene_share_its_delaunay_triangulation(monkeypatch):
+    """Qhull runs once per site set of a scene: builds with other cell tests or query options reuse the
+    triangulation (and the planes, CSR and KD-tree made from it) and give the structure and answers of a
+    fresh build; other closing sites (``boundary``) are other sites, triangulated anew."""
+    import dataclasses
+
+    calls = []
+    real = spatial.Delaunay
+
+    def counting(points, *args, **kwargs):
+        calls.append(len(points))
+        return real(points, *args, **kwargs)
+
+    monkeypatch.setattr(spatial, "Delaunay", counting)
+    scene = poisson_scene(n=1500, c=10.0, seed=7)
+    rays = random_rays(scene, 3000, "volume", seed=8)
+    options = [{"cell_test": "weak"}, {"cell_test": "exact"}, {"cell_test": "oopov", "mailbox": False, "stop": "walk"},
+               {"cell_test": "exact", "backend": "numpy"}]
+    shared = [build("voronoi", scene, boundary="simplex", **o) for o in options]
+    assert len(calls) == 1
+    for o, acc in zip(options, shared):
+        twin = dataclasses.replace(scene, centres=scene.centres.copy())  # an equal scene: nothing shared
+        fresh = build("voronoi", twin, boundary="simplex", **o)
+        info, again = acc.info(), fresh.info()
+        info.pop("build_s"), again.pop("build_s")
+        assert acc.memory_bytes == fresh.memory_bytes and info == again, o
+        for a, b in zip(acc._structure_arrays() + [acc.site_of], fresh._structure_arrays() + [fresh.site_of]):
+            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), o
+        h, g = acc.intersect(rays), fresh.intersect(rays)
+        assert h.t.tobytes() == g.t.tobytes() and np.array_equal(h.index, g.index), o
+        assert np.array_equal(h.tests, g.tests) and np.array_equal(h.steps, g.steps), o
+    assert len(calls) == 1 + len(options)
+    build("voronoi", scene, cell_test="weak")  # boundary=cube: 8 closing sites, not OOPOV's 4
+    assert len(calls) == 2 + len(options) and calls[-1] == calls[0] + 4

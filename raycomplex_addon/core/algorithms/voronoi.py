@@ -17,6 +17,10 @@ rules and the OOPOV comparison: docs/algorithms/voronoi.md.
 from __future__ import annotations
 
 import functools
+import hashlib
+import threading
+import weakref
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -100,6 +104,83 @@ def bisector_planes(points: np.ndarray, i: np.ndarray, k: np.ndarray):
     return unit, dot3(unit, (si + sk) * 0.5)
 
 
+@dataclass(frozen=True, eq=False)
+class SiteDiagram:
+    """What a Voronoi build derives from its sites alone (the scene's distinct centres, the extra sites
+    and the closing sites, relative to ``ref``), whatever ``cell_test``, ``stop`` or ``mailbox``: Qhull's
+    Delaunay tetrahedra (``simplices``, ``neighbors``: the exact test's cell edges), the neighbour CSR
+    (``nbr_off``, ``nbr``: neighbours in index order; ``nbr64`` as int64), the walk planes (``planes``), the unit bisector
+    planes (``unit``, ``w``: the list tests) and the KD-tree of the real sites.  Shared read-only by
+    every structure built on the same sites (:func:`delaunay_shared`)."""
+
+    simplices: np.ndarray
+    neighbors: np.ndarray
+    nbr_off: np.ndarray
+    nbr: np.ndarray
+    nbr64: np.ndarray
+    planes: np.ndarray
+    unit: np.ndarray
+    w: np.ndarray
+    tree: object
+
+
+def site_diagram(points: np.ndarray, S: int):
+    """The :class:`SiteDiagram` of ``points`` (float64, C order; the first S are real sites, the rest
+    closing sites), or None when Qhull fails or a real cell has fewer than 4 planes (then the build
+    falls back to one cell).  Planes n . x = h with n = s_k - s_i, h = (|s_k|^2 - |s_i|^2) / 2: exactly
+    antisymmetric (plane ki is bit for bit minus plane ik), so both cells compute the same crossing t."""
+    spatial = scipy_spatial()
+    try:
+        tri = spatial.Delaunay(points)
+    except (spatial.QhullError, ValueError):
+        return None
+    indptr, indices = tri.vertex_neighbor_vertices
+    cnt = np.diff(indptr[:S + 1]).astype(np.int64)
+    if cnt.min() < 4:  # a real cell with fewer than 4 planes would be unbounded: Qhull misbehaved
+        return None
+    row = np.repeat(np.arange(S), cnt)
+    nb = indices[:indptr[S]].astype(np.int64)
+    order = np.argsort(row * len(points) + nb)  # rows in neighbour order (the walk's tie rule)
+    row, nb = row[order], nb[order]
+    px, py, pz = (np.ascontiguousarray(points[:, a]) for a in range(3))
+    q = px * px + py * py + pz * pz
+    planes = np.empty((nb.size, 4))
+    planes[:, :3] = points[nb] - points[row]
+    planes[:, 3] = (q[nb] - q[row]) * 0.5
+    unit, w = bisector_planes(points, row, nb)
+    return SiteDiagram(tri.simplices, tri.neighbors, np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64),
+                       nb.astype(np.int32), nb, planes, unit, w, spatial.cKDTree(points[:S]))
+
+
+SHARED = 2  # site diagrams kept (the newest): a scene's builds run one after another (sweep.runner.order_cells)
+_SHARED: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()  # scene -> {key: diagram}
+_SHARED_ORDER: deque = deque()  # (weakref to the scene, key), oldest first
+_SHARED_LOCK = threading.Lock()
+
+
+def delaunay_shared(scene, points: np.ndarray, S: int):
+    """:func:`site_diagram` of ``points``, computed once while ``scene`` lives: every Voronoi build on
+    the same sites (other ``cell_test``, query options, the same ``boundary`` and ``eye_site``) reuses
+    it, so Qhull runs once per site set (Table 6 builds each scene with four option sets).  Keyed by
+    the scene and the exact bytes of the points (a hit is compared in full), dropped with its scene;
+    at most SHARED kept."""
+    key = (S, hashlib.blake2b(points.tobytes(), digest_size=16).digest())
+    with _SHARED_LOCK:
+        got = _SHARED.get(scene, {}).get(key)
+    if got is not None and np.array_equal(got[0], points):
+        return got[1]
+    diagram = site_diagram(points, S)
+    with _SHARED_LOCK:
+        _SHARED.setdefault(scene, {})[key] = (points.copy(), diagram)
+        _SHARED_ORDER.append((weakref.ref(scene), key))
+        while len(_SHARED_ORDER) > SHARED:
+            ref, old = _SHARED_ORDER.popleft()
+            owner = ref()
+            if owner is not None and owner in _SHARED:
+                _SHARED[owner].pop(old, None)
+    return diagram
+
+
 @dataclass(eq=False)
 class VoronoiRays(RayState):
     """The walk's state of the active rays (one row per ray): ``ray`` block ids (ascending), ``o``/``d``
@@ -154,7 +235,9 @@ class Voronoi(frame.WorldBox, Accelerator):
         the box centre, h the box's half-diagonal), all relative to ``ref``; sets the Delaunay neighbour CSR
         (``nbr_off``, ``nbr``, neighbours in index order), the walk planes ``planes`` (n = s_k - s_i,
         h = (|s_k|^2 - |s_i|^2) / 2; plane ki is bit for bit minus plane ik), the cell lists
-        (:meth:`_build_lists`) and the KD-tree of the sites.  ``pad`` = PAD times the scene's scale [unit].
+        (:meth:`_build_lists`) and the KD-tree of the sites.  What depends on the sites alone (Qhull's
+        tetrahedra, the CSR, the planes, the tree) is computed once per site set and scene and shared by
+        its builds with other options (:func:`delaunay_shared`).  ``pad`` = PAD times the scene's scale [unit].
         Falls back to one cell holding every sphere when Qhull fails or a real cell has fewer than 4 planes."""
         sc = self.scene
         n = sc.n
@@ -172,7 +255,6 @@ class Voronoi(frame.WorldBox, Accelerator):
         self.exact_fallback_cells = 0
         if n == 0:
             return
-        spatial = scipy_spatial()
         self.ref = frame.local_origin(sc.centres)
         c, r = sc.centres - self.ref, sc.radii  # local coordinates
         lo, hi = (c - r[:, None]).min(axis=0), (c + r[:, None]).max(axis=0)
@@ -185,33 +267,15 @@ class Voronoi(frame.WorldBox, Accelerator):
         rel = np.vstack([sites, self._extra_sites(sites)])  # the eye site last (OOPOV's sites)
         S = self.S = rel.shape[0]
         self._set_points(np.vstack([rel, self._sentinels(rel)]))
-        try:
-            tri = spatial.Delaunay(self.points)
-        except (spatial.QhullError, ValueError):
+        shared = delaunay_shared(sc, self.points, S)  # one Qhull run per site set, whatever the options
+        if shared is None:  # Qhull failed, or a real cell with fewer than 4 planes (unbounded): Qhull misbehaved
             self._single_cell()
             return
-        indptr, indices = tri.vertex_neighbor_vertices
-        cnt = np.diff(indptr[:S + 1]).astype(np.int64)
-        if cnt.min() < 4:  # a real cell with fewer than 4 planes would be unbounded: Qhull misbehaved
-            self._single_cell()
-            return
-        row = np.repeat(np.arange(S), cnt)
-        nb = indices[:indptr[S]].astype(np.int64)
-        order = np.argsort(row * len(self.points) + nb)  # rows in neighbour order (the walk's tie rule)
-        row, nb = row[order], nb[order]
-        self.nbr_off = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)
-        self.nbr = nb.astype(np.int32)
-        si, sk = self.points[row], self.points[nb]
-        # walk planes n . x = h with n = s_k - s_i, h = (|s_k|^2 - |s_i|^2) / 2: exactly antisymmetric
-        # (plane ki is bit for bit minus plane ik), so both cells compute the same crossing t
-        self.planes = np.empty((nb.size, 4))
-        self.planes[:, :3] = sk - si
-        self.planes[:, 3] = (self.q[nb] - self.q[row]) * 0.5
-        self._unit, self._w = bisector_planes(self.points, row, nb)  # build only
-        self._tri = tri
+        self.nbr_off, self.nbr, self.planes, self._nbr64 = shared.nbr_off, shared.nbr, shared.planes, shared.nbr64
+        self._unit, self._w, self._tri = shared.unit, shared.w, shared  # build only
         self._build_lists()
         del self._tri, self._unit, self._w
-        self.tree = spatial.cKDTree(rel)  # the real sites (centres and the eye site)
+        self.tree = shared.tree
         if self.backend == "numba":
             self._kernel_structure  # the walk's cell records, laid out once here rather than in the first batch
 
@@ -310,7 +374,7 @@ class Voronoi(frame.WorldBox, Accelerator):
         c_rel = np.ascontiguousarray(sc.centres - self.ref)
         rp = sc.radii + self.pad
         site_of = self.site_of.astype(np.int64)
-        nbr = self.nbr.astype(np.int64)
+        nbr = self._nbr64
         eps = self._oopov_eps()
         args = (c_rel, rp, site_of, self.nbr_off, nbr, self._unit, self._w, self.points, S, eps)
         counts, used = np.zeros(n, np.int64), np.zeros(S, dtype=bool)
