@@ -391,8 +391,12 @@ def test_builds_of_one_scene_share_its_delaunay_triangulation(monkeypatch):
     rays = random_rays(scene, 3000, "volume", seed=8)
     options = [{"cell_test": "weak"}, {"cell_test": "exact"}, {"cell_test": "oopov", "mailbox": False, "stop": "walk"},
                {"cell_test": "exact", "backend": "numpy"}]
-    shared = [build("voronoi", scene, boundary="simplex", **o) for o in options]
-    assert len(calls) == 1
+    shared = []
+    for o in options:  # each after a throwaway scene's build (as the sweep's kernel warm-up does): not evicted by it
+        build("voronoi", poisson_scene(n=30, c=5.0, seed=len(shared)), boundary="simplex", **o)
+        shared.append(build("voronoi", scene, boundary="simplex", **o))
+    assert len(calls) == 1 + len(options) and calls.count(calls[1]) == 1
+    calls.clear()
     for o, acc in zip(options, shared):
         twin = dataclasses.replace(scene, centres=scene.centres.copy())  # an equal scene: nothing shared
         fresh = build("voronoi", twin, boundary="simplex", **o)
@@ -404,6 +408,6 @@ def test_builds_of_one_scene_share_its_delaunay_triangulation(monkeypatch):
         h, g = acc.intersect(rays), fresh.intersect(rays)
         assert h.t.tobytes() == g.t.tobytes() and np.array_equal(h.index, g.index), o
         assert np.array_equal(h.tests, g.tests) and np.array_equal(h.steps, g.steps), o
-    assert len(calls) == 1 + len(options)
+    assert len(calls) == len(options)
     build("voronoi", scene, cell_test="weak")  # boundary=cube: 8 closing sites, not OOPOV's 4
-    assert len(calls) == 2 + len(options) and calls[-1] == calls[0] + 4
+    assert len(calls) == 1 + len(options) and calls[-1] == calls[0] + 4

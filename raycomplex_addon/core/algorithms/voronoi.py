@@ -173,11 +173,11 @@ def delaunay_shared(scene, points: np.ndarray, S: int):
     with _SHARED_LOCK:
         _SHARED.setdefault(scene, {})[key] = (points.copy(), diagram)
         _SHARED_ORDER.append((weakref.ref(scene), key))
-        while len(_SHARED_ORDER) > SHARED:
-            ref, old = _SHARED_ORDER.popleft()
-            owner = ref()
-            if owner is not None and owner in _SHARED:
-                _SHARED[owner].pop(old, None)
+        live = [(ref, k) for ref, k in _SHARED_ORDER if ref() is not None and k in _SHARED.get(ref(), ())]  # a dead scene's went with it
+        _SHARED_ORDER.clear()
+        _SHARED_ORDER.extend(live[-SHARED:])
+        for ref, k in live[:-SHARED]:
+            _SHARED[ref()].pop(k, None)
     return diagram
 
 
