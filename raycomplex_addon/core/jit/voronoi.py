@@ -427,21 +427,24 @@ def _exact(j, cell, c, rp, pad, nbr_off, unit, w, edge_off, P, Q):
         sd = (unit[e, 0] * cx + unit[e, 1] * cy) + unit[e, 2] * cz - w[e]
         if sd > pad and sd <= rj:
             fx, fy, fz = cx - sd * unit[e, 0], cy - sd * unit[e, 1], cz - sd * unit[e, 2]
-            worst2 = -np.inf
-            for f in range(a, b):
-                worst2 = max(worst2, (unit[f, 0] * fx + unit[f, 1] * fy) + unit[f, 2] * fz - w[f])
-            if worst2 <= pad:
+            inside = True  # max over the faces <= pad iff none exceeds it: stop at the first that does
+            for f in range(a, b):  # (worst cases have cells of thousands of faces: O(F) per foot, not O(F^2))
+                if (unit[f, 0] * fx + unit[f, 1] * fy) + unit[f, 2] * fz - w[f] > pad:
+                    inside = False
+                    break
+            if inside:
                 return True
-    best = np.inf
-    for e in range(edge_off[cell], edge_off[cell + 1]):  # edges
+    rr = rj * rj
+    for e in range(edge_off[cell], edge_off[cell + 1]):  # edges: the first within r decides (min <= rr iff one is)
         ux, uy, uz = Q[e, 0] - P[e, 0], Q[e, 1] - P[e, 1], Q[e, 2] - P[e, 2]
         xx, xy, xz = cx - P[e, 0], cy - P[e, 1], cz - P[e, 2]
         uu = (ux * ux + uy * uy) + uz * uz
         s = ((xx * ux + xy * uy) + xz * uz) / uu if uu > 0 else 0.0
         s = min(max(s, 0.0), 1.0)
         gx, gy, gz = xx - s * ux, xy - s * uy, xz - s * uz
-        best = min(best, (gx * gx + gy * gy) + gz * gz)
-    return best <= rj * rj
+        if (gx * gx + gy * gy) + gz * gz <= rr:
+            return True
+    return False
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
