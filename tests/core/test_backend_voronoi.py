@@ -116,13 +116,15 @@ def test_start_cells_at_ties(cell_test):
 
 
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
-def test_cell_records_hold_the_structure(dtype):
+def test_cell_records_hold_the_structure(dtype, monkeypatch):
     """The compiled walk's cell records (one float64 array) hold each cell's walk planes bit for bit,
     its neighbours' record offsets (sentinels as -1 - k) and its list with the scene's float64 spheres
     (for both dtypes: the float32 walk rounds them as it reads, as astype does), in the structure's
-    order; they are a kernel copy (kernel_bytes), outside memory_bytes."""
+    order; they are a kernel copy (kernel_bytes), outside memory_bytes.  Laid out in chunks of cells
+    (several here)."""
     from raycomplex_addon.core.jit import voronoi as K
 
+    monkeypatch.setattr(K, "CELL_BLOCK", 37)
     scene = poisson_scene(n=300, c=10.0, seed=5)
     a, b = pair(scene, dtype=dtype)
     assert a.memory_bytes == b.memory_bytes and a.kernel_bytes == 0

@@ -682,7 +682,8 @@ class Voronoi(frame.WorldBox, Accelerator):
         roff = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64)
         rec = np.empty(int(size.sum()), np.float64)
         c, r = (np.ascontiguousarray(a, dtype=np.float64) for a in (self.scene.centres, self.scene.radii))
-        K.cell_records(self.nbr_off, self._nbr64, self.planes, self.list_off, self.lists, c, r, S, roff, rec)
+        jit_runtime.parallel_for(K.cell_records, S, self.nbr_off, self._nbr64, self.planes, self.list_off, self.lists,
+                                 c, r, S, roff, rec, grain=K.CELL_BLOCK)
         return {"roff": roff, "rec": rec, "faces_max": int(nf.max(initial=0))}
 
     @property

@@ -23,6 +23,7 @@ RAY_BLOCK = 4096  # rays per chunk (its own mailbox buffers)
 MAILBOX = 48  # spheres a ray's mailbox scans before it spills to a stamp array of n int32
 AHEAD = 12  # cache lines of the next cell's record asked for once its exit is known (a record: ~88 float64 at n = 10^5)
 SPHERE_BLOCK = 64  # spheres per chunk of the build (one mark and one queue array of S int64 each)
+CELL_BLOCK = 1024  # cells per chunk of the cell records' layout
 
 
 @njit(inline="always", cache=True)
@@ -218,13 +219,14 @@ def walk(lo, hi, order, origins, directions, ref, c, r, own, t0, t1, mode, start
         t_out[k], i_out[k], tests_out[k], steps_out[k] = best_t, best_i, nt, ns
 
 
-@njit(cache=True, error_model="numpy")
-def cell_records(nbr_off, nbr, planes, list_off, lists, c_hit, r_hit, S, roff, rec):
-    """Fill ``rec`` (float64) with the cell records :func:`walk` reads, at offsets ``roff`` (S,): per
-    cell its header (faces, list entries, site id, 0), its faces in neighbour order by component
-    (n_x of each, n_y, n_z, h, then the neighbour's record, or -1 - k for a sentinel k), its list
-    (x, y, z, r, sphere per entry) in list order."""
-    for i in range(S):
+@njit(nogil=True, cache=True, error_model="numpy")
+def cell_records(lo, hi, nbr_off, nbr, planes, list_off, lists, c_hit, r_hit, S, roff, rec):
+    """Fill ``rec`` (float64) with the records of cells lo..hi-1 (chunks in parallel:
+    ``runtime.parallel_for``; each cell writes only its own record), the cell records :func:`walk`
+    reads, at offsets ``roff`` (S,): per cell its header (faces, list entries, site id, 0), its faces
+    in neighbour order by component (n_x of each, n_y, n_z, h, then the neighbour's record, or -1 - k
+    for a sentinel k), its list (x, y, z, r, sphere per entry) in list order."""
+    for i in range(lo, hi):
         a, b, la, lb = nbr_off[i], nbr_off[i + 1], list_off[i], list_off[i + 1]
         r0, nf = roff[i], b - a
         rec[r0], rec[r0 + 1], rec[r0 + 2], rec[r0 + 3] = nf, lb - la, i, 0.0
