@@ -391,11 +391,13 @@ def test_builds_of_one_scene_share_its_delaunay_triangulation(monkeypatch):
     rays = random_rays(scene, 3000, "volume", seed=8)
     options = [{"cell_test": "weak"}, {"cell_test": "exact"}, {"cell_test": "oopov", "mailbox": False, "stop": "walk"},
                {"cell_test": "exact", "backend": "numpy"}]
+    other = poisson_scene(n=1200, c=10.0, seed=9)
     shared = []
-    for o in options:  # each after a throwaway scene's build (as the sweep's kernel warm-up does): not evicted by it
-        build("voronoi", poisson_scene(n=30, c=5.0, seed=len(shared)), boundary="simplex", **o)
-        shared.append(build("voronoi", scene, boundary="simplex", **o))
-    assert len(calls) == 1 + len(options) and calls.count(calls[1]) == 1
+    for o in options:  # between them a throwaway scene's build (the sweep's kernel warm-up) and another live
+        build("voronoi", poisson_scene(n=30, c=5.0, seed=len(shared)), boundary="simplex", **o)  # scene's (a
+        shared.append(build("voronoi", scene, boundary="simplex", **o))  # table's effect rows follow all its rows)
+        build("voronoi", other, boundary="simplex", **o), build("voronoi", other, **o)
+    assert calls.count(1504) == 1 and calls.count(1204) == 1 and calls.count(1208) == 1, calls
     calls.clear()
     for o, acc in zip(options, shared):
         twin = dataclasses.replace(scene, centres=scene.centres.copy())  # an equal scene: nothing shared

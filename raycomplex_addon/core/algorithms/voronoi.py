@@ -20,7 +20,6 @@ import functools
 import hashlib
 import threading
 import weakref
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,29 +105,28 @@ def bisector_planes(points: np.ndarray, i: np.ndarray, k: np.ndarray):
 
 @dataclass(frozen=True, eq=False)
 class SiteDiagram:
-    """What a Voronoi build derives from its sites alone (the scene's distinct centres, the extra sites
-    and the closing sites, relative to ``ref``), whatever ``cell_test``, ``stop`` or ``mailbox``: Qhull's
-    Delaunay tetrahedra (``simplices``, ``neighbors``: the exact test's cell edges), the neighbour CSR
-    (``nbr_off``, ``nbr``: neighbours in index order; ``nbr64`` as int64), the walk planes (``planes``), the unit bisector
-    planes (``unit``, ``w``: the list tests) and the KD-tree of the real sites.  Shared read-only by
-    every structure built on the same sites (:func:`delaunay_shared`)."""
+    """What a Voronoi build takes from Qhull for its sites (the scene's distinct centres, the extra sites
+    and the closing sites, relative to ``ref``), whatever ``cell_test``, ``stop`` or ``mailbox``: the
+    Delaunay tetrahedra (``simplices``, ``neighbors``: the exact test's cell edges) and the neighbour
+    CSR (``nbr_off``, ``nbr`` int32: neighbours in index order).  Shared read-only by every structure
+    built on the same sites (:func:`delaunay_shared`); what is cheap to derive from it (the planes,
+    the KD-tree) each build derives itself (:func:`walk_planes`), so a kept diagram costs about
+    280 bytes per site."""
 
     simplices: np.ndarray
     neighbors: np.ndarray
     nbr_off: np.ndarray
     nbr: np.ndarray
-    nbr64: np.ndarray
-    planes: np.ndarray
-    unit: np.ndarray
-    w: np.ndarray
-    tree: object
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.simplices.nbytes + self.neighbors.nbytes + self.nbr_off.nbytes + self.nbr.nbytes)
 
 
 def site_diagram(points: np.ndarray, S: int):
     """The :class:`SiteDiagram` of ``points`` (float64, C order; the first S are real sites, the rest
     closing sites), or None when Qhull fails or a real cell has fewer than 4 planes (then the build
-    falls back to one cell).  Planes n . x = h with n = s_k - s_i, h = (|s_k|^2 - |s_i|^2) / 2: exactly
-    antisymmetric (plane ki is bit for bit minus plane ik), so both cells compute the same crossing t."""
+    falls back to one cell)."""
     spatial = scipy_spatial()
     try:
         tri = spatial.Delaunay(points)
@@ -141,43 +139,58 @@ def site_diagram(points: np.ndarray, S: int):
     row = np.repeat(np.arange(S), cnt)
     nb = indices[:indptr[S]].astype(np.int64)
     order = np.argsort(row * len(points) + nb)  # rows in neighbour order (the walk's tie rule)
-    row, nb = row[order], nb[order]
+    return SiteDiagram(tri.simplices, tri.neighbors, np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64),
+                       nb[order].astype(np.int32))
+
+
+def walk_planes(points: np.ndarray, S: int, diagram: SiteDiagram):
+    """From a :class:`SiteDiagram`: the neighbours as int64, the walk planes n . x = h with n = s_k - s_i,
+    h = (|s_k|^2 - |s_i|^2) / 2 (exactly antisymmetric: plane ki is bit for bit minus plane ik, so both
+    cells compute the same crossing t) and the unit bisector planes (:func:`bisector_planes`)."""
+    row = np.repeat(np.arange(S), np.diff(diagram.nbr_off))
+    nb = diagram.nbr.astype(np.int64)
     px, py, pz = (np.ascontiguousarray(points[:, a]) for a in range(3))
     q = px * px + py * py + pz * pz
     planes = np.empty((nb.size, 4))
     planes[:, :3] = points[nb] - points[row]
     planes[:, 3] = (q[nb] - q[row]) * 0.5
     unit, w = bisector_planes(points, row, nb)
-    return SiteDiagram(tri.simplices, tri.neighbors, np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64),
-                       nb.astype(np.int32), nb, planes, unit, w, spatial.cKDTree(points[:S]))
+    return nb, planes, unit, w
 
 
-SHARED = 2  # site diagrams kept (the newest): a scene's builds run one after another (sweep.runner.order_cells)
-_SHARED: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()  # scene -> {key: diagram}
-_SHARED_ORDER: deque = deque()  # (weakref to the scene, key), oldest first
+SHARED_BYTES = 384 << 20  # [bytes] site diagrams kept, least recently used dropped first (the newest always kept):
+# Table 6's 21 scenes need about 310 MB, each scene's cube and simplex diagrams, kept from its rows to its
+# effect rows, which run after every scene's rows
+_SHARED: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()  # scene -> {key: (points, diagram)}
+_SHARED_ORDER: list = []  # [weakref to the scene, key, bytes], least recently used first
 _SHARED_LOCK = threading.Lock()
 
 
 def delaunay_shared(scene, points: np.ndarray, S: int):
     """:func:`site_diagram` of ``points``, computed once while ``scene`` lives: every Voronoi build on
     the same sites (other ``cell_test``, query options, the same ``boundary`` and ``eye_site``) reuses
-    it, so Qhull runs once per site set (Table 6 builds each scene with four option sets).  Keyed by
-    the scene and the exact bytes of the points (a hit is compared in full), dropped with its scene;
-    at most SHARED kept."""
+    it, so Qhull runs once per site set (Table 6 builds each scene with three option sets, two of them
+    on OOPOV's simplex).  Keyed by the scene and the exact bytes of the points (a hit is compared in
+    full), dropped with its scene or past SHARED_BYTES."""
     key = (S, hashlib.blake2b(points.tobytes(), digest_size=16).digest())
     with _SHARED_LOCK:
         got = _SHARED.get(scene, {}).get(key)
-    if got is not None and np.array_equal(got[0], points):
-        return got[1]
+        if got is not None and np.array_equal(got[0], points):
+            for e in _SHARED_ORDER:  # most recently used last
+                if e[1] == key and e[0]() is scene:
+                    _SHARED_ORDER.remove(e)
+                    _SHARED_ORDER.append(e)
+                    break
+            return got[1]
     diagram = site_diagram(points, S)
     with _SHARED_LOCK:
         _SHARED.setdefault(scene, {})[key] = (points.copy(), diagram)
-        _SHARED_ORDER.append((weakref.ref(scene), key))
-        live = [(ref, k) for ref, k in _SHARED_ORDER if ref() is not None and k in _SHARED.get(ref(), ())]  # a dead scene's went with it
-        _SHARED_ORDER.clear()
-        _SHARED_ORDER.extend(live[-SHARED:])
-        for ref, k in live[:-SHARED]:
-            _SHARED[ref()].pop(k, None)
+        _SHARED_ORDER.append([weakref.ref(scene), key, points.nbytes + (diagram.nbytes if diagram else 0)])
+        live = [e for e in _SHARED_ORDER if e[0]() is not None and e[1] in _SHARED.get(e[0](), ())]  # a dead scene's went with it
+        while len(live) > 1 and sum(e[2] for e in live) > SHARED_BYTES:
+            ref, old, _ = live.pop(0)
+            _SHARED[ref()].pop(old, None)
+        _SHARED_ORDER[:] = live
     return diagram
 
 
@@ -235,9 +248,9 @@ class Voronoi(frame.WorldBox, Accelerator):
         the box centre, h the box's half-diagonal), all relative to ``ref``; sets the Delaunay neighbour CSR
         (``nbr_off``, ``nbr``, neighbours in index order), the walk planes ``planes`` (n = s_k - s_i,
         h = (|s_k|^2 - |s_i|^2) / 2; plane ki is bit for bit minus plane ik), the cell lists
-        (:meth:`_build_lists`) and the KD-tree of the sites.  What depends on the sites alone (Qhull's
-        tetrahedra, the CSR, the planes, the tree) is computed once per site set and scene and shared by
-        its builds with other options (:func:`delaunay_shared`).  ``pad`` = PAD times the scene's scale [unit].
+        (:meth:`_build_lists`) and the KD-tree of the sites.  Qhull's tetrahedra and the neighbour CSR
+        depend on the sites alone: computed once per site set and scene, shared by its builds with other
+        options (:func:`delaunay_shared`).  ``pad`` = PAD times the scene's scale [unit].
         Falls back to one cell holding every sphere when Qhull fails or a real cell has fewer than 4 planes."""
         sc = self.scene
         n = sc.n
@@ -271,11 +284,12 @@ class Voronoi(frame.WorldBox, Accelerator):
         if shared is None:  # Qhull failed, or a real cell with fewer than 4 planes (unbounded): Qhull misbehaved
             self._single_cell()
             return
-        self.nbr_off, self.nbr, self.planes, self._nbr64 = shared.nbr_off, shared.nbr, shared.planes, shared.nbr64
-        self._unit, self._w, self._tri = shared.unit, shared.w, shared  # build only
+        self.nbr_off, self.nbr = shared.nbr_off, shared.nbr
+        self._nbr64, self.planes, self._unit, self._w = walk_planes(self.points, S, shared)  # _unit, _w: build only
+        self._tri = shared  # build only: the tetrahedra, for the exact test's edges
         self._build_lists()
         del self._tri, self._unit, self._w
-        self.tree = shared.tree
+        self.tree = scipy_spatial().cKDTree(rel)  # the real sites (centres and the eye site)
         if self.backend == "numba":
             self._kernel_structure  # the walk's cell records, laid out once here rather than in the first batch
 
