@@ -17,6 +17,9 @@ rules and the OOPOV comparison: docs/algorithms/voronoi.md.
 from __future__ import annotations
 
 import functools
+import hashlib
+import threading
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -100,6 +103,97 @@ def bisector_planes(points: np.ndarray, i: np.ndarray, k: np.ndarray):
     return unit, dot3(unit, (si + sk) * 0.5)
 
 
+@dataclass(frozen=True, eq=False)
+class SiteDiagram:
+    """What a Voronoi build takes from Qhull for its sites (the scene's distinct centres, the extra sites
+    and the closing sites, relative to ``ref``), whatever ``cell_test``, ``stop`` or ``mailbox``: the
+    Delaunay tetrahedra (``simplices``, ``neighbors``: the exact test's cell edges) and the neighbour
+    CSR (``nbr_off``, ``nbr`` int32: neighbours in index order).  Shared read-only by every structure
+    built on the same sites (:func:`delaunay_shared`); what is cheap to derive from it (the planes,
+    the KD-tree) each build derives itself (:func:`walk_planes`), so a kept diagram costs about
+    280 bytes per site."""
+
+    simplices: np.ndarray
+    neighbors: np.ndarray
+    nbr_off: np.ndarray
+    nbr: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.simplices.nbytes + self.neighbors.nbytes + self.nbr_off.nbytes + self.nbr.nbytes)
+
+
+def site_diagram(points: np.ndarray, S: int):
+    """The :class:`SiteDiagram` of ``points`` (float64, C order; the first S are real sites, the rest
+    closing sites), or None when Qhull fails or a real cell has fewer than 4 planes (then the build
+    falls back to one cell)."""
+    spatial = scipy_spatial()
+    try:
+        tri = spatial.Delaunay(points)
+    except (spatial.QhullError, ValueError):
+        return None
+    indptr, indices = tri.vertex_neighbor_vertices
+    cnt = np.diff(indptr[:S + 1]).astype(np.int64)
+    if cnt.min() < 4:  # a real cell with fewer than 4 planes would be unbounded: Qhull misbehaved
+        return None
+    row = np.repeat(np.arange(S), cnt)
+    nb = indices[:indptr[S]].astype(np.int64)
+    order = np.argsort(row * len(points) + nb)  # rows in neighbour order (the walk's tie rule)
+    return SiteDiagram(tri.simplices, tri.neighbors, np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64),
+                       nb[order].astype(np.int32))
+
+
+def walk_planes(points: np.ndarray, S: int, diagram: SiteDiagram):
+    """From a :class:`SiteDiagram`: the neighbours as int64, the walk planes n . x = h with n = s_k - s_i,
+    h = (|s_k|^2 - |s_i|^2) / 2 (exactly antisymmetric: plane ki is bit for bit minus plane ik, so both
+    cells compute the same crossing t) and the unit bisector planes (:func:`bisector_planes`)."""
+    row = np.repeat(np.arange(S), np.diff(diagram.nbr_off))
+    nb = diagram.nbr.astype(np.int64)
+    px, py, pz = (np.ascontiguousarray(points[:, a]) for a in range(3))
+    q = px * px + py * py + pz * pz
+    planes = np.empty((nb.size, 4))
+    planes[:, :3] = points[nb] - points[row]
+    planes[:, 3] = (q[nb] - q[row]) * 0.5
+    unit, w = bisector_planes(points, row, nb)
+    return nb, planes, unit, w
+
+
+SHARED_BYTES = 384 << 20  # [bytes] site diagrams kept, least recently used dropped first (the newest always kept):
+# Table 6's 21 scenes need about 310 MB, each scene's cube and simplex diagrams, kept from its rows to its
+# effect rows, which run after every scene's rows
+_SHARED: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()  # scene -> {key: (points, diagram)}
+_SHARED_ORDER: list = []  # [weakref to the scene, key, bytes], least recently used first
+_SHARED_LOCK = threading.Lock()
+
+
+def delaunay_shared(scene, points: np.ndarray, S: int):
+    """:func:`site_diagram` of ``points``, computed once while ``scene`` lives: every Voronoi build on
+    the same sites (other ``cell_test``, query options, the same ``boundary`` and ``eye_site``) reuses
+    it, so Qhull runs once per site set (Table 6 builds each scene with three option sets, two of them
+    on OOPOV's simplex).  Keyed by the scene and the exact bytes of the points (a hit is compared in
+    full), dropped with its scene or past SHARED_BYTES."""
+    key = (S, hashlib.blake2b(points.tobytes(), digest_size=16).digest())
+    with _SHARED_LOCK:
+        got = _SHARED.get(scene, {}).get(key)
+        if got is not None and np.array_equal(got[0], points):
+            for e in _SHARED_ORDER:  # most recently used last
+                if e[1] == key and e[0]() is scene:
+                    _SHARED_ORDER.remove(e)
+                    _SHARED_ORDER.append(e)
+                    break
+            return got[1]
+    diagram = site_diagram(points, S)
+    with _SHARED_LOCK:
+        _SHARED.setdefault(scene, {})[key] = (points.copy(), diagram)
+        _SHARED_ORDER.append([weakref.ref(scene), key, points.nbytes + (diagram.nbytes if diagram else 0)])
+        live = [e for e in _SHARED_ORDER if e[0]() is not None and e[1] in _SHARED.get(e[0](), ())]  # a dead scene's went with it
+        while len(live) > 1 and sum(e[2] for e in live) > SHARED_BYTES:
+            ref, old, _ = live.pop(0)
+            _SHARED[ref()].pop(old, None)
+        _SHARED_ORDER[:] = live
+    return diagram
+
+
 @dataclass(eq=False)
 class VoronoiRays(RayState):
     """The walk's state of the active rays (one row per ray): ``ray`` block ids (ascending), ``o``/``d``
@@ -154,7 +248,9 @@ class Voronoi(frame.WorldBox, Accelerator):
         the box centre, h the box's half-diagonal), all relative to ``ref``; sets the Delaunay neighbour CSR
         (``nbr_off``, ``nbr``, neighbours in index order), the walk planes ``planes`` (n = s_k - s_i,
         h = (|s_k|^2 - |s_i|^2) / 2; plane ki is bit for bit minus plane ik), the cell lists
-        (:meth:`_build_lists`) and the KD-tree of the sites.  ``pad`` = PAD times the scene's scale [unit].
+        (:meth:`_build_lists`) and the KD-tree of the sites.  Qhull's tetrahedra and the neighbour CSR
+        depend on the sites alone: computed once per site set and scene, shared by its builds with other
+        options (:func:`delaunay_shared`).  ``pad`` = PAD times the scene's scale [unit].
         Falls back to one cell holding every sphere when Qhull fails or a real cell has fewer than 4 planes."""
         sc = self.scene
         n = sc.n
@@ -172,7 +268,6 @@ class Voronoi(frame.WorldBox, Accelerator):
         self.exact_fallback_cells = 0
         if n == 0:
             return
-        spatial = scipy_spatial()
         self.ref = frame.local_origin(sc.centres)
         c, r = sc.centres - self.ref, sc.radii  # local coordinates
         lo, hi = (c - r[:, None]).min(axis=0), (c + r[:, None]).max(axis=0)
@@ -185,33 +280,16 @@ class Voronoi(frame.WorldBox, Accelerator):
         rel = np.vstack([sites, self._extra_sites(sites)])  # the eye site last (OOPOV's sites)
         S = self.S = rel.shape[0]
         self._set_points(np.vstack([rel, self._sentinels(rel)]))
-        try:
-            tri = spatial.Delaunay(self.points)
-        except (spatial.QhullError, ValueError):
+        shared = delaunay_shared(sc, self.points, S)  # one Qhull run per site set, whatever the options
+        if shared is None:  # Qhull failed, or a real cell with fewer than 4 planes (unbounded): Qhull misbehaved
             self._single_cell()
             return
-        indptr, indices = tri.vertex_neighbor_vertices
-        cnt = np.diff(indptr[:S + 1]).astype(np.int64)
-        if cnt.min() < 4:  # a real cell with fewer than 4 planes would be unbounded: Qhull misbehaved
-            self._single_cell()
-            return
-        row = np.repeat(np.arange(S), cnt)
-        nb = indices[:indptr[S]].astype(np.int64)
-        order = np.argsort(row * len(self.points) + nb)  # rows in neighbour order (the walk's tie rule)
-        row, nb = row[order], nb[order]
-        self.nbr_off = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)
-        self.nbr = nb.astype(np.int32)
-        si, sk = self.points[row], self.points[nb]
-        # walk planes n . x = h with n = s_k - s_i, h = (|s_k|^2 - |s_i|^2) / 2: exactly antisymmetric
-        # (plane ki is bit for bit minus plane ik), so both cells compute the same crossing t
-        self.planes = np.empty((nb.size, 4))
-        self.planes[:, :3] = sk - si
-        self.planes[:, 3] = (self.q[nb] - self.q[row]) * 0.5
-        self._unit, self._w = bisector_planes(self.points, row, nb)  # build only
-        self._tri = tri
+        self.nbr_off, self.nbr = shared.nbr_off, shared.nbr
+        self._nbr64, self.planes, self._unit, self._w = walk_planes(self.points, S, shared)  # _unit, _w: build only
+        self._tri = shared  # build only: the tetrahedra, for the exact test's edges
         self._build_lists()
         del self._tri, self._unit, self._w
-        self.tree = spatial.cKDTree(rel)  # the real sites (centres and the eye site)
+        self.tree = scipy_spatial().cKDTree(rel)  # the real sites (centres and the eye site)
         if self.backend == "numba":
             self._kernel_structure  # the walk's cell records, laid out once here rather than in the first batch
 
@@ -310,7 +388,7 @@ class Voronoi(frame.WorldBox, Accelerator):
         c_rel = np.ascontiguousarray(sc.centres - self.ref)
         rp = sc.radii + self.pad
         site_of = self.site_of.astype(np.int64)
-        nbr = self.nbr.astype(np.int64)
+        nbr = self._nbr64
         eps = self._oopov_eps()
         args = (c_rel, rp, site_of, self.nbr_off, nbr, self._unit, self._w, self.points, S, eps)
         counts, used = np.zeros(n, np.int64), np.zeros(S, dtype=bool)
@@ -618,7 +696,8 @@ class Voronoi(frame.WorldBox, Accelerator):
         roff = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64)
         rec = np.empty(int(size.sum()), np.float64)
         c, r = (np.ascontiguousarray(a, dtype=np.float64) for a in (self.scene.centres, self.scene.radii))
-        K.cell_records(self.nbr_off, self._nbr64, self.planes, self.list_off, self.lists, c, r, S, roff, rec)
+        jit_runtime.parallel_for(K.cell_records, S, self.nbr_off, self._nbr64, self.planes, self.list_off, self.lists,
+                                 c, r, S, roff, rec, grain=K.CELL_BLOCK)
         return {"roff": roff, "rec": rec, "faces_max": int(nf.max(initial=0))}
 
     @property

@@ -23,6 +23,7 @@ RAY_BLOCK = 4096  # rays per chunk (its own mailbox buffers)
 MAILBOX = 48  # spheres a ray's mailbox scans before it spills to a stamp array of n int32
 AHEAD = 12  # cache lines of the next cell's record asked for once its exit is known (a record: ~88 float64 at n = 10^5)
 SPHERE_BLOCK = 64  # spheres per chunk of the build (one mark and one queue array of S int64 each)
+CELL_BLOCK = 1024  # cells per chunk of the cell records' layout
 
 
 @njit(inline="always", cache=True)
@@ -218,13 +219,14 @@ def walk(lo, hi, order, origins, directions, ref, c, r, own, t0, t1, mode, start
         t_out[k], i_out[k], tests_out[k], steps_out[k] = best_t, best_i, nt, ns
 
 
-@njit(cache=True, error_model="numpy")
-def cell_records(nbr_off, nbr, planes, list_off, lists, c_hit, r_hit, S, roff, rec):
-    """Fill ``rec`` (float64) with the cell records :func:`walk` reads, at offsets ``roff`` (S,): per
-    cell its header (faces, list entries, site id, 0), its faces in neighbour order by component
-    (n_x of each, n_y, n_z, h, then the neighbour's record, or -1 - k for a sentinel k), its list
-    (x, y, z, r, sphere per entry) in list order."""
-    for i in range(S):
+@njit(nogil=True, cache=True, error_model="numpy")
+def cell_records(lo, hi, nbr_off, nbr, planes, list_off, lists, c_hit, r_hit, S, roff, rec):
+    """Fill ``rec`` (float64) with the records of cells lo..hi-1 (chunks in parallel:
+    ``runtime.parallel_for``; each cell writes only its own record), the cell records :func:`walk`
+    reads, at offsets ``roff`` (S,): per cell its header (faces, list entries, site id, 0), its faces
+    in neighbour order by component (n_x of each, n_y, n_z, h, then the neighbour's record, or -1 - k
+    for a sentinel k), its list (x, y, z, r, sphere per entry) in list order."""
+    for i in range(lo, hi):
         a, b, la, lb = nbr_off[i], nbr_off[i + 1], list_off[i], list_off[i + 1]
         r0, nf = roff[i], b - a
         rec[r0], rec[r0 + 1], rec[r0 + 2], rec[r0 + 3] = nf, lb - la, i, 0.0
@@ -427,21 +429,24 @@ def _exact(j, cell, c, rp, pad, nbr_off, unit, w, edge_off, P, Q):
         sd = (unit[e, 0] * cx + unit[e, 1] * cy) + unit[e, 2] * cz - w[e]
         if sd > pad and sd <= rj:
             fx, fy, fz = cx - sd * unit[e, 0], cy - sd * unit[e, 1], cz - sd * unit[e, 2]
-            worst2 = -np.inf
-            for f in range(a, b):
-                worst2 = max(worst2, (unit[f, 0] * fx + unit[f, 1] * fy) + unit[f, 2] * fz - w[f])
-            if worst2 <= pad:
+            inside = True  # max over the faces <= pad iff none exceeds it: stop at the first that does
+            for f in range(a, b):  # (worst cases have cells of thousands of faces: O(F) per foot, not O(F^2))
+                if (unit[f, 0] * fx + unit[f, 1] * fy) + unit[f, 2] * fz - w[f] > pad:
+                    inside = False
+                    break
+            if inside:
                 return True
-    best = np.inf
-    for e in range(edge_off[cell], edge_off[cell + 1]):  # edges
+    rr = rj * rj
+    for e in range(edge_off[cell], edge_off[cell + 1]):  # edges: the first within r decides (min <= rr iff one is)
         ux, uy, uz = Q[e, 0] - P[e, 0], Q[e, 1] - P[e, 1], Q[e, 2] - P[e, 2]
         xx, xy, xz = cx - P[e, 0], cy - P[e, 1], cz - P[e, 2]
         uu = (ux * ux + uy * uy) + uz * uz
         s = ((xx * ux + xy * uy) + xz * uz) / uu if uu > 0 else 0.0
         s = min(max(s, 0.0), 1.0)
         gx, gy, gz = xx - s * ux, xy - s * uy, xz - s * uz
-        best = min(best, (gx * gx + gy * gy) + gz * gz)
-    return best <= rj * rj
+        if (gx * gx + gy * gy) + gz * gz <= rr:
+            return True
+    return False
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
