@@ -331,3 +331,64 @@ def test_results_files_are_rewritten_at_most_a_share_of_the_run(tmp_path, monkey
     assert len(rows) == 20 and writes[-1] == 20
     assert len(writes) <= 3  # the first row's write, perhaps one more, the end's
     assert len(json.loads((tmp_path / "results.json").read_text())) == 20
+
+
+def _rows_for_store(k):
+    # what rows hold: nested dicts and lists, tuples, NumPy scalars, NaN and inf (null), None, text with
+    # quotes, a newline and non-ASCII letters, empty containers; keys that appear only in later rows
+    rows = []
+    for i in range(k):
+        r = {"cell": f"c{i:03d}", "algorithm": "grid", "c": 5.0 + i, "n": np.int64(100 + i), "N_I_mean": np.float64(1.5 * i),
+             "N_I_ci95": float("nan") if i % 3 == 0 else 0.25, "ratio": float("inf") if i == 2 else None,
+             "trajectory": [[i, 0.5, 1e-3 * i], (1, 2)], "provenance": {"note": 'a "b"\nc é', "e": {}, "l": []},
+             "counters": {"shoots": {"grid": i}}}
+        if i >= k // 2:
+            r[f"extra{i % 2}"] = {"x": [np.float32(0.1)]}
+        rows.append(r)
+    return rows
+
+
+def test_results_files_are_the_full_encoding_whatever_was_kept(tmp_path):
+    rows = _rows_for_store(9)
+    st = store_mod.Store(tmp_path)
+    for r in rows[:6]:
+        st.write_cell(r)  # kept encoded
+    st.write_results(rows)  # three of them this Store has not seen
+    full_json, full_csv = store_mod.to_json(rows, indent=1), store_mod.rows_to_csv(rows)
+    assert (tmp_path / "results.json").read_text() == full_json
+    assert (tmp_path / "results.csv").read_text() == full_csv
+    # a row changed into another dict of the same cell is encoded afresh, not taken from what was kept
+    rows[1] = {**rows[1], "ratio_N_I": 0.5}
+    st.write_results(rows)
+    assert (tmp_path / "results.json").read_text() == store_mod.to_json(rows, indent=1)
+    assert (tmp_path / "results.csv").read_text() == store_mod.rows_to_csv(rows)
+    # rows read back from the cell files (a resumed run): the same bytes
+    for r in rows[6:]:
+        st.write_cell(r)
+    again = store_mod.Store(tmp_path)
+    back = list(again.finished().values())
+    again.write_results(back)
+    assert (tmp_path / "results.json").read_text() == store_mod.to_json(back, indent=1)
+    assert (tmp_path / "results.csv").read_text() == store_mod.rows_to_csv(back)
+    again.write_results([])
+    assert (tmp_path / "results.json").read_text() == "[]"
+
+
+def test_results_writes_encode_each_row_once(tmp_path, monkeypatch):
+    # the whole results.json was re-encoded at every write while it grew: quadratic in a run's rows
+    # (the full paper sweep: 23 s of 154 writes)
+    encoded = []
+    real = store_mod.clean
+
+    def clean(x):
+        if isinstance(x, dict) and "cell" in x:
+            encoded.append(x["cell"])
+        return real(x)
+
+    monkeypatch.setattr(store_mod, "clean", clean)
+    st, rows = store_mod.Store(tmp_path), _rows_for_store(30)
+    for i, r in enumerate(rows):
+        st.write_cell(r)
+        st.write_results(rows[: i + 1])
+    assert len(encoded) == len(rows)  # by write_cell; was 30 + 465
+    assert (tmp_path / "results.json").read_text() == store_mod.to_json(rows, indent=1)

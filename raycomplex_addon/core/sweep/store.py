@@ -105,6 +105,12 @@ class Store:
         self.out = Path(out)
         self.cells_dir = self.out / "cells"
         self.stale = 0  # rows :meth:`finished` set aside: written by other code
+        # each row this Store read or wrote as a cell file -> its text as an item of results.json,
+        # and its results.csv line per column list: a write re-encodes only the rows it has not seen
+        # (the whole file re-encoded at each write was quadratic in a run's rows).  Entries hold the
+        # row object itself: another dict with the same cell is encoded afresh.
+        self._items: dict[str, tuple[dict, str]] = {}
+        self._lines: dict[str, tuple[dict, tuple, str]] = {}
 
     def lock(self, wait: bool = True, note=None) -> "DirectoryLock":
         """Lock DIR for this run (see the module docstring); ``note`` gets the line saying which
@@ -120,27 +126,52 @@ class Store:
             return rows
         for p in sorted(self.cells_dir.glob("*.json")):
             try:
-                row = json.loads(p.read_text(encoding="utf-8"))
+                text = p.read_text(encoding="utf-8")
+                row = json.loads(text)
             except (OSError, ValueError):
                 continue
             if isinstance(row, dict) and row.get("cell") == p.stem:
                 if row.get("code") == code_version():
                     rows[p.stem] = row
+                    self._keep(row, text)  # this code's cell files are :meth:`write_cell`'s text
                 else:
                     self.stale += 1
         return rows
 
     def write_cell(self, row: dict) -> None:
+        """``cells/<key>.json``; the row is not to be changed afterwards while this Store writes
+        results (its encoded text is kept for them: the runner hands over finished rows)."""
         row.setdefault("code", code_version())
-        atomic_write_text(self.cells_dir / f"{row['cell']}.json", to_json(row, indent=1))
+        text = to_json(row, indent=1)
+        atomic_write_text(self.cells_dir / f"{row['cell']}.json", text)
+        self._keep(row, text)
+
+    def _keep(self, row: dict, text: str) -> None:
+        # the row's document at indent 1, as an item of a list at indent 1: every line one space in
+        # (JSON strings hold no raw newline)
+        self._items[row["cell"]] = (row, " " + text.replace("\n", "\n "))
 
     def write_manifest(self, manifest: dict) -> None:
         atomic_write_text(self.out / "manifest.json", to_json(manifest, indent=1))
 
     def write_results(self, rows: list[dict]) -> None:
-        """results.json (the rows) and results.csv (flat columns; nested values as JSON)."""
-        atomic_write_text(self.out / "results.json", to_json(rows, indent=1))
-        atomic_write_text(self.out / "results.csv", rows_to_csv(rows))
+        """results.json (the rows) and results.csv (flat columns; nested values as JSON): the same
+        bytes as ``to_json(rows, indent=1)`` and :func:`rows_to_csv`, encoding only the rows this
+        Store has not encoded before (a row read or written as a cell file is kept encoded)."""
+        atomic_write_text(self.out / "results.json", self._results_json(rows))
+        atomic_write_text(self.out / "results.csv", rows_to_csv(rows, self._lines))
+
+    def _results_json(self, rows: list[dict]) -> str:
+        if not rows:
+            return to_json(rows, indent=1)
+        items = []
+        for r in rows:
+            kept = self._items.get(r.get("cell")) if isinstance(r, dict) else None
+            if kept is not None and kept[0] is r:
+                items.append(kept[1])
+            else:  # a row this Store did not write or read (or another dict of that cell)
+                items.append(" " + to_json(r, indent=1).replace("\n", "\n "))
+        return "[\n" + ",\n".join(items) + "\n]"
 
 
 CSV_FIRST = ("table", "algorithm", "c", "n", "rays", "origins", "N_I_mean", "N_I_ci95", "memory_mb",
@@ -149,21 +180,38 @@ CSV_FIRST = ("table", "algorithm", "c", "n", "rays", "origins", "N_I_mean", "N_I
 CSV_SKIP = ("provenance", "trajectory")
 
 
-def rows_to_csv(rows: list[dict]) -> str:
+def rows_to_csv(rows: list[dict], lines: dict | None = None) -> str:
     """One line per row; the columns of :data:`CSV_FIRST` first, then every other key (nested
-    values JSON-encoded; provenance and trajectory stay in the JSON files)."""
+    values JSON-encoded; provenance and trajectory stay in the JSON files).  ``lines``: a cache
+    (cell -> (row, columns, line)) of the lines encoded before, reused for the same row object
+    under the same columns."""
     keys = [k for k in CSV_FIRST if any(k in r for r in rows)]
+    seen = set(keys) | set(CSV_SKIP)
     for r in rows:
-        keys += [k for k in r if k not in keys and k not in CSV_SKIP]
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(keys)
+        for k in r:
+            if k not in seen:
+                keys.append(k)
+                seen.add(k)
+    columns = tuple(keys)
+    buf, one = io.StringIO(), io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow(keys)
+    w = csv.writer(one, lineterminator="\n")
     for r in rows:
+        kept = lines.get(r.get("cell")) if lines is not None else None
+        if kept is not None and kept[0] is r and kept[1] == columns:
+            buf.write(kept[2])
+            continue
         line = []
         for k in keys:
             v = clean(r.get(k))
             line.append("" if v is None else (json.dumps(v) if isinstance(v, (dict, list)) else v))
+        one.seek(0)
+        one.truncate()
         w.writerow(line)
+        text = one.getvalue()
+        buf.write(text)
+        if lines is not None and r.get("cell") is not None:
+            lines[r["cell"]] = (r, columns, text)
     return buf.getvalue()
 
 
