@@ -63,6 +63,28 @@ def test_quick_growth_skips_a_size_whose_extrapolated_time_passes_the_budget(mon
     assert ("naive", "worst", "packed", 400) in ran  # fast algorithms keep every size
 
 
+def test_full_growth_shoots_fewer_rays_on_the_worst_cases_but_where_the_structure_grows_by_demand(monkeypatch, tmp_path):
+    # every ray of a worst case tests about n spheres: 20000 rays gave no better N_I, only minutes of query
+    from raycomplex_addon.core.sweep import paper_extras
+
+    rays = {}
+
+    def fake(out, name, cells, workers, progress, notes=None, spec_cells=None):
+        (cell,) = cells
+        rays[(cell.algorithm, cell.scene.kind, cell.scene.case, cell.scene.n)] = cell.rays["count"]
+        return [{"algorithm": cell.algorithm, "n": cell.scene.n, "build_s": 0.0, "query_s": 0.01, "memory_bytes": 1000,
+                 "rays_per_s": 1e5, "N_I_mean": 2.0, "effects": {"scene_kind": cell.scene.kind, "case": cell.scene.case}}]
+
+    monkeypatch.setattr(paper_extras, "run_cells", fake)
+    paper_extras.growth(tmp_path, 1, False, 1, None)
+    assert rays[("voronoi", "worst", "packed", 3200)] == rays[("grid", "worst", "common_point", 200)] == paper_extras.WORST_RAYS
+    assert paper_extras.WORST_RAYS < 20000
+    assert rays[("voronoi", "poisson", None, 128000)] == 20000
+    assert rays[("ray_coherence", "worst", "packed", 800)] == rays[("ray_classification", "worst", "packed", 3200)] == 20000
+    paper_extras.growth(tmp_path, 1, True, 1, None)  # quick: as before, 1000 rays everywhere
+    assert rays[("voronoi", "worst", "packed", 400)] == rays[("grid", "poisson", None, 4000)] == 1000
+
+
 
 def _pid_and(x):
     import os

@@ -106,6 +106,13 @@ def _ablation_setting(r: dict) -> str:
 
 
 MEMORY_BUDGET = 1e9  # bytes of a structure above which growth() stops increasing n (24 GB machines)
+# Rays of a worst-case row (full run; Poisson rows: 20000).  There every ray tests n or nearly n spheres
+# (N_I's 95 % half-width is well under 1 % at this count) and costs O(n): 20000 rays made the Voronoi
+# packed row at n = 3200 11 s of query.  Not for the algorithms that complete their structure by demand
+# (LAZY_STRUCTURES): their query time per ray holds the build of what the rays reach, so it depends on
+# the count.
+WORST_RAYS = 4000
+LAZY_STRUCTURES = ("ray_classification", "ray_coherence")  # lists built for the cells the rays reach; the eye cube
 
 
 def growth(out, seed, small, workers, progress, max_seconds=None) -> dict:
@@ -113,11 +120,13 @@ def growth(out, seed, small, workers, progress, max_seconds=None) -> dict:
 
     For each registered algorithm, on Poisson scenes (c = 10 %) and on the packed and common-point worst
     cases, measures query time per ray [s], N_I, build time [s] and memory [bytes] over growing n and fits
-    the exponent k of y ~ n^k.  A size is skipped, with its reason in the text, when the previous one took
+    the exponent k of y ~ n^k; 20000 rays a row, WORST_RAYS on the worst cases but for LAZY_STRUCTURES
+    (small: 1000).  A size is skipped, with its reason in the text, when the previous one took
     longer than the time budget (20 s small, 60 s; small: or would, its time extrapolated like its memory), when memory extrapolated like n (Poisson) or n^2
     (worst cases) would pass MEMORY_BUDGET, or when its build runs out of memory; naive stops at n = 16000.
     Returns {title, text, rows, fits}."""
     rays = 1000 if small else 20000
+    worst_rays = rays if small else WORST_RAYS
     poisson_n = [1000, 4000] if small else [2000, 8000, 32000, 128000]
     worst_n = [100, 400] if small else [200, 800, 3200]
     budget = 20.0 if small else 60.0  # seconds of build + query above which larger n are skipped
@@ -152,7 +161,8 @@ def growth(out, seed, small, workers, progress, max_seconds=None) -> dict:
                         continue
                     sc = SceneSpec(kind=kind, c=10.0 if kind == "poisson" else None, n=n, case=case, seed=seed,
                                    free_eye=origins == "eye" and kind == "poisson")
-                    cell = paper_cell(alg, {}, 10.0, n, seed, origins, rays, meta={"growth": kind}, scene=sc,
+                    m = worst_rays if kind == "worst" and alg not in LAZY_STRUCTURES else rays
+                    cell = paper_cell(alg, {}, 10.0, n, seed, origins, m, meta={"growth": kind}, scene=sc,
                                       max_seconds=max_seconds)
                     try:
                         so_far.append(cell)
@@ -174,7 +184,9 @@ def growth(out, seed, small, workers, progress, max_seconds=None) -> dict:
             "N_I, P = build time, M = memory. Table 1 (average case, Poisson) predicts Q, N_I ~ n^0 for the "
             "heuristic algorithms (octree up to log n), P ~ n (grid) .. n^(7/3) log n (ray coherence), M ~ n "
             "(n^(7/3) for ray coherence); Table 2 (worst case) Q ~ n. Small build times are noisy (timer, "
-            "load from other processes): read P's exponent with care below about 0.1 s.", "",
+            "load from other processes): read P's exponent with care below about 0.1 s. "
+            f"Rays a row: {rays}" + ("" if small else f", {worst_rays} on the worst cases (every ray tests about n spheres) "
+            f"but for {' and '.join(LAZY_STRUCTURES)}, whose query time holds the build of what the rays reach") + ".", "",
             md_table(fits, [("algorithm", "algorithm", "s"), ("scene", "scene", "s"), ("n", "n", "s"),
                             ("Q", "Q exp.", ".2f"), ("N_I", "N_I exp.", ".2f"), ("P", "P exp.", ".2f"), ("M", "M exp.", ".2f")]),
             ""] + [f"- {s}" for s in skipped]
