@@ -165,6 +165,24 @@ def test_cache_evicts_least_recently_used_by_count_and_by_bytes():
     assert len(cache) == 1 and cache.contains("structure", "f") and cache.counters["built"] == 6
 
 
+def test_cache_bytes_count_the_compiled_copy_a_structure_holds():
+    # the grid's kernel layout is about 2.5 times its memory_bytes: counting memory_bytes alone let
+    # the paper runner's 1 GiB of structures hold 3.5 GiB (peak RSS 5.1 GB over the full sweep)
+    class Held(Sized):
+        def __init__(self, nbytes, kernel):
+            super().__init__(nbytes)
+            self.kernel_bytes = kernel
+
+    cache = Cache({"structure": 8}, max_bytes={"structure": 100})
+    cache.get("structure", "a", lambda: Held(30, 40), "built")
+    cache.get("structure", "b", lambda: Held(30, 0), "built")  # 70 + 30 <= 100: both kept
+    assert cache.contains("structure", "a") and cache.contains("structure", "b")
+    cache.get("structure", "c", lambda: Held(20, 0), "built")  # 120 > 100: a (the oldest) goes
+    assert [cache.contains("structure", k) for k in "abc"] == [False, True, True]
+    from raycomplex_addon.core.measure.cache import held_bytes
+    assert held_bytes(Held(30, 40)) == 70 and held_bytes(Sized(30)) == 30 and held_bytes(object()) == 0
+
+
 def test_runner_counters_are_the_caches():
     runner = Runner(max_structures=1)
     text = textwrap.dedent("""\

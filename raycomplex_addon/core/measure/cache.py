@@ -1,8 +1,8 @@
 """The structure cache: each scene and each built structure computed once per key, on demand.
 
 Levels are least-recently-used stores, each bounded by a number of entries and, optionally, by
-bytes (a structure's :attr:`~..accelerator.Accelerator.memory_bytes`; the newest entry is always
-kept).  Keys are canonical JSON: a scene by its scene key (today the canonical JSON of the scene
+bytes (what a structure holds, :func:`held_bytes`: its :attr:`~..accelerator.Accelerator.memory_bytes`
+and its compiled backend's copy, ``kernel_bytes``; the newest entry is always kept).  Keys are canonical JSON: a scene by its scene key (today the canonical JSON of the scene
 settings, :func:`key`), a structure by (scene key, algorithm, options but ``workers``, which changes
 how fast, never what, it answers).  ``counters`` counts the real computations (``scene``,
 ``build:<algorithm>``, or the counter a caller names) and the hits (``hit:<level>``).
@@ -28,9 +28,16 @@ def structure_key(scene_key: str, algorithm: str, options: dict) -> str:
                 "options": {k: v for k, v in options.items() if k != "workers" and k not in skip}})
 
 
+def held_bytes(value) -> int:
+    """Bytes a cached value holds: ``memory_bytes`` (the structure, as the paper counts it) plus
+    ``kernel_bytes`` (a compiled backend's own copy, made at its first query: the grid's is about 2.5
+    times its structure); 0 for values without them."""
+    return int(getattr(value, "memory_bytes", 0)) + int(getattr(value, "kernel_bytes", 0))
+
+
 class Cache:
     """LRU levels: ``limits`` {level: max entries}, ``max_bytes`` {level: byte bound} with
-    ``sizes`` {level: value -> bytes} (default: ``memory_bytes`` of the value)."""
+    ``sizes`` {level: value -> bytes} (default: :func:`held_bytes`)."""
 
     def __init__(self, limits: dict[str, int], max_bytes: dict[str, int] | None = None,
                  sizes: dict[str, Callable] | None = None):
@@ -55,7 +62,7 @@ class Cache:
 
     def _evict(self, level: str) -> None:
         store, cap = self._store[level], self.max_bytes.get(level)
-        size = self.sizes.get(level, lambda v: int(getattr(v, "memory_bytes", 0)))
+        size = self.sizes.get(level, held_bytes)
         while len(store) > 1 and (len(store) > self.limits[level] or
                                   (cap is not None and sum(size(v) for v in store.values()) > cap)):
             store.popitem(last=False)

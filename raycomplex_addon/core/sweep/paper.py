@@ -198,14 +198,17 @@ def run_paper(out, *, tables=(3, 4, 5, 6), cs=None, ns=None, rays=None, target_c
     if lanes is None:
         lanes = LANES if quick and workers is None and (os.cpu_count() or 1) >= 2 and "bpy" not in sys.modules else 1
     if workers in (None, 1):
-        with one_runner(Runner(max_structures=PAPER_STRUCTURES, max_scenes=8)):
+        with one_runner(Runner(max_structures=PAPER_STRUCTURES, max_scenes=8, cache_bytes=PAPER_CACHE_BYTES)):
             return _run_paper(out, tables, cs, ns, rays, target_ci, quick, 1, seed, extras, progress,
                               max_row_seconds, unbounded, lanes)
     return _run_paper(out, tables, cs, ns, rays, target_ci, quick, workers, seed, extras, progress, max_row_seconds,
                       unbounded, 1)
 
 
-PAPER_STRUCTURES = 256  # a table's structures, kept for its effect rows (the cache's 1 GiB bounds them first)
+PAPER_STRUCTURES = 256  # a table's structures, kept for its effect rows (the cache's bytes bound them first)
+# bytes the paper runner's structures may hold, their compiled copies included (measure.cache.held_bytes;
+# it was 1 GiB of memory_bytes alone, with up to 2.5 times more held beside them)
+PAPER_CACHE_BYTES = 2 << 30
 LANES = 2  # processes of a default --quick run: the tables (and their protocol study) in this one, the extras in a second
 
 
@@ -221,7 +224,7 @@ def run_extras(out, seed, quick, workers, progress, cap, plots=True) -> dict:
                 "growth": ex.growth(out / "growth", seed, quick, workers, progress, **each),
                 "accuracy": ex.accuracy(out / "accuracy", seed, quick, workers, progress, **each)}
     if shared_runner() is None and workers == 1:
-        with one_runner(Runner(max_structures=PAPER_STRUCTURES, max_scenes=8)):
+        with one_runner(Runner(max_structures=PAPER_STRUCTURES, max_scenes=8, cache_bytes=PAPER_CACHE_BYTES)):
             sections = run()
     else:
         sections = run()
