@@ -372,6 +372,13 @@ def test_results_files_are_the_full_encoding_whatever_was_kept(tmp_path):
     assert (tmp_path / "results.csv").read_text() == store_mod.rows_to_csv(back)
     again.write_results([])
     assert (tmp_path / "results.json").read_text() == "[]"
+    # a row the Store never wrote, changed in place between two writes: both files follow it
+    loose = {"cell": "loose", "algorithm": "naive", "N_I_mean": 1.0}
+    again.write_results([loose])
+    loose["N_I_mean"] = 2.0
+    again.write_results([loose])
+    assert (tmp_path / "results.csv").read_text() == store_mod.rows_to_csv([loose])
+    assert json.loads((tmp_path / "results.json").read_text()) == [loose]
 
 
 def test_results_writes_encode_each_row_once(tmp_path, monkeypatch):

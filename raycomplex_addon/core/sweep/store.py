@@ -159,16 +159,20 @@ class Store:
         bytes as ``to_json(rows, indent=1)`` and :func:`rows_to_csv`, encoding only the rows this
         Store has not encoded before (a row read or written as a cell file is kept encoded)."""
         atomic_write_text(self.out / "results.json", self._results_json(rows))
-        atomic_write_text(self.out / "results.csv", rows_to_csv(rows, self._lines))
+        atomic_write_text(self.out / "results.csv", rows_to_csv(rows, self._lines, self._kept))
+
+    def _kept(self, row: dict) -> bool:
+        """``row`` is the very row this Store wrote or read as a cell file (so it is unchanged)."""
+        kept = self._items.get(row.get("cell"))
+        return kept is not None and kept[0] is row
 
     def _results_json(self, rows: list[dict]) -> str:
         if not rows:
             return to_json(rows, indent=1)
         items = []
         for r in rows:
-            kept = self._items.get(r.get("cell")) if isinstance(r, dict) else None
-            if kept is not None and kept[0] is r:
-                items.append(kept[1])
+            if isinstance(r, dict) and self._kept(r):
+                items.append(self._items[r["cell"]][1])
             else:  # a row this Store did not write or read (or another dict of that cell)
                 items.append(" " + to_json(r, indent=1).replace("\n", "\n "))
         return "[\n" + ",\n".join(items) + "\n]"
@@ -180,11 +184,11 @@ CSV_FIRST = ("table", "algorithm", "c", "n", "rays", "origins", "N_I_mean", "N_I
 CSV_SKIP = ("provenance", "trajectory")
 
 
-def rows_to_csv(rows: list[dict], lines: dict | None = None) -> str:
+def rows_to_csv(rows: list[dict], lines: dict | None = None, frozen=None) -> str:
     """One line per row; the columns of :data:`CSV_FIRST` first, then every other key (nested
     values JSON-encoded; provenance and trajectory stay in the JSON files).  ``lines``: a cache
-    (cell -> (row, columns, line)) of the lines encoded before, reused for the same row object
-    under the same columns."""
+    (cell -> (row, columns, line)) of the lines of rows ``frozen(row)`` says are unchanged since
+    encoded, reused for the same row object under the same columns."""
     keys = [k for k in CSV_FIRST if any(k in r for r in rows)]
     seen = set(keys) | set(CSV_SKIP)
     for r in rows:
@@ -197,7 +201,8 @@ def rows_to_csv(rows: list[dict], lines: dict | None = None) -> str:
     csv.writer(buf, lineterminator="\n").writerow(keys)
     w = csv.writer(one, lineterminator="\n")
     for r in rows:
-        kept = lines.get(r.get("cell")) if lines is not None else None
+        cache = lines is not None and r.get("cell") is not None and frozen is not None and frozen(r)
+        kept = lines.get(r["cell"]) if cache else None
         if kept is not None and kept[0] is r and kept[1] == columns:
             buf.write(kept[2])
             continue
@@ -210,7 +215,7 @@ def rows_to_csv(rows: list[dict], lines: dict | None = None) -> str:
         w.writerow(line)
         text = one.getvalue()
         buf.write(text)
-        if lines is not None and r.get("cell") is not None:
+        if cache:
             lines[r["cell"]] = (r, columns, text)
     return buf.getvalue()
 
