@@ -58,8 +58,11 @@ def test_ctrl_c_keeps_finished_cells_and_a_rerun_resumes(tmp_path):
     spec.write_text(SPEC.replace("n = [200, 400]", "n = [200, 400, 800, 1600, 3200, 6400]")
                     .replace("count = 500", "count = 15000"))
     out = tmp_path / "out"
+    # Ctrl-C reaches the run as at a terminal: a shell's background job (`... &` without job control)
+    # starts its children with SIGINT ignored, and Python then installs no KeyboardInterrupt handler
     proc = subprocess.Popen([sys.executable, SCRIPT, "--", "run", str(spec), "--out", str(out), "--workers", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     while time.time() < deadline and len(list((out / "cells").glob("*.json"))) < 1:
         time.sleep(0.05)
