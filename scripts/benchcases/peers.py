@@ -42,6 +42,7 @@ and rays/s against n (``--out``, PNG) with one curve per contestant and backend.
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import json
 import os
@@ -180,7 +181,10 @@ def shoot_best_of(acc, rays, repeat: int):
 
 
 def run_project(name: str, scene, rays, repeat: int, backend: str = "numpy") -> dict:
-    acc = build(name, scene, backend=backend)
+    # each contestant builds from scratch: parts a structure shares with other builds of the same
+    # scene object (the Voronoi diagram's triangulation, ray coherence's sphere rows) would otherwise
+    # come from the previous backend's build
+    acc = build(name, dataclasses.replace(scene), backend=backend)
     first = None
     if acc.backend == "numba" and len(rays):
         # a compiled backend compiles (or loads from its cache) at its first call: not part of the timing
