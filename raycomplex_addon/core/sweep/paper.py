@@ -198,7 +198,7 @@ def run_paper(out, *, tables=(3, 4, 5, 6), cs=None, ns=None, rays=None, target_c
     if lanes is None:
         lanes = LANES if quick and workers is None and (os.cpu_count() or 1) >= 2 and "bpy" not in sys.modules else 1
     if workers in (None, 1):
-        with one_runner(Runner(max_structures=PAPER_STRUCTURES, max_scenes=8, cache_bytes=PAPER_CACHE_BYTES)):
+        with one_runner(paper_runner()):
             return _run_paper(out, tables, cs, ns, rays, target_ci, quick, 1, seed, extras, progress,
                               max_row_seconds, unbounded, lanes)
     return _run_paper(out, tables, cs, ns, rays, target_ci, quick, workers, seed, extras, progress, max_row_seconds,
@@ -210,6 +210,12 @@ PAPER_STRUCTURES = 256  # a table's structures, kept for its effect rows (the ca
 # it was 1 GiB of memory_bytes alone, with up to 2.5 times more held beside them)
 PAPER_CACHE_BYTES = 2 << 30
 LANES = 2  # processes of a default --quick run: the tables (and their protocol study) in this one, the extras in a second
+
+
+def paper_runner() -> Runner:
+    """The runner of a one-process paper run (tables and extras): a table's structures kept for its
+    effect rows, bounded by the bytes they hold."""
+    return Runner(max_structures=PAPER_STRUCTURES, max_scenes=8, cache_bytes=PAPER_CACHE_BYTES)
 
 
 def run_extras(out, seed, quick, workers, progress, cap, plots=True) -> dict:
@@ -224,7 +230,7 @@ def run_extras(out, seed, quick, workers, progress, cap, plots=True) -> dict:
                 "growth": ex.growth(out / "growth", seed, quick, workers, progress, **each),
                 "accuracy": ex.accuracy(out / "accuracy", seed, quick, workers, progress, **each)}
     if shared_runner() is None and workers == 1:
-        with one_runner(Runner(max_structures=PAPER_STRUCTURES, max_scenes=8, cache_bytes=PAPER_CACHE_BYTES)):
+        with one_runner(paper_runner()):
             sections = run()
     else:
         sections = run()
