@@ -255,7 +255,9 @@ def test_outside_blocks_size_their_rounds_from_the_occupancy_once_per_scene(monk
     """The rounds an 'outside' block draws ahead follow the scene's occupancy, a mean over every radius
     (0.6 ms at n = 10^5): it is taken once per scene, not once per block, on either backend; the rays
     are the same as when it was taken per block, and the cache does not keep the scene alive."""
+    import functools
     import gc
+    import weakref
 
     from raycomplex_addon.core.model import rays as rays_module
     from raycomplex_addon.core.model.scene import Scene
@@ -267,12 +269,14 @@ def test_outside_blocks_size_their_rounds_from_the_occupancy_once_per_scene(monk
         ref = random_rays(scene, 3 * BLOCK, "outside", seed=2)
     calls = []
     occupancy = Scene.c
-    monkeypatch.setattr(Scene, "c", property(lambda s: calls.append(1) or occupancy.fget(s)))
+    counted = functools.cached_property(lambda s: calls.append(1) or occupancy.func(s))
+    counted.__set_name__(Scene, "c")
+    monkeypatch.setattr(Scene, "c", counted)
     fresh = poisson_scene(n=2000, c=20.0, seed=3)
     with rays_module.draws_on(backend):
         got = random_rays(fresh, 3 * BLOCK, "outside", seed=2)
     assert _same_bits(ref, got) and len(calls) == 1
-    before = len(rays_module._FREE)
+    alive = weakref.ref(fresh)  # the occupancy is kept on the scene itself: nothing outlives it
     del fresh
     gc.collect()
-    assert len(rays_module._FREE) == before - 1
+    assert alive() is None

@@ -224,7 +224,7 @@ def _outside(scene: Scene, k: int, rng: np.random.Generator):
     o, du, have, rounds = [], [], 0, 0
     if jit is not None:
         o_out, du = np.empty((k, 3)), np.empty((k, 2))
-    free = _free_share(scene)
+    free = max(np.exp(-scene.c / 100.0), 0.05)  # the Boolean model's free share of space
     while rounds < 100000:
         want = min(max(1, int(np.ceil((k - have) / (OUTSIDE_ROUND * free) * 1.05))), 100000 - rounds)
         u = rng.random((want * OUTSIDE_ROUND, 5))
@@ -241,18 +241,6 @@ def _outside(scene: Scene, k: int, rng: np.random.Generator):
                 return o_out, _unit_directions(jit, du)[1], np.full(k, -1, dtype=np.int64)
             return np.concatenate(o)[:k], _directions(np.concatenate(du)[:k]), np.full(k, -1, dtype=np.int64)
     raise ValueError(f"origin model 'outside': the spheres cover the cube (occupancy c={scene.c:.4g} %); no free point found")
-
-
-def _free_share(scene: Scene) -> float:
-    """The Boolean model's free share of space, at least 0.05: how many rounds a block is expected to
-    need (made once per scene; it only sizes the draws ahead)."""
-    f = _FREE.get(scene)
-    if f is None:
-        f = _FREE[scene] = max(float(np.exp(-scene.c / 100.0)), 0.05)
-    return f
-
-
-_FREE: "weakref.WeakKeyDictionary[Scene, float]" = weakref.WeakKeyDictionary()
 
 
 def _free_test(scene: Scene, jit):
